@@ -11,7 +11,11 @@ import jax as _jax
 if _os.environ.get("RATTLEJAX_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
 
-from ._backlash import backlash as backlash
+from ._backlash import (
+    DAMPING_MODES as DAMPING_MODES,
+    backlash as backlash,
+    contact_indicator as contact_indicator,
+)
 from ._bifurcation import (
     BifurcationDiagram as BifurcationDiagram,
     RegimeMap as RegimeMap,
@@ -31,6 +35,7 @@ from ._driveline_defaults import (
     DEFAULT_NOMINAL_LOAD as DEFAULT_NOMINAL_LOAD,
     default_driveline as default_driveline,
     default_driveline_parameters as default_driveline_parameters,
+    periodic_rattle_driveline as periodic_rattle_driveline,
 )
 from ._design import DesignResult as DesignResult, grid_search as grid_search, minimise_rattle as minimise_rattle
 from ._ensemble import (
@@ -79,6 +84,7 @@ from ._lyapunov import (
     lyapunov_traced as lyapunov_traced,
 )
 from ._metrics import (
+    NoRattleWarning as NoRattleWarning,
     dynamic_load_factor as dynamic_load_factor,
     rattle_intensity as rattle_intensity,
     rms_dynamic_force as rms_dynamic_force,
@@ -91,7 +97,7 @@ from ._montecarlo import (
     member_quantities as member_quantities,
     monte_carlo as monte_carlo,
 )
-from ._objective import RattleObjective as RattleObjective
+from ._objective import QUANTITIES as OBJECTIVE_QUANTITIES, RattleObjective as RattleObjective
 from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path
 from ._pitch import PitchDeviations as PitchDeviations
 from ._plots import (

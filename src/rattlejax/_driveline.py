@@ -6,7 +6,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._backlash import backlash
+from ._backlash import DAMPING_MODES, backlash, damping_factor
 from ._clutch import DualStageClutch
 from ._forcing import EngineTorque
 from ._model_base import AbstractRattleModel
@@ -14,7 +14,7 @@ from ._pitch import PitchDeviations
 from ._smoothing import smooth_ramp
 from ._stiffness import AbstractMeshStiffness
 from ._typing import Array, Float
-from ._validation import check_int, check_nonnegative, check_positive, check_range, is_concrete
+from ._validation import check_choice, check_int, check_nonnegative, check_positive, check_range, is_concrete
 
 
 class DrivelineParameters(eqx.Module):
@@ -27,6 +27,16 @@ class DrivelineParameters(eqx.Module):
     stiffness ``k_gl`` [N/m] shaped by ``stiffness`` (Eq. 8), damping ``c_g`` [N s/m], backlash [m] and
     pitch deviations [m]. The pinion turns at the engine speed (neutral gear, idle), which sets the mesh period
     ``2 pi / (z1 Omega_e)``.
+
+    Mesh damping ``damping_mode`` (static): ``"always"`` (the paper's ``c_g x'``, also inside the gap, where it
+    drags the loose wheel along) or ``"contact"`` (only while a flank is in contact, Kahraman and Singh 1990).
+
+    Drag on the output gear (the paper's section 2 cites the speed-dependent drag torques of Singh, Xie and
+    Comparin 1989, which it leaves out): ``T_D = T_D0 + c_D phi4'`` resisting the wheel's rotation, linearised
+    about the idle speed: ``drag_torque`` ``T_D0`` [N m] (its mean, >= 0) and ``drag_damping`` ``c_D``
+    [N m s/rad] on the wheel's vibratory rate (Eq. 1 only: Eq. 3 has eliminated the absolute rates). A mean
+    drag loads the drive flanks on average, which is what makes single-sided rattle possible; at a steady idle
+    speed the engine's mean torque balances it, ``T_e0 = T_D0 r3 / r4`` (see :func:`default_driveline_parameters`).
     """
 
     inertia1: Float[Array, ""]
@@ -45,13 +55,16 @@ class DrivelineParameters(eqx.Module):
     pitch: PitchDeviations | None
     engine: EngineTorque
     backlash_width: Float[Array, ""]
+    drag_torque: Float[Array, ""]
+    drag_damping: Float[Array, ""]
     z1: int = eqx.field(static=True)
     z2: int = eqx.field(static=True)
+    damping_mode: str = eqx.field(static=True)
 
     def __init__(
         self, *, inertia1, inertia2, inertia3, inertia4, shaft_stiffness, shaft_damping, clutch, pair_stiffness,
         mesh_damping, backlash, base_radius3, base_radius4, stiffness, engine, z1, z2, pitch=None,
-        backlash_width=0.0,
+        backlash_width=0.0, drag_torque=0.0, drag_damping=0.0, damping_mode="always",
     ):
         f = lambda v: jnp.asarray(v, dtype=float)
         self.inertia1, self.inertia2, self.inertia3, self.inertia4 = f(inertia1), f(inertia2), f(inertia3), f(inertia4)
@@ -61,8 +74,11 @@ class DrivelineParameters(eqx.Module):
         self.base_radius3, self.base_radius4 = f(base_radius3), f(base_radius4)
         self.stiffness, self.pitch, self.engine = stiffness, pitch, engine
         self.backlash_width = f(backlash_width)
+        self.drag_torque, self.drag_damping = f(drag_torque), f(drag_damping)
         self.z1 = check_int("z1", z1, lower=1)
         self.z2 = check_int("z2", z2, lower=1)
+        check_choice("damping_mode", damping_mode, DAMPING_MODES)
+        self.damping_mode = damping_mode
 
     def __check_init__(self):
         for name in ("inertia1", "inertia2", "inertia3", "inertia4"):
@@ -75,6 +91,8 @@ class DrivelineParameters(eqx.Module):
         check_positive("base_radius3", self.base_radius3, unit="m")
         check_positive("base_radius4", self.base_radius4, unit="m")
         check_nonnegative("backlash_width", self.backlash_width, unit="m")
+        check_nonnegative("drag_torque", self.drag_torque, unit="N m")
+        check_nonnegative("drag_damping", self.drag_damping, unit="N m s/rad")
         if is_concrete((self.backlash_width, self.backlash)):
             check_range("backlash_width", self.backlash_width, upper=float(jnp.min(self.backlash)), unit="m")
         if not isinstance(self.clutch, DualStageClutch):
@@ -98,11 +116,23 @@ class DrivelineParameters(eqx.Module):
             return jnp.zeros_like(jnp.asarray(t, dtype=float))
         return self.pitch(t, self.mesh_period)
 
+    def elastic_force(self, t, x):
+        """``k_gl k(t) F(x + e(t), backlash)`` [N]: the tooth (impact) force along the line of action."""
+        k = self.stiffness(t, self.mesh_period)
+        return self.pair_stiffness * k * backlash(x + self.transmission_error(t), self.backlash, self.backlash_width)
+
+    def damping_force(self, t, x, dx):
+        """``c_g x'`` [N] (``damping_mode = "always"``) or ``c_g x' chi(x + e)`` in contact only."""
+        d = x + self.transmission_error(t)
+        return self.mesh_damping * dx * damping_factor(self.damping_mode, d, self.backlash, self.backlash_width)
+
     def mesh_force(self, t, x, dx):
         """Mesh force ``P = c_g x' + k_gl k(t) F(x + e(t), backlash)`` [N] along the line of action."""
-        k = self.stiffness(t, self.mesh_period)
-        elastic = self.pair_stiffness * k * backlash(x + self.transmission_error(t), self.backlash, self.backlash_width)
-        return self.mesh_damping * dx + elastic
+        return self.damping_force(t, x, dx) + self.elastic_force(t, x)
+
+    def wheel_drag(self, rate4):
+        """Drag torque on the output gear ``T_D0 + c_D phi4'`` [N m] (resisting its rotation)."""
+        return self.drag_torque + self.drag_damping * rate4
 
     def mesh_potential(self, t, x):
         """Elastic mesh energy ``k_gl k(t) G(x + e)``, ``G' = F`` (exact form) [J]."""
@@ -140,7 +170,8 @@ class Driveline4DOF(_AbstractDriveline):
 
     ``I1 phi1'' = T_e - T_cl``, ``I2 phi2'' = T_cl - S``, ``I3 phi3'' = S - r3 P``, ``I4 phi4'' = r4 P`` with the
     clutch torque ``T_cl = T_c + T_cv`` of Eq. 2 at ``psi1 = phi1 - phi2``, the shaft torque
-    ``S = c_s (phi2' - phi3') + k_s (phi2 - phi3)`` and the mesh force ``P`` at ``x = r3 phi3 - r4 phi4``.
+    ``S = c_s (phi2' - phi3') + k_s (phi2 - phi3)`` and the mesh force ``P`` at ``x = r3 phi3 - r4 phi4``; with a
+    drag ``T_D`` on the wheel (see :class:`DrivelineParameters`), ``I4 phi4'' = r4 P - T_D``.
 
     State ``(phi1, phi2, phi3, phi4, phi1', phi2', phi3', phi4')`` [rad, rad/s]; time in seconds.
     """
@@ -162,6 +193,16 @@ class Driveline4DOF(_AbstractDriveline):
         x, dx = self.mesh_displacement(y)
         return self.params.mesh_force(t, x, dx)
 
+    def mesh_rate(self, t, y):
+        return self.mesh_displacement(y)[1]
+
+    def elastic_force(self, t, y):
+        return self.params.elastic_force(t, self.mesh_displacement(y)[0])
+
+    def damping_force(self, t, y):
+        x, dx = self.mesh_displacement(y)
+        return self.params.damping_force(t, x, dx)
+
     def vector_field(self, t, y, args=None):
         p = self.params
         phi, rate = y[:4], y[4:]
@@ -172,7 +213,7 @@ class Driveline4DOF(_AbstractDriveline):
             (p.engine(t) - t_cl) / p.inertia1,
             (t_cl - s) / p.inertia2,
             (s - p.base_radius3 * force) / p.inertia3,
-            p.base_radius4 * force / p.inertia4,
+            (p.base_radius4 * force - p.wheel_drag(rate[3])) / p.inertia4,
         ])
         return jnp.concatenate([rate, acc])
 
@@ -200,14 +241,24 @@ class Driveline3DOF(_AbstractDriveline):
 
     - ``J1 psi1'' + T_cl - (I1/(I1+I2)) S = (I2/(I1+I2)) T_e``
     - ``J2 psi2'' + S - (I3/(I2+I3)) T_cl - (I2/(I2+I3)) r3 P = 0``
-    - ``J3 psi3'' - (I4/(I3 u^2 + I4)) S + r3 P = 0``
+    - ``J3 psi3'' - (I4/(I3 u^2 + I4)) S + r3 P = (u I3/(I3 u^2 + I4)) T_D0``
 
-    with ``S = c_s psi2' + k_s psi2`` and the mesh force ``P`` at ``x = r3 psi3``. This is Eq. 1 exactly (no
+    with ``S = c_s psi2' + k_s psi2`` and the mesh force ``P`` at ``x = r3 psi3``. The right-hand side of the last
+    line is the mean wheel drag (zero in the paper), derived from Eq. 1 with ``-T_D0`` on ``I4`` as the paper
+    derives Eq. 3; the speed-dependent drag ``c_D phi4'`` needs the absolute rate and is refused here (use
+    :class:`Driveline4DOF`). This is Eq. 1 exactly (no
     approximation): the same physics in other coordinates, which the tests check. State
     ``(psi1, psi2, psi3, psi1', psi2', psi3')`` [rad, rad/s]; time in seconds.
     """
 
     params: DrivelineParameters
+
+    def __check_init__(self):
+        if is_concrete(self.params.drag_damping) and float(jnp.max(self.params.drag_damping)) != 0.0:
+            raise ValueError(
+                f"drag_damping = {float(jnp.max(self.params.drag_damping))} is not allowed in Eq. 3: allowed 0 (the "
+                "speed-dependent drag needs the wheel's absolute rate; use Driveline4DOF, or drag_torque alone)"
+            )
 
     @property
     def state_names(self):
@@ -227,6 +278,16 @@ class Driveline3DOF(_AbstractDriveline):
         r3 = self.params.base_radius3
         return self.params.mesh_force(t, r3 * y[2], r3 * y[5])
 
+    def mesh_rate(self, t, y):
+        return self.params.base_radius3 * y[5]
+
+    def elastic_force(self, t, y):
+        return self.params.elastic_force(t, self.params.base_radius3 * y[2])
+
+    def damping_force(self, t, y):
+        r3 = self.params.base_radius3
+        return self.params.damping_force(t, r3 * y[2], r3 * y[5])
+
     def vector_field(self, t, y, args=None):
         p = self.params
         i1, i2, i3, i4, u = p.inertia1, p.inertia2, p.inertia3, p.inertia4, p.ratio
@@ -237,7 +298,7 @@ class Driveline3DOF(_AbstractDriveline):
         acc = jnp.stack([
             (i2 / (i1 + i2) * p.engine(t) - t_cl + i1 / (i1 + i2) * s) / j1,
             (-s + i3 / (i2 + i3) * t_cl + i2 / (i2 + i3) * rp) / j2,
-            (i4 / (i3 * u**2 + i4) * s - rp) / j3,
+            (i4 / (i3 * u**2 + i4) * s - rp + u * i3 / (i3 * u**2 + i4) * p.drag_torque) / j3,
         ])
         return jnp.concatenate([y[3:], acc])
 

@@ -24,24 +24,48 @@ What we chose (typical passenger-car values, not from the paper), and what we de
   (clutch stage 1, mean Eq. 8 mesh stiffness) has its first two natural frequencies at exactly 10 Hz and 470 Hz
   (solved with :func:`rattlejax.linear_modes`; the third, the mesh mode, is at 6.39 kHz, far above the 360 Hz
   mesh frequency, consistent with the paper's spectrum showing no mesh line);
-- shaft damping ``c_s = 0.066`` N m s/rad and mesh damping ``c_g = 177`` N s/m: about 2 % and 3 % of critical
-  for the shaft and mesh modes (chosen);
-- engine torque: ``T1 = 60`` N m at the firing frequency and ``T2 = T1 / 4`` (the paper's ratio), zero mean
-  (idle) and zero phases (chosen);
+- shaft damping ``c_s = 0.066`` N m s/rad: about 2 % of critical for the shaft mode (chosen);
+- mesh damping ``c_g = 29.54`` N s/m is **derived** from the chosen equivalent damping ratio
+  ``zeta = 5e-3`` on the Eq. 7 scale of the version-2 reduction (:func:`rattlejax.reduce_to_single_dof`,
+  input gear ``I3'`` against the wheel ``I4``): ``c_g = 2 zeta sqrt(k_gl M_z)``, ``M_z = m1 m2 / (m1 + m2)``,
+  ``m1 = I3' / r3^2``, ``m2 = I4 / r4^2``. The paper finds rattle for ``zeta`` between 1e-3 and 1e-2; 5e-3 lies
+  inside. (The first build used 177 N s/m, ``zeta = 0.03``: the damper, which acts in the gap too, dragged the
+  wheel along inside the backlash and the teeth never touched after two excitation periods.)
+- engine torque: ``T1 = 94.89`` N m at the firing frequency is **derived** so that the version-2 reduction gives
+  the paper's forcing ``B1 = (T1 / r3) / P_N * M_z / m1 = 0.25932`` (the paper's ``T1/T_N``); ``T2 = T1 / 4`` (the
+  paper's ratio); zero mean (idle) and zero phases (chosen). So the paper's Eq. 7 example (Fig. 4: ``B1``,
+  ``eta``) is the version-2 reduction of this driveline, with the Eq. 7 ``zeta`` chosen in the paper's rattle
+  range. (The reduction does not reproduce the paper's ``nu``: ours is ``z1 Omega_e / omega_n = 0.0668``, the
+  paper's ``2 pi 0.01859 = 0.117``; the paper's ``k_gl`` and masses are not printed.)
 - nominal mesh load ``P_N = 600`` N (used by the single-DOF reduction for ``x_st = P_N / k_gl = 6 um``) is
   **derived** so that the 0.10 mm backlash is ``eta = 16.6667`` static deflections, the paper's Fig. 4 value.
+- drag on the output gear (``drag_torque``, ``drag_damping``) and in-contact-only mesh damping
+  (``damping_mode = "contact"``) are off by default, as in the paper's Eq. 1/3; see
+  :class:`rattlejax.DrivelineParameters`. With ``drag_torque=T_D0`` the engine's mean torque is set to balance it
+  (``T_e0 = T_D0 r3 / r4``, a steady idle speed) unless ``engine`` is given.
+
+What the default does (measured, ``tests/test_driveline.py``): from rest, after a transient of about 10
+excitation periods, the loose wheel leaves the drive flank, crosses the 0.1 mm backlash and hits the back flank
+every excitation period: **double-sided rattle**, aperiodic (the impacts keep the lightly damped 10 Hz clutch
+mode, a third of the 30 Hz firing frequency, oscillating).
 """
 
 from __future__ import annotations
 
 import math
 
+import equinox as eqx
+import jax.numpy as jnp
+
 from ._clutch import DualStageClutch
 from ._driveline import DrivelineParameters, Driveline3DOF, Driveline4DOF
 from ._forcing import EngineTorque
+from ._gear_model import PAPER_B1
 from ._geometry import SpurGearPair
 
 DEFAULT_NOMINAL_LOAD = 600.0  # N, see the module docstring
+#: Equivalent mesh damping ratio of the default on the Eq. 7 scale (version-2 reduction), see the docstring.
+DEFAULT_MESH_ZETA = 5e-3
 #: Smoothing width of the clutch friction sign [rad/s]. With the exact sign (0) an explicit adaptive solver
 #: chatters around zero relative rate and runs into its step limit (200 000 steps for 8 excitation periods,
 #: against 15 000 smoothed). The RMS clutch rate and mesh force change linearly with the width; at 1e-3 rad/s
@@ -57,26 +81,35 @@ def default_gear_pair_driveline() -> SpurGearPair:
 def default_driveline_parameters(**overrides) -> DrivelineParameters:
     """The default neutral-gear idle driveline (see this module's docstring for every source).
 
-    Keyword overrides replace any field of :class:`DrivelineParameters`, e.g. ``clutch=...``, ``pitch=...``.
+    Keyword overrides replace any field of :class:`DrivelineParameters`, e.g. ``clutch=...``, ``pitch=...``,
+    ``damping_mode="contact"``, ``drag_torque=0.01`` (then the engine's mean torque balances the drag, unless
+    ``engine=`` is given too).
     """
     gear = default_gear_pair_driveline()
+    inertia3, inertia4, pair_stiffness = 1.2e-3, 2.0e-4, 1.0e8
+    m1 = inertia3 / gear.base_radius1**2
+    m2 = inertia4 / gear.base_radius2**2
+    mass = m1 * m2 / (m1 + m2)
+    t1 = PAPER_B1 * DEFAULT_NOMINAL_LOAD * gear.base_radius1 * m1 / mass
+    drag = overrides.get("drag_torque", 0.0)
     values = dict(
         inertia1=0.15,
         inertia2=1.0e-3,
-        inertia3=1.2e-3,
-        inertia4=2.0e-4,
+        inertia3=inertia3,
+        inertia4=inertia4,
         shaft_stiffness=4836.0,
         shaft_damping=0.066,
         clutch=DualStageClutch(
             k1=8.741, k2=300.0, psi_lim=0.05, hysteresis=0.15, c1=0.01, c2=0.05, rate_width=DEFAULT_RATE_WIDTH
         ),
-        pair_stiffness=1.0e8,
-        mesh_damping=177.0,
+        pair_stiffness=pair_stiffness,
+        mesh_damping=2.0 * DEFAULT_MESH_ZETA * math.sqrt(pair_stiffness * mass),
         backlash=1.0e-4,
         base_radius3=gear.base_radius1,
         base_radius4=gear.base_radius2,
         stiffness=gear.sato_stiffness(),
-        engine=EngineTorque(speed=2.0 * math.pi * 15.0, amplitudes=[60.0, 15.0]),
+        engine=EngineTorque(speed=2.0 * math.pi * 15.0, amplitudes=[t1, t1 / 4.0],
+                            mean=drag * gear.base_radius1 / gear.base_radius2),
         z1=gear.z1,
         z2=gear.z2,
     )
@@ -88,3 +121,29 @@ def default_driveline(relative: bool = True, **overrides):
     """The default driveline as an Eq. 3 (``relative=True``) or Eq. 1 model."""
     params = default_driveline_parameters(**overrides)
     return Driveline3DOF(params) if relative else Driveline4DOF(params)
+
+
+#: The periodic impacting variant (see :func:`periodic_rattle_driveline`).
+PERIODIC_RATTLE = dict(drag_torque=0.002, clutch_c1=0.1, backlash_width=2e-6)
+
+
+def periodic_rattle_driveline(relative: bool = True, **overrides):
+    """The default driveline in a **periodic** impacting regime, for gradients that are meant to agree with
+    central differences (single-trajectory gradients of time averages are meaningful only there).
+
+    Changes against :func:`default_driveline` (chosen, then measured): a small mean drag on the wheel,
+    ``drag_torque = 0.002`` N m (balanced by the engine's mean torque; about 1 % of what would hold the wheel on
+    the drive flank against the pinion's acceleration), ten times the clutch's stage-1 viscous damping,
+    ``c_c1 = 0.1`` N m s/rad (which damps the impact-fed 10 Hz clutch oscillation that keeps the default
+    aperiodic), and backlash kinks smoothed over 2 um (of the 100 um gap) so that AD gradients converge fast.
+    Measured (``tests/test_driveline.py``, ``tests/test_sensitivity.py``): double-sided rattle, two drive-flank
+    and one back-flank impact per excitation period, the same every period after about 60 periods from rest.
+    """
+    base = default_driveline_parameters()
+    values = dict(
+        drag_torque=PERIODIC_RATTLE["drag_torque"],
+        clutch=eqx.tree_at(lambda c: c.c1, base.clutch, jnp.asarray(PERIODIC_RATTLE["clutch_c1"], dtype=float)),
+        backlash_width=PERIODIC_RATTLE["backlash_width"],
+    )
+    values.update(overrides)
+    return default_driveline(relative=relative, **values)

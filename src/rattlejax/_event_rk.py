@@ -142,6 +142,9 @@ def solve_event_rk(models: GearRattle1DOF, t1: float, *, unit: str = "excitation
         raise ValueError("models must share nu (one step grid for the batch); sweep nu with run_ensemble instead")
     if np.any(np.asarray(models.backlash_width) != 0):
         raise ValueError("the event engine needs exact backlash (backlash_width = 0): it locates the kinks itself")
+    if models.damping_mode != "always":
+        raise ValueError(f"damping_mode = {models.damping_mode!r}: the event engine handles damping acting at all "
+                         "times ('always') only; use rattlejax.solve")
     b = nus.size
     one = jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) and x.ndim and x.shape[0] == b else x, models)
     scale = {"time": 1.0, "mesh": float(one.mesh_period), "excitation": float(one.excitation_period)}[unit]

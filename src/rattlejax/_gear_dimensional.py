@@ -5,14 +5,14 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._backlash import backlash
+from ._backlash import DAMPING_MODES, backlash, damping_factor
 from ._forcing import EngineTorque
 from ._gear_model import GearRattle1DOF, default_stiffness
 from ._model_base import AbstractRattleModel
 from ._pitch import PitchDeviations
 from ._stiffness import AbstractMeshStiffness
 from ._typing import Array, Float, State1DOF
-from ._validation import check_finite, check_int, check_nonnegative, check_positive, check_range, is_concrete
+from ._validation import check_choice, check_finite, check_int, check_nonnegative, check_positive, check_range, is_concrete
 
 
 class GearRattle1DOFDimensional(AbstractRattleModel):
@@ -41,6 +41,7 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         base_radius: pinion base radius ``r_1`` [m].
         backlash: ``x_eta`` [m].
         stiffness, pitch (deviations in metres), backlash_width [m], z1 (static).
+        damping_mode: ``"always"`` (the paper) or ``"contact"`` (static; see :class:`GearRattle1DOF`).
     """
 
     mass: Float[Array, ""]
@@ -56,6 +57,7 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
     pitch: PitchDeviations | None
     backlash_width: Float[Array, ""]
     z1: int = eqx.field(static=True)
+    damping_mode: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -73,6 +75,7 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         stiffness: AbstractMeshStiffness | None = None,
         pitch: PitchDeviations | None = None,
         backlash_width=0.0,
+        damping_mode: str = "always",
     ):
         f = lambda v: jnp.asarray(v, dtype=float)
         self.mass = f(mass)
@@ -88,6 +91,8 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         self.pitch = pitch
         self.backlash_width = f(backlash_width)
         self.z1 = check_int("z1", z1, lower=1)
+        check_choice("damping_mode", damping_mode, DAMPING_MODES)
+        self.damping_mode = damping_mode
 
     def __check_init__(self):
         check_positive("mass", self.mass, unit="kg")
@@ -146,14 +151,18 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
     def mesh_deflection(self, t, y):
         return y[0] + self.transmission_error(t)
 
+    def mesh_rate(self, t, y):
+        return y[1]
+
     def elastic_force(self, t, y):
         """``k_gl k(t) F(x + e, x_eta)`` [N]."""
         k = self.stiffness(t, self.mesh_period)
         return self.pair_stiffness * k * backlash(self.mesh_deflection(t, y), self.backlash, self.backlash_width)
 
     def damping_force(self, t, y):
-        """``c_g x'`` [N]."""
-        return self.damping * y[1]
+        """``c_g x'`` [N] (``damping_mode = "always"``), or ``c_g x' chi(x + e)`` in contact only."""
+        factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.backlash, self.backlash_width)
+        return self.damping * y[1] * factor
 
     def mesh_force(self, t, y):
         """Dynamic mesh force [N]."""
@@ -184,4 +193,5 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
             backlash_width=self.backlash_width / x_st,
             z1=self.z1,
             cylinders=self.torque.cylinders,
+            damping_mode=self.damping_mode,
         )

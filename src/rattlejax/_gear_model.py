@@ -8,13 +8,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._backlash import backlash
+from ._backlash import DAMPING_MODES, backlash, damping_factor
 from ._forcing import harmonic_sum
 from ._model_base import AbstractRattleModel
 from ._pitch import PitchDeviations
 from ._stiffness import AbstractMeshStiffness, ConstantStiffness, SatoStiffness
 from ._typing import Array, Float, Harmonics, State1DOF
-from ._validation import check_finite, check_int, check_nonnegative, check_positive, check_range, is_concrete
+from ._validation import check_choice, check_finite, check_int, check_nonnegative, check_positive, check_range, is_concrete
 
 #: Relative mesh frequency ``f*`` of the paper's Fig. 4 spectrum (cycles per unit ``t*``).
 PAPER_MESH_FREQUENCY = 0.01859245
@@ -47,6 +47,8 @@ class GearRattle1DOF(AbstractRattleModel):
         pitch: :class:`PitchDeviations` in units of ``x_st``, or ``None`` (error-free gears).
         backlash_width: smoothing width of the backlash kinks in ``x_st`` (0 = exact, Eq. 5).
         z1: pinion tooth number (static).
+        damping_mode: where ``2 zeta z'`` acts (static): ``"always"`` (the paper, default) or ``"contact"``
+            (only while a flank is in contact, Kahraman and Singh 1990; smoothed over ``backlash_width``).
         cylinders: ``N_e`` (static, default 4).
 
     Reference: the paper's Eqs. 5, 7, 8; our reading in ``shared/notes/model.md``.
@@ -63,6 +65,7 @@ class GearRattle1DOF(AbstractRattleModel):
     backlash_width: Float[Array, ""]
     z1: int = eqx.field(static=True)
     cylinders: int = eqx.field(static=True)
+    damping_mode: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -78,6 +81,7 @@ class GearRattle1DOF(AbstractRattleModel):
         pitch: PitchDeviations | None = None,
         backlash_width=0.0,
         cylinders: int = 4,
+        damping_mode: str = "always",
     ):
         self.zeta = jnp.asarray(zeta, dtype=float)
         self.eta = jnp.asarray(eta, dtype=float)
@@ -90,6 +94,8 @@ class GearRattle1DOF(AbstractRattleModel):
         self.backlash_width = jnp.asarray(backlash_width, dtype=float)
         self.z1 = check_int("z1", z1, lower=1)
         self.cylinders = check_int("cylinders", cylinders, lower=1)
+        check_choice("damping_mode", damping_mode, DAMPING_MODES)
+        self.damping_mode = damping_mode
 
     def __check_init__(self):
         check_nonnegative("zeta", self.zeta)
@@ -148,22 +154,26 @@ class GearRattle1DOF(AbstractRattleModel):
     def mesh_deflection(self, t, y):
         return y[0] + self.transmission_error(t)
 
+    def mesh_rate(self, t, y):
+        return y[1]
+
     def elastic_force(self, t, y) -> Float[Array, ""]:
         """``k(t*) F(z + e, eta)``: the elastic mesh force in units of the nominal load."""
         k = self.stiffness(t, self.mesh_period)
         return k * backlash(self.mesh_deflection(t, y), self.eta, self.backlash_width)
 
     def damping_force(self, t, y) -> Float[Array, ""]:
-        """``2 zeta z'`` (the paper's proportional viscous damping, acting at all times)."""
-        return 2.0 * self.zeta * y[1]
+        """``2 zeta z'`` (the paper's proportional viscous damping, ``damping_mode = "always"``), or
+        ``2 zeta z' chi(z + e)`` acting only in contact (``"contact"``, see :func:`rattlejax.contact_indicator`)."""
+        factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.eta, self.backlash_width)
+        return 2.0 * self.zeta * y[1] * factor
 
     def mesh_force(self, t, y):
         return self.elastic_force(t, y) + self.damping_force(t, y)
 
     def vector_field(self, t, y: State1DOF, args=None) -> State1DOF:
-        z, dz = y[0], y[1]
+        dz = y[1]
         acc = self.forcing(t) - self.mesh_force(t, y)
-        del z
         return jnp.stack([dz, acc])
 
     # --- the paper's case ------------------------------------------------------------------------------------

@@ -20,13 +20,15 @@ class ImpactStatistics:
     """Contact statistics of one member or a batch (arrays with the batch's leading shape).
 
     Attributes:
-        impact_class: 0 none (never leaves the drive flank), 1 single-sided (drive flank only), 2 double-sided
-            (the back flank is reached); names in ``IMPACT_CLASSES``.
+        impact_class: 0 none (no impacts: the teeth stay in contact, or the wheel floats in the gap without
+            touching a flank), 1 single-sided (leaves and regains the drive flank, never reaches the back
+            flank), 2 double-sided (the back flank is reached); names in ``IMPACT_CLASSES``.
         drive_losses / drive_impacts: contact losses of / re-contacts on the drive flank (counts).
         back_impacts / back_losses: arrivals on / departures from the back flank (counts).
         drive_impact_speed / back_impact_speed: mean approach speed at the re-contacts [deflection unit / time].
         drive_impact_energy / back_impact_energy: sum of ``v^2 / 2`` at the re-contacts (per unit mass).
-        fraction_gap / fraction_back: fraction of samples in the gap / on the back flank.
+        fraction_gap / fraction_back: fraction of samples in the gap / on the back flank (so the contact
+            fraction is ``1 - fraction_gap``, see :attr:`fraction_contact`).
         duration: time covered by the samples.
     """
 
@@ -42,6 +44,16 @@ class ImpactStatistics:
     fraction_gap: np.ndarray
     fraction_back: np.ndarray
     duration: np.ndarray
+
+    @property
+    def fraction_contact(self) -> np.ndarray:
+        """Fraction of samples with a flank in contact (drive or back)."""
+        return 1.0 - self.fraction_gap
+
+    @property
+    def rattles(self) -> np.ndarray:
+        """Whether the window shows rattle: at least one impact (re-contact on either flank)."""
+        return (self.drive_impacts + self.back_impacts) > 0
 
     @property
     def impact_rate(self) -> np.ndarray:
@@ -92,7 +104,9 @@ def impact_statistics(ts, deflection, rate, gap) -> ImpactStatistics:
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_drive = np.where(n_drive > 0, s_drive.sum(-1) / np.maximum(n_drive, 1), 0.0)
         mean_back = np.where(n_back > 0, s_back.sum(-1) / np.maximum(n_back, 1), 0.0)
-    cls = np.where(back.any(-1), 2, np.where((~drive).any(-1), 1, 0))
+    # a wheel floating in the gap all window long (never touching) is "none", not single-sided
+    single = (~drive).any(-1) & drive.any(-1)
+    cls = np.where(back.any(-1), 2, np.where(single, 1, 0))
     return ImpactStatistics(
         impact_class=cls,
         drive_losses=losses.sum(-1),

@@ -46,8 +46,21 @@ class AbstractRattleModel(eqx.Module):
         """Dynamic mesh force (elastic + damping) at ``(t, y)``."""
 
     @abc.abstractmethod
+    def elastic_force(self, t: Float[ArrayLike, ""], y: State) -> Float[Array, ""]:
+        """Elastic (tooth contact) part of :meth:`mesh_force`: zero while the teeth are apart."""
+
+    @abc.abstractmethod
+    def damping_force(self, t: Float[ArrayLike, ""], y: State) -> Float[Array, ""]:
+        """Mesh damping part of :meth:`mesh_force` (acting at all times or in contact only, ``damping_mode``)."""
+
+    @abc.abstractmethod
     def mesh_deflection(self, t: Float[ArrayLike, ""], y: State) -> Float[Array, ""]:
         """Mesh deflection ``x + e(t)`` whose sign decides contact: > 0 drive flank, < -backlash back flank."""
+
+    @abc.abstractmethod
+    def mesh_rate(self, t: Float[ArrayLike, ""], y: State) -> Float[Array, ""]:
+        """Relative velocity of the flanks along the line of action, ``d/dt`` of :meth:`mesh_deflection` between
+        the pitch-error jumps (the one definition that impact speeds and energies use)."""
 
     @property
     @abc.abstractmethod

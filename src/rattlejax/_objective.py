@@ -11,6 +11,10 @@ from ._solve import SOLVERS, SolveConfig, integrate_quadrature, solve_traced
 from ._validation import check_choice, check_int, check_nonnegative, check_positive
 
 
+#: What :class:`RattleObjective` takes the RMS of.
+QUANTITIES = ("mesh_force", "elastic_force")
+
+
 @dataclasses.dataclass(frozen=True)
 class RattleObjective:
     """Rattle intensity: the RMS of the alternating mesh force over a window, as a time integral,
@@ -23,14 +27,23 @@ class RattleObjective:
     control: no sampling, so no aliasing of the short impact pulses (a sampled RMS at 8 samples per mesh
     period changed the sign of the gradient with respect to ``nu``) and memory independent of the window.
 
-    Defaults (20 + 10 periods, rtol = atol = 1e-9, Tsit5) make central differences and AD gradients of the
-    default Eq. 3 driveline agree to about 1e-4 relative (periodic regime).
+    What it measures: ``quantity = "mesh_force"`` (default) is the whole mesh force, elastic (tooth contact) plus
+    damping. With damping that acts in the gap (the paper's model) a run without impacts still has ``R > 0``:
+    the damper's drag on the loose wheel. ``quantity = "elastic_force"`` takes the elastic tooth force alone,
+    which is zero while the teeth are apart, so it is an impact measure (smooth wherever the backlash kinks are
+    smoothed, ``backlash_width > 0``). Check that a configuration rattles (:func:`rattlejax.solution_metrics`)
+    before reading either as rattle.
+
+    Gradients agree with central differences only in periodic regimes (measured on the periodic impacting
+    driveline of ``tests/test_sensitivity.py``); in chaotic ones single-trajectory gradients of time averages
+    grow like ``exp(lambda T)``: use the ensemble estimator of :func:`rattlejax.sensitivity`.
 
     Attributes:
         transient, duration: excitation periods (floats >= 0 and > 0).
         rtol, atol: solver tolerances.
         solver: a name in ``rattlejax.SOLVERS``.
         max_steps: step limit (a member that reaches it reports ``ok = False``).
+        quantity: ``"mesh_force"`` or ``"elastic_force"`` (see above).
     """
 
     transient: float = 20.0
@@ -39,6 +52,7 @@ class RattleObjective:
     atol: float = 1e-9
     solver: str = "tsit5"
     max_steps: int = 1_000_000
+    quantity: str = "mesh_force"
 
     def __post_init__(self):
         check_nonnegative("transient", self.transient)
@@ -47,6 +61,7 @@ class RattleObjective:
         check_positive("atol", self.atol)
         check_choice("solver", self.solver, SOLVERS)
         check_int("max_steps", self.max_steps, lower=1)
+        check_choice("quantity", self.quantity, QUANTITIES)
 
     def static(self, model, adjoint: str = "recursive") -> "_StaticObjective":
         """The structural part for ``model`` (hashable; changing it recompiles)."""
@@ -54,7 +69,7 @@ class RattleObjective:
         # 25 % spare breakpoint cycles: swept parameters may shorten the mesh period a little
         n_cycles = int(math.ceil(1.25 * (self.transient + self.duration) * per)) + 2
         return _StaticObjective(SolveConfig(solver=self.solver, n_cycles=n_cycles, save_final=True,
-                                            max_steps=self.max_steps, adjoint=adjoint))
+                                            max_steps=self.max_steps, adjoint=adjoint), self.quantity)
 
     def numbers(self):
         """The traced part: ``(transient, duration, rtol, atol)`` as float arrays."""
@@ -65,6 +80,7 @@ class RattleObjective:
 @dataclasses.dataclass(frozen=True)
 class _StaticObjective:
     config: SolveConfig
+    quantity: str = "mesh_force"
 
 
 def objective_traced(model, static: _StaticObjective, numbers):
@@ -74,8 +90,10 @@ def objective_traced(model, static: _StaticObjective, numbers):
     t_a = transient * period
     t_b = t_a + duration * period
     head = solve_traced(model, model.rest_state(), 0.0, t_a, rtol, atol, None, None, static.config)
+    force_of = model.elastic_force if static.quantity == "elastic_force" else model.mesh_force
+
     def integrand(t, y):
-        force = model.mesh_force(t, y)
+        force = force_of(t, y)
         return jnp.stack([force, force * force])
 
     _, q, result = integrate_quadrature(model, head.ys[-1], t_a, t_b, rtol, atol, integrand, static.config)

@@ -32,8 +32,16 @@ def reduce_to_single_dof(
     2. ``I_in = I3'`` (the input gear with the gears behind it),
     3. ``I_in = I3`` (the isolated gear: ``bare_gear_inertia``, required), which the paper finds unrealistic.
 
-    Mesh stiffness, damping ``c_g``, backlash, stiffness shape and pitch deviations are those of ``params``; the
-    constant load is zero (idle). ``nominal_load`` ``P_N`` [N] defines the static deflection of Eq. 7.
+    Mesh stiffness, damping ``c_g`` and its ``damping_mode``, backlash, stiffness shape and pitch deviations are
+    those of ``params``. The constant mesh load is what the mean torques put on the mesh: the wheel drag
+    ``T_D0`` through ``m2`` and the mean engine torque ``T_e0`` through ``m1``,
+    ``P = (T_D0 / r4) M_z / m2 + (T_e0 / r3) M_z / m1`` (zero at the paper's idle; ``T_D0 / r4`` when the
+    engine balances the drag, ``T_e0 = T_D0 r3 / r4``); in Eq. 7 it is ``B0 = P / P_N``. The speed-dependent
+    drag ``c_D`` has no counterpart in Eq. 6 (it acts on the wheel's absolute rate) and is dropped.
+    ``nominal_load`` ``P_N`` [N] defines the static deflection of Eq. 7.
+
+    The Eq. 7 forcing is then ``B_l = (T_l / r3) / P_N * M_z / m1``: the paper's ``T1/T_N = (T1/r1)/P_N`` with
+    the factor ``M_z / m1`` that the reduction through the pinion mass adds.
     """
     if version not in VERSIONS:
         raise ValueError(f"version = {version!r} is not allowed: choose 1, 2 or 3 ({VERSIONS})")
@@ -57,7 +65,7 @@ def reduce_to_single_dof(
         damping=p.mesh_damping,
         pair_stiffness=p.pair_stiffness,
         nominal_load=nominal_load,
-        load=0.0,
+        load=p.drag_torque / p.base_radius4 * mass / m2 + p.engine.mean / p.base_radius3 * mass / m1,
         torque=p.engine,
         base_radius=p.base_radius3,
         backlash=p.backlash,
@@ -65,4 +73,5 @@ def reduce_to_single_dof(
         stiffness=p.stiffness,
         pitch=p.pitch,
         backlash_width=p.backlash_width,
+        damping_mode=p.damping_mode,
     )

@@ -63,6 +63,18 @@ class Solution(eqx.Module):
         """Mesh deflection ``x + e(t)`` at the save times."""
         return self._map(lambda m, t, y: m.mesh_deflection(t, y))
 
+    def mesh_rate(self) -> Float[Array, "... n_save"]:
+        """Relative flank velocity along the line of action at the save times (the model's ``mesh_rate``)."""
+        return self._map(lambda m, t, y: m.mesh_rate(t, y))
+
+    def elastic_force(self) -> Float[Array, "... n_save"]:
+        """Elastic (tooth contact) part of the mesh force at the save times."""
+        return self._map(lambda m, t, y: m.elastic_force(t, y))
+
+    def damping_force(self) -> Float[Array, "... n_save"]:
+        """Mesh damping part of the mesh force at the save times."""
+        return self._map(lambda m, t, y: m.damping_force(t, y))
+
     def _map(self, fn):
         per_time = jax.vmap(fn, in_axes=(None, 0, 0))
         batch_ndim = self.ts.ndim - 1
