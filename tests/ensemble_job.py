@@ -19,7 +19,9 @@ def run(store, chunk_size, out=None, max_steps=10_000_000):
         transient=1, duration=1, chunk_size=chunk_size, store=store, progress=False, max_steps=max_steps,
     )
     if out:
-        json.dump({k: np.asarray(ds[k]).tolist() for k in ("force_rms", "deflection_min", "drive_impacts")}, open(out, "w"))
+        result = {k: np.asarray(ds[k]).tolist() for k in ("force_rms", "deflection_min", "drive_impacts")}
+        result["chunks_computed"] = int(ds.attrs.get("chunks_computed", -1))
+        json.dump(result, open(out, "w"))
     return ds
 
 

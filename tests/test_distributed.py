@@ -31,11 +31,13 @@ def test_two_processes_split_the_chunks_and_match_one_process(tmp_path):
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
     single = run(None, 2)
+    computed = []
     for i in range(2):
         got = json.loads((store / f"out{i}.json").read_text())
+        computed.append(got.pop("chunks_computed"))
         for key, value in got.items():
             np.testing.assert_array_equal(np.asarray(value), np.asarray(single[key]))
     # both processes computed chunks: 8 members in chunks of 2 -> 4 chunk files, none left as temporaries
-    assert len(list(store.glob("chunk_*.npz"))) == 4
+    assert len(list(store.glob("chunk_*.npz"))) == 4 and computed == [2, 2]
     assert not list(store.glob("*.tmp*"))
     assert (store / "ensemble.nc").exists()

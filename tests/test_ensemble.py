@@ -71,6 +71,7 @@ def test_two_devices_equal_one(tmp_path):
     two = json.loads(out.read_text())
     one = run_job(None, 4)  # this process has one CPU device
     assert len(jax.local_devices()) == 1
+    two.pop("chunks_computed")
     for k in two:
         # measured: identical to 3e-16 for every member, the chaotic ones included
         np.testing.assert_allclose(one[k].values, two[k], rtol=1e-6, atol=1e-9)
@@ -98,7 +99,12 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):
 
 
 def test_store_with_other_settings_is_refused(tmp_path):
+    from rattlejax._ensemble import _ChunkStore
+
     (tmp_path / "settings.json").write_text(json.dumps({"hash": "another run", "settings": {}}))
+    done = {k: np.ones(1) for k in rj.STAT_NAMES}
+    done.update(result=np.zeros(1, int), finite=np.ones(1, bool))
+    _ChunkStore(tmp_path, "another run", {}).save(0, 0, 1, done)  # a finished chunk of that run: results
     m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     with pytest.raises(ValueError, match="other settings"):
         rj.run_ensemble(m, grid={"eta": [6.0]}, duration=1, transient=1, store=tmp_path, progress=False)

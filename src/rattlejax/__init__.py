@@ -123,6 +123,7 @@ from ._solve import (
     RattlejaxSolverWarning as RattlejaxSolverWarning,
     SolveConfig as SolveConfig,
     SolverError as SolverError,
+    SolverSettings as SolverSettings,
     fixed_grid as fixed_grid,
     poincare_times as poincare_times,
     solve as solve,

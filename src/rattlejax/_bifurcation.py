@@ -13,7 +13,7 @@ from ._impacts import impact_statistics
 from ._metrics import rms_dynamic_force
 from ._paths import check_tree, setter as _setter
 from ._model_base import AbstractRattleModel
-from ._solve import SolveConfig, solve_traced
+from ._solve import SolverSettings, SolveConfig, solve_traced, solver_settings
 from ._validation import check_choice, check_int, check_positive
 
 SAMPLES_PER_CYCLE = 32  # a power of two, so sample j * T_z / 32 with j = 32 n is exactly the cycle start n T_z
@@ -21,18 +21,27 @@ SAMPLES_PER_CYCLE = 32  # a power of two, so sample j * T_z / 32 with j = 32 n i
 
 
 def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, rtol, atol, *,
-                  samples_per_cycle: int = SAMPLES_PER_CYCLE, max_steps: int = 10_000_000, solver: str = "tsit5"):
+                  samples_per_cycle: int = SAMPLES_PER_CYCLE, max_steps: int | None = None,
+                  solver: "str | SolverSettings | None" = None):
     """Traced: integrate from the start of ``first_cycle`` over ``transient_cycles`` unsaved mesh cycles, then save
     ``samples_per_cycle`` states per cycle over ``n_cycles`` cycles plus the final state.
 
     Returns ``(ts, ys, result)`` with ``ts`` of shape ``(n_cycles * samples_per_cycle + 1,)``; ``ys[::samples_per_cycle]``
     are the Poincare samples at the cycle starts ``n T_z``, ``ys[-1]`` is the state at the end.
+
+    ``solver``: a :class:`rattlejax.SolverSettings` or a method name (its method and ``max_steps`` are used here;
+    the tolerances are the traced ``rtol``, ``atol``); ``max_steps``, given, overrides the settings' limit.
     """
+    if isinstance(solver, SolverSettings):
+        method, max_steps = solver.method, solver.max_steps if max_steps is None else max_steps
+    else:
+        method = SolverSettings().method if solver is None else solver
+        max_steps = SolverSettings().max_steps if max_steps is None else max_steps
     period = model.mesh_period
     start = first_cycle + transient_cycles
     j = jnp.arange(n_cycles * samples_per_cycle + 1, dtype=jnp.result_type(period))
     ts = (start + j / samples_per_cycle) * period
-    cfg = SolveConfig(solver=solver, n_cycles=transient_cycles + n_cycles + 2, save_final=False, max_steps=max_steps)
+    cfg = SolveConfig(solver=method, n_cycles=transient_cycles + n_cycles + 2, save_final=False, max_steps=max_steps)
     sol = solve_traced(model, y0, first_cycle * period, ts[-1], rtol, atol, ts, None, cfg)
     return sol.ts, sol.ys, sol.result
 
@@ -96,9 +105,11 @@ def bifurcation_diagram(
     transient_cycles: int = 240,
     n_samples: int = 120,
     y0=None,
-    rtol: float = 1e-8,
-    atol: float = 1e-8,
+    rtol: float | None = None,
+    atol: float | None = None,
     period_rtol: float = 1e-4,
+    solver: "SolverSettings | str | None" = None,
+    max_steps: int | None = None,
 ) -> BifurcationDiagram | tuple[BifurcationDiagram, BifurcationDiagram]:
     """Bifurcation diagram of ``model`` against ``param``, sampled once per mesh period (the paper's Fig. 5).
 
@@ -114,12 +125,14 @@ def bifurcation_diagram(
         values: parameter values, shape ``(n_values,)``.
         transient_cycles: mesh cycles discarded per value (default 240 = 20 excitation periods for z1 = 24).
         n_samples: Poincare samples kept per value.
+        solver: :class:`rattlejax.SolverSettings` (or a method name); ``rtol``, ``atol``, ``max_steps``, given,
+            override its fields.
     """
     check_choice("mode", mode, ("independent", "continuation"))
     transient_cycles = check_int("transient_cycles", transient_cycles, lower=0)
     n_samples = check_int("n_samples", n_samples, lower=2)
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    rtol, atol = settings.rtol, settings.atol
     vals = np.atleast_1d(np.asarray(values, dtype=float))
     setter = _setter(param)
     models = [setter(model, v) for v in vals]  # validates every value on the host
@@ -136,7 +149,7 @@ def bifurcation_diagram(
         @eqx.filter_jit
         def run(batch, y0, rtol, atol):
             return eqx.filter_vmap(
-                lambda m: sample_cycles(m, y0, 0.0, transient_cycles, n_samples, rtol, atol)
+                lambda m: sample_cycles(m, y0, 0.0, transient_cycles, n_samples, rtol, atol, solver=settings)
             )(batch)
 
         ts, ys, res = run(batch, y_start, f(rtol), f(atol))
@@ -148,7 +161,7 @@ def bifurcation_diagram(
     def sweep(batch, y0, rtol, atol):
         def step(carry, m):
             cycle, y = carry
-            _, ys, res = sample_cycles(m, y, cycle, transient_cycles, n_samples, rtol, atol)
+            _, ys, res = sample_cycles(m, y, cycle, transient_cycles, n_samples, rtol, atol, solver=settings)
             return (cycle + transient_cycles + n_samples, ys[-1]), (ys[:-1:spm], ys[-1], res)
 
         return jax.lax.scan(step, (jnp.asarray(0.0), y0), batch)[1]
@@ -189,9 +202,13 @@ class RegimeMap:
 
 
 def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles: int = 240, n_cycles: int = 120,
-               rtol: float = 1e-8, atol: float = 1e-8, period_rtol: float = 1e-4) -> RegimeMap:
+               rtol: float | None = None, atol: float | None = None, period_rtol: float = 1e-4,
+               solver: "SolverSettings | str | None" = None, max_steps: int | None = None) -> RegimeMap:
     """Impact class, period and rattle metrics over a grid of two parameters (e.g. ``"eta"`` x ``"zeta"``), every
-    grid point from rest, all in one vmapped solve with 32 samples per mesh period after the transient."""
+    grid point from rest, all in one vmapped solve with 32 samples per mesh period after the transient.
+    ``solver``: :class:`rattlejax.SolverSettings` (or a method name), overridden by ``rtol``, ``atol``, ``max_steps``."""
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    rtol, atol = settings.rtol, settings.atol
     xs = np.atleast_1d(np.asarray(x_values, dtype=float))
     ys_ = np.atleast_1d(np.asarray(y_values, dtype=float))
     sx, sy = _setter(x_param), _setter(y_param)
@@ -206,7 +223,7 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     @eqx.filter_jit
     def run(batch, rtol, atol):
         def member(m):
-            ts, ys, res = sample_cycles(m, y0, 0.0, transient_cycles, n_cycles, rtol, atol)
+            ts, ys, res = sample_cycles(m, y0, 0.0, transient_cycles, n_cycles, rtol, atol, solver=settings)
             defl = jax.vmap(m.mesh_deflection)(ts, ys)
             # relative velocity: the deflection's rate along the flow (the transmission error is piecewise constant)
             rate = jax.vmap(lambda t, y: jax.jvp(lambda q: m.mesh_deflection(t, q), (y,), (m.vector_field(t, y),))[1])(ts, ys)

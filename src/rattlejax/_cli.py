@@ -37,14 +37,26 @@ EXAMPLES = {
 
 
 def _run_study(args) -> int:
-    from ._commands import COMMANDS
-    from ._study import load
+    from ._commands import COMMANDS, EXIT_FAILED
+    from ._study import StudyError, load
 
     run, default = COMMANDS[args.command]
-    data, model, label = load(args.study, default, args.set)
+    if args.command == "reproduce":
+        if args.study is not None or args.set:
+            raise StudyError("reproduce takes no study file and no --set (it runs the paper's fixed cases); "
+                             "allowed: --out, --quick")
+        data, model, label = {}, None, "the paper's figures"
+    else:
+        data, model, label = load(args.study, default, args.set)
     out = args.out or data.get("output", {}).get("folder") or f"rattlejax-{args.command}"
     summary = run(data, model, label, out, quick=args.quick, progress=not args.no_progress)
     print(f"wrote {out}/summary.json and {', '.join(summary.get('files', []))}")
+    failures = summary.get("failures")
+    if failures:
+        reasons = "; ".join(failures["reasons"]) or "unknown"
+        print(f"rattlejax: {failures['failed']} of {failures['total']} members failed ({reasons}); their metrics are "
+              f"null in {out}/summary.json (exit code {EXIT_FAILED})", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 
@@ -74,7 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Gear-rattle simulation in JAX. Each study command takes a TOML study file (or the name of a "
                     "built-in one: rattlejax studies) and --set overrides, and writes a dataset, PNG figures and "
                     "summary.json into --out.",
-        epilog="examples:\n  rattlejax demo\n  " + "\n  ".join(EXAMPLES.values()),
+        epilog="examples:\n  rattlejax demo\n  " + "\n  ".join(EXAMPLES.values())
+               + "\n\nexit codes: 0 success, 1 the run failed, 2 bad configuration (nothing computed or written),\n"
+                 "  3 members failed (results written, their metrics null), 130 interrupted (finished chunks kept)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True)
@@ -128,16 +142,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit codes: 0 success; 1 the run itself failed (an error after the checks); 2 bad configuration (nothing was
+#: computed or written); 3 the run finished but members or solves failed (results written, failed metrics null);
+#: 130 interrupted (Ctrl-C; finished ensemble chunks are kept).
+EXIT_CODES = {0: "success", 1: "run failed", 2: "bad configuration", 3: "members failed", 130: "interrupted"}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "periods", None) is not None and args.periods < 2:
         parser.error(f"--periods = {args.periods} is out of range: allowed --periods >= 2")
+    from ._study import StudyError
+
     try:
         return args.func(args)
-    except ValueError as exc:  # StudyError included: bad configuration, before any compilation
+    except StudyError as exc:  # bad configuration, found before anything is compiled or written
         print(f"rattlejax: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:  # finished chunks stay in the store (the message says where)
+        print(f"rattlejax: {str(exc) or 'interrupted'}", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:  # the run itself failed (not the configuration)
+        print(f"rattlejax: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

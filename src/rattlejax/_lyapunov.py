@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model_base import AbstractRattleModel
-from ._solve import EXPLICIT_SOLVERS, IMPLICIT_SOLVERS, _make_solver, solve_traced, SolveConfig
+from ._solve import SolverSettings, _make_solver, solve_traced, SolveConfig, solver_settings
 from ._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -135,11 +135,11 @@ def lyapunov_spectrum(
     interval: float | None = None,
     k: int | None = None,
     unit: str = "time",
-    solver: str = "tsit5",
-    rtol: float = 1e-8,
-    atol: float = 1e-8,
+    solver: "SolverSettings | str | None" = None,
+    rtol: float | None = None,
+    atol: float | None = None,
     n_blocks: int = 10,
-    max_steps_per_interval: int = 100_000,
+    max_steps_per_interval: int | None = None,
     args=None,
 ) -> LyapunovResult:
     """The first ``k`` Lyapunov exponents of a rattlejax model or of any vector field ``f(t, y, args)``.
@@ -154,9 +154,11 @@ def lyapunov_spectrum(
         interval: re-orthonormalisation interval in ``unit`` (default: one mesh period for a model, 1 otherwise).
         k: number of exponents (default: all, ``n``; ``k=1`` is the cheaper largest exponent alone).
         unit: ``"time"``, ``"mesh"`` or ``"excitation"`` (the latter two for models only).
-        solver, rtol, atol: diffrax solver name and tolerances (applied to state and tangents).
+        solver: :class:`rattlejax.SolverSettings` (or a method name): method and tolerances (applied to state and
+            tangents), ``max_steps`` (the transient's and each interval's step limit); ``rtol``, ``atol`` and
+            ``max_steps_per_interval``, given, override its fields.
         n_blocks: blocks for the standard error (default 10).
-        max_steps_per_interval: step limit of each interval's solve.
+        max_steps_per_interval: step limit of each interval's solve (default: the settings' ``max_steps``).
 
     Returns:
         :class:`LyapunovResult`; exponents are per unit of the model's time (``t*`` for Eq. 7, 1/s for Eq. 1/3).
@@ -167,10 +169,12 @@ def lyapunov_spectrum(
     is_model = isinstance(system, AbstractRattleModel)
     if not is_model and not callable(system):
         raise ValueError(f"system = {system!r} must be a rattlejax model or a callable f(t, y, args)")
-    check_choice("solver", solver, {**EXPLICIT_SOLVERS, **IMPLICIT_SOLVERS})
+    settings = solver_settings(solver, rtol=rtol, atol=atol)
+    solver, rtol, atol = settings.method, settings.rtol, settings.atol
+    if max_steps_per_interval is None:
+        max_steps_per_interval = settings.max_steps
+    max_steps_per_interval = check_int("max_steps_per_interval", max_steps_per_interval, lower=1)
     check_choice("unit", unit, ("time", "mesh", "excitation") if is_model else ("time",))
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
     scale = 1.0
     if unit == "mesh":
         scale = float(system.mesh_period)
@@ -203,11 +207,11 @@ def lyapunov_spectrum(
         if is_model:
             from ._solve import solve
 
-            y0 = solve(system, transient, y0=y0, solver=solver, rtol=rtol, atol=atol, on_failure="raise").ys[-1]
+            y0 = solve(system, transient, y0=y0, solver=settings, on_failure="raise").ys[-1]
         else:
             sol = diffrax.diffeqsolve(diffrax.ODETerm(system), _make_solver(solver, rtol, atol), 0.0, transient, None,
                                       y0, args=args, stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-                                      max_steps=10_000_000)
+                                      max_steps=settings.max_steps)
             y0 = sol.ys[-1]
     n_cycles = 0
     if is_model:
@@ -278,10 +282,11 @@ def lyapunov_map(
     transient: float = 0.0,
     unit: str = "excitation",
     k: int = 1,
-    rtol: float = 1e-8,
-    atol: float = 1e-8,
+    rtol: float | None = None,
+    atol: float | None = None,
     n_blocks: int = 10,
-    max_steps_per_interval: int = 100_000,
+    max_steps_per_interval: int | None = None,
+    solver: "SolverSettings | str | None" = None,
 ):
     """Lyapunov exponents of a single-DOF model over an ``eta x zeta`` grid, in one vmapped call.
 
@@ -289,7 +294,13 @@ def lyapunov_map(
     tangent vectors re-orthonormalised once per mesh period. The members are vmapped and sharded over the local
     devices (``jax.shard_map``, as in :func:`rattlejax.run_ensemble`). Returns a :class:`LyapunovResult` of numpy
     arrays with the leading shape ``(len(eta), len(zeta))``; ``success`` flags each member on its own.
+    ``solver``: :class:`rattlejax.SolverSettings` (or a method name), as in :func:`lyapunov_spectrum`.
     """
+    settings = solver_settings(solver, rtol=rtol, atol=atol)
+    rtol, atol = settings.rtol, settings.atol
+    if max_steps_per_interval is None:
+        max_steps_per_interval = settings.max_steps
+    max_steps_per_interval = check_int("max_steps_per_interval", max_steps_per_interval, lower=1)
     if not hasattr(model, "eta") or not hasattr(model, "zeta"):
         raise ValueError("lyapunov_map needs a model with eta and zeta (GearRattle1DOF)")
     etas = np.atleast_1d(np.asarray(eta, dtype=float))
@@ -319,7 +330,7 @@ def lyapunov_map(
     )
     p = float(model.mesh_period)
     n_cycles = int(math.floor((transient + duration) / p)) + 3
-    cfg = SolveConfig(n_cycles=n_cycles, save_final=True, max_steps=10_000_000)
+    cfg = SolveConfig(solver=settings.method, n_cycles=n_cycles, save_final=True, max_steps=settings.max_steps)
     f = lambda v: jnp.asarray(v, dtype=float)
 
     t_tr, t_int = f(transient), f(interval)
@@ -329,7 +340,7 @@ def lyapunov_map(
             y = m.rest_state()
             if transient > 0:
                 y = solve_traced(m, y, 0.0, t_tr, rt, at, None, None, cfg).ys[-1]
-            return lyapunov_traced(m, y, t_tr, t_int, n_intervals, k, rt, at, n_cycles=n_cycles,
+            return lyapunov_traced(m, y, t_tr, t_int, n_intervals, k, rt, at, solver=settings.method, n_cycles=n_cycles,
                                    max_steps=max_steps_per_interval, n_blocks=n_blocks)
 
         return eqx.filter_vmap(member)(batch)

@@ -181,7 +181,7 @@ def monte_carlo(model, sampler: PitchSampler, n: int, *, seed: int = 0, level: f
         seed: master seed (realisation ``r`` from ``fold_in(key(seed), r)``).
         level: confidence level of every interval.
         ensemble_kwargs: passed on (``transient``, ``duration``, ``unit``, ``store`` to resume, ``progress``,
-            ``chunk_size``, ``devices``, ``rtol``, ``atol``, ...).
+            ``chunk_size``, ``devices``, ``solver`` (a :class:`rattlejax.SolverSettings`), ``rtol``, ``atol``, ...).
     """
     n = check_int("n", n, lower=1)
     if not (0.0 < level < 1.0):

@@ -52,6 +52,60 @@ DEFAULT_SOLVER = "tsit5"
 UNITS = ("time", "mesh", "excitation")
 
 
+#: Default tolerances and step limit of every entry point (defined here once; see :class:`SolverSettings`).
+DEFAULT_RTOL = 1e-8
+DEFAULT_ATOL = 1e-8
+DEFAULT_MAX_STEPS = 1_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverSettings:
+    """One value for the solver choices of every entry point (``solve``, ``run_ensemble``, ``monte_carlo``,
+    ``bifurcation_diagram``, ``regime_map``, ``sample_cycles``, ``lyapunov_spectrum``, ``lyapunov_map``) and of the
+    ``[solver]`` table of a study file. The defaults are defined once, here.
+
+    Attributes:
+        method: a name in ``rattlejax.SOLVERS`` (explicit ``tsit5`` by default, implicit ``kvaerno3/4/5``, ...).
+        rtol, atol: tolerances of the adaptive step-size controller (``> 0``).
+        max_steps: step limit of each integration call (a member that reaches it fails, it is not raised).
+    """
+
+    method: str = DEFAULT_SOLVER
+    rtol: float = DEFAULT_RTOL
+    atol: float = DEFAULT_ATOL
+    max_steps: int = DEFAULT_MAX_STEPS
+
+    def __post_init__(self):
+        check_choice("solver", self.method, SOLVERS)
+        check_positive("rtol", self.rtol)
+        check_positive("atol", self.atol)
+        object.__setattr__(self, "rtol", float(self.rtol))
+        object.__setattr__(self, "atol", float(self.atol))
+        object.__setattr__(self, "max_steps", check_int("max_steps", self.max_steps, lower=1))
+
+    def replace(self, **changes) -> "SolverSettings":
+        """A copy with ``changes`` (entries that are ``None`` are left as they are)."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def asdict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def solver_settings(solver=None, *, rtol=None, atol=None, max_steps=None, default: SolverSettings | None = None
+                    ) -> SolverSettings:
+    """The :class:`SolverSettings` of a call: ``solver`` is a :class:`SolverSettings`, a method name or ``None``
+    (``default``, else ``SolverSettings()``); the loose keyword arguments, when given, override its fields (the
+    backward-compatible form ``rtol=..., atol=..., max_steps=...``)."""
+    base = SolverSettings() if default is None else default
+    if isinstance(solver, SolverSettings):
+        base = solver
+    elif solver is not None:
+        if not isinstance(solver, str):
+            raise ValueError(f"solver = {solver!r} must be a SolverSettings or a solver name ({', '.join(SOLVERS)})")
+        base = base.replace(method=solver)
+    return base.replace(rtol=rtol, atol=atol, max_steps=max_steps)
+
+
 class RattlejaxSolverWarning(UserWarning):
     """Some members of a solve failed (step limit, non-finite values); the others are valid."""
 
@@ -261,13 +315,13 @@ def solve(
     t0: float = 0.0,
     unit: str = "time",
     y0=None,
-    solver: str = DEFAULT_SOLVER,
-    rtol: float = 1e-8,
-    atol: float = 1e-8,
+    solver: "str | SolverSettings" = DEFAULT_SOLVER,
+    rtol: float | None = None,
+    atol: float | None = None,
     dt: float | None = None,
     save="final",
     save_from: float | None = None,
-    max_steps: int = 1_000_000,
+    max_steps: int | None = None,
     on_failure: str = "warn",
 ) -> Solution:
     """Integrate ``model`` from ``t0`` to ``t1``.
@@ -286,10 +340,10 @@ def solve(
         unit: ``"time"`` (the model's time unit: ``t*`` for Eq. 7, seconds for Eq. 6), ``"mesh"`` (mesh periods)
             or ``"excitation"`` (periods of the first excitation harmonic).
         y0: initial state, default :meth:`rest_state` (rest, in contact position).
-        solver: one of ``rattlejax.SOLVERS``: explicit ``tsit5`` (default), ``dopri5``, ``dopri8``, ``bosh3``,
+        solver: a :class:`SolverSettings` (method, tolerances, step limit in one value) or one of ``rattlejax.SOLVERS``: explicit ``tsit5`` (default), ``dopri5``, ``dopri8``, ``bosh3``,
             ``heun``, ``ralston``, ``midpoint``, ``euler``; implicit ``kvaerno3/4/5``. See the README for the
             measurement behind the default (and why KenCarp is not offered).
-        rtol, atol: tolerances of the adaptive controller (default 1e-8).
+        rtol, atol: tolerances of the adaptive controller (default 1e-8; given, they override ``solver``'s).
         dt: fixed step (in the model's time unit) for the fixed-step path; ``None`` for adaptive steps.
         save: ``"final"`` (only ``t1``), ``"poincare"`` (once per mesh period, at cycle starts ``n T_z``),
             an int ``n`` (``n`` equally spaced times), or an array of times in ``unit``.
@@ -309,12 +363,10 @@ def solve(
         raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
     if not is_concrete(model):
         raise ValueError("solve needs concrete model parameters; under jit/vmap/grad use rattlejax.solve_traced")
-    check_choice("solver", solver, SOLVERS)
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    solver, rtol, atol, max_steps = settings.method, settings.rtol, settings.atol, settings.max_steps
     check_choice("unit", unit, UNITS)
     check_choice("on_failure", on_failure, ("warn", "raise", "ignore"))
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
-    max_steps = check_int("max_steps", max_steps, lower=1)
     scale = _period_of(model, unit)
     t0_ = finite_float("t0", t0) * scale
     t1_ = finite_float("t1", t1) * scale

@@ -6,7 +6,8 @@ A study file has these tables (all optional but ``[model]``; see the files in ``
     [model]       type = "gear1dof" | "driveline3dof" | "driveline4dof";  preset = "paper_fig4" | "default"
     [parameters]  any scalar model parameter by path: zeta = 1e-3, "clutch.k1" = 8.741  (model units, SI)
     [pitch]       kind = "none" | "uniform" | "gaussian" | "iso"; pinion, wheel (bounds or sigmas);
-                  grade, length_unit (iso); remove_mean, antithetic; seed
+                  grade, length_unit (iso: metres per model length unit, gear1dof only; drivelines are SI);
+                  remove_mean, antithetic; seed
     [solver]      name, rtol, atol, max_steps
     [time]        transient, duration (in unit), unit = "excitation" | "mesh"
     [sweep]       grid = { eta = [..], zeta = {start, stop, num, log} }; realisations; chunk_size; store
@@ -14,17 +15,18 @@ A study file has these tables (all optional but ``[model]``; see the files in ``
     [lyapunov]    k, duration, transient, interval (excitation periods)
     [montecarlo]  n, level
     [sensitivity] params, mode, fd_step; sweep_param, sweep_values; design_params, design_bounds, design_grid
-    [output]      folder, format = "netcdf" | "zarr", figures
+    [output]      folder, format = "netcdf" | "zarr"
 
 ``--set section.key=value`` overrides any entry (the value is read as TOML: ``--set solver.rtol=1e-10``,
-``--set 'sweep.grid.eta=[2, 8, 16]'``). Unknown keys, wrong types and bad values are one-line errors naming
-the key and the allowed values.
+``--set 'sweep.grid.eta=[2, 8, 16]'``). Unknown keys, wrong types, values out of range (``RANGES``) and tables or
+keys the command does not use (``COMMAND_KEYS``) are one-line errors naming the key, the value and what is allowed.
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
+import math
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -52,8 +54,44 @@ SCHEMA: dict[str, dict[str, tuple] | None] = {
     "sensitivity": {"params": _LIST, "mode": (str,), "fd_step": _NUM, "sweep_param": (str,),
                     "sweep_values": _ANY_NUM_OR_RANGE, "design_params": _LIST, "design_bounds": _LIST,
                     "design_grid": (int,), "max_iterations": (int,)},
-    "output": {"folder": (str,), "format": (str,), "figures": (bool,)},
+    "output": {"folder": (str,), "format": (str,)},
 }
+_INF = float("inf")
+_MAX_PERIODS = 1e5  # excitation (or mesh) periods: beyond, a run takes days (refused, not started)
+_MAX_SEED = 2**63 - 1
+#: (table, key) -> (lower, lower inclusive, upper, upper inclusive); every value must also be finite
+RANGES = {
+    ("model", "seed"): (0, True, _MAX_SEED, True),
+    ("pitch", "seed"): (0, True, _MAX_SEED, True),
+    ("pitch", "pinion"): (0, True, _INF, False), ("pitch", "wheel"): (0, True, _INF, False),
+    ("pitch", "grade"): (1, True, 11, True), ("pitch", "length_unit"): (0, False, _INF, False),
+    ("pitch", "sigmas_per_tolerance"): (0, False, _INF, False),
+    ("solver", "rtol"): (0, False, 1, False), ("solver", "atol"): (0, False, _INF, False),
+    ("solver", "max_steps"): (1, True, 2**31 - 1, True),
+    ("time", "transient"): (0, True, _MAX_PERIODS, True), ("time", "duration"): (0, False, _MAX_PERIODS, True),
+    ("time", "samples_per_period"): (2, True, 1e5, True),
+    ("sweep", "realisations"): (0, True, 10**7, True), ("sweep", "chunk_size"): (1, True, 10**7, True),
+    ("sweep", "cycles_per_segment"): (1, True, 10**4, True), ("sweep", "n_poincare"): (0, True, 10**6, True),
+    ("sweep", "memory_budget_mb"): (0, False, _INF, False),
+    ("bifurcation", "transient_cycles"): (0, True, 10**7, True), ("bifurcation", "samples"): (2, True, 10**6, True),
+    ("lyapunov", "k"): (1, True, 64, True), ("lyapunov", "duration"): (0, False, _MAX_PERIODS, True),
+    ("lyapunov", "transient"): (0, True, _MAX_PERIODS, True), ("lyapunov", "interval"): (0, False, _MAX_PERIODS, True),
+    ("montecarlo", "n"): (1, True, 10**7, True), ("montecarlo", "level"): (0, False, 1, False),
+    ("sensitivity", "fd_step"): (0, False, 1, False), ("sensitivity", "design_grid"): (2, True, 10**4, True),
+    ("sensitivity", "max_iterations"): (1, True, 10**4, True),
+}
+_COMMON = {"study": None, "model": None, "parameters": None, "solver": None, "output": None}
+#: the tables (and, where a table is shared, the keys) each command reads; anything else is refused
+COMMAND_KEYS = {
+    "simulate": {**_COMMON, "time": ("transient", "duration", "unit", "samples_per_period")},
+    "sweep": {**_COMMON, "pitch": None, "time": ("transient", "duration", "unit"), "sweep": None},
+    "bifurcation": {**_COMMON, "bifurcation": None},
+    "lyapunov": {**_COMMON, "lyapunov": None},
+    "montecarlo": {**_COMMON, "pitch": None, "time": ("transient", "duration", "unit"), "montecarlo": None},
+    "sensitivity": {**_COMMON, "time": ("transient", "duration"), "sensitivity": None},
+}
+#: keys that only one model type reads
+MODEL_KEYS = {("model", "seed"): ("gear1dof",)}
 CHOICES = {
     ("model", "type"): ("gear1dof", "driveline3dof", "driveline4dof"),
     ("model", "preset"): ("paper_fig4", "default"),
@@ -152,6 +190,8 @@ def validate(data: dict) -> dict:
                 allowed = CHOICES[(table, key)]
                 raise StudyError(f"{table}.{key} = {value!r} is not allowed{_suggest(value, allowed)}; "
                                  f"allowed: {', '.join(allowed)}")
+            if (table, key) in RANGES:
+                _check_range(f"{table}.{key}", value, *RANGES[(table, key)])
     for table, body in data.get("parameters", {}).items():
         if isinstance(body, dict):
             raise StudyError(f"parameters.{table} is a table; write dotted paths in quotes: \"{table}.<name>\" = value")
@@ -159,23 +199,83 @@ def validate(data: dict) -> dict:
             raise StudyError(f"parameters.{table} = {body!r} must be a number")
     if "model" not in data or "type" not in data["model"]:
         raise StudyError("the study needs [model] with type = \"gear1dof\", \"driveline3dof\" or \"driveline4dof\"")
+    kind = data["model"]["type"]
+    for (table, key), types in MODEL_KEYS.items():
+        if key in data.get(table, {}) and kind not in types:
+            raise StudyError(f"{table}.{key} = {data[table][key]!r} is not read by model.type = {kind!r}; "
+                             f"allowed for model.type = {' or '.join(map(repr, types))} only")
+    if data["model"].get("pitch_errors") is True and kind != "gear1dof":
+        raise StudyError(f"model.pitch_errors = true is not available for model.type = {kind!r} (its preset has no "
+                         f"pitch deviations; draw them with [pitch]): allowed model.pitch_errors = false")
+    unit = data.get("pitch", {}).get("length_unit")
+    if unit is not None and kind != "gear1dof" and unit != 1.0:
+        raise StudyError(f"pitch.length_unit = {unit!r} does not fit model.type = {kind!r}, which works in SI "
+                         f"metres: allowed pitch.length_unit = 1 (or leave it out); {unit!r} m per unit is the "
+                         f"gear1dof x_st")
     return data
 
 
-def values_of(spec, name: str) -> np.ndarray:
-    """A list of numbers, or ``{start, stop, num[, log]}`` -> a 1-d array."""
+def _check_range(name, value, lo, lo_incl, hi, hi_incl) -> None:
+    v = float(value)
+    ok = math.isfinite(v) and (v >= lo if lo_incl else v > lo) and (v <= hi if hi_incl else v < hi)
+    if not ok:
+        parts = []
+        if lo > -_INF:
+            parts.append(f"{name} {'>=' if lo_incl else '>'} {lo:g}")
+        if hi < _INF:
+            parts.append(f"{name} {'<=' if hi_incl else '<'} {hi:g}")
+        allowed = " and ".join(parts) if parts else f"{name} finite"
+        raise StudyError(f"{name} = {value!r} is out of range: allowed {allowed}" + ("" if math.isfinite(v) or parts
+                                                                                   else ""))
+
+
+def check_command_keys(data: dict, command: str) -> None:
+    """Refuse tables and keys that ``command`` does not read (they would be silently ignored)."""
+    allowed = COMMAND_KEYS.get(command)
+    if allowed is None:
+        return
+    for table, body in data.items():
+        if table not in allowed:
+            raise StudyError(f"[{table}] is not used by the {command} command; allowed tables: {', '.join(allowed)}")
+        keys = allowed[table]
+        if keys is None or not isinstance(body, dict):
+            continue
+        for key in body:
+            if key not in keys:
+                raise StudyError(f"{table}.{key} is not used by the {command} command; allowed: {', '.join(keys)}")
+
+
+def values_of(spec, name: str, *, distinct: bool = True) -> np.ndarray:
+    """A list of numbers, or ``{start, stop, num[, log]}`` -> a 1-d array (``distinct``: no value twice)."""
     if isinstance(spec, dict):
         unknown = set(spec) - {"start", "stop", "num", "log"}
         if unknown or not {"start", "stop", "num"} <= set(spec):
             raise StudyError(f"{name} = {spec!r}: a range needs start, stop, num (and optionally log = true)")
+        for key in ("start", "stop"):
+            if isinstance(spec[key], bool) or not isinstance(spec[key], _NUM) or not math.isfinite(spec[key]):
+                raise StudyError(f"{name}.{key} = {spec[key]!r} is out of range: allowed a finite number")
+        num = spec["num"]
+        if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= 10**6:
+            raise StudyError(f"{name}.num = {num!r} is out of range: allowed an integer 1 <= {name}.num <= 1000000")
+        if not isinstance(spec.get("log", False), bool):
+            raise StudyError(f"{name}.log = {spec['log']!r} has type {type(spec['log']).__name__}; expected bool")
+        if num > 1 and spec["start"] == spec["stop"]:
+            raise StudyError(f"{name} = {spec!r} repeats {spec['start']!r} {num} times: allowed start != stop "
+                             f"when num > 1")
         if spec.get("log", False):
             if spec["start"] <= 0 or spec["stop"] <= 0:
                 raise StudyError(f"{name}: a log range needs start > 0 and stop > 0, got {spec!r}")
-            return np.geomspace(spec["start"], spec["stop"], int(spec["num"]))
-        return np.linspace(spec["start"], spec["stop"], int(spec["num"]))
+            return np.geomspace(spec["start"], spec["stop"], num)
+        return np.linspace(spec["start"], spec["stop"], num)
+    if isinstance(spec, bool) or (isinstance(spec, list) and any(isinstance(v, bool) or not isinstance(v, _NUM)
+                                                                 for v in spec)):
+        raise StudyError(f"{name} = {spec!r} must be a non-empty list of finite numbers or a range table")
     arr = np.atleast_1d(np.asarray(spec, dtype=float))
     if arr.ndim != 1 or arr.size == 0 or not np.all(np.isfinite(arr)):
         raise StudyError(f"{name} = {spec!r} must be a non-empty list of finite numbers or a range table")
+    if distinct and np.unique(arr).size != arr.size:
+        dup = sorted({float(v) for v in arr if np.sum(arr == v) > 1})
+        raise StudyError(f"{name} = {spec!r} repeats {', '.join(f'{v:g}' for v in dup)}: allowed distinct values")
     return arr
 
 
@@ -208,9 +308,15 @@ def build_model(data: dict):
     return model
 
 
+def gear1dof_length_unit() -> float:
+    """Metres per Eq. 7 length unit: ``x_st = P_N / k_gl`` of the default driveline data (6e-6 m)."""
+    from ._driveline_defaults import DEFAULT_NOMINAL_LOAD, default_driveline_parameters
+
+    return float(DEFAULT_NOMINAL_LOAD / default_driveline_parameters().pair_stiffness)
+
+
 def build_sampler(data: dict, model):
     """The study's :class:`rattlejax.PitchSampler` (``None`` for ``kind = "none"`` or no ``[pitch]``)."""
-    from ._driveline_defaults import DEFAULT_NOMINAL_LOAD
     from ._ensemble import PitchSampler
     from ._gear_model import default_gear_pair
     from ._montecarlo import iso_pitch_sampler
@@ -227,7 +333,7 @@ def build_sampler(data: dict, model):
     if kind == "iso":
         if "grade" not in p:
             raise StudyError("pitch.kind = \"iso\" needs pitch.grade (ISO 1328-1:2013 class 1-11)")
-        default_unit = DEFAULT_NOMINAL_LOAD / 1e8 if data["model"]["type"] == "gear1dof" else 1.0
+        default_unit = gear1dof_length_unit() if data["model"]["type"] == "gear1dof" else 1.0
         return iso_pitch_sampler(p["grade"], gear, length_unit=p.get("length_unit", default_unit),
                                  sigmas_per_tolerance=p.get("sigmas_per_tolerance", 3.0),
                                  remove_mean=p.get("remove_mean", True), antithetic=anti)

@@ -1,0 +1,174 @@
+"""Every input checked before compute (one stderr line naming key, value and allowed range; exit code 2; nothing
+written), the solver a study names is the solver that runs, failed runs exit 3 with their metrics null, units and
+keys per model type, and datasets for every study command."""
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import rattlejax as rj
+from rattlejax._cli import main
+from rattlejax._study import build_sampler, load
+
+# a tiny sweep (one eta, one realisation, short spans): seconds, not minutes
+TINY = ["--set", "sweep.grid={eta=[6.0]}", "--set", "sweep.realisations=2", "--set", "sweep.chunk_size=1",
+        "--set", "time.transient=0.5", "--set", "time.duration=1", "--no-progress"]
+
+
+def _strict_json(path):
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def _config_error(argv, capsys, *needles):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+BAD = [
+    ("simulate", "time.duration=inf", ("time.duration = inf", "allowed")),
+    ("simulate", "time.duration=nan", ("time.duration = nan", "allowed")),
+    ("simulate", "time.duration=1e7", ("time.duration = 10000000.0", "<= 100000")),
+    ("simulate", "time.duration=0", ("time.duration = 0", "> 0")),
+    ("simulate", "time.samples_per_period=0", ("time.samples_per_period = 0", ">= 2")),
+    ("sweep", "solver.rtol=-1", ("solver.rtol = -1", "> 0")),
+    ("sweep", "solver.max_steps=0", ("solver.max_steps = 0", ">= 1")),
+    ("sweep", "solver.name=rk4", ("solver = 'rk4'", "tsit5")),
+    ("sweep", "sweep.grid.eta={start=1.0, stop=2.0, num=0}", ("sweep.grid.eta.num = 0", "1 <= sweep.grid.eta.num")),
+    ("sweep", "sweep.grid.eta=[4.0, 8.0, 4.0]", ("sweep.grid.eta", "repeats 4", "distinct")),
+    ("sweep", "sweep.n_poincare=-1", ("sweep.n_poincare = -1", ">= 0")),
+    ("sweep", "sweep.memory_budget_mb=nan", ("sweep.memory_budget_mb = nan", "> 0")),
+    ("sweep", "pitch.seed=9223372036854775808", ("pitch.seed = 9223372036854775808", "<= 9.22337e+18")),
+    ("sweep", "sweep.realisations=10000000", ("needs about", "GiB")),
+    ("sensitivity", "sensitivity.design_bounds=[]", ("sensitivity.design_bounds = []", "[low, high]")),
+    ("sensitivity", "sensitivity.sweep_values=[-1.0, 2.0]", ("sensitivity.sweep_values: ", "= -1.0", "out of range")),
+    ("simulate", "output.figures=false", ("output.figures", "allowed: folder, format")),
+    ("simulate", "pitch.kind=uniform", ("[pitch] is not used by the simulate command",)),
+    ("montecarlo", "time.samples_per_period=64", ("time.samples_per_period is not used by the montecarlo",)),
+    ("bifurcation", "bifurcation.values=[2.0, -1.0]", ("bifurcation.values: eta = -1.0", "out of range")),
+    ("lyapunov", "lyapunov.k=3", ("lyapunov.k = 3", "<= 2")),
+    ("reproduce", "parameters.zeta=0.1", ("reproduce takes no study file and no --set",)),
+    ("montecarlo", "model.type=driveline3dof", None),  # valid (see the units test), not run here
+]
+
+
+@pytest.mark.parametrize("command, override, needles", [b for b in BAD if b[2] is not None])
+def test_bad_input_is_one_line_exit_2_and_nothing_written(command, override, needles, tmp_path, capsys):
+    out = tmp_path / "out"
+    quick = ["--quick"] if "realisations" not in override else []  # --quick would cap the realisations
+    _config_error([command, *quick, "--out", str(out), "--set", override], capsys, *needles)
+    assert not out.exists()
+
+
+def test_out_that_is_a_file_or_lies_under_one_is_refused(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("keep me")
+    _config_error(["simulate", "--quick", "--out", str(f)], capsys, "--out", "is an existing file")
+    _config_error(["simulate", "--quick", "--out", str(f / "sub")], capsys, "--out", "lies under the file")
+    assert f.read_text() == "keep me"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_store_is_refused_before_compute(tmp_path, capsys):
+    out = tmp_path / "out"
+    (out / "chunks").mkdir(parents=True)
+    os.chmod(out / "chunks", 0o500)
+    try:
+        _config_error(["sweep", "--out", str(out)] + TINY, capsys, "store", "not writable")
+    finally:
+        os.chmod(out / "chunks", 0o700)
+
+
+def test_units_and_keys_per_model_type(tmp_path, capsys):
+    data, model, _ = load(None, "iso_montecarlo", ["model.type=driveline3dof"])
+    sampler = build_sampler(data, model)
+    # SI: ISO class 6 sigma ~ 3 um on the line of action, far below the 0.1 mm backlash
+    assert 1e-7 < sampler.pinion < 1e-5 and 1e-7 < sampler.wheel < 1e-5
+    assert float(model.params.backlash) > 10 * sampler.pinion
+    data, model, _ = load(None, "iso_montecarlo")
+    x_st = rj.DEFAULT_NOMINAL_LOAD / 1e8
+    gear = build_sampler(data, model)
+    assert gear.pinion == pytest.approx(sampler.pinion / x_st, rel=1e-12)  # the same metres, in x_st
+    _config_error(["montecarlo", "--out", str(tmp_path / "o"), "--set", "model.type=driveline3dof",
+                   "--set", "pitch.length_unit=6e-6"], capsys, "pitch.length_unit = 6e-06", "SI")
+    _config_error(["simulate", "--out", str(tmp_path / "o"), "--set", "model.type=driveline3dof",
+                   "--set", "model.seed=3"], capsys, "model.seed = 3", "gear1dof")
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_solver_a_study_names_is_the_solver_that_runs(tmp_path):
+    runs = {}
+    for name in ("tsit5", "kvaerno5"):
+        out = tmp_path / name
+        assert main(["sweep", "--out", str(out), "--set", f"solver.name={name}"] + TINY) == 0
+        ds = xr.open_dataset(out / "results.nc", engine="scipy")
+        assert json.loads(ds.attrs["solver"])["method"] == name
+        assert _strict_json(out / "summary.json")["solver"]["method"] == name
+        runs[name] = ds.force_rms.values
+    assert np.all(np.isfinite(runs["kvaerno5"]))
+    assert not np.array_equal(runs["tsit5"], runs["kvaerno5"])  # bit-identical before: the name was dropped
+
+
+def test_solver_settings_reach_the_bifurcation_solves():
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    c = rj.bifurcation_diagram(m, "eta", [6.0], solver=rj.SolverSettings(max_steps=5), transient_cycles=4, n_samples=4)
+    assert not c.success.any()  # the step limit reaches sample_cycles (it was fixed at 1e7 there)
+    with pytest.raises(ValueError, match="solver = 'rk4'"):
+        rj.SolverSettings("rk4")
+    assert rj.SolverSettings().replace(rtol=1e-6) == rj.SolverSettings(rtol=1e-6)
+
+
+def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "--quick", "--out", str(out), "--set", "solver.max_steps=100"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "1 of 1 members failed" in err[0] and "exit code 3" in err[0]
+    summary = _strict_json(out / "summary.json")
+    assert summary["success"] is False and summary["metrics"] is None
+    assert summary["failures"]["failed"] == 1 and summary["failures"]["reasons"]
+
+
+def test_failed_members_of_a_sweep_exit_3_and_summary_is_valid_json(tmp_path, capsys):
+    out = tmp_path / "sw"
+    assert main(["sweep", "--out", str(out), "--set", "solver.max_steps=5"] + TINY) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 of 2 members failed" in err[0]
+    summary = _strict_json(out / "summary.json")
+    assert summary["failed_members"] == 2 and summary["force_rms_range"] is None
+    assert (out / "results.nc").exists()
+
+
+def test_a_value_error_after_the_checks_is_not_a_configuration_error(tmp_path, capsys, monkeypatch):
+    import rattlejax._commands as commands
+
+    def broken(*args, **kwargs):
+        raise ValueError("something inside the run")
+
+    monkeypatch.setattr(commands, "_save_dataset", broken)
+    rc = main(["sweep", "--out", str(tmp_path / "sw")] + TINY)
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and "run failed" in err and "something inside the run" in err and len(err.splitlines()) == 1
+
+
+def test_continuation_dataset_keeps_both_sweeps(tmp_path):
+    out = tmp_path / "bif"
+    assert main(["bifurcation", "--out", str(out), "--set", "bifurcation.mode=continuation",
+                 "--set", "bifurcation.values=[8.0, 12.0, 16.0]", "--set", "bifurcation.transient_cycles=6",
+                 "--set", "bifurcation.samples=4"]) == 0
+    ds = xr.open_dataset(out / "results.nc", engine="scipy")
+    assert list(ds.direction.values) == ["up", "down"] and ds.poincare.shape[:2] == (2, 3)
+    np.testing.assert_array_equal(ds.eta.values, [8.0, 12.0, 16.0])
+    # the two sweeps start from different states, so they differ (the down sweep starts where the up one ended)
+    assert not np.array_equal(ds.poincare.sel(direction="up").values, ds.poincare.sel(direction="down").values)
+    summary = _strict_json(out / "summary.json")
+    assert summary["values_down"] == [16.0, 12.0, 8.0] and math.isfinite(summary["wall_s"])

@@ -1,0 +1,188 @@
+"""The ensemble store proves its chunks: foreign, corrupt, truncated or empty chunk files are never merged (moved
+aside, named on stderr, recomputed); concurrent runs compute each chunk once; a stale settings file does not lock
+the folder; the final files are written atomically; a default run has many chunks; Ctrl-C keeps finished chunks."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import rattlejax as rj
+from rattlejax._ensemble import _ChunkStore, plan_ensemble
+
+HERE = Path(__file__).parent
+MODEL = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+KW = dict(grid={"eta": [6.0]}, realisations=4, pitch=rj.PitchSampler("uniform", 0.5, 0.6, z2=50), transient=0.5,
+          duration=1, chunk_size=1, progress=False)
+_CACHE = {}
+
+
+def run(store=None, seed=0, **extra):
+    return rj.run_ensemble(MODEL, seed=seed, store=store, **KW, **extra)
+
+
+def fresh(seed):
+    """The in-memory result of the tiny run (4 chunks of one member), computed once per seed."""
+    if seed not in _CACHE:
+        _CACHE[seed] = run(None, seed)
+    return _CACHE[seed]
+
+
+def same(a, b):
+    for k in rj.STAT_NAMES:
+        np.testing.assert_array_equal(a[k].values, b[k].values)
+
+
+def test_a_chunk_copied_from_another_seed_is_moved_aside_and_recomputed(tmp_path, capsys):
+    a, b = tmp_path / "seed0", tmp_path / "seed1"
+    run(a, 0)
+    run(b, 1)
+    assert not np.array_equal(fresh(0).force_rms.values, fresh(1).force_rms.values)
+    shutil.copy(b / "chunk_00001.npz", a / "chunk_00001.npz")
+    capsys.readouterr()
+    ds = run(a, 0)
+    same(ds, fresh(0))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "chunk_00001.npz" in err[0] and "other settings" in err[0]
+    assert len(list(a.glob("chunk_00001.npz.rejected-*"))) == 1
+    assert ds.attrs["chunks_computed"] == 1  # only the foreign one
+
+
+def test_deleted_settings_file_does_not_let_another_seed_reuse_the_chunks(tmp_path, capsys):
+    store = tmp_path / "s"
+    run(store, 0)
+    (store / "settings.json").unlink()
+    ds = run(store, 1)
+    same(ds, fresh(1))
+    assert ds.attrs["chunks_computed"] == 4
+    assert len(capsys.readouterr().err.strip().splitlines()) == 4  # one line per chunk moved aside
+
+
+def test_a_chunk_with_the_wrong_index_inside_is_not_used(tmp_path, capsys):
+    store = tmp_path / "s"
+    run(store, 0)
+    os.replace(store / "chunk_00002.npz", store / "chunk_00003.npz")  # a file renamed onto another chunk's name
+    ds = run(store, 0)
+    same(ds, fresh(0))
+    err = capsys.readouterr().err
+    assert "chunk_00003.npz holds another chunk (index 2" in err
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated", "garbage", "pickled"])
+def test_corrupt_chunks_are_named_moved_aside_and_recomputed(damage, tmp_path, capsys):
+    store = tmp_path / "s"
+    run(store, 0)
+    path = store / "chunk_00002.npz"
+    if damage == "empty":
+        path.write_bytes(b"")
+    elif damage == "truncated":
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    elif damage == "garbage":
+        path.write_bytes(b"not a zip file at all" * 10)
+    else:  # an object array: loading it would need allow_pickle=True (arbitrary code on load)
+        with open(path, "wb") as fh:
+            np.savez(fh, force_rms=np.array([{"a": 1}], dtype=object))
+    capsys.readouterr()
+    ds = run(store, 0)
+    same(ds, fresh(0))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and "recomputing" in err[0]
+    assert "Traceback" not in "\n".join(err)
+    assert ds.attrs["chunks_computed"] == 1
+
+
+def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_path):
+    store = tmp_path / "s"
+    store.mkdir()
+    (store / "settings.json").write_text(json.dumps({"hash": "a failed run", "settings": {}}))
+    # the failed run's chunks: every member failed (result != 0), so they are not results
+    other = _ChunkStore(store, "a failed run", {})
+    bad = {k: np.full(1, np.nan) for k in rj.STAT_NAMES}
+    bad.update(result=np.full(1, 5), finite=np.zeros(1, bool))
+    other.save(0, 0, 1, bad)
+    ds = run(store, 0)
+    same(ds, fresh(0))
+    assert json.loads((store / "settings.json").read_text())["hash"] == ds.attrs["settings_hash"]
+
+
+def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path):
+    store = tmp_path / "s"
+    run(store, 0)
+    with pytest.raises(ValueError, match="holds 4 chunk.* other settings"):
+        plan_ensemble(MODEL, seed=1, store=store, **KW)
+
+
+def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monkeypatch):
+    store = tmp_path / "s"
+    run(store, 0)
+    before = (store / "ensemble.nc").read_bytes()
+
+    def broken(self, path, *args, **kwargs):
+        Path(path).write_bytes(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", broken)
+    with pytest.raises(OSError, match="disk full"):
+        run(store, 0)
+    assert (store / "ensemble.nc").read_bytes() == before
+    assert not [p for p in store.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_default_run_has_many_chunks():
+    sweep = plan_ensemble(MODEL, grid={"eta": np.linspace(2, 24, 12), "zeta": np.geomspace(1e-3, 1e-1, 8)},
+                          realisations=4, pitch=KW["pitch"], progress=False)  # the built-in sweep: 384 members
+    assert sweep.n_chunks >= 16 and sweep.chunk_size <= 24
+    readme = plan_ensemble(MODEL, grid={"eta": [4.0, 8.0, 16.6666], "zeta": [1e-3, 1e-2, 5e-2]}, realisations=100,
+                           pitch=KW["pitch"], progress=False)  # the README's 900 members
+    assert readme.n_chunks >= 16
+
+
+def _env():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def test_two_concurrent_runs_on_one_store_compute_each_chunk_once(tmp_path):
+    store = tmp_path / "shared"
+    outs = [tmp_path / f"out{i}.json" for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, str(HERE / "ensemble_job.py"), str(store), "2", str(o)], env=_env(),
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for o in outs]
+    logs = [p.communicate(timeout=600)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), logs
+    a, b = (json.loads(o.read_text()) for o in outs)
+    assert a["chunks_computed"] + b["chunks_computed"] == 4  # 8 members in chunks of 2, each computed once
+    for k in ("force_rms", "deflection_min", "drive_impacts"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert sorted(p.name for p in store.glob("chunk_*")) == [f"chunk_{c:05d}.npz" for c in range(4)]
+    assert not [p for p in store.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "rattlejax", "sweep", "--no-progress", "--out", str(out),
+           "--set", "sweep.grid={eta=[4.0, 6.0, 8.0, 10.0, 12.0, 14.0]}", "--set", "sweep.realisations=4",
+           "--set", "sweep.chunk_size=1", "--set", "time.transient=1", "--set", "time.duration=4"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    store = out / "chunks"
+    for _ in range(6000):  # poll (at most ~5 minutes) for the first finished chunk; not a timing
+        if list(store.glob("chunk_*.npz")) or proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert "Traceback" not in err and len(lines) == 1 and lines[0].startswith("rattlejax: interrupted")
+    kept = list(store.glob("chunk_*.npz"))
+    assert kept and f"{len(kept)} of 24 chunks are kept" in lines[0]
+    assert not list(store.glob("*.claim"))
