@@ -141,4 +141,18 @@ from ._stiffness import (
     SatoStiffness as SatoStiffness,
 )
 
+from ._periodic_orbit import (
+    PeriodicOrbit as PeriodicOrbit,
+    periodic_orbit as periodic_orbit,
+    shooting_traced as shooting_traced,
+)
+from ._timeseries_lyapunov import (
+    TimeSeriesLyapunov as TimeSeriesLyapunov,
+    autocorrelation_delay as autocorrelation_delay,
+    delay_embedding as delay_embedding,
+    largest_lyapunov_timeseries as largest_lyapunov_timeseries,
+    plot_divergence as plot_divergence,
+)
+from ._basins import Attractor as Attractor, BasinMap as BasinMap, basins as basins
+
 __version__ = "0.1.0"
