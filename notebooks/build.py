@@ -37,31 +37,58 @@ derivations in `rattlejax/_driveline_defaults.py`) and `GearRattle1DOF.paper_fig
         ("code", SETUP),
         ("md", """## Fig. 2: the Eq. 3 driveline without tooth errors
 
-*Paper:* the spectrum shows the engine harmonics and the first (about 10 Hz) and second (about 470 Hz) natural
-frequencies; no line at the 360 Hz mesh frequency."""),
+*Paper:* Fig. 2a shows the relative displacement between the gears, a rattle response; the spectrum (Fig. 2b)
+shows the engine harmonics and the first (about 10 Hz) and second (about 470 Hz) natural frequencies; no line at
+the 360 Hz mesh frequency.
+
+Before quoting anything we look at the time history: does the wheel leave the drive flank, cross the 0.1 mm
+backlash and hit a flank, every excitation period, after the transient?"""),
         ("code", """m3 = rj.default_driveline()
 print(rj.modes_table(m3.params))
-periods = size(40, 6)
-sol = rj.solve(m3, periods, unit="excitation", save=int(periods / 2 * 2048), save_from=periods / 2)
-ts, psi3 = np.asarray(sol.ts), np.asarray(sol.ys[:, 2])
-f, a = rj.amplitude_spectrum(psi3 - psi3.mean(), ts[1] - ts[0], window="hann")
-fig, ax = plt.subplots(1, 2, figsize=(13, 4))
-ax[0].plot(ts, np.asarray(sol.mesh_deflection()) * 1e6, lw=0.6); ax[0].set(xlabel="t [s]", ylabel="mesh deflection [um]")
-ax[1].semilogy(f, a + 1e-300, lw=0.8); ax[1].set(xlim=(0, 800), xlabel="f [Hz]", ylabel="|psi3|")
-for x, lab in ((10, "10 Hz"), (470, "470 Hz"), (360, "mesh 360 Hz")):
-    ax[1].axvline(x, ls=":", color="r", lw=0.8); ax[1].text(x, a.max(), lab, fontsize=8)
+transient, periods = 10, size(40, 14)
+sol = rj.solve(m3, periods, unit="excitation", save=(periods - transient) * 2048, save_from=transient)
+ts, d = np.asarray(sol.ts), np.asarray(sol.mesh_deflection())
+gap, T = float(m3.backlash_gap), float(m3.excitation_period)
+met = rj.solution_metrics(sol)
+counts = rj.impacts_per_cycle(ts, d, gap, T)
+print("impact class:", rj.IMPACT_CLASSES[int(met["impact_class"])], "| impacts per excitation period (drive, back):",
+      counts["drive_impacts"].tolist(), counts["back_impacts"].tolist())
+print(f"contact fraction {float(met['fraction_contact']):.4f}; elastic share of the alternating force "
+      f"{float(met['elastic_share']):.4f}; RMS force {float(met['rms_dynamic_force']):.2f} N")
+f, a = rj.amplitude_spectrum(d, ts[1] - ts[0], window="hann")
+fig, ax = plt.subplots(2, 1, figsize=(12, 7), constrained_layout=True)
+show = ts < ts[0] + 4 * T
+ax[0].plot((ts[show] - ts[0]) * 1e3, d[show] * 1e6, lw=0.6)
+for level, name in ((0.0, "drive flank"), (-gap * 1e6, "back flank")):
+    ax[0].axhline(level, color="k", lw=0.8); ax[0].text(0, level + 2, name, fontsize=8)
+ax[0].set(xlabel=f"t after {transient} excitation periods [ms]", ylabel="mesh deflection [um]")
+sel = f < 1000
+ax[1].semilogy(f[sel], a[sel] * 1e6, lw=0.8)
+ax[1].set_ylim(a[sel].max() * 1e6 * 1e-4, a[sel].max() * 1e6 * 3)
+ax[1].set(xlabel="f [Hz]", ylabel="amplitude of the mesh deflection [um]")
+for x, lab in ((10, "10 Hz"), (30, "30 Hz firing"), (470, "470 Hz"), (360, "mesh 360 Hz")):
+    ax[1].axvline(x, ls=":", color="r", lw=0.8); ax[1].text(x, a.max() * 1e6, lab, fontsize=8)
 plt.show()
-sel = lambda lo, hi: a[(f > lo) & (f < hi)].max()
-print("amplitude near 10 Hz  / 30 Hz line:", sel(7, 13) / sel(25, 35))
-print("amplitude near 470 Hz / 30 Hz line:", sel(440, 500) / sel(25, 35))
-print("amplitude near 360 Hz / 30 Hz line:", sel(355, 365) / sel(25, 35))"""),
-        ("md", """The linearised modes are at 10 Hz and 470 Hz by construction (`k_c1`, `k_s` are derived for that). The
-response is dominated by the engine orders (30 Hz firing and harmonics); the 470 Hz mode shows as a local hump,
-and there is no distinct line at the mesh frequency (the mesh mode is at 6.4 kHz), as in the paper."""),
+at = lambda fr: a[np.argmin(np.abs(f - fr))]
+print("amplitude at 330 / 360 / 390 Hz (engine orders 11, 12 = mesh, 13):", at(330) * 1e6, at(360) * 1e6, at(390) * 1e6, "um")"""),
+        ("md", """The default driveline (mesh damping at zeta = 5e-3 on the Eq. 7 scale, the paper's forcing `B1`
+after the reduction, see `_driveline_defaults.py`) rattles double-sided: each excitation period the wheel
+leaves the drive flank, crosses the backlash, bounces on the back flank several times and comes back. The
+alternating mesh force is almost all tooth (elastic) force. The linearised modes are at 10 Hz and 470 Hz by
+construction; the firing order (30 Hz) dominates the spectrum, and the mesh frequency (360 Hz, which with
+z1 = 24 is also engine order 12) does not stand out of the broadband impact spectrum, as in the paper. The
+response is aperiodic: the impacts keep the lightly damped 10 Hz clutch mode (a third of the firing frequency)
+oscillating. The paper's model data are not printed, so this matches the paper in kind (rattle, lines, no
+mesh line), not curve for curve."""),
         ("md", """## Fig. 3: the three inertia versions reduced to Eq. 7, zeta = 1e-3
 
 *Paper:* the versions of the reduction (which inertias are lumped with the gear) give different dimensionless
-parameters and visibly different rattle."""),
+parameters and visibly different rattle; the isolated gear gives "unrealistic values".
+
+Each version uses the reduction's own forcing `B1 = (T1 / r3) / P_N * M_z / m1` (the torque drives through the
+pinion mass). The default's `T1 = 94.9 N m` is derived so that version 2 gives exactly the paper's
+`B1 = 0.25932` (its `T1/T_N`), the value Fig. 4 uses: the paper's Eq. 7 example is the version-2 reduction of
+this driveline (apart from `nu`, which the unprinted mesh stiffness and masses set)."""),
         ("code", """import equinox as eqx, jax.numpy as jnp
 params = rj.default_driveline_parameters()
 fig, axes = plt.subplots(3, 1, figsize=(12, 8), constrained_layout=True)
@@ -73,7 +100,9 @@ for row, version in enumerate((1, 2, 3)):
     rj.plot_time_history(s, ax=axes[row], quantity="force")
     met = rj.solution_metrics(s)
     axes[row].set_title(f"version ({version}): nu = {float(m.nu):.3f}, eta = {float(m.eta):.2f}, "
-                        f"B1 = {float(m.amplitudes[0]):.3f}; impact class {rj.IMPACT_CLASSES[int(met['impact_class'])]}")
+                        f"B1 = {float(m.amplitudes[0]):.4f}; impact class {rj.IMPACT_CLASSES[int(met['impact_class'])]}")
+    print(f"version {version}: B1 = {float(m.amplitudes[0]):.5f}, impact class {rj.IMPACT_CLASSES[int(met['impact_class'])]}, "
+          f"peak force {float(met['dynamic_load_factor']):.3g} P_N")
 plt.show()"""),
         ("md", """## Fig. 4: dynamic force and spectrum with random pitch deviations (Eq. 7, zeta = 1e-3)
 
@@ -152,34 +181,71 @@ for q in ("peak_force", "rattle_intensity"):
 print(json.dumps({k: summary["estimates"][k] for k in ("rattle_intensity", "p_double_sided")}, indent=1))"""),
     ],
     "03_clutch_sensitivity": [
-        ("md", """# Clutch stiffness sensitivity and gradient-based clutch design (Eq. 3 driveline)
+        ("md", """# Clutch sensitivity and gradient-based clutch design (Eq. 3 driveline), where the teeth hit
 
-The rattle intensity is the RMS of the alternating mesh force over a window after a transient, integrated
+The rattle intensity `R` is the RMS of the alternating mesh force over a window after a transient, integrated
 with the state (`RattleObjective`). Gradients come from AD through the diffrax solve and are checked against
-central differences."""),
+central differences. Two things decide whether such a gradient means anything: the window must show rattle
+(impacts, not damper drag), and the response must be periodic (in a chaotic one a single trajectory's gradient
+of a time average grows like exp(lambda T))."""),
         ("code", SETUP),
-        ("code", """model = rj.default_driveline()
-obj = rj.RattleObjective(transient=size(20, 2), duration=size(10, 1))
-s = rj.sensitivity(model, ("clutch.k1", "clutch.hysteresis", "clutch.c1"), objective=obj)
-print(s)"""),
-        ("md", """## Sweep of k_c1 over the paper's 5-10 N m/rad and beyond"""),
-        ("code", """ks = np.linspace(2.0, 40.0, size(20, 3))
-sw = rj.sensitivity_sweep(model, "clutch.k1", ks, objective=obj)
-ax = rj.plot_sensitivity_sweep(sw, unit="[N m/rad]"); plt.show()
-print(np.c_[sw.values, sw.intensity, sw.gradient])"""),
-        ("md", """A softer first stage rattles less here: the clutch mode (10 Hz at the default k_c1) moves away from the
-30 Hz firing order as k_c1 falls; approaching k_c1 = J1 (2 pi 30 Hz)^2 = 35 N m/rad the clutch mode meets the
-firing order and the intensity grows fast."""),
-        ("md", """## Design: minimise over the hysteresis H_c (L-BFGS-B with AD gradients) against a grid search"""),
-        ("code", """opt = rj.minimise_rattle(model, "clutch.hysteresis", (0.0, 0.3), objective=obj, max_iterations=size(30, 3))
-grid = rj.grid_search(model, "clutch.hysteresis", [np.linspace(0.0, 0.3, size(16, 3))], objective=obj)
+        ("md", """## 1. Does it rattle? The default and its periodic impacting variant"""),
+        ("code", """variants = {"default (aperiodic)": rj.default_driveline(), "periodic_rattle_driveline()": rj.periodic_rattle_driveline()}
+tr, du = size(20, 4), size(4, 2)
+for name, m in variants.items():
+    sol = rj.solve(m, tr + du, unit="excitation", save=du * 4096, save_from=tr, rtol=1e-10, atol=1e-13)
+    met = rj.solution_metrics(sol)
+    c = rj.impacts_per_cycle(sol.ts, sol.mesh_deflection(), m.backlash_gap, float(m.excitation_period))
+    print(f"{name:28s} class {rj.IMPACT_CLASSES[int(met['impact_class'])]:12s} drive {c['drive_impacts'].tolist()} "
+          f"back {c['back_impacts'].tolist()} elastic share {float(met['elastic_share']):.3f} R {float(met['rms_dynamic_force']):.3f} N")"""),
+        ("md", """The periodic variant (`rattlejax.periodic_rattle_driveline`) adds a small wheel drag (0.002 N m,
+balanced by the engine), ten times the clutch's stage-1 viscous damping and backlash kinks smoothed over 0.2 um:
+two drive-flank and one back-flank impact per excitation period, the same every period."""),
+        ("md", """## 2. Gradients in the periodic impacting regime: AD against central differences"""),
+        ("code", """model = rj.periodic_rattle_driveline()
+obj = rj.RattleObjective(transient=size(20, 4), duration=size(4, 1), rtol=1e-10, atol=1e-13)
+s = rj.sensitivity(model, ("clutch.k1", "clutch.hysteresis", "clutch.c1"), objective=obj, mode="forward")
+print(s)
+obj_e = rj.RattleObjective(transient=size(20, 4), duration=size(4, 1), rtol=1e-10, atol=1e-13, quantity="elastic_force")
+print(rj.sensitivity(model, ("clutch.k1",), objective=obj_e, mode="forward"))"""),
+        ("md", """`quantity="elastic_force"` takes the tooth (impact) force alone, zero while the teeth are apart: an
+impact measure that differentiates as smoothly (with smoothed backlash kinks)."""),
+        ("md", """## 3. Sweeps: clutch damping c_c1 and stiffness k_c1"""),
+        ("code", """fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+for ax, (path, values, unit) in zip(axes, (("clutch.c1", np.linspace(0.02, 0.3, size(12, 2)), "[N m s/rad]"),
+                                           ("clutch.k1", np.linspace(3.0, 15.0, size(9, 2)), "[N m/rad]"))):
+    sw = rj.sensitivity_sweep(model, path, values, objective=obj)
+    rj.plot_sensitivity_sweep(sw, ax=ax, unit=unit)
+    print(path); print(np.c_[sw.values, sw.intensity, sw.gradient])
+plt.show()"""),
+        ("md", """What the curves mean. The clutch damping has an optimum: with too little (c_c1 -> 0) the impacts keep
+the 10 Hz clutch mode, a third of the 30 Hz firing frequency, oscillating (a subharmonic response, R grows
+tenfold and the response turns aperiodic, as in the plain default); with more, the damper transmits more of the
+firing torque to the gearbox input. The stiffer the first stage, the closer the clutch mode moves to the firing
+order (they meet near k_c1 = J (2 pi 30 Hz)^2 ~ 80 N m/rad for the hub, shaft and gear inertia J ~ 2.3e-3
+kg m^2), and R grows: within the paper's 5-10 N m/rad the softest stage rattles least."""),
+        ("md", """## 4. Design: minimise over c_c1 (L-BFGS-B with AD gradients) against a grid search"""),
+        ("code", """opt = rj.minimise_rattle(model, "clutch.c1", (0.04, 0.3), objective=obj, max_iterations=size(30, 2))
+grid = rj.grid_search(model, "clutch.c1", [np.linspace(0.04, 0.3, size(14, 2))], objective=obj)
 print("optimiser:", opt); print("grid     :", grid)
 h = grid.history
 plt.plot(h[:, 0], h[:, 1], "o-", label="grid"); plt.plot(opt.history[:, 0], opt.history[:, 1], "x", label="optimiser evaluations")
-plt.xlabel("H_c [N m]"); plt.ylabel("rattle intensity [N]"); plt.legend(); plt.show()"""),
-        ("md", """Friction damps the clutch mode but also transmits torque, so the rattle intensity has an interior
-minimum in H_c. In two dimensions (k_c1 with H_c) the landscape at small k_c1 and small H_c is rough (coexisting
-responses: a point near the optimiser's path had 70x the intensity), so compare any optimum with a grid."""),
+plt.xlabel("c_c1 [N m s/rad]"); plt.ylabel("rattle intensity R [N]"); plt.legend(); plt.show()"""),
+        ("md", """## 5. The aperiodic default: ensemble gradients
+
+On the plain default the response is aperiodic, so one trajectory's AD gradient is meaningless. Over an
+ensemble of Gaussian pitch deviations (sigma 1 um per tooth, common random numbers for the central
+differences, with a 5 % step: a 1e-4 step measures only each member's chaotic noise) we report the
+ensemble-mean AD gradient with its interval, the central difference of the ensemble mean with its interval, and
+whether the AD gradients are ill-conditioned (spread > 100x the differences)."""),
+        ("code", """sampler = rj.PitchSampler("gaussian", 1e-6, 1e-6, 50)
+ens = rj.sensitivity(rj.default_driveline(), ("clutch.k1",), objective=rj.RattleObjective(transient=size(10, 2), duration=size(4, 1)),
+                     mode="forward", realisations=size(12, 2), pitch=sampler, seed=0, fd_step=0.05)
+summary = ens.ensemble_summary()
+print({k: np.round(np.asarray(v, dtype=float), 5).tolist() for k, v in summary.items()})"""),
+        ("md", """Read `fd_of_mean +- 1.96 fd_se` as the sensitivity of the ensemble's mean rattle intensity to k_c1
+there; where `ill_conditioned` is true the member AD gradients have diverged and only the difference of the
+mean (or a shadowing method, not built) is usable."""),
     ],
     "04_performance": [
         ("md", """# Performance against scipy and numba (from the benchmark results)

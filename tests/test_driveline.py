@@ -74,9 +74,11 @@ def test_eq1_and_eq3_give_the_same_relative_motion():
     np.testing.assert_allclose(np.asarray(s4.mesh_force()), np.asarray(s3.mesh_force()), atol=1e-6 * float(jnp.abs(s3.mesh_force()).max()))
 
 
-def test_energy_balance_of_eq1():
-    """E(t) - E(0) = input work - dissipation + work of the time-varying mesh stiffness (no pitch errors)."""
-    m = rj.default_driveline(relative=False)
+@pytest.mark.parametrize("damping_mode,drag", [("always", 0.0), ("contact", 0.01)])
+def test_energy_balance_of_eq1(damping_mode, drag):
+    """E(t) - E(0) = input work - dissipation + work of the time-varying mesh stiffness (no pitch errors); with
+    contact-only damping the damper dissipates only in contact, the drag does work -T_D phi4'."""
+    m = rj.default_driveline(relative=False, damping_mode=damping_mode, drag_torque=drag, drag_damping=2e-5 * (drag > 0))
     p = m.params
 
     def augmented(t, z, args):
@@ -86,7 +88,9 @@ def test_energy_balance_of_eq1():
         x, dx = m.mesh_displacement(y)
         p_in = p.engine(t) * y[4]
         diss = (p.clutch.friction(psi1, r1) + p.clutch.viscous(psi1, r1)) * r1
-        diss += p.shaft_damping * (y[5] - y[6]) ** 2 + p.mesh_damping * dx**2
+        chi = jnp.where((x > 0) | (x < -p.backlash), 1.0, 0.0) if damping_mode == "contact" else 1.0
+        diss += p.shaft_damping * (y[5] - y[6]) ** 2 + p.mesh_damping * chi * dx**2
+        diss += (p.drag_torque + p.drag_damping * y[7]) * y[7]
         dk = jax.grad(lambda s: p.stiffness(s, p.mesh_period))(t)
         d = x
         g = 0.5 * jnp.maximum(d, 0.0) ** 2 + 0.5 * jnp.maximum(-d - p.backlash, 0.0) ** 2
@@ -108,6 +112,80 @@ def test_energy_balance_of_eq1():
     assert abs((e1 - e0) - (w_in - diss + w_param)) < 1e-7 * scale, (e1 - e0, w_in, diss, w_param)
 
 
+STEADY_FROM, STEADY_TO = 10, 22  # excitation periods: transient, end of the steady window
+
+
+@pytest.fixture(scope="module")
+def default_steady():
+    m = rj.default_driveline()
+    n = STEADY_TO - STEADY_FROM
+    sol = rj.solve(m, STEADY_TO, unit="excitation", save=n * 2048, save_from=STEADY_FROM, rtol=1e-8, atol=1e-11)
+    assert bool(sol.success)
+    return m, sol
+
+
+def test_default_driveline_rattles_in_its_steady_window(default_steady):
+    """Issue 12: the default driveline's wheel leaves and regains contact every excitation period (after the
+    transient), and it reaches the back flank: double-sided rattle."""
+    m, sol = default_steady
+    counts = rj.impacts_per_cycle(sol.ts, sol.mesh_deflection(), m.backlash_gap, float(m.excitation_period))
+    assert counts["drive_impacts"].shape[-1] == STEADY_TO - STEADY_FROM
+    assert np.all(counts["drive_impacts"] >= 1) and np.all(counts["drive_losses"] >= 1)
+    assert np.all(counts["back_impacts"] >= 1)
+    met = rj.solution_metrics(sol)
+    assert int(met["impact_class"]) == 2 and bool(met["rattles"])
+    assert 0 < float(met["fraction_contact"]) < 0.5
+    # the alternating mesh force is the teeth's, not the damper's (the first default's was 100 % damper)
+    assert float(met["elastic_share"]) > 0.9
+    d = np.asarray(sol.mesh_deflection())
+    assert d.max() > 0 and d.min() < -float(m.backlash_gap)
+
+
+def test_default_driveline_keeps_the_papers_frequencies_and_no_mesh_line(default_steady):
+    m, sol = default_steady
+    p = m.params
+    rel = rj.linear_modes(p).frequencies_hz
+    assert rel[0] == pytest.approx(10.0, rel=1e-3) and rel[1] == pytest.approx(470.0, rel=1e-3)
+    # the mesh damping lies in the paper's rattle range on the Eq. 7 scale of the version-2 reduction
+    zeta = float(rj.reduce_to_single_dof(p, 2, nominal_load=rj.DEFAULT_NOMINAL_LOAD).to_dimensionless().zeta)
+    assert 1e-3 <= zeta <= 1e-2
+    # spectrum of the deflection: the mesh frequency (360 Hz, also engine order 12 with z1 = 24) does not stand
+    # out of the engine-order comb around it (orders 11 and 13)
+    ts = np.asarray(sol.ts)
+    freqs, amps = rj.amplitude_spectrum(np.asarray(sol.mesh_deflection()), ts[1] - ts[0])
+    at = lambda f: amps[np.argmin(np.abs(freqs - f))]  # noqa: E731
+    assert at(360.0) < 3 * max(at(330.0), at(390.0)), (at(330.0), at(360.0), at(390.0))
+
+
+def test_default_reduced_to_eq7_version_2_rattles_with_the_papers_forcing():
+    p = rj.default_driveline_parameters()
+    red = rj.reduce_to_single_dof(p, 2, nominal_load=rj.DEFAULT_NOMINAL_LOAD).to_dimensionless()
+    # T1 is derived so that version 2 gives the paper's B1 (its Fig. 4 forcing), at eta = 16.67
+    assert float(red.amplitudes[0]) == pytest.approx(rj.PAPER_B1, rel=1e-9)
+    sol = rj.solve(red, 20, unit="excitation", save=10 * 1024, save_from=10, rtol=1e-8, atol=1e-10)
+    counts = rj.impacts_per_cycle(sol.ts, sol.mesh_deflection(), red.eta, float(red.excitation_period))
+    assert np.all(counts["drive_impacts"] + counts["back_impacts"] >= 1)
+
+
+def test_eq3_mean_drag_equals_eq1():
+    """The wheel drag term of Eq. 3 (derived here, not in the paper) against Eq. 1 with -T_D0 on I4."""
+    m4 = rj.default_driveline(relative=False, drag_torque=0.05)
+    m3 = rj.default_driveline(relative=True, drag_torque=0.05)
+    y4 = _initial_absolute(m4.params)
+    span = float(m3.excitation_period)
+    ts = np.linspace(0.0, span, 101)
+    s4 = rj.solve(m4, span, y0=y4, save=ts, rtol=1e-11, atol=1e-13)
+    s3 = rj.solve(m3, span, y0=m4.to_relative(y4), save=ts, rtol=1e-11, atol=1e-13)
+    rel, y = np.asarray(jax.vmap(m4.to_relative)(s4.ys)), np.asarray(s3.ys)
+    scale = np.abs(y).max(axis=0)
+    np.testing.assert_allclose(rel / scale, y / scale, atol=1e-5)
+    # and the drag does load the drive flank: without it the relative motion differs
+    s0 = rj.solve(rj.default_driveline(), span, y0=m4.to_relative(y4), save=ts, rtol=1e-11, atol=1e-13)
+    assert np.max(np.abs(np.asarray(s0.ys) - y) / scale) > 1e-3
+    with pytest.raises(ValueError, match="drag_damping"):
+        rj.default_driveline(relative=True, drag_damping=1e-4)
+
+
 def test_three_reductions():
     p = rj.default_driveline_parameters()
     r3, r4 = float(p.base_radius3), float(p.base_radius4)
@@ -124,6 +202,9 @@ def test_three_reductions():
         red = d.to_dimensionless()
         assert float(red.eta) == pytest.approx(16.6667, rel=1e-4)  # 0.1 mm at x_st = 600 N / 1e8 N/m
         b1[v] = float(red.amplitudes[0])
+        # the reduction's own forcing: B1 = (T1 / r3) / P_N * M_z / m1
+        want_b1 = float(p.engine.amplitudes[0]) / r3 / rj.DEFAULT_NOMINAL_LOAD * float(d.mass) / m1
+        assert b1[v] == pytest.approx(want_b1, rel=1e-12)
     # versions (1) and (2) keep the full model's mesh mode (the paper: f3 "very close" to Eq. 7's)
     f_mesh = rj.linear_modes(p).frequencies_hz[-1]
     assert wn[2] == pytest.approx(f_mesh, rel=0.05)

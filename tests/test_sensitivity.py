@@ -5,7 +5,6 @@ import pytest
 
 import rattlejax as rj
 
-SHORT = rj.RattleObjective(transient=10, duration=4)
 DESIGN = rj.RattleObjective(transient=5, duration=2)
 # Eq. 7 at zeta = 0.05 forgets its start within ~100 t*, far less than one excitation period (645 t*)
 TIGHT = rj.RattleObjective(transient=2, duration=2, rtol=1e-10, atol=1e-10)
@@ -42,12 +41,21 @@ def test_forward_and_reverse_modes_agree():
     np.testing.assert_allclose(fwd.gradient[2], rev.gradient[2], rtol=2e-3)
 
 
-def test_clutch_stiffness_gradient_through_eq3_matches_central_difference():
-    model = rj.default_driveline()
-    s = rj.sensitivity(model, ("clutch.k1", "clutch.c1"), objective=SHORT, mode="forward")
+# the periodic impacting driveline: periods 20-24 after rest, where it repeats every excitation period
+RATTLING = rj.RattleObjective(transient=20, duration=4, rtol=1e-10, atol=1e-13)
+
+
+def test_clutch_gradients_through_eq3_where_the_teeth_hit_match_central_differences():
+    """Issue 12: dR/dk_c1 and dR/dH_c on a driveline that rattles (two drive-flank and one back-flank impact
+    per excitation period, periodic), AD against central differences to 1e-3 relative."""
+    model = rj.periodic_rattle_driveline()
+    sol = rj.solve(model, 24, unit="excitation", save=4 * 4096, save_from=20, rtol=1e-10, atol=1e-13)
+    counts = rj.impacts_per_cycle(sol.ts, sol.mesh_deflection(), model.backlash_gap, float(model.excitation_period))
+    assert np.all(counts["drive_impacts"] >= 1) and np.all(counts["back_impacts"] >= 1)
+    s = rj.sensitivity(model, ("clutch.k1", "clutch.hysteresis"), objective=RATTLING, mode="forward")
     assert bool(s.ok)
-    # measured 5e-5 and 2.4e-4: exact backlash and stiffness kinks, tolerance 1e-9
-    assert np.max(s.relative_error) < 5e-4, str(s)
+    # measured 6e-5 and 1.5e-5
+    assert np.max(s.relative_error) < 1e-3, str(s)
     # stiffer first stage, more rattle: the 10 Hz clutch mode moves towards the 30 Hz firing order
     assert s.gradient[0] > 0
 
@@ -67,12 +75,13 @@ def test_ensemble_mean_gradient_agrees_with_difference_of_mean():
 
 
 def test_sweep_gradient_matches_slope_of_the_curve():
-    model = rj.default_driveline()
-    ks = np.array([6.0, 6.01, 9.0, 9.01])
-    sw = rj.sensitivity_sweep(model, "clutch.k1", ks, objective=TIGHT)
+    # in the periodic impacting window (from rest, the first periods' impact onsets make R(k_c1) rough)
+    model = rj.periodic_rattle_driveline()
+    ks = np.array([8.0, 8.01])
+    sw = rj.sensitivity_sweep(model, "clutch.k1", ks, objective=RATTLING)
     assert np.all(sw.ok)
-    slope = np.diff(sw.intensity)[[0, 2]] / 0.01
-    mid = 0.5 * (sw.gradient[[0, 2]] + sw.gradient[[1, 3]])
+    slope = np.diff(sw.intensity) / 0.01
+    mid = 0.5 * (sw.gradient[0] + sw.gradient[1])
     np.testing.assert_allclose(mid, slope, rtol=1e-3)
     assert list(sw.to_dataset().dims) == ["clutch.k1"]
 
@@ -99,19 +108,20 @@ def test_bad_parameter_names_and_modes_fail_before_compiling():
         rj.RattleObjective(duration=0)
 
 
-def test_optimiser_finds_the_grid_minimum_of_the_hysteresis():
-    """H_c has an interior optimum for the default driveline (friction damps the clutch mode but transmits
-    torque); L-BFGS-B must land within one grid spacing of the grid search's best point and not above it."""
-    model = rj.default_driveline()
-    grid = np.linspace(0.0, 0.3, 7)
-    g = rj.grid_search(model, "clutch.hysteresis", [grid], objective=DESIGN)
-    opt = rj.minimise_rattle(model, "clutch.hysteresis", (0.0, 0.3), objective=DESIGN, max_iterations=20)
-    assert 0.0 < g.x[0] < 0.3  # interior on the grid
+def test_optimiser_finds_the_grid_minimum_of_the_mean_load():
+    """A mean load B0 (a drag) has an interior optimum for Eq. 7 at zeta = 0.05: it first holds the teeth in
+    contact (fewer impacts), then the load's own stiffness-parametric forcing grows. L-BFGS-B must land within
+    one grid spacing of the grid search's best point and not above it."""
+    model = periodic_gear()
+    # (below 0.2 there is a second, shallower minimum at the bound: B0 = 0.1 is a local minimum of R)
+    grid = np.linspace(0.2, 0.6, 5)
+    g = rj.grid_search(model, "mean_force", [grid], objective=DESIGN)
+    opt = rj.minimise_rattle(model, "mean_force", (0.2, 0.6), objective=DESIGN, max_iterations=20)
+    assert 0.2 < g.x[0] < 0.6  # interior on the grid
     assert opt.value <= g.value * (1 + 1e-9)
     assert abs(opt.x[0] - g.x[0]) <= grid[1] - grid[0]
-    # first-order condition at an interior optimum, in the optimiser's unit-box coordinate (the gradient at
-    # the grid's neighbouring points is ~10x larger)
-    assert abs(opt.gradient[0]) * 0.3 < 2e-2 * opt.value
+    # first-order condition at an interior optimum, in the optimiser's unit-box coordinate
+    assert abs(opt.gradient[0]) * 0.4 < 2e-2 * opt.value
 
 
 def test_ensemble_summary_flags_diverging_member_gradients():

@@ -46,3 +46,27 @@ def test_transient_decays_to_steady_state():
     m = model()
     sol = rj.solve(m, 1000.0, save=np.array([990.0, 1000.0]), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(np.asarray(sol.ys), steady_state(np.array([990.0, 1000.0])), atol=1e-7)
+
+
+def test_contact_only_damping_is_the_same_linear_oscillator_while_in_contact():
+    # damping_mode="contact" differs from the paper's damping only inside the gap; with the gap never open the
+    # closed form (which has the damper acting) must hold exactly as for "always"
+    m = rj.GearRattle1DOF(
+        zeta=ZETA, eta=2.0, nu=NU, z1=Z1, mean_force=B0, amplitudes=AMPS, phases=PHASES,
+        stiffness=rj.ConstantStiffness(K), damping_mode="contact",
+    )
+    ts = np.linspace(0.0, 300.0, 61)
+    sol = rj.solve(m, 300.0, y0=steady_state(np.array([0.0]))[0], save=ts, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(sol.ys), steady_state(ts), atol=2e-8)
+
+
+def test_contact_only_damping_leaves_the_free_flight_undamped():
+    # inside the gap the wheel flies freely: with "contact" damping z' is constant there (no force at all),
+    # with "always" it decays like exp(-2 zeta t)
+    common = dict(zeta=0.05, eta=50.0, nu=NU, z1=Z1, amplitudes=[0.0], stiffness=rj.ConstantStiffness(K))
+    y0 = np.array([-1.0, -0.01])  # in the gap, moving towards the back flank (reached after ~4900 t*)
+    ts = np.array([0.0, 100.0])
+    for mode, want in (("contact", -0.01), ("always", -0.01 * np.exp(-2 * 0.05 * 100.0))):
+        m = rj.GearRattle1DOF(**common, damping_mode=mode)
+        sol = rj.solve(m, 100.0, y0=y0, save=ts, rtol=1e-12, atol=1e-14)
+        assert float(sol.ys[-1, 1]) == pytest.approx(want, rel=1e-9)

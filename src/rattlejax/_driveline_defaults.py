@@ -124,7 +124,7 @@ def default_driveline(relative: bool = True, **overrides):
 
 
 #: The periodic impacting variant (see :func:`periodic_rattle_driveline`).
-PERIODIC_RATTLE = dict(drag_torque=0.002, clutch_c1=0.1, backlash_width=2e-6)
+PERIODIC_RATTLE = dict(drag_torque=0.002, clutch_c1=0.1, backlash_width=2e-7)
 
 
 def periodic_rattle_driveline(relative: bool = True, **overrides):
@@ -135,9 +135,11 @@ def periodic_rattle_driveline(relative: bool = True, **overrides):
     ``drag_torque = 0.002`` N m (balanced by the engine's mean torque; about 1 % of what would hold the wheel on
     the drive flank against the pinion's acceleration), ten times the clutch's stage-1 viscous damping,
     ``c_c1 = 0.1`` N m s/rad (which damps the impact-fed 10 Hz clutch oscillation that keeps the default
-    aperiodic), and backlash kinks smoothed over 2 um (of the 100 um gap) so that AD gradients converge fast.
-    Measured (``tests/test_driveline.py``, ``tests/test_sensitivity.py``): double-sided rattle, two drive-flank
-    and one back-flank impact per excitation period, the same every period after about 60 periods from rest.
+    aperiodic), and backlash kinks smoothed over 0.2 um (of the 100 um gap; the drive-flank impacts here
+    compress the teeth by about 0.3 um, so a 2 um band would soften them away) so that AD gradients converge.
+    Measured (``tests/test_sensitivity.py``): double-sided rattle, two drive-flank and one back-flank impact per
+    excitation period, the same every period from about 20 periods after rest; AD and central differences of
+    the rattle intensity over periods 20-24 agree to 6e-5 (k_c1), 1.5e-5 (H_c), 1.7e-4 (c_c1) at rtol 1e-10.
     """
     base = default_driveline_parameters()
     values = dict(
