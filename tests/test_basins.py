@@ -1,9 +1,13 @@
-"""Coexisting attractors and basins: a bistable pre-loaded backlash oscillator, the grouping rules."""
+"""Coexisting attractors and basins: a bistable pre-loaded backlash oscillator, the grouping rules, exponents per
+attractor."""
+
+import math
 
 import numpy as np
 import pytest
 
 import rattlejax as rj
+from rattlejax._attractor_lyapunov import attractor_lyapunov
 from rattlejax._basins import basins, group_attractors
 from rattlejax._periodic_orbit import periodic_orbit
 
@@ -30,7 +34,13 @@ def test_two_coexisting_orbits_with_their_basins(bistable):
     assert set(np.unique(b.label)) == {0, 1}
 
 
-def test_attractors_agree_with_the_closed_form_and_with_shooting(bistable):
+@pytest.fixture(scope="module")
+def rattle_orbit(bistable):
+    m, b = bistable
+    return periodic_orbit(m, 1.0, y0=b.attractors[0].state, t0=b.t_end)
+
+
+def test_attractors_agree_with_the_closed_form_and_with_shooting(bistable, rattle_orbit):
     m, b = bistable
     quiet, rattle = b.attractors[1], b.attractors[0]
     # the contact-free attractor is the linear steady state z = B0 + Im(H B1 exp(i w t))
@@ -38,7 +48,7 @@ def test_attractors_agree_with_the_closed_form_and_with_shooting(bistable):
     phase = np.exp(1j * W * b.t_end)
     np.testing.assert_allclose(quiet.state, [B0 + (h * phase).imag, (1j * W * h * phase).imag], atol=1e-6)
     # the rattling attractor is a stable periodic orbit: shooting from it converges without moving far
-    o = periodic_orbit(m, 1.0, y0=rattle.state, t0=b.t_end)
+    o = rattle_orbit
     assert bool(o.converged) and bool(o.stable)
     np.testing.assert_allclose(o.y0, rattle.state, atol=1e-4)
     assert float(o.liouville) == pytest.approx(-2 * ZETA, rel=1e-6)
@@ -74,3 +84,21 @@ def test_bad_basin_arguments():
         basins(m, [0.0], [0.0], components=(0, 0))
     with pytest.raises(ValueError, match="max_period"):
         basins(m, [0.0], [0.0], window=1.0, max_period=12)
+
+
+def test_exponent_per_attractor_with_its_spreads(bistable, rattle_orbit):
+    m, b = bistable
+    n_periods = 5
+    r = b.lyapunov(m, members=2, duration=n_periods, rtols=(1e-8, 1e-10))
+    assert r.exponents.shape == (2, 2, 2) and np.all(np.isfinite(r.exponents))
+    assert r.names == tuple(a.name for a in b.attractors)
+    # on a periodic orbit the k = 1 tangent run from e1 has grown to |M^N e1| after N periods (M: the shooting
+    # monodromy), so the finite-time exponent is log|M^N e1| / (N T): the two derivative paths agree
+    mono = np.linalg.matrix_power(rattle_orbit.monodromy, n_periods)
+    expected = math.log(np.linalg.norm(mono[:, 0])) / (n_periods * float(rattle_orbit.period))
+    np.testing.assert_allclose(r.exponents[0], expected, atol=2e-5)
+    # the contact-free orbit is linear: its exponents are -zeta (a complex pair), up to the finite time
+    assert r.mean[1] == pytest.approx(-ZETA, abs=2e-4)
+    assert np.all(r.spread_members < 1e-5) and np.all(r.spread_tolerance < 1e-5)
+    with pytest.raises(ValueError, match="n_blocks"):
+        attractor_lyapunov(m, b, duration=0.5)

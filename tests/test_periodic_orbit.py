@@ -3,6 +3,8 @@ vmapped members."""
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -26,12 +28,13 @@ def orbit(model):
 
 @pytest.fixture(scope="module")
 def reference_flow(model, orbit):
-    """An independent flow over one period (rj.solve, tighter tolerance), saved densely for the impact check."""
+    """An independent flow over one period (rj.solve, adaptive dopri8 at 1e-12 without the tangent in the error
+    control), saved densely for the impact check."""
     T = float(orbit.period)
     ts = np.linspace(0.0, T, 4001)
 
     def flow(y):
-        return rj.solve(model, T, y0=y, save=ts, solver="dopri8", rtol=1e-13, atol=1e-13, on_failure="raise")
+        return rj.solve(model, T, y0=y, save=ts, solver="dopri8", rtol=1e-12, atol=1e-12, on_failure="raise")
 
     return flow
 
@@ -57,10 +60,8 @@ def test_multipliers_obey_liouville(orbit):
     assert bool(orbit.stable) and 0 < float(orbit.spectral_radius) < 1
 
 
-def test_monodromy_matches_central_difference_through_impacts(orbit, reference_flow):
-    # the backlash is continuous: the jacfwd monodromy needs no saltation matrix at the contact changes.
-    # Through the exact kinks the AD tangent converges slowly with the tolerance (measured 0.06-0.3 % at
-    # dopri8 1e-12, 1.5e-4 with a smoothed backlash); a dropped or wrong contact term would be O(1).
+def test_monodromy_matches_central_difference_through_impacts(model, orbit, reference_flow):
+    # the backlash is continuous: the monodromy needs no saltation matrix at the contact changes
     h = 1e-5
     cols = []
     for e in np.eye(2):
@@ -69,9 +70,20 @@ def test_monodromy_matches_central_difference_through_impacts(orbit, reference_f
         cols.append((plus - minus) / (2 * h))
     fd = np.stack(cols, axis=1)
     scale = np.abs(fd).max()
-    assert np.abs(orbit.monodromy - fd).max() <= 1e-2 * scale
+    # the default (variational equation, error-controlled with the state): measured 2.8e-6 against a difference
+    # of dopri8 1e-13 flows
+    assert np.abs(orbit.monodromy - fd).max() <= 1e-4 * scale
+    # jax.jacfwd through rj.solve_traced: through the exact kinks the derivative of the Runge-Kutta steps that
+    # straddle a kink is not error-controlled, so it converges slowly with the tolerance (measured 0.3 % at
+    # tsit5 1e-12, 2 % at 1e-10); a dropped or wrong contact term would be O(1)
+    T = float(orbit.period)
+    cfg = rj.SolveConfig(solver="tsit5", n_cycles=16, save_final=True, max_steps=200_000, adjoint="forward")
+    jac = jax.jit(jax.jacfwd(lambda y: rj.solve_traced(model, y, 0.0, T, 1e-12, 1e-12, None, None, cfg).ys[-1]))
+    mono = np.asarray(jac(jnp.asarray(orbit.y0)))
+    assert np.abs(mono - fd).max() <= 1e-2 * scale
+    assert np.linalg.det(mono) == pytest.approx(math.exp(-2 * ZETA * T), rel=1e-6)
     mu_fd = np.sort(np.abs(np.linalg.eigvals(fd)))[::-1]
-    assert float(np.abs(orbit.multipliers[0])) == pytest.approx(mu_fd[0], rel=1e-2)
+    assert float(np.abs(orbit.multipliers[0])) == pytest.approx(mu_fd[0], rel=1e-4)
 
 
 def test_linear_oscillator_orbit_and_multipliers_in_closed_form():
@@ -103,8 +115,8 @@ def test_vmapped_members_equal_single_orbits(model, orbit):
     single = [orbit, periodic_orbit(rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False), 1.0,
                                     y0=[-16.6, 0.0], **SETTINGS)]
     # a batch of two is not bit-identical to a single solve (vectorised rounding moves adaptive steps), so the
-    # members agree to the method's accuracy: the orbit to the Newton tolerance, the monodromy to the AD
-    # tangent's accuracy through the exact kinks (measured 1e-3 relative between batch and single)
+    # members agree to the method's accuracy: the orbit to the Newton tolerance, the monodromy to the
+    # tangent's accuracy through the exact kinks
     for i, s in enumerate(single):
         member = batch.member(i)
         np.testing.assert_allclose(member.y0, s.y0, atol=1e-9)

@@ -100,6 +100,13 @@ class BasinMap:
         """More than one attractor (an aperiodic group counts as one) was found on the grid."""
         return len(self.attractors) > 1
 
+    def lyapunov(self, model, **kwargs):
+        """The largest Lyapunov exponent of each attractor with its spread over members and tolerances:
+        :func:`rattlejax._attractor_lyapunov.attractor_lyapunov` (``members``, ``duration``, ``rtols``, ...)."""
+        from ._attractor_lyapunov import attractor_lyapunov
+
+        return attractor_lyapunov(model, self, **kwargs)
+
     def summary(self) -> str:
         lines = [f"{len(self.attractors)} attractor(s) on a {self.label.shape[0]} x {self.label.shape[1]} grid"]
         for a in self.attractors:
