@@ -29,20 +29,17 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-NEWTON_ITERATIONS = 8
+NEWTON_ITERATIONS = 6
+MIN_ITERATIONS = 4
 
 
 def _poly(c, x):
-    """Horner: ``sum_n c[..., n] x^n`` and its derivative in ``x``; ``c`` (C, D+1), ``x`` (C,).
-    A ``fori_loop`` (not unrolled) keeps the compiled program small."""
-    D = c.shape[1] - 1
-    ct = c.T
-
-    def body(i, vd):
-        v, d = vd
-        return v * x + ct[D - i], d * x + v
-
-    v, d = jax.lax.fori_loop(1, D + 1, body, (ct[D], jnp.zeros_like(x)))
+    """Horner: ``sum_n c[..., n] x^n`` and its derivative in ``x``; ``c`` (C, D+1), ``x`` (C,)."""
+    v = c[:, -1]
+    d = jnp.zeros_like(x)
+    for n in range(c.shape[1] - 2, -1, -1):
+        d = d * x + v
+        v = v * x + c[:, n]
     return v, d
 
 
@@ -93,30 +90,34 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     state = dict(b=b, yw=w, yv=v, ths=jnp.zeros_like(z), gs1=g1, gs2=g2, active=active,
                  cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     jj = jnp.arange(M)
+    nodes_w = nodes[:, 0::2]
 
     def body(s):
         b, yw, yv, ths, active = s["b"], s["yw"], s["yv"], s["ths"], s["active"]
         f = (b == 1).astype(jnp.int32)
-        nv = _select(nodes, f)  # (C, 6, M+1)
-        wn = yw[:, None] * nv[:, 0] + yv[:, None] * nv[:, 2] + nv[:, 4]
+        nv = _select(nodes_w, f)  # (C, 3, M+1): A, B, P at the nodes
+        wn = yw[:, None] * nv[:, 0] + yv[:, None] * nv[:, 1] + nv[:, 2]
         s1 = jnp.where(b == 0, 1.0, -1.0)
         gap = b == 1
-        g1n = s1[:, None] * wn
-        g2n = jnp.where(gap[:, None], wn + eta[:, None], jnp.inf)
+        # distance to the nearer boundary at every node (one array for both of the gap's boundaries)
+        gn = jnp.where(gap[:, None], jnp.minimum(-wn, wn + eta[:, None]), s1[:, None] * wn)
         rf = _select(rho_fine, f)
         rho = jnp.abs(yw) * rf[:, 0] + jnp.abs(yv) * rf[:, 1] + rf[:, 2]
         qs = jnp.clip(jnp.floor(ths * M).astype(jnp.int32), 0, M - 1)
         valid = jj[None, :] >= qs[:, None]
         first = jj[None, :] == qs[:, None]
-        l1 = jnp.where(first, s["gs1"][:, None], g1n[:, :-1])
-        l2 = jnp.where(first, s["gs2"][:, None], g2n[:, :-1])
-        r1, r2 = g1n[:, 1:], g2n[:, 1:]
-        fl1 = valid & ((r1 < 0) | (jnp.minimum(l1, r1) < rho[:, None]))
-        fl2 = valid & ((r2 < 0) | (jnp.minimum(l2, r2) < rho[:, None]))
-        flag = fl1 | fl2
+        gs = jnp.minimum(s["gs1"], s["gs2"])
+        left = jnp.where(first, gs[:, None], gn[:, :-1])
+        right = gn[:, 1:]
+        # in the interval where the member has just crossed into the branch (g = 0 at theta_s, moving inward)
+        # only a sign change counts: a dip needs a maximum and a minimum inside one node interval
+        entered = first & (gs == 0)[:, None]
+        flag = valid & ((right < 0) | ((jnp.minimum(left, right) < rho[:, None]) & ~entered))
         has = jnp.any(flag, axis=1) & active
         q = jnp.argmax(flag, axis=1).astype(jnp.int32)
-        use2 = ~jnp.take_along_axis(fl1, q[:, None], 1)[:, 0]
+        w_r = jnp.take_along_axis(wn, q[:, None] + 1, 1)[:, 0]
+        # which boundary: in the gap the back flank's when the node lies in its half
+        use2 = gap & (w_r < -0.5 * eta)
         # the distance polynomial on interval q, in phi in [0, 1]
         L = _interval(local, f, q)  # (C, 3, D+1)
         wc = yw[:, None] * L[:, 0] + yv[:, None] * L[:, 1] + L[:, 2]
@@ -128,14 +129,20 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         g_b, gp_b = _poly(gc, jnp.ones_like(phi_a))
         exit_ = g_b < 0
         has_min = ~exit_ & (gp_a < 0) & (gp_b > 0)
-        # minimum of g: Newton on g' from the root of its linear interpolant
-        phi_m = jnp.clip(phi_a - gp_a * (1.0 - phi_a) / jnp.where(gp_b != gp_a, gp_b - gp_a, 1.0), phi_a, 1.0)
-        def newton_min(_, p):
-            _, d1, d2 = _poly2(gc, p)
-            return jnp.clip(p - d1 / jnp.where(d2 != 0, d2, 1.0), phi_a, 1.0)
+        # minimum of g: Newton on g' from the root of its linear interpolant (only when some member needs it)
 
-        phi_m = jax.lax.fori_loop(0, NEWTON_ITERATIONS, newton_min, phi_m)
-        g_m, _ = _poly(gc, phi_m)
+        def minimum(_):
+            p = jnp.clip(phi_a - gp_a * (1.0 - phi_a) / jnp.where(gp_b != gp_a, gp_b - gp_a, 1.0), phi_a, 1.0)
+            for _ in range(MIN_ITERATIONS):
+                _, d1, d2 = _poly2(gc, p)
+                p = jnp.clip(p - d1 / jnp.where(d2 != 0, d2, 1.0), phi_a, 1.0)
+            gm, _, d2 = _poly2(gc, p)
+            # start for the root before the minimum: the parabola through it (exact in the grazing limit)
+            start = jnp.clip(p - jnp.sqrt(jnp.maximum(-2.0 * gm / jnp.where(d2 > 0, d2, 1.0), 0.0)), phi_a, p)
+            return p, gm, start
+
+        phi_m, g_m, dip_start = jax.lax.cond(jnp.any(has_min & has), minimum,
+                                             lambda _: (jnp.ones_like(g_b), g_b, jnp.ones_like(g_b)), None)
         dip = has_min & (g_m < 0)
         event = has & (exit_ | dip)
         lo = phi_a
@@ -145,16 +152,17 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         phi = lo + (hi - lo) * ga / jnp.where(ga - g_hi > 0, ga - g_hi, 1.0)
         # right after a crossing g(phi_a) = 0 is the old root: search the next one from the right end
         just_crossed = (q == qs) & (jnp.where(use2, s["gs2"], s["gs1"]) == 0)
-        phi = jnp.where(just_crossed, hi, phi)
-        def newton_root(_, s3):
-            phi, lo, hi = s3
+        # (start there from the parabola with the slope at theta_s through the right end)
+        span = jnp.maximum(1.0 - phi_a, 1e-300)
+        curv = (g_b - gp_a * span) / (span * span)
+        back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
+        phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
+        for _ in range(NEWTON_ITERATIONS):
             gv, gd = _poly(gc, phi)
             lo = jnp.where(gv > 0, phi, lo)
             hi = jnp.where(gv <= 0, phi, hi)
             nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
-            return jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi)), lo, hi
-
-        phi, lo, hi = jax.lax.fori_loop(0, NEWTON_ITERATIONS, newton_root, (phi, lo, hi))
+            phi = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
         # crossing state and the new branch
         _, wd = _poly(wc, phi)
         vc = wd / hl
@@ -176,8 +184,8 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         gs2_new = jnp.where(b_new == 1, jnp.where(b == 2, 0.0, eta), jnp.inf)
         # no event: advance to the right node of interval q
         th_r = (q + 1.0) / M
-        gr1 = jnp.take_along_axis(g1n, q[:, None] + 1, 1)[:, 0]
-        gr2 = jnp.take_along_axis(g2n, q[:, None] + 1, 1)[:, 0]
+        gr1 = s1 * w_r
+        gr2 = jnp.where(gap, w_r + eta, jnp.inf)
         ev = event
         adv = has & ~event
         done = active & (~has | (adv & (q == M - 1)))

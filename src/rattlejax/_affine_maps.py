@@ -151,7 +151,7 @@ def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases
     T = grid.h.size
     hl = grid.h / M
     kmax = float(np.max(np.abs(grid.k0) + np.abs(grid.k1) * grid.h))
-    rate = math.sqrt(kmax) + 2.0 * zeta + float(max(np.max(np.abs(omegas), initial=0.0), 1.0))
+    rate = math.sqrt(kmax) + 2.0 * zeta + float(np.max(np.abs(omegas), initial=0.0))
     D = taylor_degree(rate, float(hl.max()))
     kf0 = np.stack([grid.k0, np.zeros(T)], axis=1)  # (T, 2)
     kf1 = np.stack([grid.k1, np.zeros(T)], axis=1)
