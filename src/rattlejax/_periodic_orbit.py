@@ -19,7 +19,7 @@ hand-written Jacobian), in one of two ways:
 
 Measured on the paper's case at zeta = 0.02 (a double-sided rattle orbit of one excitation period with ~28
 contact changes), against a central difference of a dopri8 1e-13 flow: the variational monodromy agrees to
-2.7e-6 (relative, max norm) from rtol 1e-10 on (tsit5 or dopri8: the difference's own accuracy), the jacfwd one to
+2.8e-6 (relative, max norm) from rtol 1e-10 on (tsit5 or dopri8: the difference's own accuracy), the jacfwd one to
 2e-2 (tsit5 1e-10), 3e-3 (1e-12), 1e-4 (1e-13): through an exact backlash kink the derivative of a Runge-Kutta step
 that straddles the kink is not controlled by the state's error estimate. Both satisfy Liouville's identity
 below to ~1e-8. The Floquet multipliers are the eigenvalues of ``M`` at the converged ``y*``; the orbit is
