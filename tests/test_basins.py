@@ -8,7 +8,7 @@ import pytest
 
 import rattlejax as rj
 from rattlejax._attractor_lyapunov import attractor_lyapunov
-from rattlejax._basins import basins, group_attractors
+from rattlejax._basins import basins, group_attractors, reduce_periods
 from rattlejax._periodic_orbit import periodic_orbit
 
 W, B1, ZETA, B0 = 0.8, 0.2, 0.02, 1.0
@@ -102,3 +102,14 @@ def test_exponent_per_attractor_with_its_spreads(bistable, rattle_orbit):
     assert np.all(r.spread_members < 1e-5) and np.all(r.spread_tolerance < 1e-5)
     with pytest.raises(ValueError, match="n_blocks"):
         attractor_lyapunov(m, b, duration=0.5)
+
+
+def test_period_reduced_to_the_orbit_a_member_approaches():
+    # approaching a period-2 cycle along a multiplier -0.5 per cycle: the deviation flips sign every cycle
+    cycle = np.array([[1.0, 0.0], [-1.0, 0.5]])
+    n = np.arange(40)
+    dev = 1e-3 * (-0.5) ** (n // 2)
+    x = cycle[n % 2] + dev[:, None]
+    assert list(reduce_periods(x[None], np.array([4]), tol=1e-2)) == [2]
+    assert list(reduce_periods(x[None], np.array([4]), tol=1e-12)) == [4]
+    assert list(reduce_periods(x[None], np.array([0]), tol=1e-2)) == [0]

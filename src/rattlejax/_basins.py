@@ -7,7 +7,9 @@ components from the rest state) is integrated over ``transient`` excitation peri
 member's end state is classified by
 
 - its period, from the Poincare samples once per mesh period (:func:`rattlejax.detect_period`; 0 = none found:
-  quasi-periodic, chaotic or not yet settled),
+  quasi-periodic, chaotic or not yet settled), reduced to the smallest divisor that repeats to the grouping
+  tolerance (:func:`reduce_periods`: a member still approaching a period-12 orbit along a negative multiplier
+  can first pass the detection at 24),
 - its impact class over the window (none / single-sided / double-sided, :func:`rattlejax.impact_statistics`),
 
 and members with the same period whose Poincare cycles coincide (to ``period_rtol`` of the state scale, allowing
@@ -151,6 +153,22 @@ def _same_cycle(a, b, shift: int, tol: float) -> bool:
         if np.max(np.abs(np.roll(b, s, axis=0) - a)) <= tol:
             return True
     return False
+
+
+def reduce_periods(cycles, period, tol: float):
+    """The smallest divisor ``d`` of each detected period ``p`` whose last ``p`` samples repeat with period ``d``
+    to ``tol`` (the grouping tolerance, looser than the detection's). A member still converging to a period-``d``
+    orbit with a negative multiplier can pass the detection at ``2 d`` before it passes at ``d``; this names
+    it by the orbit it converges to. Shapes: ``cycles (n_members, n, n_state)``, ``period (n_members,)``."""
+    out = np.array(period, dtype=int, copy=True)
+    for m in np.nonzero(out > 1)[0]:
+        p = int(out[m])
+        c = cycles[m, -p:]
+        for d in range(1, p):
+            if p % d == 0 and np.max(np.abs(c[d:] - c[:-d])) <= tol:
+                out[m] = d
+                break
+    return out
 
 
 def group_attractors(cycles, period, impact_class, ok, *, shift: int = 1, tol: float):
@@ -306,7 +324,9 @@ def basins(
     stats = impact_statistics(ts, defl, rate, np.asarray(model.backlash_gap))
     impact = np.where(ok, stats.impact_class, 0)
     scale = float(np.nanmax(np.abs(samples[ok]))) if ok.any() else 1.0
-    labels, reps = group_attractors(samples, period, impact, ok, shift=shift, tol=10 * period_rtol * (1.0 + scale))
+    tol = 10 * period_rtol * (1.0 + scale)
+    period = reduce_periods(samples, period, tol)
+    labels, reps = group_attractors(samples, period, impact, ok, shift=shift, tol=tol)
 
     counts = np.bincount(labels[labels >= 0], minlength=len(reps))
     order = np.argsort(-counts, kind="stable")
@@ -326,4 +346,4 @@ def basins(
                     float(ts[0, -1]))
 
 
-__all__ = ["Attractor", "BasinMap", "basins", "group_attractors"]
+__all__ = ["Attractor", "BasinMap", "basins", "group_attractors", "reduce_periods"]
