@@ -100,8 +100,11 @@ class PeriodicOrbit(eqx.Module):
 
     @property
     def liouville(self) -> np.ndarray:
-        """``log det M / T``; for Eq. 7 it equals ``-2 zeta`` (Liouville), shape ``(...)``."""
-        return np.log(np.abs(np.prod(self.multipliers, axis=-1))) / np.asarray(self.period)
+        """``log |det M| / T = sum log |mu| / T``; for Eq. 7 it equals ``-2 zeta`` (Liouville), shape ``(...)``.
+        (Over very long periods, e.g. a hunting period of pitch deviations, ``exp(-2 zeta T)`` underflows and
+        the smallest multipliers with it; this check then fails for want of float range, not of accuracy.)"""
+        with np.errstate(divide="ignore"):
+            return np.sum(np.log(np.abs(self.multipliers)), axis=-1) / np.asarray(self.period)
 
     def member(self, i: int) -> "PeriodicOrbit":
         """The ``i``-th member of a vmapped result, as a single orbit."""
