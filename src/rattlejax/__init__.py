@@ -11,6 +11,7 @@ import jax as _jax
 if _os.environ.get("RATTLEJAX_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
 
+from ._affine_engine import AffineResult as AffineResult, solve_affine as solve_affine
 from ._backlash import (
     DAMPING_MODES as DAMPING_MODES,
     backlash as backlash,
