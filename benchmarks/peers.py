@@ -7,6 +7,10 @@ amplifies any error ~1e3-fold within one period), each member with its own unifo
 ``max |y(T) - y_ref(T)| / max(|y_ref|, 1)`` against the event-located scipy DOP853 reference at 1e-12
 (``tests/reference.py``). Methods, each at several accuracy settings:
 
+- rattlejax ``affine`` (``rj.solve_affine``: exact per-branch affine step maps shared by all members, the
+  members that cross compacted and resolved exactly), steps per mesh period (exact at every setting: the
+  setting trades main-path work against buffered members); with ``--all-members`` its error and numba's are
+  taken over *every* member against the reference;
 - rattlejax ``event-rk`` (``solve_event_rk``: fused fixed grid, event-located crossings), steps per mesh period;
 - rattlejax vmapped diffrax Tsit5 (adaptive) and Kvaerno5 (implicit), tolerances;
 - numba adaptive Dormand-Prince with ``prange`` over members (``_numba_peer.py``), tolerances;
@@ -14,13 +18,15 @@ amplifies any error ~1e3-fold within one period), each member with its own unifo
 
 Writes ``results/peers.json`` (with ``speedup_vs_numba`` and ``speedup_vs_scipy_lsoda``: time at matched
 error 1e-6, interpolated in log-log between measured points) and ``results/work_precision.png``.
-Usage: ``python benchmarks/peers.py [--quick] [--n 1000]``.
+Usage: ``python benchmarks/peers.py [--quick] [--n 1000] [--methods affine,numba] [--all-members] [--repeats 5]
+[--tag NAME]``; XLA settings are read from ``XLA_FLAGS`` and recorded in the JSON.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -38,6 +44,7 @@ import rattlejax as rj  # noqa: E402
 from _common import machine, save, timed  # noqa: E402
 from rattlejax._ensemble import _stack, realisation_key  # noqa: E402
 from rattlejax._event_rk import solve_event_rk, steps_for  # noqa: E402
+from rattlejax._affine_engine import solve_affine  # noqa: E402
 from rattlejax._solve import SolveConfig, solve_traced  # noqa: E402
 
 TARGET = 1e-6
@@ -52,17 +59,42 @@ def members(n: int, zeta: float):
     return base, [with_pitch(base, draw(r)) for r in range(n)]
 
 
-def references(ms, t_end):
+def _reference_one(kw):
     from reference import reference_solution
 
-    out = []
-    for m in ms:
-        y, _ = reference_solution(zeta=float(m.zeta), eta=float(m.eta), nu=float(m.nu), z1=m.z1,
-                                  amplitudes=np.asarray(m.amplitudes), eps=float(m.stiffness.eps_alpha),
-                                  pinion=np.asarray(m.pitch.pinion), wheel=np.asarray(m.pitch.wheel), t_end=t_end,
-                                  t_eval=np.array([t_end]))
-        out.append(y[-1])
-    return np.array(out)
+    y, _ = reference_solution(**kw)
+    return y[-1]
+
+
+def references(ms, t_end, processes: int = 1, cache: Path | None = None):
+    """Event-located reference final states ``(len(ms), 2)``; with ``processes > 1`` in a process pool, and kept
+    in ``cache`` (an ``.npz`` keyed by the members' data) when given, since 1000 members take ~10 CPU minutes."""
+    kws = [dict(zeta=float(m.zeta), eta=float(m.eta), nu=float(m.nu), z1=m.z1, amplitudes=np.asarray(m.amplitudes),
+                eps=float(m.stiffness.eps_alpha), pinion=np.asarray(m.pitch.pinion), wheel=np.asarray(m.pitch.wheel),
+                t_end=t_end, t_eval=np.array([t_end])) for m in ms]
+    key = None
+    if cache is not None:
+        import hashlib
+
+        h = hashlib.sha256()
+        for kw in kws:
+            for v in kw.values():
+                h.update(np.asarray(v, dtype=float).tobytes())
+        key = h.hexdigest()[:16]
+        path = cache / f"peers_reference_{len(ms)}_{key}.npz"
+        if path.exists():
+            return np.load(path)["ys"]
+    if processes > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(processes) as pool:
+            out = np.array(pool.map(_reference_one, kws, chunksize=8))
+    else:
+        out = np.array([_reference_one(kw) for kw in kws])
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        np.savez(path, ys=out)
+    return out
 
 
 def error_of(ys, ref):
@@ -75,6 +107,35 @@ def run_event_rk(batch, n_sub, settings):
         fn = lambda: jax.block_until_ready(solve_event_rk(batch, 1.0, steps_per_mesh=spm)[0])  # noqa: E731
         first, best, ys = timed(fn, repeats=2)
         rows.append(dict(setting=spm, wall_s=best, compile_s=first - best, ys=np.asarray(ys)[:n_sub]))
+    return rows
+
+
+def run_affine(batch, settings, repeats):
+    """``rj.solve_affine`` (exact branch maps, compacted exact crossings) at several steps per mesh period; all
+    members' final states kept (its error is checked over every member). Wall time: best and median of
+    ``repeats`` calls after the first (which includes compilation and building the tables)."""
+    rows = []
+    for spm in settings:
+        def fn():
+            r = solve_affine(batch, 1.0, steps_per_mesh=spm)
+            jax.block_until_ready(r.ys)
+            return r
+
+        t = time.perf_counter()
+        r = fn()
+        first = time.perf_counter() - t
+        walls = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            r = fn()
+            walls.append(time.perf_counter() - t)
+        code = np.asarray(r.code)
+        n = code.size
+        rows.append(dict(setting=spm, wall_s=min(walls), wall_median_s=float(np.median(walls)),
+                         compile_s=first - float(np.median(walls)), ys=np.asarray(r.ys), steps=r.steps,
+                         buffered_fraction=int(r.buffered) / (n * r.steps), passes_max=int(r.passes_max),
+                         failed_members=int(np.sum(code != 0)), crossings_mean=float(np.mean(r.crossings)),
+                         multi_crossing_steps=int(np.sum(r.multi_crossing_steps)), grazing=int(np.sum(r.grazing))))
     return rows
 
 
@@ -94,7 +155,7 @@ def run_diffrax(batch, n_sub, settings, solver, t_end, n_cycles):
     return rows
 
 
-def run_numba(ms, n_sub, settings, t_end):
+def run_numba(ms, n_sub, settings, t_end, repeats=2):
     from _numba_peer import breakpoints, solve_members
 
     base = ms[0]
@@ -110,8 +171,13 @@ def run_numba(ms, n_sub, settings, t_end):
     compile_s = time.perf_counter() - t
     rows = []
     for tol in settings:
-        _, best, (ys, steps) = timed(solve_members, br, zeta, eta, pin, whl, eps, period, amps, w1, tol, tol, repeats=2)
-        rows.append(dict(setting=tol, wall_s=best, compile_s=compile_s, ys=ys[:n_sub], mean_steps=float(steps.mean())))
+        walls = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            ys, steps = solve_members(br, zeta, eta, pin, whl, eps, period, amps, w1, tol, tol)
+            walls.append(time.perf_counter() - t)
+        rows.append(dict(setting=tol, wall_s=min(walls), wall_median_s=float(np.median(walls)), compile_s=compile_s,
+                         ys=ys, mean_steps=float(steps.mean())))
     return rows
 
 
@@ -156,11 +222,22 @@ def matched_time(rows, target=TARGET):
     return min(below) if below else None
 
 
+METHODS = ("affine", "event-rk", "tsit5", "numba", "kvaerno5", "scipy")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="CI smoke size")
     ap.add_argument("--n", type=int, default=None)
+    ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")
+    ap.add_argument("--all-members", action="store_true",
+                    help="reference for every member (cached in ~/.cache/rattlejax; ~10 CPU minutes for 1000)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the affine engine and numba")
+    ap.add_argument("--tag", default=None, help="results file peers_<tag>.json (default: peers / peers_quick)")
     args = ap.parse_args(argv)
+    chosen = set(args.methods.split(","))
+    if chosen - set(METHODS):
+        ap.error(f"unknown methods {sorted(chosen - set(METHODS))}; choose from {METHODS}")
     n = args.n or (40 if args.quick else 1000)
     n_sub = 4 if args.quick else 16
     zeta = 0.05
@@ -169,48 +246,69 @@ def main(argv=None):
     n_cycles = int(math.ceil(t_end / float(base.mesh_period))) + 2
     batch = _stack(ms)
     t = time.perf_counter()
-    ref = references(ms[:n_sub], t_end)
+    n_ref = n if args.all_members else n_sub
+    ref = references(ms[:n_ref], t_end, processes=(os.cpu_count() or 1) if args.all_members else 1,
+                     cache=Path.home() / ".cache" / "rattlejax" if args.all_members else None)
     ref_s = time.perf_counter() - t
     q = args.quick
-    methods = {
-        "rattlejax event-rk": run_event_rk(batch, n_sub, [96, 160] if q else [128, 192, 256, 384, 512]),
-        "rattlejax diffrax tsit5 (vmap)": run_diffrax(batch, n_sub, [1e-8] if q else [1e-7, 1e-8, 1e-9, 1e-10], "tsit5", t_end, n_cycles),
-        "numba dopri5 prange": run_numba(ms, n_sub, [1e-8] if q else [1e-7, 1e-8, 1e-9, 1e-10], t_end),
-    }
-    nk = min(n, 100)
-    kv = run_diffrax(_stack(ms[:nk]), n_sub, [1e-8] if q else [1e-8, 1e-10], "kvaerno5", t_end, n_cycles)
-    for r in kv:
-        r["wall_s"] *= n / nk
-        r["scaled_from"] = nk
-    methods["rattlejax diffrax kvaerno5 (vmap)"] = kv
-    n_scipy = 2 if q else 6
-    for method in ("LSODA", "DOP853", "BDF", "Radau"):
-        tols = [1e-8] if q else ([1e-7, 1e-9, 1e-11] if method in ("LSODA", "DOP853") else [1e-7, 1e-9])
-        methods[f"scipy {method} loop"] = run_scipy(ms, n_scipy, tols, method, t_end, n)
+    methods = {}
+    # the affine engine and numba first and interleaved with nothing else: the ratio of these two is the headline
+    if "affine" in chosen:
+        methods["rattlejax affine"] = run_affine(batch, [12, 16] if q else [12, 16, 24, 32], args.repeats)
+    if "numba" in chosen:
+        methods["numba dopri5 prange"] = run_numba(ms, n_sub, [1e-8] if q else [1e-7, 1e-8, 1e-9, 1e-10], t_end,
+                                                   repeats=args.repeats)
+    if "event-rk" in chosen:
+        methods["rattlejax event-rk"] = run_event_rk(batch, n_sub, [96, 160] if q else [128, 192, 256, 384, 512])
+    if "tsit5" in chosen:
+        methods["rattlejax diffrax tsit5 (vmap)"] = run_diffrax(batch, n_sub, [1e-8] if q else [1e-7, 1e-8, 1e-9, 1e-10],
+                                                                "tsit5", t_end, n_cycles)
+    if "kvaerno5" in chosen:
+        nk = min(n, 100)
+        kv = run_diffrax(_stack(ms[:nk]), n_sub, [1e-8] if q else [1e-8, 1e-10], "kvaerno5", t_end, n_cycles)
+        for r in kv:
+            r["wall_s"] *= n / nk
+            r["scaled_from"] = nk
+        methods["rattlejax diffrax kvaerno5 (vmap)"] = kv
+    if "scipy" in chosen:
+        n_scipy = 2 if q else 6
+        for method in ("LSODA", "DOP853", "BDF", "Radau"):
+            tols = [1e-8] if q else ([1e-7, 1e-9, 1e-11] if method in ("LSODA", "DOP853") else [1e-7, 1e-9])
+            methods[f"scipy {method} loop"] = run_scipy(ms, n_scipy, tols, method, t_end, n)
     wp = {}
     for name, rows in methods.items():
         k = min(len(r["ys"]) for r in rows)
         for r in rows:
-            r["error"] = error_of(r.pop("ys")[:k], ref[:k])
+            ys = r.pop("ys")
+            r["error"] = error_of(ys[:min(k, n_sub)], ref[:min(k, n_sub)])
+            if args.all_members and len(ys) == n:
+                # the error over every member: this is the one compared with the target
+                r["error_subset"], r["error"] = r["error"], error_of(ys, ref)
         wp[name] = rows
         print(f"{name:36s} " + "  ".join(f"[{r['setting']:g}: err {r['error']:.1e}, {r['wall_s']:.3g} s]" for r in rows))
     matched = {name: matched_time(rows) for name, rows in wp.items()}
-    ours = matched["rattlejax event-rk"]
+    ours = matched.get("rattlejax event-rk")
     best_ours = min((v for k, v in matched.items() if k.startswith("rattlejax") and v is not None), default=None)
     speed = lambda peer: None if matched.get(peer) is None or best_ours is None else matched[peer] / best_ours  # noqa: E731
+    affine = matched.get("rattlejax affine")
+    numba_t = matched.get("numba dopri5 prange")
     payload = {
         "problem": f"Eq. 7 paper data, zeta = {zeta}, uniform pitch deviations, one excitation period from rest",
         "n_members": n, "error_subset": n_sub, "reference": "scipy DOP853 1e-12 event-located (tests/reference.py)",
         "reference_s": ref_s, "target_error": TARGET, "work_precision": wp, "time_at_target_s": matched,
-        "event_rk_steps": {str(r["setting"]): steps_for(base, 1.0, r["setting"]) for r in wp["rattlejax event-rk"]},
+        "event_rk_steps": {str(r["setting"]): steps_for(base, 1.0, r["setting"]) for r in wp.get("rattlejax event-rk", [])},
         "speedup_vs_numba": speed("numba dopri5 prange"),
         "speedup_vs_scipy_lsoda": speed("scipy LSODA loop"),
-        "speedup_event_rk_vs_diffrax_tsit5": None if ours is None or matched["rattlejax diffrax tsit5 (vmap)"] is None
+        "speedup_event_rk_vs_diffrax_tsit5": None if ours is None or matched.get("rattlejax diffrax tsit5 (vmap)") is None
         else matched["rattlejax diffrax tsit5 (vmap)"] / ours,
+        "speedup_affine_vs_numba": None if affine is None or numba_t is None else numba_t / affine,
+        "error_over_all_members": bool(args.all_members), "methods": sorted(chosen), "repeats": args.repeats,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "quick": q,
     }
-    print({k: payload[k] for k in ("time_at_target_s", "speedup_vs_numba", "speedup_vs_scipy_lsoda")})
-    name = "peers_quick" if q else "peers"
+    print({k: payload[k] for k in ("time_at_target_s", "speedup_vs_numba", "speedup_vs_scipy_lsoda",
+                                   "speedup_affine_vs_numba")})
+    name = f"peers_{args.tag}" if args.tag else ("peers_quick" if q else "peers")
     save(name, payload)
     import matplotlib
 
