@@ -12,11 +12,12 @@ GRID = {"eta": [6.0, 16.6666], "zeta": [1e-2, 5e-2]}
 SEED = 3
 
 
-def run(store, chunk_size, out=None, max_steps=10_000_000):
+def run(store, chunk_size, out=None, max_steps=10_000_000, batch_width=1):
     m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     ds = rj.run_ensemble(
         m, grid=GRID, realisations=2, pitch=rj.PitchSampler("uniform", 0.5, 0.6, z2=50), seed=SEED,
         transient=1, duration=1, chunk_size=chunk_size, store=store, progress=False, max_steps=max_steps,
+        batch_width=batch_width,
     )
     if out:
         result = {k: np.asarray(ds[k]).tolist() for k in ("force_rms", "deflection_min", "drive_impacts")}

@@ -58,23 +58,26 @@ def test_member_statistics_equal_an_independent_single_solve():
 
 def test_chunk_size_does_not_change_results():
     a, b = run_job(None, 1), run_job(None, 4)
-    # Vectorised code for another batch size may round differently in the last bit; in the damped members
-    # (zeta = 5e-2) that stays at the solver's tolerance, in the chaotic ones (zeta <= 1e-2) it grows like any
-    # perturbation, so those are compared as what they are: different samples of the same attractor
+    # the members run in groups of a fixed vector width (batch_width), so every member, the chaotic ones
+    # (zeta = 1e-2) included, is bit-identical whatever the chunk size
     for k in rj.STAT_NAMES:
-        np.testing.assert_allclose(a[k].sel(zeta=5e-2).values, b[k].sel(zeta=5e-2).values, rtol=1e-4, atol=1e-5)
+        np.testing.assert_array_equal(a[k].values, b[k].values)
+    assert float(a.force_rms.sel(zeta=1e-2).std()) > 0  # the chaotic members are there, and differ
 
 
 def test_two_devices_equal_one(tmp_path):
     out = tmp_path / "d2.json"
-    subprocess.run([sys.executable, str(HERE / "ensemble_job.py"), "-", "4", str(out)], env=_env(2), check=True)
+    # two devices with one member each (chunks of 2), against one device with chunks of 4
+    subprocess.run([sys.executable, str(HERE / "ensemble_job.py"), "-", "2", str(out)], env=_env(2), check=True)
     two = json.loads(out.read_text())
     one = run_job(None, 4)  # this process has one CPU device
     assert len(jax.local_devices()) == 1
     two.pop("chunks_computed")
-    for k in two:
-        # measured: identical to 3e-16 for every member, the chaotic ones included
-        np.testing.assert_allclose(one[k].values, two[k], rtol=1e-6, atol=1e-9)
+    # the same trajectory for every member, the chaotic ones included (same batch_width): extrema and counts are
+    # bit-identical; sums over a segment may differ in the last bit between device layouts (measured: 3.5e-16)
+    for k in ("deflection_min", "drive_impacts"):
+        np.testing.assert_array_equal(one[k].values, two[k])
+    np.testing.assert_allclose(one["force_rms"].values, two["force_rms"], rtol=1e-14, atol=0)
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):

@@ -16,6 +16,7 @@ from rattlejax._study import build_sampler, load
 
 # a tiny sweep (one eta, one realisation, short spans): seconds, not minutes
 TINY = ["--set", "sweep.grid={eta=[6.0]}", "--set", "sweep.realisations=2", "--set", "sweep.chunk_size=1",
+        "--set", "sweep.batch_width=1",
         "--set", "time.transient=0.5", "--set", "time.duration=1", "--no-progress"]
 
 
@@ -108,24 +109,51 @@ def test_units_and_keys_per_model_type(tmp_path, capsys):
 
 def test_the_solver_a_study_names_is_the_solver_that_runs(tmp_path):
     runs = {}
-    for name in ("tsit5", "kvaerno5"):
+    for name in ("tsit5", "bosh3"):  # an explicit pair: kvaerno5 compiles for ~40 s (see the next test)
         out = tmp_path / name
         assert main(["sweep", "--out", str(out), "--set", f"solver.name={name}"] + TINY) == 0
         ds = xr.open_dataset(out / "results.nc", engine="scipy")
         assert json.loads(ds.attrs["solver"])["method"] == name
         assert _strict_json(out / "summary.json")["solver"]["method"] == name
         runs[name] = ds.force_rms.values
-    assert np.all(np.isfinite(runs["kvaerno5"]))
-    assert not np.array_equal(runs["tsit5"], runs["kvaerno5"])  # bit-identical before: the name was dropped
+    assert np.all(np.isfinite(runs["bosh3"]))
+    assert not np.array_equal(runs["tsit5"], runs["bosh3"])  # bit-identical before: the name was dropped
 
 
-def test_solver_settings_reach_the_bifurcation_solves():
-    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
-    c = rj.bifurcation_diagram(m, "eta", [6.0], solver=rj.SolverSettings(max_steps=5), transient_cycles=4, n_samples=4)
-    assert not c.success.any()  # the step limit reaches sample_cycles (it was fixed at 1e7 there)
+class _Traced(Exception):
+    pass
+
+
+@pytest.mark.parametrize("command, extra", [
+    ("sweep", TINY), ("montecarlo", ["--quick", "--no-progress"]),
+    ("bifurcation", ["--quick", "--set", "bifurcation.values=[6.0]"]),
+    ("lyapunov", ["--quick"]),
+])
+def test_kvaerno5_and_max_steps_of_a_study_reach_the_diffrax_solve(command, extra, tmp_path, monkeypatch):
+    """The solver object diffrax is built from, and its step limit, as the study names them: caught while the
+    first solve is traced (before XLA compiles it, so this takes a second, not the 40 s of compiling Kvaerno5)."""
+    import diffrax
+
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen["solver"], seen["max_steps"] = type(args[1]).__name__, kwargs.get("max_steps")
+        raise _Traced
+
+    monkeypatch.setattr(diffrax, "diffeqsolve", spy)
+    with pytest.raises(_Traced):
+        main([command, "--out", str(tmp_path / "o"), "--set", "solver.name=kvaerno5",
+              "--set", "solver.max_steps=12345"] + extra)
+    assert seen == {"solver": "Kvaerno5", "max_steps": 12345}
+
+
+def test_solver_settings_validate_and_replace():
     with pytest.raises(ValueError, match="solver = 'rk4'"):
         rj.SolverSettings("rk4")
+    with pytest.raises(ValueError, match="max_steps = 0"):
+        rj.SolverSettings(max_steps=0)
     assert rj.SolverSettings().replace(rtol=1e-6) == rj.SolverSettings(rtol=1e-6)
+    assert rj.SolverSettings().asdict() == {"method": "tsit5", "rtol": 1e-8, "atol": 1e-8, "max_steps": 1_000_000}
 
 
 def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):

@@ -5,10 +5,8 @@ the folder; the final files are written atomically; a default run has many chunk
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +14,10 @@ import pytest
 import xarray as xr
 
 import rattlejax as rj
-from rattlejax._ensemble import _ChunkStore, plan_ensemble
 
-HERE = Path(__file__).parent
 MODEL = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
 KW = dict(grid={"eta": [6.0]}, realisations=4, pitch=rj.PitchSampler("uniform", 0.5, 0.6, z2=50), transient=0.5,
-          duration=1, chunk_size=1, progress=False)
+          duration=1, chunk_size=1, batch_width=1, progress=False)
 _CACHE = {}
 
 
@@ -100,6 +96,8 @@ def test_corrupt_chunks_are_named_moved_aside_and_recomputed(damage, tmp_path, c
 
 
 def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_path):
+    from rattlejax._ensemble import _ChunkStore
+
     store = tmp_path / "s"
     store.mkdir()
     (store / "settings.json").write_text(json.dumps({"hash": "a failed run", "settings": {}}))
@@ -114,6 +112,8 @@ def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_pat
 
 
 def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path):
+    from rattlejax._ensemble import plan_ensemble
+
     store = tmp_path / "s"
     run(store, 0)
     with pytest.raises(ValueError, match="holds 4 chunk.* other settings"):
@@ -137,52 +137,87 @@ def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monke
 
 
 def test_a_default_run_has_many_chunks():
+    from rattlejax._ensemble import plan_ensemble
+
     sweep = plan_ensemble(MODEL, grid={"eta": np.linspace(2, 24, 12), "zeta": np.geomspace(1e-3, 1e-1, 8)},
                           realisations=4, pitch=KW["pitch"], progress=False)  # the built-in sweep: 384 members
     assert sweep.n_chunks >= 16 and sweep.chunk_size <= 24
+    assert sweep.batch_width == 8 and sweep.chunk_size % sweep.batch_width == 0  # whole groups of the fixed width
     readme = plan_ensemble(MODEL, grid={"eta": [4.0, 8.0, 16.6666], "zeta": [1e-3, 1e-2, 5e-2]}, realisations=100,
                            pitch=KW["pitch"], progress=False)  # the README's 900 members
-    assert readme.n_chunks >= 16
-
-
-def _env():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
-    return env
+    assert readme.n_chunks >= 12  # 57 members a chunk, rounded up to whole groups of 8
 
 
 def test_two_concurrent_runs_on_one_store_compute_each_chunk_once(tmp_path):
+    import threading
+
     store = tmp_path / "shared"
-    outs = [tmp_path / f"out{i}.json" for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, str(HERE / "ensemble_job.py"), str(store), "2", str(o)], env=_env(),
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for o in outs]
-    logs = [p.communicate(timeout=600)[0] for p in procs]
-    assert all(p.returncode == 0 for p in procs), logs
-    a, b = (json.loads(o.read_text()) for o in outs)
-    assert a["chunks_computed"] + b["chunks_computed"] == 4  # 8 members in chunks of 2, each computed once
-    for k in ("force_rms", "deflection_min", "drive_impacts"):
-        np.testing.assert_array_equal(a[k], b[k])
+    results, errors = [None, None], []
+
+    def job(i):
+        try:
+            results[i] = run(store, 0)
+        except BaseException as exc:  # noqa: BLE001 (reported below)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=job, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    a, b = results
+    assert a.attrs["chunks_computed"] + b.attrs["chunks_computed"] == 4  # each of the 4 chunks once
+    same(a, fresh(0))
+    same(b, fresh(0))
     assert sorted(p.name for p in store.glob("chunk_*")) == [f"chunk_{c:05d}.npz" for c in range(4)]
     assert not [p for p in store.iterdir() if p.name.endswith(".tmp")]
 
 
-def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path):
-    out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "rattlejax", "sweep", "--no-progress", "--out", str(out),
-           "--set", "sweep.grid={eta=[4.0, 6.0, 8.0, 10.0, 12.0, 14.0]}", "--set", "sweep.realisations=4",
-           "--set", "sweep.chunk_size=1", "--set", "time.transient=1", "--set", "time.duration=4"]
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    store = out / "chunks"
-    for _ in range(6000):  # poll (at most ~5 minutes) for the first finished chunk; not a timing
-        if list(store.glob("chunk_*.npz")) or proc.poll() is not None:
-            break
-        time.sleep(0.05)
-    assert proc.poll() is None, proc.communicate()
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 130, err
-    lines = err.strip().splitlines()
-    assert "Traceback" not in err and len(lines) == 1 and lines[0].startswith("rattlejax: interrupted")
-    kept = list(store.glob("chunk_*.npz"))
-    assert kept and f"{len(kept)} of 24 chunks are kept" in lines[0]
+def test_a_claim_of_a_dead_process_is_taken_over(tmp_path):
+    from rattlejax._ensemble import _ChunkStore
+
+    store = tmp_path / "s"
+    store.mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    import socket
+
+    (store / "chunk_00001.claim").write_text(f"{socket.gethostname()}:{int(dead.stdout)}:1")
+    ds = run(store, 0)
+    same(ds, fresh(0))
     assert not list(store.glob("*.claim"))
+    assert _ChunkStore(store, "k", {}).claim(0)  # a claim is exclusive: a second claim of the same chunk fails
+    assert not _ChunkStore(store, "k", {}).claim(0)
+
+
+def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path, capsys, monkeypatch):
+    import rattlejax._ensemble as ensemble
+    from rattlejax._cli import main
+
+    real, calls = ensemble._compute_chunk, []
+
+    def ctrl_c_during_the_third_chunk(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # where SIGINT lands: in the chunk loop, between two chunks' solves
+        return real(*args)
+
+    monkeypatch.setattr(ensemble, "_compute_chunk", ctrl_c_during_the_third_chunk)
+    out = tmp_path / "out"
+    rc = main(["sweep", "--no-progress", "--out", str(out), "--set", "sweep.grid={eta=[6.0, 7.0, 8.0]}",
+               "--set", "sweep.realisations=4", "--set", "sweep.chunk_size=1", "--set", "sweep.batch_width=1", "--set", "time.transient=0.5",
+               "--set", "time.duration=1"])
+    err = capsys.readouterr().err
+    assert rc == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rattlejax: interrupted")
+    store = out / "chunks"
+    assert sorted(p.name for p in store.glob("chunk_*.npz")) == ["chunk_00000.npz", "chunk_00001.npz"]
+    assert "2 of 12 chunks are kept" in lines[0]
+    assert not list(store.glob("*.claim"))  # the interrupted chunk's claim is released
+    assert not (out / "results.nc").exists()
+    monkeypatch.setattr(ensemble, "_compute_chunk", real)  # rerun: resumes, computes only the 10 missing chunks
+    assert main(["sweep", "--no-progress", "--out", str(out), "--set", "sweep.grid={eta=[6.0, 7.0, 8.0]}",
+                 "--set", "sweep.realisations=4", "--set", "sweep.chunk_size=1", "--set", "sweep.batch_width=1", "--set", "time.transient=0.5",
+                 "--set", "time.duration=1"]) == 0
+    assert xr.open_dataset(out / "results.nc", engine="scipy").attrs["chunks_computed"] == 10

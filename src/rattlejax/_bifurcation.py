@@ -14,7 +14,7 @@ from ._metrics import rms_dynamic_force
 from ._paths import check_tree, setter as _setter
 from ._model_base import AbstractRattleModel
 from ._solve import SolverSettings, SolveConfig, solve_traced, solver_settings
-from ._validation import check_choice, check_int, check_positive
+from ._validation import check_choice, check_int
 
 SAMPLES_PER_CYCLE = 32  # a power of two, so sample j * T_z / 32 with j = 32 n is exactly the cycle start n T_z
 

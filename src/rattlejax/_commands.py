@@ -267,7 +267,8 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
                              store=None if store is None else out_path / store,
                              cycles_per_segment=int(sw.get("cycles_per_segment", 12)),
                              n_poincare=int(sw.get("n_poincare", 0)),
-                             memory_budget_mb=float(sw.get("memory_budget_mb", 512.0)))
+                             memory_budget_mb=float(sw.get("memory_budget_mb", 512.0)),
+                             batch_width=sw.get("batch_width"))
     out = _setup(out)
     ds = execute_ensemble(plan)
     files = [_save_dataset(ds, out, data)]

@@ -19,6 +19,7 @@ import math
 import os
 import socket
 import sys
+import threading
 import uuid
 from pathlib import Path
 
@@ -198,15 +199,32 @@ def _sharded(fn, n_dev: int):
     return mapped, place
 
 
-@functools.lru_cache(maxsize=32)
-def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, max_steps, n_dev, method=None):
-    """The jitted (and sharded) chunk function for one static configuration, built once per process so that
-    repeated runs with the same structure reuse the compiled code; tolerances are traced arguments."""
+#: Members vmapped together (the vector width of the compiled member code). XLA's vectorised code rounds
+#: differently from its code for one member, and a chaotic member amplifies that last bit (force_rms 0.563 vs
+#: 0.498 for the same member at widths 1 and 4, measured); with the width fixed, a member's result does not
+#: depend on the chunk size or the device count (each device runs its share in groups of this width).
+DEFAULT_BATCH_WIDTH = 8
 
-    def chunk_fn(batch, rtol, atol):
+
+@functools.lru_cache(maxsize=32)
+def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, max_steps, n_dev, method=None,
+                  batch_width=1):
+    """The jitted (and sharded) chunk function for one static configuration, built once per process so that
+    repeated runs with the same structure reuse the compiled code; tolerances are traced arguments. Each
+    device's members run in groups of ``batch_width`` (``lax.map`` over groups, ``vmap`` within one)."""
+
+    def group_fn(group, rtol, atol):
         return jax.vmap(lambda m: member_statistics(m, m.rest_state(), transient_cycles, n_segments,
                                                     cycles_per_segment, rtol, atol, n_poincare=n_poincare,
-                                                    max_steps=max_steps, solver=method))(batch)
+                                                    max_steps=max_steps, solver=method))(group)
+
+    def chunk_fn(batch, rtol, atol):
+        leaves = [x for x in jax.tree_util.tree_leaves(batch) if eqx.is_array(x)]
+        n = leaves[0].shape[0]
+        groups = jax.tree_util.tree_map(
+            lambda x: x.reshape((n // batch_width, batch_width) + x.shape[1:]) if eqx.is_array(x) else x, batch)
+        out = jax.lax.map(lambda g: group_fn(g, rtol, atol), groups)
+        return jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), out)
 
     return _sharded(chunk_fn, n_dev)
 
@@ -249,6 +267,7 @@ class EnsemblePlan:
     p_count: int
     wait_timeout: float
     progress: bool
+    batch_width: int = 1
 
     def chunk_range(self, c: int) -> tuple[int, int]:
         return c * self.chunk_size, min((c + 1) * self.chunk_size, self.layout.size)
@@ -277,6 +296,7 @@ def plan_ensemble(
     n_poincare: int = 0, rtol=None, atol=None, chunk_size: int | None = None, memory_budget_mb: float = 512.0,
     store=None, progress: bool = True, devices: int | None = None, max_steps=None, process_index=None,
     process_count=None, wait_timeout: float = 3600.0, solver: SolverSettings | str | None = None,
+    batch_width: int | None = None,
 ) -> EnsemblePlan:
     """Validate the arguments of :func:`run_ensemble` and lay out the run; raises ``ValueError`` (naming the
     argument, its value and the allowed range) before anything is compiled or written."""
@@ -320,9 +340,11 @@ def plan_ensemble(
     n_dev = len(jax.local_devices()) if devices is None else check_int("devices", devices, lower=1)
     if chunk_size is None:
         by_memory = max(1, int(memory_budget_mb * 2**20 // bytes_per_member))
-        chunk_size = int(max(1, min(layout.size, by_memory, max(n_dev, math.ceil(layout.size / TARGET_CHUNKS)))))
+        chunk_size = int(max(1, min(layout.size, by_memory, math.ceil(layout.size / TARGET_CHUNKS))))
     chunk_size = check_int("chunk_size", chunk_size, lower=1)
-    chunk_size = int(math.ceil(chunk_size / n_dev) * n_dev)
+    batch_width = DEFAULT_BATCH_WIDTH if batch_width is None else check_int("batch_width", batch_width, lower=1)
+    step = batch_width * n_dev
+    chunk_size = int(math.ceil(chunk_size / step) * step)  # whole groups on every device
     n_chunks = int(math.ceil(layout.size / chunk_size))
     need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
     limit = 0.5 * _host_memory_bytes()
@@ -333,7 +355,8 @@ def plan_ensemble(
         model=type(model).__name__, grid={k: v.tolist() for k, v in zip(layout.names, values)}, realisations=realisations,
         pitch=dataclasses.asdict(pitch) if pitch else None, seed=seed, transient_cycles=transient_cycles,
         n_segments=n_segments, cycles_per_segment=cycles_per_segment, n_poincare=n_poincare,
-        rtol=settings_.rtol, atol=settings_.atol, chunk_size=chunk_size, max_steps=settings_.max_steps,
+        rtol=settings_.rtol, atol=settings_.atol, chunk_size=chunk_size, batch_width=batch_width,
+        max_steps=settings_.max_steps,
         solver=settings_.asdict(),
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
     )
@@ -349,7 +372,7 @@ def plan_ensemble(
         _ChunkStore(store_path, key, record).check_settings()
     return EnsemblePlan(model, setters, layout, pitch, seed, settings_, transient_cycles, n_segments, cycles_per_segment,
                         n_poincare, chunk_size, n_chunks, n_dev, record, key, store_path, p_index, p_count,
-                        float(wait_timeout), bool(progress))
+                        float(wait_timeout), bool(progress), batch_width)
 
 
 def _warn(message: str) -> None:
@@ -368,7 +391,7 @@ class _ChunkStore:
 
     def __init__(self, path: Path, key: str, record: dict):
         self.path, self.key, self.record = Path(path), key, record
-        self.me = f"{socket.gethostname()}:{os.getpid()}"
+        self.me = f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}"
 
     def chunk(self, c: int) -> Path:
         return self.path / f"chunk_{c:05d}.npz"
@@ -480,15 +503,18 @@ class _ChunkStore:
         return False
 
     def _stale(self, path: Path) -> bool:
+        """A claim is stale when its owner (``host:pid:thread``) is gone: on this host, a process that no longer
+        exists, or a thread of this process that has finished. Another host's claim is trusted."""
         try:
-            owner = path.read_text()
+            host, pid, thread = path.read_text().rsplit(":", 2)
         except FileNotFoundError:
             return True
-        host, _, pid = owner.rpartition(":")
-        if host != socket.gethostname() or not pid.isdigit():
-            return False  # another host's claim: trusted (its owner renames the chunk in, or the wait times out)
+        except ValueError:
+            return True  # not a claim we wrote (an empty or foreign file)
+        if host != socket.gethostname() or not pid.isdigit() or not thread.isdigit():
+            return False  # another host's claim: its owner renames the chunk in, or the wait times out
         if int(pid) == os.getpid():
-            return True  # our own leftover (an earlier interrupted call in this process)
+            return int(thread) not in {t.ident for t in threading.enumerate()}
         try:
             os.kill(int(pid), 0)
         except ProcessLookupError:
@@ -523,7 +549,7 @@ def execute_ensemble(plan: EnsemblePlan):
     if store is not None:
         store.open()
     run, place = _chunk_runner(plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare,
-                               plan.solver.max_steps, plan.n_dev, plan.solver.method)
+                               plan.solver.max_steps, plan.n_dev, plan.solver.method, plan.batch_width)
     tol = (jnp.asarray(plan.solver.rtol, dtype=float), jnp.asarray(plan.solver.atol, dtype=float))
     results: dict[int, dict] = {}
     computed = 0
@@ -677,6 +703,7 @@ def run_ensemble(
     process_count: int | None = None,
     wait_timeout: float = 3600.0,
     solver: SolverSettings | str | None = None,
+    batch_width: int | None = None,
 ):
     """Run a grid of parameters times ``realisations`` random pitch realisations; return a labelled dataset.
 
@@ -692,8 +719,12 @@ def run_ensemble(
         solver: :class:`rattlejax.SolverSettings` (or a method name; default ``SolverSettings()``: tsit5,
             rtol = atol = 1e-8, ``max_steps`` per segment solve 1e6); ``rtol``, ``atol`` and ``max_steps``, given,
             override its fields. The settings used are in the dataset's ``solver`` attribute.
-        chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``);
-            the last chunk is padded.
+        chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),
+            rounded up to whole groups of ``batch_width`` on every device; the last chunk is padded.
+        batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 8; a GPU wants more). A
+            member's result depends on this width (XLA's vector code rounds differently from its one-member code,
+            and chaos amplifies the last bit) but not on ``chunk_size``, the device count or the process count:
+            with the same ``batch_width`` every member is bit-identical however the run is split.
         store: folder for the finished chunks (``chunk_00000.npz`` ...) and the final ``ensemble.nc``; a rerun
             with the same settings resumes, computing only the missing chunks. Each chunk file carries the
             settings hash, its index and member range; a file that does not prove it belongs to this run
@@ -718,5 +749,6 @@ def run_ensemble(
                          duration=duration, unit=unit, cycles_per_segment=cycles_per_segment, n_poincare=n_poincare,
                          rtol=rtol, atol=atol, chunk_size=chunk_size, memory_budget_mb=memory_budget_mb, store=store,
                          progress=progress, devices=devices, max_steps=max_steps, process_index=process_index,
-                         process_count=process_count, wait_timeout=wait_timeout, solver=solver)
+                         process_count=process_count, wait_timeout=wait_timeout, solver=solver,
+                         batch_width=batch_width)
     return execute_ensemble(plan)

@@ -10,7 +10,8 @@ A study file has these tables (all optional but ``[model]``; see the files in ``
                   remove_mean, antithetic; seed
     [solver]      name, rtol, atol, max_steps
     [time]        transient, duration (in unit), unit = "excitation" | "mesh"
-    [sweep]       grid = { eta = [..], zeta = {start, stop, num, log} }; realisations; chunk_size; store
+    [sweep]       grid = { eta = [..], zeta = {start, stop, num, log} }; realisations; chunk_size; store;
+                  batch_width (members vectorised together; results do not depend on chunk_size or devices)
     [bifurcation] param, values, mode, transient_cycles, samples
     [lyapunov]    k, duration, transient, interval (excitation periods)
     [montecarlo]  n, level
@@ -46,7 +47,7 @@ SCHEMA: dict[str, dict[str, tuple] | None] = {
     "solver": {"name": (str,), "rtol": _NUM, "atol": _NUM, "max_steps": (int,)},
     "time": {"transient": _NUM, "duration": _NUM, "unit": (str,), "samples_per_period": (int,)},
     "sweep": {"grid": (dict,), "realisations": (int,), "chunk_size": (int,), "store": (str,),
-              "cycles_per_segment": (int,), "n_poincare": (int,), "memory_budget_mb": _NUM},
+              "cycles_per_segment": (int,), "n_poincare": (int,), "memory_budget_mb": _NUM, "batch_width": (int,)},
     "bifurcation": {"param": (str,), "values": _ANY_NUM_OR_RANGE, "mode": (str,), "transient_cycles": (int,),
                     "samples": (int,)},
     "lyapunov": {"k": (int,), "duration": _NUM, "transient": _NUM, "interval": _NUM},
@@ -72,7 +73,7 @@ RANGES = {
     ("time", "samples_per_period"): (2, True, 1e5, True),
     ("sweep", "realisations"): (0, True, 10**7, True), ("sweep", "chunk_size"): (1, True, 10**7, True),
     ("sweep", "cycles_per_segment"): (1, True, 10**4, True), ("sweep", "n_poincare"): (0, True, 10**6, True),
-    ("sweep", "memory_budget_mb"): (0, False, _INF, False),
+    ("sweep", "memory_budget_mb"): (0, False, _INF, False), ("sweep", "batch_width"): (1, True, 10**5, True),
     ("bifurcation", "transient_cycles"): (0, True, 10**7, True), ("bifurcation", "samples"): (2, True, 10**6, True),
     ("lyapunov", "k"): (1, True, 64, True), ("lyapunov", "duration"): (0, False, _MAX_PERIODS, True),
     ("lyapunov", "transient"): (0, True, _MAX_PERIODS, True), ("lyapunov", "interval"): (0, False, _MAX_PERIODS, True),
