@@ -98,7 +98,7 @@ from ._montecarlo import (
     member_quantities as member_quantities,
     monte_carlo as monte_carlo,
 )
-from ._objective import QUANTITIES as OBJECTIVE_QUANTITIES, RattleObjective as RattleObjective
+from ._objective import RattleObjective as RattleObjective
 from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path
 from ._pitch import PitchDeviations as PitchDeviations
 from ._plots import (
@@ -108,6 +108,7 @@ from ._plots import (
     plot_time_history as plot_time_history,
 )
 from ._reduction import reduce_to_single_dof as reduce_to_single_dof
+from ._reproduce import driveline_rattle_figure as driveline_rattle_figure
 from ._sensitivity import (
     Sensitivity as Sensitivity,
     SensitivitySweep as SensitivitySweep,

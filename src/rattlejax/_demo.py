@@ -34,7 +34,7 @@ def run_demo(out: str | Path = "rattlejax-demo", *, quick: bool = False, periods
     z = np.asarray(sol.ys[:, 0])
     force = np.asarray(sol.mesh_force())
     defl = np.asarray(sol.mesh_deflection())
-    stats = impact_statistics(ts, defl, np.asarray(sol.ys[:, 1]), float(model.eta))
+    stats = impact_statistics(ts, defl, np.asarray(sol.mesh_rate()), float(model.backlash_gap))
     f, amp = amplitude_spectrum(z, ts[1] - ts[0])
     peak = float(f[1:][np.argmax(amp[1:])])
     engine_f = 1.0 / t_exc

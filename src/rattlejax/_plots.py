@@ -17,22 +17,50 @@ def _units(model):
     return ("t*", "f*") if hasattr(model, "nu") else ("t [s]", "f [Hz]")
 
 
-def plot_time_history(sol, ax=None, quantity: str = "force"):
-    """Mesh force (``quantity="force"``) or mesh deflection (``"deflection"``) against time."""
+def _is_dimensionless(model) -> bool:
+    return hasattr(model, "nu")
+
+
+def plot_time_history(sol, ax=None, quantity: str = "force", *, t_range=None, mark_impacts: bool = True):
+    """Mesh force (``quantity="force"``) or mesh deflection (``"deflection"``) against time, with units on both
+    axes (Eq. 7: ``t*``, ``x_st``, ``P_N``; SI models: s, um, N).
+
+    For the deflection the drive flank (0) and the back flank (``-backlash``) are drawn and, with
+    ``mark_impacts``, every impact (re-contact of the drive flank, arrival on the back flank, located between
+    samples) is marked, so a reader sees whether the window rattles. ``t_range = (t0, t1)`` limits the plot.
+    """
     ax = _axes(ax)
     tl, _ = _units(sol.model)
-    y = np.asarray(sol.mesh_force() if quantity == "force" else sol.mesh_deflection())
-    ax.plot(np.asarray(sol.ts), y, lw=0.6)
-    unit = ("F / P_N" if hasattr(sol.model, "nu") else "F [N]") if quantity == "force" else "mesh deflection"
-    ax.set(xlabel=tl, ylabel=unit, title=f"Dynamic mesh {quantity}")
-    if quantity == "deflection":
-        ax.axhline(0.0, color="k", lw=0.5)
-        ax.axhline(-float(sol.model.backlash_gap), color="r", lw=0.5, ls="--")
+    ts = np.asarray(sol.ts)
+    dimensionless = _is_dimensionless(sol.model)
+    keep = np.ones(ts.shape, bool) if t_range is None else (ts >= t_range[0]) & (ts <= t_range[1])
+    if quantity == "force":
+        ax.plot(ts[keep], np.asarray(sol.mesh_force())[keep], lw=0.6)
+        ax.set(xlabel=tl, ylabel="mesh force F / P_N" if dimensionless else "mesh force F [N]", title="Dynamic mesh force")
+        return ax
+    scale, unit = (1.0, "x_st") if dimensionless else (1e6, "um")
+    d = np.asarray(sol.mesh_deflection())
+    gap = float(np.asarray(sol.model.backlash_gap))
+    ax.plot(ts[keep], d[keep] * scale, lw=0.6)
+    for level, name in ((0.0, "drive flank"), (-gap * scale, "back flank")):
+        ax.axhline(level, color="k", lw=0.6)
+        ax.annotate(name, (0.005, level), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+    if mark_impacts:
+        drive = np.flatnonzero((d[:-1] <= 0) & (d[1:] > 0)) + 1
+        back = np.flatnonzero((d[:-1] >= -gap) & (d[1:] < -gap)) + 1
+        for idx, marker, label in ((drive, "^", "drive-flank impact"), (back, "v", "back-flank impact")):
+            idx = idx[keep[idx]]
+            ax.plot(ts[idx], d[idx] * scale, marker, ms=4, ls="none", label=f"{label} ({idx.size})")
+        ax.legend(fontsize=7, loc="lower right")
+    ax.set(xlabel=tl, ylabel=f"mesh deflection x + e [{unit}]", title="Mesh deflection")
     return ax
 
 
-def plot_spectrum(f, amplitude, peaks=(), ax=None, model=None, fmax=None, ylabel="amplitude"):
-    """Log-amplitude spectrum with labelled peaks (from :func:`rattlejax.find_peaks`)."""
+def plot_spectrum(f, amplitude, peaks=(), ax=None, model=None, fmax=None, ylabel=None):
+    """Log-amplitude spectrum with labelled peaks (from :func:`rattlejax.find_peaks`). ``ylabel`` should name
+    the signal and its unit (default: "amplitude", with ``[x_st]`` for an Eq. 7 ``model``)."""
+    if ylabel is None:
+        ylabel = "amplitude [x_st]" if model is not None and _is_dimensionless(model) else "amplitude"
     ax = _axes(ax)
     f = np.asarray(f)
     a = np.asarray(amplitude)
@@ -59,23 +87,37 @@ def plot_bifurcation(*diagrams, ax=None, component: int = 0, label: str = "z (Po
     return ax
 
 
+def _log_spaced(values) -> bool:
+    v = np.asarray(values, dtype=float)
+    if v.size < 3 or np.any(v <= 0):
+        return False
+    r = v[1:] / v[:-1]
+    return bool(np.allclose(r, r[0], rtol=1e-6) and abs(r[0] - 1) > 1e-6 and not np.allclose(np.diff(v), v[1] - v[0]))
+
+
 def plot_regime_map(rm, path=None):
-    """Three panels over the grid: impact class, period (mesh periods; 0 = aperiodic), RMS dynamic force."""
-    import matplotlib
+    """Three panels over the grid: impact class, period (mesh periods; 0 = aperiodic), RMS dynamic force
+    (model units: ``P_N`` for Eq. 7, N for the drivelines). Log-spaced parameters get log axes. With ``path``
+    the figure is drawn without pyplot (no backend is switched) and saved."""
+    if path is None:
+        import matplotlib.pyplot as plt
 
-    if path is not None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
+    else:
+        from matplotlib.figure import Figure
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
+        fig = Figure(figsize=(15, 4.2), constrained_layout=True)
+        axes = fig.subplots(1, 3)
     for ax, data, title, cmap in (
         (axes[0], rm.impact_class, "impact class (0 none, 1 single, 2 double)", "viridis"),
         (axes[1], rm.period, "period [mesh periods] (0 = aperiodic)", "tab20"),
         (axes[2], rm.rms_force, "RMS dynamic force", "magma"),
     ):
         m = ax.pcolormesh(rm.y_values, rm.x_values, np.where(rm.success, data, np.nan), shading="nearest", cmap=cmap)
-        if rm.y_param == "zeta":
+        if _log_spaced(rm.y_values):
             ax.set_xscale("log")
+        if _log_spaced(rm.x_values):
+            ax.set_yscale("log")
         ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title=title)
         fig.colorbar(m, ax=ax)
     if path is not None:

@@ -4,7 +4,10 @@ into ``docs/``):
 - Fig. 4: Eq. 7, zeta = 1e-3, eta = 16.6666, uniform pitch deviations: dynamic force and the spectrum of the
   displacement with labelled lines (engine orders, rotational harmonics, mesh frequency);
 - zeta = 1e-2: the same without pitch deviations (the paper: steady periodic, two dominant engine lines);
-- Fig. 3: the three inertia versions of the default driveline reduced to Eq. 7, at zeta = 1e-3;
+- Fig. 2: the default Eq. 3 driveline: mesh deflection with the flanks and impacts marked, and its spectrum;
+- Fig. 3: the three inertia versions of the default driveline reduced to Eq. 7, at zeta = 1e-3, each with the
+  reduction's own forcing ``B1 = (T1/r3)/P_N M_z/m1`` (version 2 gives the paper's 0.25932 by construction of
+  the default ``T1``; Fig. 4 uses that value directly);
 - Fig. 5: bifurcation diagram against eta at zeta = 0.01 (independent runs, and continuation up and down);
 - a regime map over eta x zeta (impact class, period, RMS force).
 """
@@ -39,18 +42,66 @@ def spectrum_case(zeta, pitch_errors, periods=60, transient=20):
     return m, sol, f, a, peaks, metrics
 
 
+def driveline_rattle_figure(model=None, *, transient: float = 10, periods: float = 50, shown: float = 4):
+    """Fig. 2 type figure of a driveline (default: :func:`rattlejax.default_driveline`): the mesh deflection over
+    ``shown`` excitation periods after ``transient`` with both flanks and every impact marked, and the spectrum of
+    the deflection over ``transient .. periods`` (Hann window, log scale over four decades, engine orders, modes
+    and the mesh frequency marked). Returns ``(figure, results)``; ``results`` holds the metrics of the window
+    (:func:`rattlejax.solution_metrics`), the impacts per excitation period and the spectrum's peaks."""
+    from matplotlib.figure import Figure
+
+    from ._driveline_defaults import default_driveline
+    from ._impacts import IMPACT_CLASSES, impacts_per_cycle
+
+    m = default_driveline() if model is None else model
+    n = int(round((periods - transient) * 2048))
+    sol = solve(m, periods, unit="excitation", save=n, save_from=transient, rtol=1e-8, atol=1e-11)
+    ts, d = np.asarray(sol.ts), np.asarray(sol.mesh_deflection())
+    period = float(m.excitation_period)
+    met = solution_metrics(sol)
+    counts = impacts_per_cycle(ts, d, float(m.backlash_gap), period)
+    fig = Figure(figsize=(12, 8), constrained_layout=True)
+    axes = fig.subplots(2, 1)
+    plot_time_history(sol, ax=axes[0], quantity="deflection", t_range=(ts[0], ts[0] + shown * period))
+    axes[0].set_title(f"{type(m).__name__}: {IMPACT_CLASSES[int(met['impact_class'])]} rattle, "
+                      f"{np.mean(counts['drive_impacts']):.1f} drive-flank + {np.mean(counts['back_impacts']):.1f} "
+                      f"back-flank impacts per excitation period (after {transient:g} periods)")
+    f, a = amplitude_spectrum(d * 1e6, ts[1] - ts[0], window="hann")
+    lines = reference_lines(m)
+    sel = f <= 1000.0
+    top = a[sel].max()
+    axes[1].semilogy(f[sel], a[sel], lw=0.8)
+    axes[1].set_ylim(top * 1e-4, top * 3)
+    for name in ("E1", "E2", "mode1", "mode2", "mesh"):
+        axes[1].axvline(lines[name], color="r" if name == "mesh" else "0.6", ls=":", lw=0.8)
+        axes[1].text(lines[name], top * 1.5, name, fontsize=7, rotation=90, va="top")
+    axes[1].set(xlabel="frequency [Hz]", ylabel="amplitude of the mesh deflection [um]",
+                title=f"spectrum over {periods - transient:g} excitation periods (Hann window)")
+    at = lambda fr: float(a[np.argmin(np.abs(f - fr))])  # noqa: E731
+    results = {
+        "metrics": {k: float(v) for k, v in met.items()},
+        "impacts_per_excitation_period": {k: v.tolist() for k, v in counts.items()},
+        "peaks": [dict(frequency=p.frequency, amplitude_um=p.amplitude, label=p.label)
+                  for p in find_peaks(f, a, lines=lines, n=8)],
+        "amplitude_at_330_360_390_hz_um": [at(330.0), at(360.0), at(390.0)],
+        "window_excitation_periods": [transient, periods],
+    }
+    return fig, results
+
+
 def reproduce(folder, quick: bool = False) -> dict:
     """Write the paper-figure PNGs and ``paper_analysis.json`` into ``folder``; return the results dict."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     DOCS = Path(folder)
     DOCS.mkdir(parents=True, exist_ok=True)
     out = {}
     periods, transient = (12, 4) if quick else (60, 20)
-    fig, axes = plt.subplots(2, 2, figsize=(13, 8), constrained_layout=True)
+    fig, out["fig2_driveline"] = driveline_rattle_figure(periods=14 if quick else 50)
+    fig.savefig(DOCS / "driveline_fig2.png", dpi=100)
+
+    fig = Figure(figsize=(13, 8), constrained_layout=True)
+    axes = fig.subplots(2, 2)
     for col, (zeta, pitch) in enumerate(((1e-3, True), (1e-2, False))):
         m, sol, f, a, peaks, metrics = spectrum_case(zeta, pitch, periods, transient)
         plot_time_history(sol, ax=axes[0, col])
@@ -64,14 +115,14 @@ def reproduce(folder, quick: bool = False) -> dict:
             "mesh_line_amplitude_over_strongest": float(a[np.argmin(np.abs(f - PAPER_MESH_FREQUENCY))] / peaks[0].amplitude),
         }
     fig.savefig(DOCS / "paper_fig4_spectra.png", dpi=100)
-    plt.close(fig)
 
     # Fig. 3: the three inertia versions of the default driveline reduced to Eq. 7, at zeta = 1e-3
     import equinox as eqx
     import jax.numpy as jnp
 
     params = default_driveline_parameters()
-    fig, axes = plt.subplots(3, 2, figsize=(13, 9), constrained_layout=True)
+    fig = Figure(figsize=(13, 9), constrained_layout=True)
+    axes = fig.subplots(3, 2)
     out["fig3_versions"] = {}
     for row, version in enumerate((1, 2, 3)):
         red = reduce_to_single_dof(params, version, nominal_load=DEFAULT_NOMINAL_LOAD, bare_gear_inertia=3.0e-4)
@@ -86,7 +137,6 @@ def reproduce(folder, quick: bool = False) -> dict:
         out["fig3_versions"][str(version)] = {"nu": float(m.nu), "eta": float(m.eta), "B1": float(m.amplitudes[0]),
                                               "metrics": met}
     fig.savefig(DOCS / "paper_fig3_versions.png", dpi=100)
-    plt.close(fig)
 
     etas = np.linspace(1.0, 25.0, 7 if quick else 17)
     base = GearRattle1DOF.paper_fig4(zeta=0.01, pitch_errors=False)
@@ -95,13 +145,13 @@ def reproduce(folder, quick: bool = False) -> dict:
     up, down = bifurcation_diagram(base, "eta", etas, mode="continuation", transient_cycles=48 if quick else 96,
                                       n_samples=48)
     wall = time.perf_counter() - t
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5), constrained_layout=True)
+    fig = Figure(figsize=(13, 5), constrained_layout=True)
+    axes = fig.subplots(1, 2)
     plot_bifurcation(ind, ax=axes[0])
     axes[0].set_title("Fig. 5 type: independent runs from rest, zeta = 0.01")
     plot_bifurcation(up, down, ax=axes[1])
     axes[1].set_title("continuation up and down, zeta = 0.01")
     fig.savefig(DOCS / "paper_fig5_bifurcation.png", dpi=100)
-    plt.close(fig)
     out["bifurcation"] = {"eta": etas.tolist(), "period_independent": ind.period.tolist(),
                           "period_up": up.period.tolist(), "period_down": down.period[::-1].tolist(), "wall_s": wall}
 
@@ -113,7 +163,7 @@ def reproduce(folder, quick: bool = False) -> dict:
                          "period": rm.period.tolist(), "rms_force": rm.rms_force.tolist(), "wall_s": time.perf_counter() - t}
     plot_regime_map(rm, path=DOCS / "paper_regime_map.png")
     (DOCS / "paper_analysis.json").write_text(json.dumps(out, indent=1))
-    out["files"] = ["paper_fig4_spectra.png", "paper_fig3_versions.png", "paper_fig5_bifurcation.png",
+    out["files"] = ["driveline_fig2.png", "paper_fig4_spectra.png", "paper_fig3_versions.png", "paper_fig5_bifurcation.png",
                     "paper_regime_map.png", "paper_analysis.json"]
     return out
 
