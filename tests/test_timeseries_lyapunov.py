@@ -1,5 +1,7 @@
 """The time-series estimate of the largest Lyapunov exponent (Rosenstein et al. 1993; Kantz 1994)."""
 
+import diffrax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -57,6 +59,23 @@ def test_kantz_on_lorenz(lorenz_x):
     r = largest_lyapunov_timeseries(lorenz_x, DT, dimension=5, delay=10, horizon=400, method="kantz")
     assert r.exponent == pytest.approx(LORENZ_LAMBDA, rel=0.3)
     assert r.method == "kantz" and r.n_pairs[0] > 100
+
+
+def test_rosenstein_on_the_forced_duffing_oscillator():
+    # Ueda's chaotic Duffing oscillator x'' + 0.05 x' + x^3 = 7.5 cos t. Reference: the tangent method,
+    # rj.lyapunov_spectrum(f, [1, 0], duration=2000, transient=100, interval=1, k=1, rtol=atol=1e-9) = 0.1042
+    # (block stderr 0.0065). The time-series estimate of x alone runs low on this forced system: measured
+    # 0.084-0.091 (-13 % to -20 %) over records of 20000-40000 samples and 1000-2000 references
+    reference = 0.1042
+    dt, n = 2 * np.pi / 40, 25_000
+    ts = 100.0 + np.arange(n) * dt
+    f = lambda t, y, a: jnp.stack([y[1], -0.05 * y[1] - y[0] ** 3 + 7.5 * jnp.cos(t)])
+    sol = diffrax.diffeqsolve(diffrax.ODETerm(f), diffrax.Tsit5(), 0.0, float(ts[-1]), None, jnp.array([1.0, 0.0]),
+                              saveat=diffrax.SaveAt(ts=jnp.asarray(ts)), max_steps=2_000_000,
+                              stepsize_controller=diffrax.PIDController(rtol=1e-9, atol=1e-9))
+    r = largest_lyapunov_timeseries(np.asarray(sol.ys[:, 0]), dt, dimension=5, delay=10, horizon=400,
+                                    n_references=1000)
+    assert r.exponent == pytest.approx(reference, rel=0.25)
 
 
 @pytest.mark.parametrize("second", [3.0, np.sqrt(2.0)])

@@ -18,6 +18,13 @@ no derivatives, but it depends on the embedding (``dimension``, ``delay``), the 
 the fit range: report them with the number. :func:`rattlejax.lyapunov_spectrum` (tangent dynamics of the model)
 is the reference where the model is known. The slope's ``stderr`` is the regression's standard error, not the
 uncertainty of the exponent (which the choices above dominate).
+
+Measured (``tests/test_timeseries_lyapunov.py``): Lorenz x(t), 10^4 samples at dt = 0.01, m = 5, delay 10:
+0.93-0.99 against 0.906 (+3 % to +10 %); Ueda's forced Duffing oscillator, x alone, 2-4 10^4 samples at 40 per
+forcing period: 0.084-0.091 against the tangent method's 0.104 (-13 % to -20 %); periodic and quasi-periodic
+signals and a periodic Eq. 7 record: |slope| < 1e-2 of those. On the paper's Eq. 7 case (zeta = 1e-3) the
+scalar estimate moves with the embedding over 0.003-0.03 per unit t* (see the issue-15 report): the divergence
+curve there has only 2-3 e-folds of range and no clean linear part.
 """
 
 from __future__ import annotations
