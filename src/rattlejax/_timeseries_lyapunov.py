@@ -22,9 +22,11 @@ uncertainty of the exponent (which the choices above dominate).
 Measured (``tests/test_timeseries_lyapunov.py``): Lorenz x(t), 10^4 samples at dt = 0.01, m = 5, delay 10:
 0.93-0.99 against 0.906 (+3 % to +10 %); Ueda's forced Duffing oscillator, x alone, 2-4 10^4 samples at 40 per
 forcing period: 0.084-0.091 against the tangent method's 0.104 (-13 % to -20 %); periodic and quasi-periodic
-signals and a periodic Eq. 7 record: |slope| < 1e-2 of those. On the paper's Eq. 7 case (zeta = 1e-3) the
-scalar estimate moves with the embedding over 0.003-0.03 per unit t* (see the issue-15 report): the divergence
-curve there has only 2-3 e-folds of range and no clean linear part.
+signals and a periodic Eq. 7 record: |slope| < 1e-2 of those. On the paper's Eq. 7 case (zeta = 1e-3, no
+pitch deviations; z sampled every 2 t* over 400 excitation periods) the scalar estimate moves with the
+embedding: m = 4-12 and delays of 5-20 samples give 0.0027-0.022 per unit t* (m = 8, delay 5: 0.0098; the
+tangent method gives 0.0098 and the paper 0.0097): the divergence curve has only 2-3 e-folds of range there
+and no clean linear part, so the time-series number alone does not pin the exponent down.
 """
 
 from __future__ import annotations
