@@ -33,8 +33,9 @@ jump in the vector field on a state surface, e.g. the exact clutch friction sign
 ``rate_width = 0`` is refused here as in :func:`rattlejax.lyapunov_spectrum`). The pitch-deviation jumps happen
 at fixed times, where the tangent map is the identity. A grazing orbit (touching a flank with zero relative
 speed) is where this piecewise-smooth derivative is not defined; Newton still runs, but the multipliers are
-then one-sided. For Eq. 7 the trace of the Jacobian is ``-2 zeta`` everywhere, so Liouville's formula gives
-``det M = prod mu = exp(-2 zeta T)`` exactly: a check on every orbit (``liouville``).
+then one-sided. For Eq. 7 with the paper's damping (``damping_mode="always"``) the trace of the Jacobian is
+``-2 zeta`` everywhere, so Liouville's formula gives ``det M = prod mu = exp(-2 zeta T)`` exactly: a check on
+every orbit (``liouville``); with contact-only damping the trace is ``-2 zeta`` only while in contact.
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ class PeriodicOrbit(eqx.Module):
 
     @property
     def liouville(self) -> np.ndarray:
-        """``log |det M| / T = sum log |mu| / T``; for Eq. 7 it equals ``-2 zeta`` (Liouville), shape ``(...)``.
+        """``log |det M| / T = sum log |mu| / T``; for Eq. 7 (damping acting always) it equals ``-2 zeta``
+        (Liouville), shape ``(...)``.
         (Over very long periods, e.g. a hunting period of pitch deviations, ``exp(-2 zeta T)`` underflows and
         the smallest multipliers with it; this check then fails for want of float range, not of accuracy.)"""
         with np.errstate(divide="ignore"):
