@@ -79,6 +79,17 @@ def test_no_impact_regime_is_one_linear_map_per_step():
     np.testing.assert_allclose(np.asarray(r.ys), np.asarray(sol.ys)[-1], rtol=0, atol=1e-7)
 
 
+def test_damping_in_contact_only_matches_diffrax():
+    m = rj.GearRattle1DOF(zeta=0.05, eta=1.0, nu=BASE.nu, amplitudes=BASE.amplitudes, z1=BASE.z1,
+                          stiffness=BASE.stiffness, pitch=case(1.0, 2, 0.5).pitch, damping_mode="contact")
+    r = solve_affine(m, SPAN, y0=np.zeros(2), steps_per_mesh=8)
+    assert int(r.code) == 0 and int(r.crossings) > 5
+    sol = rj.solve(m, SPAN, unit="excitation", rtol=1e-10, atol=1e-10, max_steps=200_000)
+    np.testing.assert_allclose(np.asarray(r.ys), np.asarray(sol.ys)[-1], rtol=0, atol=1e-6)
+    always = solve_affine(case(1.0, 2, 0.5), SPAN, y0=np.zeros(2), steps_per_mesh=8)
+    assert np.max(np.abs(np.asarray(always.ys) - np.asarray(r.ys))) > 1e-3  # the mode matters here
+
+
 def test_grazing_excursion_inside_one_node_interval_is_found_and_counted():
     # contact oscillation about the static deflection u = B0 = 1 whose first minimum dips 1e-3 below the drive
     # flank: the member is in the gap for 0.12 t*, less than one node interval (0.42 t* at 8 steps per mesh)

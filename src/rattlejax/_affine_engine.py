@@ -24,7 +24,8 @@ Result codes (bit flags, per member, sticky over the run): 1 = needed the buffer
 grazing checks in one step than ``max_iterations``; 4 = non-finite state (excluded from the buffer, so it
 cannot crowd out the others). ``success`` is ``code == 0``.
 
-Scope: :class:`rattlejax.GearRattle1DOF` with exact backlash and exact pitch jumps (widths 0), a piecewise-linear
+Scope: :class:`rattlejax.GearRattle1DOF` (either ``damping_mode``) with exact backlash and exact pitch jumps
+(widths 0), a piecewise-linear
 stiffness (:class:`rattlejax.SatoStiffness` with width 0 or :class:`rattlejax.ConstantStiffness`); all members share
 ``zeta``, ``nu``, stiffness, ``B0`` and the forcing harmonics; ``eta``, the pitch deviations and the initial
 state are per member. Validated in ``tests/test_affine_engine.py``; measured in ``benchmarks/peers.py``.
@@ -216,8 +217,11 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     t_end = finite_float("t1", t1) * scale
     check_positive("t1", t_end)
     grid = step_grid(stiff, period, t_end, steps_per_mesh)
+    mode = getattr(models, "damping_mode", "always")
+    if mode not in ("always", "contact"):
+        raise ValueError(f"damping_mode = {mode!r} is not handled by solve_affine")
     tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), phases, nodes=nodes,
-                        detect_nodes=detect_nodes)
+                        detect_nodes=detect_nodes, gap_damping=mode == "always")
     if models.pitch is None:
         E = np.zeros((grid.n_cycles, b))
     else:  # e_n = x_p[n mod z1] - x_w[n mod z2] per member (host side)

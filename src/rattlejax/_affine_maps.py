@@ -140,8 +140,9 @@ class AffineTables:
 
 
 def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases, *, nodes: int,
-                  detect_nodes: int) -> AffineTables:
-    """Build the tables described in the module docstring for one shared ``zeta``, stiffness and forcing.
+                  detect_nodes: int, gap_damping: bool = True) -> AffineTables:
+    """Build the tables described in the module docstring for one shared ``zeta``, stiffness and forcing
+    (``gap_damping=False``: the damping acts in contact only, the model's ``damping_mode = "contact"``).
 
     ``nodes`` (``M``) must be a multiple of ``detect_nodes + 1`` (the detection nodes are every
     ``M / (K + 1)``-th node)."""
@@ -153,6 +154,7 @@ def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases
     kmax = float(np.max(np.abs(grid.k0) + np.abs(grid.k1) * grid.h))
     rate = math.sqrt(kmax) + 2.0 * zeta + float(np.max(np.abs(omegas), initial=0.0))
     D = taylor_degree(rate, float(hl.max()))
+    zf = np.array([zeta, zeta if gap_damping else 0.0])[None, :, None]  # damping per flow
     kf0 = np.stack([grid.k0, np.zeros(T)], axis=1)  # (T, 2)
     kf1 = np.stack([grid.k1, np.zeros(T)], axis=1)
     val = np.zeros((T, 2, 3))
@@ -173,7 +175,7 @@ def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases
         c[..., 0] = val
         c[..., 1] = hl[:, None, None] * der
         for n in range(D - 1):
-            rhs = -2.0 * zeta * hl[:, None, None] * (n + 1) * c[..., n + 1] - (h2 * k0n)[..., None] * c[..., n]
+            rhs = -2.0 * zf * hl[:, None, None] * (n + 1) * c[..., n + 1] - (h2 * k0n)[..., None] * c[..., n]
             if n >= 1:
                 rhs = rhs - (h3 * kf1)[..., None] * c[..., n - 1]
             rhs[:, :, 2] += h2 * F[:, n : n + 1]
