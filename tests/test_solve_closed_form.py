@@ -70,3 +70,39 @@ def test_contact_only_damping_leaves_the_free_flight_undamped():
         m = rj.GearRattle1DOF(**common, damping_mode=mode)
         sol = rj.solve(m, 100.0, y0=y0, save=ts, rtol=1e-12, atol=1e-14)
         assert float(sol.ys[-1, 1]) == pytest.approx(want, rel=1e-9)
+
+
+def test_elastic_and_damping_parts_of_the_force_match_the_closed_form():
+    """solution_metrics splits the alternating mesh force into its elastic (k z) and damping (2 zeta z') parts;
+    in the linear steady state both RMS values are known: sum_l (B_l |H_l|)^2 / 2 and sum_l (2 zeta w_l B_l |H_l|)^2 / 2."""
+    m = model()
+    w1 = 2 * NU / Z1
+    period = 2 * np.pi / w1  # both harmonics repeat over the first one's period
+    ts = np.linspace(0.0, 4 * period, 4 * 4096, endpoint=False)
+    sol = rj.solve(m, 4 * period, y0=steady_state(np.array([0.0]))[0], save=ts, rtol=1e-10, atol=1e-10)
+    amp = np.array([b * np.abs(1.0 / (K - (l * w1) ** 2 + 2j * ZETA * l * w1)) for l, b in enumerate(AMPS, 1)])
+    want_e = K * np.sqrt(np.sum(amp**2) / 2)
+    want_d = 2 * ZETA * np.sqrt(np.sum((amp * w1 * np.arange(1, 3)) ** 2) / 2)
+    with pytest.warns(rj.NoRattleWarning):  # the gap never opens: no impact
+        met = rj.solution_metrics(sol)
+    assert float(met["rms_elastic_force"]) == pytest.approx(want_e, rel=1e-6)
+    assert float(met["rms_damping_force"]) == pytest.approx(want_d, rel=1e-6)
+    assert float(met["elastic_share"]) == pytest.approx(want_e**2 / (want_e**2 + want_d**2), rel=1e-6)
+    assert int(met["impact_class"]) == 0 and not bool(met["rattles"]) and float(met["fraction_contact"]) == 1.0
+
+
+def test_metrics_over_a_steady_window_and_of_a_failed_run():
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    sol = rj.solve(m, 2, unit="excitation", save=4000)
+    t_half = float(m.excitation_period)
+    late = rj.solve(m, 2 * t_half, unit="time", save=np.asarray(sol.ts)[np.asarray(sol.ts) >= t_half])
+    a, b = rj.solution_metrics(sol, steady_from=t_half), rj.solution_metrics(late)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-9, err_msg=k)
+    assert bool(a["rattles"])  # the paper's data do rattle at zeta = 0.05: no warning was raised above
+    with pytest.raises(ValueError, match="steady_from"):
+        rj.solution_metrics(sol, steady_from=1e9)
+    failed = rj.solve(m, 2, unit="excitation", save=400, max_steps=50, on_failure="ignore")
+    assert not bool(failed.success)
+    met = rj.solution_metrics(failed)
+    assert all(np.isnan(v) for v in met.values())  # missing, never numbers over failed samples

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._impacts import impact_statistics
 from ._solution import Solution
 
 
@@ -67,8 +68,6 @@ def solution_metrics(sol: Solution, steady_from: float | None = None, *, warn: b
 
     Warns (:class:`NoRattleWarning`) when a successful member has no impact in the window, unless ``warn=False``.
     """
-    from ._impacts import impact_statistics
-
     ts = np.asarray(sol.ts)
     keep = np.ones(ts.shape[-1], bool) if steady_from is None else ts[(0,) * (ts.ndim - 1)] >= steady_from
     if keep.sum() < 2:
