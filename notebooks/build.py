@@ -212,21 +212,25 @@ print(rj.sensitivity(model, ("clutch.k1",), objective=obj_e, mode="forward"))"""
 impact measure that differentiates as smoothly (with smoothed backlash kinks)."""),
         ("md", """## 3. Sweeps: clutch damping c_c1 and stiffness k_c1"""),
         ("code", """fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
-for ax, (path, values, unit) in zip(axes, (("clutch.c1", np.linspace(0.02, 0.3, size(12, 2)), "[N m s/rad]"),
+for ax, (path, values, unit) in zip(axes, (("clutch.c1", np.array(size([0.005, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3], [0.01, 0.1])), "[N m s/rad]"),
                                            ("clutch.k1", np.linspace(3.0, 15.0, size(9, 2)), "[N m/rad]"))):
     sw = rj.sensitivity_sweep(model, path, values, objective=obj)
     rj.plot_sensitivity_sweep(sw, ax=ax, unit=unit)
     print(path); print(np.c_[sw.values, sw.intensity, sw.gradient])
 plt.show()"""),
-        ("md", """What the curves mean. The clutch damping has an optimum: with too little (c_c1 -> 0) the impacts keep
-the 10 Hz clutch mode, a third of the 30 Hz firing frequency, oscillating (a subharmonic response, R grows
-tenfold and the response turns aperiodic, as in the plain default); with more, the damper transmits more of the
-firing torque to the gearbox input. The stiffer the first stage, the closer the clutch mode moves to the firing
-order (they meet near k_c1 = J (2 pi 30 Hz)^2 ~ 80 N m/rad for the hub, shaft and gear inertia J ~ 2.3e-3
-kg m^2), and R grows: within the paper's 5-10 N m/rad the softest stage rattles least."""),
+        ("md", """What the curves mean. The clutch damping has an optimum. With too little (c_c1 = 0.01, the plain
+default's value) the impacts keep the lightly damped 10 Hz clutch mode, a third of the 30 Hz firing frequency,
+oscillating: violent, aperiodic double-sided rattle (R ~ 23 N; the AD gradient there is meaningless and huge).
+From c_c1 ~ 0.02 that subharmonic response is gone and the rattle is mild (R ~ 1 N, single-sided with this small
+drag); above ~0.05 R grows again, because the clutch isolates the gearbox from the firing order only above its
+10 Hz resonance, and damping (like stiffness and friction) transmits more of the 30 Hz torque. The stiffer the
+first stage, the closer the clutch mode moves to the firing order (they meet near k_c1 = J (2 pi 30 Hz)^2 ~
+80 N m/rad for the hub, shaft and gear inertia J ~ 2.2e-3 kg m^2), and R grows: within the paper's 5-10 N m/rad
+the softest stage rattles least. The gradients are meaningful only where the response is periodic: look at the
+curve before trusting a slope."""),
         ("md", """## 4. Design: minimise over c_c1 (L-BFGS-B with AD gradients) against a grid search"""),
-        ("code", """opt = rj.minimise_rattle(model, "clutch.c1", (0.04, 0.3), objective=obj, max_iterations=size(30, 2))
-grid = rj.grid_search(model, "clutch.c1", [np.linspace(0.04, 0.3, size(14, 2))], objective=obj)
+        ("code", """opt = rj.minimise_rattle(model, "clutch.c1", (0.02, 0.1), objective=obj, max_iterations=size(30, 2))
+grid = rj.grid_search(model, "clutch.c1", [np.linspace(0.02, 0.1, size(9, 2))], objective=obj)
 print("optimiser:", opt); print("grid     :", grid)
 h = grid.history
 plt.plot(h[:, 0], h[:, 1], "o-", label="grid"); plt.plot(opt.history[:, 0], opt.history[:, 1], "x", label="optimiser evaluations")
