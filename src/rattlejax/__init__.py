@@ -156,5 +156,6 @@ from ._timeseries_lyapunov import (
     plot_divergence as plot_divergence,
 )
 from ._basins import Attractor as Attractor, BasinMap as BasinMap, basins as basins
+from ._attractor_lyapunov import AttractorLyapunov as AttractorLyapunov, attractor_lyapunov as attractor_lyapunov
 
 __version__ = "0.1.0"
