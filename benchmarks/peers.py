@@ -210,6 +210,41 @@ def run_scipy(ms, n_sub, settings, method, t_end, n_total):
     return rows
 
 
+def interleaved_ratio(batch, ms, wp, t_end, repeats):
+    """The headline ratio measured robustly on a shared, noisy machine: the fastest affine setting and the two
+    numba tolerances that bracket the target error, called alternately ``repeats`` times; numba's time at the
+    target is interpolated (log-log) between the medians. Returns the medians and the ratio."""
+    from _numba_peer import breakpoints, solve_members
+
+    spm = min(wp["rattlejax affine"], key=lambda r: r["wall_s"])["setting"]
+    rows = sorted(wp["numba dopri5 prange"], key=lambda r: r["error"])
+    lo = max((r for r in rows if r["error"] <= TARGET), key=lambda r: r["error"], default=None)
+    hi = min((r for r in rows if r["error"] > TARGET), key=lambda r: r["error"], default=None)
+    pair = [r for r in (lo, hi) if r is not None]
+    base = ms[0]
+    period, eps = float(base.mesh_period), float(base.stiffness.eps_alpha)
+    br = breakpoints(period, eps, t_end)
+    zeta = np.array([float(m.zeta) for m in ms])
+    eta = np.array([float(m.eta) for m in ms])
+    pin = np.stack([np.asarray(m.pitch.pinion) for m in ms])
+    whl = np.stack([np.asarray(m.pitch.wheel) for m in ms])
+    amps, w1 = np.asarray(base.amplitudes), float(base.excitation_frequency)
+    t_aff, t_num = [], [[] for _ in pair]
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(solve_affine(batch, 1.0, steps_per_mesh=spm).ys)
+        t_aff.append(time.perf_counter() - t)
+        for k, r in enumerate(pair):
+            t = time.perf_counter()
+            solve_members(br, zeta, eta, pin, whl, eps, period, amps, w1, r["setting"], r["setting"])
+            t_num[k].append(time.perf_counter() - t)
+    med = [float(np.median(x)) for x in t_num]
+    numba_at = matched_time([dict(error=r["error"], wall_s=m) for r, m in zip(pair, med)])
+    a = float(np.median(t_aff))
+    return dict(affine_steps_per_mesh=spm, affine_median_s=a, numba_settings=[r["setting"] for r in pair],
+                numba_median_s=med, numba_at_target_s=numba_at, ratio=None if numba_at is None else numba_at / a)
+
+
 def matched_time(rows, target=TARGET):
     """Wall time at achieved error ``target`` by log-log interpolation between bracketing points (None if the
     method never reached it)."""
@@ -292,6 +327,10 @@ def main(argv=None):
     speed = lambda peer: None if matched.get(peer) is None or best_ours is None else matched[peer] / best_ours  # noqa: E731
     affine = matched.get("rattlejax affine")
     numba_t = matched.get("numba dopri5 prange")
+    interleaved = None
+    if affine is not None and numba_t is not None:
+        interleaved = interleaved_ratio(batch, ms, wp, t_end, args.repeats)
+        print("interleaved:", interleaved)
     payload = {
         "problem": f"Eq. 7 paper data, zeta = {zeta}, uniform pitch deviations, one excitation period from rest",
         "n_members": n, "error_subset": n_sub, "reference": "scipy DOP853 1e-12 event-located (tests/reference.py)",
@@ -302,6 +341,7 @@ def main(argv=None):
         "speedup_event_rk_vs_diffrax_tsit5": None if ours is None or matched.get("rattlejax diffrax tsit5 (vmap)") is None
         else matched["rattlejax diffrax tsit5 (vmap)"] / ours,
         "speedup_affine_vs_numba": None if affine is None or numba_t is None else numba_t / affine,
+        "interleaved": interleaved,
         "error_over_all_members": bool(args.all_members), "methods": sorted(chosen), "repeats": args.repeats,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "quick": q,
