@@ -2,7 +2,7 @@
 site_name: rattlejax
 site_description: Gear-rattle simulation of automotive drivelines in JAX and diffrax
 docs_dir: site-docs
-site_dir: site
+site_dir: build/site          # build/ is git-ignored
 strict: true
 # the hook adds docs/*.png, benchmarks/results/*.png and notebooks/*.ipynb to the build (nothing copied into git)
 hooks:
@@ -47,6 +47,9 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.highlight
   - pymdownx.inlinehilite
+  - pymdownx.snippets:          # benchmarks/index.md includes benchmarks/README.md (one source for the tables)
+      base_path: ["."]
+      check_paths: true
 
 plugins:
   - search
@@ -54,6 +57,7 @@ plugins:
       execute: false            # the committed notebooks are executed (notebooks/build.py); render them as they are
       include: ["notebooks/*.ipynb"]
       include_source: true
+      cache_dir: build/mkdocs-jupyter-cache   # git-ignored
   - mkdocstrings:
       default_handler: python
       handlers:
@@ -95,7 +99,7 @@ nav:
       - Clutch sensitivity and design: notebooks/03_clutch_sensitivity.ipynb
       - Performance: notebooks/04_performance.ipynb
   - The paper and our reading: paper.md
-  - Benchmarks: benchmarks.md
+  - Benchmarks: benchmarks/index.md
   - API reference:
       - api/index.md
       - Kernels: api/kernels.md

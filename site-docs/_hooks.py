@@ -8,7 +8,7 @@ checks those links like any other.
 | repository path | path in the site |
 | --- | --- |
 | ``docs/*.png`` | ``figures/*.png`` |
-| ``benchmarks/results/*.png`` | ``figures/benchmarks/*.png`` |
+| ``benchmarks/results/*.png`` | ``benchmarks/results/*.png`` (where ``benchmarks/README.md``, included, links them) |
 | ``notebooks/*.ipynb`` | ``notebooks/*.ipynb`` (rendered by mkdocs-jupyter) |
 """
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 EXTERNAL = (
     ("docs", "*.png", "figures"),
-    ("benchmarks/results", "*.png", "figures/benchmarks"),
+    ("benchmarks/results", "*.png", "benchmarks/results"),
     ("notebooks", "*.ipynb", "notebooks"),
 )
 
@@ -37,7 +37,7 @@ def on_files(files: Files, config) -> Files:
             uri = f"{target}/{path.name}"
             if files.get_file_from_path(uri) is not None:
                 continue
-            if target == folder:
+            if target == folder and target == "notebooks":
                 # a real File rooted at the repository (mkdocs-jupyter's wrapper reads abs_src_path from src_dir)
                 files.append(File(uri, src_dir=str(ROOT), dest_dir=config.site_dir,
                                   use_directory_urls=config.use_directory_urls))
