@@ -65,6 +65,18 @@ def test_chunk_size_does_not_change_results():
     assert float(a.force_rms.sel(zeta=1e-2).std()) > 0  # the chaotic members are there, and differ
 
 
+def test_progress_moves_within_a_chunk():
+    import rattlejax._ensemble as ensemble
+
+    ticks = []
+    ensemble._GROUP_LISTENERS.append(ticks.append)
+    try:
+        _run_job(None, 4)  # 8 members, 2 chunks of 4, groups of one member (batch_width=1)
+    finally:
+        ensemble._GROUP_LISTENERS.remove(ticks.append)
+    assert ticks == [1] * 8  # every group reports when it finishes, not only every chunk
+
+
 def test_two_devices_equal_one(tmp_path):
     out = tmp_path / "d2.json"
     # two devices with one member each (chunks of 2), against one device with chunks of 4

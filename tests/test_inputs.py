@@ -107,19 +107,6 @@ def test_units_and_keys_per_model_type(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def test_the_solver_a_study_names_is_the_solver_that_runs(tmp_path):
-    runs = {}
-    for name in ("tsit5", "bosh3"):  # an explicit pair: kvaerno5 compiles for ~40 s (see the next test)
-        out = tmp_path / name
-        assert main(["sweep", "--out", str(out), "--set", f"solver.name={name}"] + TINY) == 0
-        ds = xr.open_dataset(out / "results.nc", engine="scipy")
-        assert json.loads(ds.attrs["solver"])["method"] == name
-        assert _strict_json(out / "summary.json")["solver"]["method"] == name
-        runs[name] = ds.force_rms.values
-    assert np.all(np.isfinite(runs["bosh3"]))
-    assert not np.array_equal(runs["tsit5"], runs["bosh3"])  # bit-identical before: the name was dropped
-
-
 class _Traced(Exception):
     pass
 
@@ -166,23 +153,32 @@ def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):
     assert summary["failures"]["failed"] == 1 and summary["failures"]["reasons"]
 
 
-def test_failed_members_of_a_sweep_exit_3_and_summary_is_valid_json(tmp_path, capsys):
+def test_failed_members_of_a_sweep_exit_3_and_summary_is_valid_json(tmp_path, capsys, monkeypatch):
+    import rattlejax._ensemble as ensemble
+
+    def every_member_fails(plan, run, place, tol, c):  # what a step limit does (test_ensemble: the real one)
+        lo, hi = plan.chunk_range(c)
+        out = {k: np.full(hi - lo, np.nan) for k in rj.STAT_NAMES}
+        out.update(result=np.full(hi - lo, 5), finite=np.zeros(hi - lo, bool))
+        return out
+
+    monkeypatch.setattr(ensemble, "_compute_chunk", every_member_fails)
     out = tmp_path / "sw"
-    assert main(["sweep", "--out", str(out), "--set", "solver.max_steps=5"] + TINY) == 3
+    assert main(["sweep", "--out", str(out)] + TINY) == 3
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "2 of 2 members failed" in err[0]
-    summary = _strict_json(out / "summary.json")
+    assert len(err) == 1 and "2 of 2 members failed" in err[0] and "exit code 3" in err[0]
+    summary = _strict_json(out / "summary.json")  # was NaN (invalid JSON) in force_rms_range
     assert summary["failed_members"] == 2 and summary["force_rms_range"] is None
-    assert (out / "results.nc").exists()
+    assert summary["failures"]["reasons"] and (out / "results.nc").exists()
 
 
 def test_a_value_error_after_the_checks_is_not_a_configuration_error(tmp_path, capsys, monkeypatch):
-    import rattlejax._commands as commands
+    import rattlejax._ensemble as ensemble
 
     def broken(*args, **kwargs):
         raise ValueError("something inside the run")
 
-    monkeypatch.setattr(commands, "_save_dataset", broken)
+    monkeypatch.setattr(ensemble, "_compute_chunk", broken)
     rc = main(["sweep", "--out", str(tmp_path / "sw")] + TINY)
     err = capsys.readouterr().err.strip()
     assert rc == 1 and "run failed" in err and "something inside the run" in err and len(err.splitlines()) == 1

@@ -141,11 +141,11 @@ def test_a_default_run_has_many_chunks():
 
     sweep = plan_ensemble(MODEL, grid={"eta": np.linspace(2, 24, 12), "zeta": np.geomspace(1e-3, 1e-1, 8)},
                           realisations=4, pitch=KW["pitch"], progress=False)  # the built-in sweep: 384 members
-    assert sweep.n_chunks >= 16 and sweep.chunk_size <= 24
-    assert sweep.batch_width == 8 and sweep.chunk_size % sweep.batch_width == 0  # whole groups of the fixed width
+    assert sweep.n_chunks >= 12 and sweep.chunk_size <= 32  # was one chunk of 384
+    assert sweep.batch_width == 32 and sweep.chunk_size % sweep.batch_width == 0  # whole groups of the fixed width
     readme = plan_ensemble(MODEL, grid={"eta": [4.0, 8.0, 16.6666], "zeta": [1e-3, 1e-2, 5e-2]}, realisations=100,
                            pitch=KW["pitch"], progress=False)  # the README's 900 members
-    assert readme.n_chunks >= 12  # 57 members a chunk, rounded up to whole groups of 8
+    assert readme.n_chunks >= 12  # 57 members a chunk, rounded up to whole groups of 32
 
 
 def test_two_concurrent_runs_on_one_store_compute_each_chunk_once(tmp_path):
@@ -188,6 +188,32 @@ def test_a_claim_of_a_dead_process_is_taken_over(tmp_path):
     assert not list(store.glob("*.claim"))
     assert _ChunkStore(store, "k", {}).claim(0)  # a claim is exclusive: a second claim of the same chunk fails
     assert not _ChunkStore(store, "k", {}).claim(0)
+
+
+# the CLI's tiny sweep has the static configuration of KW (chunks of one member, groups of one): compiled once
+CLI_TINY = ["--set", "sweep.grid={eta=[6.0]}", "--set", "sweep.realisations=2", "--set", "sweep.chunk_size=1",
+            "--set", "sweep.batch_width=1", "--set", "time.transient=0.5", "--set", "time.duration=1", "--no-progress"]
+
+
+def test_the_solver_a_study_names_is_the_solver_that_runs(tmp_path):
+    from rattlejax._cli import main
+
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    def _strict_json(path):
+        return json.loads(path.read_text(), parse_constant=refuse)
+
+    runs = {}
+    for name in ("tsit5", "bosh3"):  # explicit: kvaerno5 compiles for ~40 s (test_inputs traces it)
+        out = tmp_path / name
+        assert main(["sweep", "--out", str(out), "--set", f"solver.name={name}"] + CLI_TINY) == 0
+        ds = xr.open_dataset(out / "results.nc", engine="scipy")
+        assert json.loads(ds.attrs["solver"])["method"] == name
+        assert _strict_json(out / "summary.json")["solver"]["method"] == name
+        runs[name] = ds.force_rms.values
+    assert np.all(np.isfinite(runs["bosh3"]))
+    assert not np.array_equal(runs["tsit5"], runs["bosh3"])  # bit-identical before: the name was dropped
 
 
 def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path, capsys, monkeypatch):

@@ -202,8 +202,18 @@ def _sharded(fn, n_dev: int):
 #: Members vmapped together (the vector width of the compiled member code). XLA's vectorised code rounds
 #: differently from its code for one member, and a chaotic member amplifies that last bit (force_rms 0.563 vs
 #: 0.498 for the same member at widths 1 and 4, measured); with the width fixed, a member's result does not
-#: depend on the chunk size or the device count (each device runs its share in groups of this width).
-DEFAULT_BATCH_WIDTH = 8
+#: depend on the chunk size or the device count (each device runs its share in groups of this width). 32: on the
+#: 2-core CPU, 96 members took 11.5 s in groups of 32 and 21.5 s in groups of 8 (one vmapped while loop per group).
+DEFAULT_BATCH_WIDTH = 32
+
+
+#: callables told the member count of every group that finishes (the progress bars of the running ensembles)
+_GROUP_LISTENERS: list = []
+
+
+def _group_done(result) -> None:
+    for listener in list(_GROUP_LISTENERS):
+        listener(int(np.size(result)))
 
 
 @functools.lru_cache(maxsize=32)
@@ -218,12 +228,17 @@ def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, 
                                                     cycles_per_segment, rtol, atol, n_poincare=n_poincare,
                                                     max_steps=max_steps, solver=method))(group)
 
+    def one_group(group, rtol, atol):
+        out = group_fn(group, rtol, atol)
+        jax.debug.callback(_group_done, out["result"])  # progress inside a chunk (after this group's solves)
+        return out
+
     def chunk_fn(batch, rtol, atol):
         leaves = [x for x in jax.tree_util.tree_leaves(batch) if eqx.is_array(x)]
         n = leaves[0].shape[0]
         groups = jax.tree_util.tree_map(
             lambda x: x.reshape((n // batch_width, batch_width) + x.shape[1:]) if eqx.is_array(x) else x, batch)
-        out = jax.lax.map(lambda g: group_fn(g, rtol, atol), groups)
+        out = jax.lax.map(lambda g: one_group(g, rtol, atol), groups)
         return jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), out)
 
     return _sharded(chunk_fn, n_dev)
@@ -559,6 +574,17 @@ def execute_ensemble(plan: EnsemblePlan):
 
         desc = "rattlejax ensemble" + (f" (process {plan.p_index}/{plan.p_count})" if plan.p_count > 1 else "")
         bar = tqdm(total=plan.layout.size, unit="member", desc=desc)
+        done = [0]  # members of the obtained chunks; the bar moves with each finished group in between
+
+        def tick(k):
+            bar.update(max(0, min(k, bar.total - bar.n)))  # padding members may overshoot; settle() corrects
+
+        def settle():
+            done[0] = sum(plan.chunk_range(c)[1] - plan.chunk_range(c)[0] for c in results)
+            bar.n = done[0]
+            bar.refresh()
+
+        _GROUP_LISTENERS.append(tick)
 
     def obtain(c: int, may_compute: bool) -> bool:
         """Load or compute chunk ``c``; False while another run is computing it (or it is another process's)."""
@@ -587,18 +613,22 @@ def execute_ensemble(plan: EnsemblePlan):
 
     mine = [c for c in range(plan.n_chunks) if c % plan.p_count == plan.p_index]
     try:
-        pending = [c for c in mine if not obtain(c, True)]
+        pending = []
+        for c in mine:
+            if not obtain(c, True):
+                pending.append(c)
+            elif bar is not None:
+                settle()
         pending += [c for c in range(plan.n_chunks) if c not in results and c not in pending]
         if bar is not None:
-            bar.update(sum(plan.chunk_range(c)[1] - plan.chunk_range(c)[0] for c in results))
+            settle()
         deadline = time.monotonic() + plan.wait_timeout
         while pending:
             still = []
             for c in pending:
                 if obtain(c, plan.p_count == 1 or c in mine):
                     if bar is not None:
-                        lo, hi = plan.chunk_range(c)
-                        bar.update(hi - lo)
+                        settle()
                 else:
                     still.append(c)
             pending = still
@@ -613,6 +643,7 @@ def execute_ensemble(plan: EnsemblePlan):
         raise EnsembleInterrupted(f"interrupted{kept}") from None
     finally:
         if bar is not None:
+            _GROUP_LISTENERS.remove(tick)
             bar.close()
     ds = _assemble(plan, results)
     ds.attrs["chunks_computed"] = computed
@@ -721,7 +752,7 @@ def run_ensemble(
             override its fields. The settings used are in the dataset's ``solver`` attribute.
         chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),
             rounded up to whole groups of ``batch_width`` on every device; the last chunk is padded.
-        batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 8; a GPU wants more). A
+        batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A
             member's result depends on this width (XLA's vector code rounds differently from its one-member code,
             and chaos amplifies the last bit) but not on ``chunk_size``, the device count or the process count:
             with the same ``batch_width`` every member is bit-identical however the run is split.

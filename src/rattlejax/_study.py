@@ -320,6 +320,7 @@ def build_sampler(data: dict, model):
     """The study's :class:`rattlejax.PitchSampler` (``None`` for ``kind = "none"`` or no ``[pitch]``)."""
     from ._ensemble import PitchSampler
     from ._gear_model import default_gear_pair
+    from ._iso1328 import DEFAULT_SIGMAS_PER_TOLERANCE
     from ._montecarlo import iso_pitch_sampler
     from ._paths import tooth_counts
 
@@ -336,7 +337,7 @@ def build_sampler(data: dict, model):
             raise StudyError("pitch.kind = \"iso\" needs pitch.grade (ISO 1328-1:2013 class 1-11)")
         default_unit = gear1dof_length_unit() if data["model"]["type"] == "gear1dof" else 1.0
         return iso_pitch_sampler(p["grade"], gear, length_unit=p.get("length_unit", default_unit),
-                                 sigmas_per_tolerance=p.get("sigmas_per_tolerance", 3.0),
+                                 sigmas_per_tolerance=p.get("sigmas_per_tolerance", DEFAULT_SIGMAS_PER_TOLERANCE),
                                  remove_mean=p.get("remove_mean", True), antithetic=anti)
     for key in ("pinion", "wheel"):
         if key not in p:
