@@ -19,6 +19,9 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
     assert summary["command"] == command
     for name in summary["files"]:
         assert (out / name).exists(), name
+    if command != "reproduce":  # every study command writes a dataset and records the solver it ran
+        assert any(name.endswith(".nc") for name in summary["files"]), summary["files"]
+        assert summary["solver"]["method"] == "tsit5" and summary["solver"]["max_steps"] >= 1
     pngs = list(out.glob("*.png"))
     assert pngs and all(p.stat().st_size > 5_000 for p in pngs)
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
