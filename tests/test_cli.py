@@ -44,3 +44,20 @@ def test_modes_prints_the_default_frequencies(capsys):
     assert main(["modes"]) == 0
     out = capsys.readouterr().out
     assert "10.000" in out and "470.0" in out and "360.000 Hz" in out
+
+
+def test_a_study_that_does_not_rattle_says_so(tmp_path, capsys):
+    """Issue 12: a heavily loaded, well damped gear keeps its teeth in contact: the study warns (one stderr
+    line, ``rattle_warning`` in summary.json) instead of presenting damper numbers as rattle; a rattling one does
+    not warn."""
+    out = tmp_path / "loaded"
+    assert main(["simulate", "paper_fig4", "--quick", "--no-progress", "--out", str(out),
+                 "--set", "parameters.mean_force=30.0", "--set", "parameters.zeta=0.1"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("does not rattle") == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert "does not rattle" in summary["rattle_warning"] and summary["metrics"]["rattles"] == 0.0
+    out = tmp_path / "rattling"
+    assert main(["simulate", "paper_fig4", "--quick", "--no-progress", "--out", str(out)]) == 0
+    assert "does not rattle" not in capsys.readouterr().err
+    assert "rattle_warning" not in json.loads((out / "summary.json").read_text())

@@ -8,6 +8,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -117,9 +118,23 @@ def _failures(failed: int, total: int, reasons) -> dict | None:
     return {"failed": int(failed), "total": int(total), "reasons": list(reasons)[:3]}
 
 
-def _warn_if_no_rattle(summary: dict, model=None) -> None:
-    """Hook: a later change warns here when the configuration does not rattle (no impacts). Does nothing yet."""
-    return None
+def _warn_if_no_rattle(summary: dict, without: int | None, total: int) -> None:
+    """One stderr line (and ``summary["rattle_warning"]``) when successful members had no impact in their steady
+    window: their force numbers measure the mesh damper, not rattle. ``without``: how many such members (None:
+    the command does not count impacts)."""
+    from ._metrics import NO_RATTLE_MESSAGE
+
+    if not without:
+        return
+    text = NO_RATTLE_MESSAGE if total == 1 else f"{without} of {total} members do not rattle: " + NO_RATTLE_MESSAGE.split(": ", 1)[1]
+    summary["rattle_warning"] = text
+    print(f"rattlejax: warning: {text}", file=sys.stderr)
+
+
+def _members_without_impacts(ds) -> int:
+    """Successful ensemble members with no drive- or back-flank impact in the statistics window."""
+    impacts = np.asarray(ds.drive_impacts) + np.asarray(ds.back_impacts)
+    return int(np.sum(np.asarray(ds.success, bool) & (impacts == 0)))
 
 
 def _save_dataset(ds, out: Path, data: dict, name: str = "results") -> str:
@@ -196,7 +211,7 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
 
         f, a = amplitude_spectrum(ys[:, 0], ts[1] - ts[0], window="hann")
         peaks = find_peaks(f, a, lines=reference_lines(model), n=6)
-        metrics = {k: float(v) for k, v in solution_metrics(sol).items()}
+        metrics = {k: float(v) for k, v in solution_metrics(sol, warn=False).items()}
         metrics["impact_class"] = IMPACT_CLASSES[int(metrics["impact_class"])]
         files.append(_plot_simulate(sol, f, a, peaks, model, out))
     else:
@@ -204,7 +219,7 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
     summary = {"command": "simulate", "success": ok, "num_steps": int(sol.num_steps), "metrics": metrics,
                "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label) for p in peaks],
                "files": files, "failures": _failures(0 if ok else 1, 1, [m.split(": ", 1)[-1] for m in sol.messages()])}
-    _warn_if_no_rattle(summary, model)
+    _warn_if_no_rattle(summary, None if metrics is None else int(not metrics["rattles"]), 1)
     return _finish(out, summary, data, label, started, settings)
 
 
@@ -293,7 +308,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
                "dims": {k: int(v) for k, v in ds.sizes.items()}, "files": files,
                "force_rms_range": [float(valid.min()), float(valid.max())] if valid.size else None,
                "failures": _ensemble_failures(ds)}
-    _warn_if_no_rattle(summary, model)
+    _warn_if_no_rattle(summary, _members_without_impacts(ds), int(ds.success.size))
     return _finish(out, summary, data, label, started, settings)
 
 
@@ -354,7 +369,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
                "failures": _failures(int((~success).sum()), success.size, ["solver failed (step limit or non-finite)"])}
     if len(diagrams) == 2:
         summary["values_down"], summary["period_down"] = diagrams[1].values, diagrams[1].period
-    _warn_if_no_rattle(summary, model)
+    _warn_if_no_rattle(summary, None, 0)  # Poincare samples once per mesh period cannot see impacts
     return _finish(out, summary, data, label, started, settings)
 
 
@@ -452,7 +467,7 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     print(report)
     summary = {"command": "montecarlo", **report.summary(), "files": files,
                "failures": _ensemble_failures(report.dataset)}
-    _warn_if_no_rattle(summary, model)
+    _warn_if_no_rattle(summary, _members_without_impacts(report.dataset), int(report.dataset.success.size))
     return _finish(out, summary, data, label, started, settings)
 
 
@@ -529,6 +544,16 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
                                            "message": opt.message},
                              "grid": {"x": grid.x, "value": grid.value, "evaluations": grid.evaluations}}
     summary["files"] = files
+    # the objective integrates the force without sampling it: one solve of the same window says whether it rattles
+    from ._metrics import solution_metrics
+    from ._solve import solve
+
+    check = solve(model, tr + du, unit="excitation", save=max(64, int(du * 1024)), save_from=tr, solver=settings,
+                  on_failure="ignore")
+    if bool(check.success):
+        met = solution_metrics(check, warn=False)
+        summary["rattles"] = bool(met["rattles"])
+        _warn_if_no_rattle(summary, int(not met["rattles"]), 1)
     finite = math.isfinite(float(s.value))
     summary["failures"] = _failures(0 if finite else 1, 1, ["the rattle intensity is not finite (a solve failed)"])
     return _finish(out, summary, data, label, started, settings)

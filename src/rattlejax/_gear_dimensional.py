@@ -40,7 +40,10 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         torque: :class:`EngineTorque` (speed ``Omega_e`` [rad/s], amplitudes ``T_l`` [N m]).
         base_radius: pinion base radius ``r_1`` [m].
         backlash: ``x_eta`` [m].
-        stiffness, pitch (deviations in metres), backlash_width [m], z1 (static).
+        stiffness: dimensionless Eq. 8 shape (single pair = 1), :class:`SatoStiffness` or :class:`ConstantStiffness`.
+        pitch: :class:`PitchDeviations` in metres, or ``None``.
+        backlash_width: smoothing width of the backlash kinks [m] (0 = exact).
+        z1: pinion tooth number (static).
         damping_mode: ``"always"`` (the paper) or ``"contact"`` (static; see :class:`GearRattle1DOF`).
     """
 
