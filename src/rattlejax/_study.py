@@ -297,7 +297,9 @@ def build_model(data: dict):
         if preset != "default":
             raise StudyError(f"model.preset = {preset!r} is not a driveline preset; allowed: default")
         model = default_driveline(relative=kind == "driveline3dof")
-    for path, value in data.get("parameters", {}).items():
+    preset_model = model
+    params = data.get("parameters", {})
+    for path, value in params.items():
         try:
             model = set_path(model, path, value)
         except ValueError as exc:
@@ -305,8 +307,24 @@ def build_model(data: dict):
     try:
         check_tree(model)
     except ValueError as exc:
-        raise StudyError(f"parameters: {exc}") from None
+        raise StudyError(f"{_offending_paths(preset_model, params)}: {exc}") from None
     return model
+
+
+def _offending_paths(model, params) -> str:
+    """``parameters.<path> = value`` of the paths that fail the checks on their own (else all of them), so an
+    error names the key the user wrote, not only the physics symbol (``k_c1``) of the failing check."""
+    from ._paths import check_tree, set_path
+
+    def fails(path, value):
+        try:
+            check_tree(set_path(model, path, value))
+        except ValueError:
+            return True
+        return False
+
+    bad = [p for p, v in params.items() if fails(p, v)] or list(params)
+    return ", ".join(f"parameters.{p} = {params[p]!r}" for p in bad) if bad else "parameters"
 
 
 def gear1dof_length_unit() -> float:
