@@ -59,11 +59,29 @@ def members(n: int, zeta: float):
     return base, [with_pitch(base, draw(r)) for r in range(n)]
 
 
+REFERENCE_TIMEOUT_S = 60
+
+
 def _reference_one(kw):
+    """One member's reference; NaN if it takes longer than ``REFERENCE_TIMEOUT_S`` (the event-located reference
+    can stall at a grazing contact: scipy's event at the start of a restart segment)."""
+    import signal
+
     from reference import reference_solution
 
-    y, _ = reference_solution(**kw)
-    return y[-1]
+    def stop(*_):
+        raise TimeoutError
+
+    old = signal.signal(signal.SIGALRM, stop)
+    signal.alarm(REFERENCE_TIMEOUT_S)
+    try:
+        y, _ = reference_solution(**kw)
+        return y[-1]
+    except TimeoutError:
+        return np.full(2, np.nan)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
 
 
 def references(ms, t_end, processes: int = 1, cache: Path | None = None):
@@ -88,7 +106,7 @@ def references(ms, t_end, processes: int = 1, cache: Path | None = None):
         import multiprocessing as mp
 
         with mp.get_context("spawn").Pool(processes) as pool:
-            out = np.array(pool.map(_reference_one, kws, chunksize=8))
+            out = np.array(pool.map(_reference_one, kws, chunksize=1))
     else:
         out = np.array([_reference_one(kw) for kw in kws])
     if cache is not None:
@@ -98,7 +116,9 @@ def references(ms, t_end, processes: int = 1, cache: Path | None = None):
 
 
 def error_of(ys, ref):
-    return float(np.max(np.abs(ys - ref) / np.maximum(np.abs(ref), 1.0)))
+    """Worst relative final-state error over the members whose reference finished (NaN rows skipped)."""
+    ok = np.all(np.isfinite(ref), axis=-1)
+    return float(np.max(np.abs(ys[ok] - ref[ok]) / np.maximum(np.abs(ref[ok]), 1.0)))
 
 
 def run_event_rk(batch, n_sub, settings):
@@ -267,6 +287,7 @@ def main(argv=None):
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")
     ap.add_argument("--all-members", action="store_true",
                     help="reference for every member (cached in ~/.cache/rattlejax; ~10 CPU minutes for 1000)")
+    ap.add_argument("--ref-members", type=int, default=None, help="with --all-members: only the first N members")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the affine engine and numba")
     ap.add_argument("--tag", default=None, help="results file peers_<tag>.json (default: peers / peers_quick)")
     args = ap.parse_args(argv)
@@ -281,7 +302,7 @@ def main(argv=None):
     n_cycles = int(math.ceil(t_end / float(base.mesh_period))) + 2
     batch = _stack(ms)
     t = time.perf_counter()
-    n_ref = n if args.all_members else n_sub
+    n_ref = (args.ref_members or n) if args.all_members else n_sub
     ref = references(ms[:n_ref], t_end, processes=(os.cpu_count() or 1) if args.all_members else 1,
                      cache=Path.home() / ".cache" / "rattlejax" if args.all_members else None)
     ref_s = time.perf_counter() - t
@@ -317,8 +338,8 @@ def main(argv=None):
             ys = r.pop("ys")
             r["error"] = error_of(ys[:min(k, n_sub)], ref[:min(k, n_sub)])
             if args.all_members and len(ys) == n:
-                # the error over every member: this is the one compared with the target
-                r["error_subset"], r["error"] = r["error"], error_of(ys, ref)
+                # the error over every member with a reference: this is the one compared with the target
+                r["error_subset"], r["error"] = r["error"], error_of(ys[:n_ref], ref)
         wp[name] = rows
         print(f"{name:36s} " + "  ".join(f"[{r['setting']:g}: err {r['error']:.1e}, {r['wall_s']:.3g} s]" for r in rows))
     matched = {name: matched_time(rows) for name, rows in wp.items()}
@@ -342,7 +363,7 @@ def main(argv=None):
         else matched["rattlejax diffrax tsit5 (vmap)"] / ours,
         "speedup_affine_vs_numba": None if affine is None or numba_t is None else numba_t / affine,
         "interleaved": interleaved,
-        "error_over_all_members": bool(args.all_members), "methods": sorted(chosen), "repeats": args.repeats,
+        "error_over_all_members": bool(args.all_members), "members_with_reference": int(np.sum(np.all(np.isfinite(ref), axis=-1))), "methods": sorted(chosen), "repeats": args.repeats,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "quick": q,
     }
