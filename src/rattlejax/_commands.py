@@ -487,6 +487,8 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     if quick:
         tr, du = min(tr, 1.0), min(du, 1.0)
     settings = _solver(data)
+    if quick:  # plumbing only: tolerances no tighter than the library default (the full study's are for agreement)
+        settings = settings.replace(rtol=max(settings.rtol, 1e-8), atol=max(settings.atol, 1e-8))
     params = tuple(se.get("params", ["clutch.k1"]))
     params = params[:1] if quick else params
     with _config():
