@@ -290,16 +290,24 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     names = list(grid)
     stat = ds.force_rms.mean("realisation") if realisations else ds.force_rms
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    force_label = "RMS mesh force " + ("[P_N]" if ds.attrs.get("time_unit_of_model") == "t*" else "[N]")
+    log_axis = lambda v: len(v) > 2 and np.all(np.asarray(v) > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))  # noqa: E731
     if len(names) == 1:
         ax.plot(stat[names[0]], stat, "o-")
-        ax.set(xlabel=names[0], ylabel="RMS mesh force", title="Sweep")
+        ax.set(xlabel=names[0], ylabel=force_label, title="Sweep")
+        if log_axis(np.asarray(grid[names[0]])):
+            ax.set_xscale("log")
     elif len(names) >= 2:
         s2 = stat
         for extra in names[2:]:
             s2 = s2.mean(extra)
         im = ax.pcolormesh(s2[names[1]], s2[names[0]], np.asarray(s2), shading="auto")
-        fig.colorbar(im, ax=ax, label="RMS mesh force")
+        fig.colorbar(im, ax=ax, label=force_label)
         ax.set(xlabel=names[1], ylabel=names[0], title="Sweep")
+        if log_axis(np.asarray(grid[names[1]])):
+            ax.set_xscale("log")
+        if log_axis(np.asarray(grid[names[0]])):
+            ax.set_yscale("log")
     fig.savefig(out / "sweep.png", dpi=100)
     plt.close(fig)
     files.append("sweep.png")

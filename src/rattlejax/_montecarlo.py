@@ -142,19 +142,22 @@ class MonteCarloReport:
         import matplotlib.pyplot as plt
 
         names = ("peak_force", "rattle_intensity")
+        force_unit = "[P_N]" if self.dataset.attrs.get("time_unit_of_model", "t*") == "t*" else "[N]"
+        labels = {"peak_force": f"peak mesh force {force_unit}",
+                  "rattle_intensity": f"rattle intensity (RMS alternating force) {force_unit}"}
         fig, axes = plt.subplots(2, 3, figsize=(13, 7))
         conv = self.convergence()
         for row, name in enumerate(names):
             x = self.quantities[name]
             x = x[np.isfinite(x)]
             axes[row, 0].hist(x, bins=max(5, int(np.sqrt(x.size))), color="C0", alpha=0.8)
-            axes[row, 0].set_xlabel(name)
+            axes[row, 0].set_xlabel(labels[name])
             axes[row, 0].set_ylabel("members")
             v, p, lo, hi = exceedance(x, self.level)
             axes[row, 1].step(v, p, where="post", color="C1")
             axes[row, 1].fill_between(v, lo, hi, step="post", color="C1", alpha=0.2, label="DKW band")
             axes[row, 1].set_yscale("log")
-            axes[row, 1].set_xlabel(name)
+            axes[row, 1].set_xlabel(labels[name])
             axes[row, 1].set_ylabel("P(X > x)")
             axes[row, 1].legend(fontsize=8)
             c = conv[name]
@@ -162,7 +165,7 @@ class MonteCarloReport:
             axes[row, 2].fill_between(conv["n"], c[:, 1], c[:, 2], color="C2", alpha=0.25, label=f"{int(self.level * 100)} % CI")
             axes[row, 2].set_xscale("log")
             axes[row, 2].set_xlabel("realisations N")
-            axes[row, 2].set_ylabel(f"mean {name}")
+            axes[row, 2].set_ylabel(f"mean {labels[name]}")
             axes[row, 2].legend(fontsize=8)
         fig.tight_layout()
         if path is not None:
