@@ -22,10 +22,7 @@ import jax  # noqa: E402
 
 import rattlejax as rj  # noqa: E402
 from _common import save  # noqa: E402
-from rattlejax._ensemble import _stack, realisation_key  # noqa: E402
-from rattlejax._event_rk import solve_event_rk  # noqa: E402
-from rattlejax._paths import with_pitch  # noqa: E402
-from rattlejax._affine_engine import solve_affine  # noqa: E402
+from rattlejax import realisation_key, solve_affine, solve_event_rk, stack_models, with_pitch  # noqa: E402
 
 
 def main():
@@ -68,7 +65,7 @@ def main():
                 gear = rj.default_gear_pair()
                 ms = [with_pitch(model, rj.PitchDeviations.uniform(realisation_key(0, r), 24, gear.z2, 0.5, 0.6))
                       for r in range(min(n, 20_000))]
-                batch = _stack(ms)
+                batch = stack_models(ms)
                 jax.block_until_ready(solve_event_rk(batch, 1.0, steps_per_mesh=256)[0])
                 n = len(ms)
             first = time.perf_counter() - t

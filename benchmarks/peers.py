@@ -42,17 +42,15 @@ import jax.numpy as jnp  # noqa: E402
 
 import rattlejax as rj  # noqa: E402
 from _common import machine, save, timed  # noqa: E402
-from rattlejax._ensemble import _stack, realisation_key  # noqa: E402
-from rattlejax._event_rk import solve_event_rk, steps_for  # noqa: E402
-from rattlejax._affine_engine import solve_affine  # noqa: E402
-from rattlejax._solve import SolveConfig, solve_traced  # noqa: E402
+from rattlejax import realisation_key, solve_event_rk, stack_models, with_pitch  # noqa: E402
+from rattlejax._event_rk import steps_for  # noqa: E402
+from rattlejax import solve_affine  # noqa: E402
+from rattlejax import SolveConfig, solve_traced  # noqa: E402
 
 TARGET = 1e-6
 
 
 def members(n: int, zeta: float):
-    from rattlejax._paths import with_pitch
-
     base = rj.GearRattle1DOF.paper_fig4(zeta=zeta, pitch_errors=False)
     gear = rj.default_gear_pair()
     draw = lambda r: rj.PitchDeviations.uniform(realisation_key(0, r), gear.z1, gear.z2, 0.5, 0.6)  # noqa: E731
@@ -300,7 +298,7 @@ def main(argv=None):
     base, ms = members(n, zeta)
     t_end = float(base.excitation_period)
     n_cycles = int(math.ceil(t_end / float(base.mesh_period))) + 2
-    batch = _stack(ms)
+    batch = stack_models(ms)
     t = time.perf_counter()
     n_ref = (args.ref_members or n) if args.all_members else n_sub
     ref = references(ms[:n_ref], t_end, processes=(os.cpu_count() or 1) if args.all_members else 1,
@@ -321,7 +319,7 @@ def main(argv=None):
                                                                 "tsit5", t_end, n_cycles)
     if "kvaerno5" in chosen:
         nk = min(n, 100)
-        kv = run_diffrax(_stack(ms[:nk]), n_sub, [1e-8] if q else [1e-8, 1e-10], "kvaerno5", t_end, n_cycles)
+        kv = run_diffrax(stack_models(ms[:nk]), n_sub, [1e-8] if q else [1e-8, 1e-10], "kvaerno5", t_end, n_cycles)
         for r in kv:
             r["wall_s"] *= n / nk
             r["scaled_from"] = nk

@@ -10,7 +10,7 @@ import pytest
 
 import rattlejax as rj
 from rattlejax._affine_engine import CODE_NONFINITE, CODE_OVERFLOW, solve_affine
-from rattlejax._ensemble import _stack
+
 from reference import reference_solution
 
 SPAN = 0.25  # excitation periods (3 mesh periods, t* = 161)
@@ -49,7 +49,7 @@ def test_regimes_match_the_event_located_reference(regimes):
     sides = [{c[1] for c in cr} for cr in crossings]
     assert "back" not in sides[0] and len(crossings[0]) > 5  # single-sided
     assert "back" in sides[1]  # double-sided
-    r = solve_affine(_stack(ms), SPAN, steps_per_mesh=8)
+    r = solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8)
     assert np.all(np.asarray(r.code) == 0)
     np.testing.assert_array_equal(np.asarray(r.crossings), [len(c) for c in crossings])
     # every step is exact to rounding: the error is the reference's own (1e-12 tolerance), not a step-size error
@@ -60,7 +60,7 @@ def test_regimes_match_the_event_located_reference(regimes):
 
 def test_regimes_match_diffrax(regimes):
     ms, _, _ = regimes
-    r = solve_affine(_stack(ms), SPAN, steps_per_mesh=8)
+    r = solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8)
     for i, m in enumerate(ms):
         sol = rj.solve(m, SPAN, unit="excitation", rtol=1e-10, atol=1e-10, max_steps=200_000)
         np.testing.assert_allclose(np.asarray(r.ys)[i], np.asarray(sol.ys)[-1], rtol=0, atol=1e-6)
@@ -112,7 +112,7 @@ def test_grazing_excursion_inside_one_node_interval_is_found_and_counted():
 
 def test_a_member_in_a_batch_equals_the_member_alone(regimes):
     ms, _, _ = regimes
-    together = solve_affine(_stack(ms), SPAN, steps_per_mesh=8)
+    together = solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8)
     alone = solve_affine(ms[1], SPAN, steps_per_mesh=8)
     np.testing.assert_allclose(np.asarray(together.ys)[1], np.asarray(alone.ys), rtol=1e-13, atol=1e-14)
     assert int(together.crossings[1]) == int(alone.crossings)
@@ -122,7 +122,7 @@ def test_a_nan_member_is_flagged_and_does_not_poison_the_others(regimes):
     ms, ref, _ = regimes
     y0 = np.zeros((3, 2))
     y0[0] = np.nan
-    r = solve_affine(_stack(ms), SPAN, steps_per_mesh=8, y0=y0)
+    r = solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8, y0=y0)
     assert int(r.code[0]) & CODE_NONFINITE and not bool(r.success[0])
     assert np.all(np.asarray(r.code)[1:] == 0)
     np.testing.assert_allclose(np.asarray(r.ys)[1:], ref[1:], rtol=0, atol=1e-9)
@@ -130,7 +130,7 @@ def test_a_nan_member_is_flagged_and_does_not_poison_the_others(regimes):
 
 def test_buffer_overflow_is_flagged_never_silent(regimes):
     ms, ref, _ = regimes
-    many = _stack(ms * 6)  # 18 members that all cross: more than one pass of 8 can hold
+    many = rj.stack_models(ms * 6)  # 18 members that all cross: more than one pass of 8 can hold
     r = solve_affine(many, SPAN, steps_per_mesh=8, capacity=8, max_passes=1)
     code = np.asarray(r.code)
     assert np.any(code & CODE_OVERFLOW)
@@ -145,7 +145,7 @@ def test_buffer_overflow_is_flagged_never_silent(regimes):
 
 def test_poincare_samples_are_the_states_at_the_cycle_starts(regimes):
     ms, _, _ = regimes
-    r = solve_affine(_stack(ms), SPAN, steps_per_mesh=8, poincare=True)
+    r = solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8, poincare=True)
     period = float(BASE.mesh_period)
     np.testing.assert_allclose(r.poincare_times, period * np.arange(1, 4), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(r.poincare)[-1], np.asarray(r.ys), rtol=0, atol=0)
@@ -155,7 +155,7 @@ def test_poincare_samples_are_the_states_at_the_cycle_starts(regimes):
 
 def test_engine_rejects_what_it_does_not_handle():
     with pytest.raises(ValueError, match="share zeta"):
-        solve_affine(_stack([case(1.0, 1, 0.5), rj.set_path(case(1.0, 2, 0.5), "zeta", 0.1)]), 0.1)
+        solve_affine(rj.stack_models([case(1.0, 1, 0.5), rj.set_path(case(1.0, 2, 0.5), "zeta", 0.1)]), 0.1)
     with pytest.raises(ValueError, match="backlash_width"):
         solve_affine(rj.set_path(case(1.0, 1, 0.5), "backlash_width", 0.1), 0.1)
     with pytest.raises(ValueError, match="GearRattle1DOF"):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._ensemble import _stack
-from rattlejax._event_rk import solve_event_rk
+
+
 from reference import reference_solution
 
 
@@ -34,11 +34,11 @@ def members_and_reference():
 
 def test_fifth_order_convergence_through_backlash_crossings(members_and_reference):
     ms, ref = members_and_reference
-    batch = _stack(ms)
+    batch = rj.stack_models(ms)
     steps = np.array([160, 320])
     errs = []
     for spm in steps:
-        ys, missed = solve_event_rk(batch, 0.5, steps_per_mesh=int(spm))
+        ys, missed = rj.solve_event_rk(batch, 0.5, steps_per_mesh=int(spm))
         assert float(missed) == 0.0
         errs.append(np.max(np.abs(np.asarray(ys) - ref)))
     order = np.log(errs[0] / errs[1]) / np.log(2.0)
@@ -49,8 +49,8 @@ def test_fifth_order_convergence_through_backlash_crossings(members_and_referenc
 
 def test_a_member_in_a_batch_equals_the_member_alone(members_and_reference):
     ms, _ = members_and_reference
-    together, _ = solve_event_rk(_stack(ms), 0.5, steps_per_mesh=160)
-    alone, _ = solve_event_rk(_stack(ms[1:]), 0.5, steps_per_mesh=160)
+    together, _ = rj.solve_event_rk(rj.stack_models(ms), 0.5, steps_per_mesh=160)
+    alone, _ = rj.solve_event_rk(rj.stack_models(ms[1:]), 0.5, steps_per_mesh=160)
     # the same operations; XLA vectorises a batch of 2 and of 1 differently, so equal to rounding only
     np.testing.assert_allclose(np.asarray(together)[1], np.asarray(alone)[0], rtol=1e-13, atol=1e-15)
 
@@ -58,8 +58,8 @@ def test_a_member_in_a_batch_equals_the_member_alone(members_and_reference):
 def test_engine_rejects_what_it_does_not_handle():
     ms = [case(1), rj.set_path(case(2), "nu", 0.2)]
     with pytest.raises(ValueError, match="share nu"):
-        solve_event_rk(_stack(ms), 1.0)
+        rj.solve_event_rk(rj.stack_models(ms), 1.0)
     with pytest.raises(ValueError, match="backlash_width"):
-        solve_event_rk(_stack([rj.set_path(case(1), "backlash_width", 0.1)]), 1.0)
+        rj.solve_event_rk(rj.stack_models([rj.set_path(case(1), "backlash_width", 0.1)]), 1.0)
     with pytest.raises(ValueError, match="GearRattle1DOF"):
-        solve_event_rk(rj.default_driveline(), 1.0)
+        rj.solve_event_rk(rj.default_driveline(), 1.0)

@@ -45,7 +45,9 @@ from ._ensemble import (
     member_statistics as member_statistics,
     realisation_key as realisation_key,
     run_ensemble as run_ensemble,
+    stack_models as stack_models,
 )
+from ._event_rk import solve_event_rk as solve_event_rk
 from ._estimators import (
     exceedance as exceedance,
     mean_ci as mean_ci,
@@ -99,7 +101,7 @@ from ._montecarlo import (
     monte_carlo as monte_carlo,
 )
 from ._objective import RattleObjective as RattleObjective
-from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path
+from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path, with_pitch as with_pitch
 from ._pitch import PitchDeviations as PitchDeviations
 from ._plots import (
     plot_bifurcation as plot_bifurcation,

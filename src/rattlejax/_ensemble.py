@@ -174,8 +174,17 @@ def _build_member(model, setters, params, r, *, pitch, seed):
     return m
 
 
-def _stack(models):
+def stack_models(models):
+    """One batched model from a sequence of models of the same structure: every array leaf gets a leading member
+    axis ``(B, ...)`` (static fields such as tooth counts must agree). The input of the vmapped layers and the fused
+    engines (:func:`rattlejax.solve_affine`, :func:`rattlejax.solve_event_rk`)."""
+    models = list(models)
+    if not models:
+        raise ValueError("models = [] is empty: stack at least one model")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+
+
+_stack = stack_models
 
 
 def _config_hash(cfg: dict) -> str:
