@@ -121,16 +121,13 @@ class BasinMap:
     def plot(self, path=None, ax=None):
         """The basin picture: each initial state coloured by its attractor. Returns the axes."""
         import matplotlib
-
-        if path is not None:
-            matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
         from matplotlib.colors import ListedColormap
 
-        if ax is None:
-            _, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+        from ._plots import _axes
+
+        ax = _axes(ax, (7, 5), path)
         n = max(len(self.attractors), 1)
-        colours = plt.get_cmap("tab10")(np.arange(n) % 10)
+        colours = matplotlib.colormaps["tab10"](np.arange(n) % 10)
         cmap = ListedColormap(np.vstack([[0.6, 0.6, 0.6, 1.0], colours]))
         ax.pcolormesh(self.x_values, self.y_values, self.label.T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
                       shading="nearest")

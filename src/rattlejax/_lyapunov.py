@@ -356,16 +356,11 @@ def lyapunov_map(
 def plot_lyapunov_map(result: LyapunovResult, eta, zeta, path=None, ax=None):
     """Heat map of the largest exponent over ``eta x zeta`` (log-scaled zeta axis); members that failed are
     hatched grey. Returns the matplotlib axes."""
-    import matplotlib
-
-    if path is not None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ._plots import _axes
 
     lam = np.asarray(result.exponents[..., 0])
     ok = np.asarray(result.success)
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    ax = _axes(ax, (7, 5), path)
     lim = np.nanmax(np.abs(lam[ok])) if ok.any() else 1.0
     data = np.where(ok, lam, np.nan)
     mesh = ax.pcolormesh(np.asarray(zeta), np.asarray(eta), data, cmap="RdBu_r", vmin=-lim, vmax=lim, shading="nearest")

@@ -5,11 +5,18 @@ from __future__ import annotations
 import numpy as np
 
 
-def _axes(ax, figsize=(8, 4)):
+def _axes(ax, figsize=(8, 4), path=None):
+    """``ax``, or new axes: on a pyplot figure, or, when the figure only goes to ``path``, on a bare
+    ``matplotlib.figure.Figure`` (no pyplot state, and the library never switches the user's backend)."""
+    if ax is not None:
+        return ax
+    if path is not None:
+        from matplotlib.figure import Figure
+
+        return Figure(figsize=figsize, constrained_layout=True).subplots()
     import matplotlib.pyplot as plt
 
-    if ax is None:
-        _, ax = plt.subplots(figsize=figsize, constrained_layout=True)
+    _, ax = plt.subplots(figsize=figsize, constrained_layout=True)
     return ax
 
 

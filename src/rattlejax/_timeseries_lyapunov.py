@@ -293,14 +293,9 @@ def largest_lyapunov_timeseries(
 
 def plot_divergence(result: TimeSeriesLyapunov, ax=None, path=None, time_label: str = "t"):
     """The mean log divergence ``S(t)`` with the fitted line over the fit range (shaded). Returns the axes."""
-    import matplotlib
+    from ._plots import _axes
 
-    if path is not None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    ax = _axes(ax, (7, 4), path)
     ax.plot(result.times, result.divergence, lw=1.0, label="<ln d(t)>")
     t, line = result.fitted_line()
     ax.axvspan(t[0], t[1], color="C1", alpha=0.15, label="fit range")
