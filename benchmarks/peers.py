@@ -43,7 +43,7 @@ import jax.numpy as jnp  # noqa: E402
 import rattlejax as rj  # noqa: E402
 from _common import machine, save, timed  # noqa: E402
 from rattlejax import realisation_key, solve_event_rk, stack_models, with_pitch  # noqa: E402
-from rattlejax._event_rk import steps_for  # noqa: E402
+from rattlejax._solver.event_rk import steps_for  # noqa: E402
 from rattlejax import solve_affine  # noqa: E402
 from rattlejax import SolveConfig, solve_traced  # noqa: E402
 

@@ -33,7 +33,7 @@ NOTEBOOKS = {
 
 Each section puts our result beside the paper's statement (see `shared/notes/model.md` for our reading of the
 paper) and says where they differ and why. Model data: `rattlejax.default_driveline()` (sources and
-derivations in `rattlejax/_driveline_defaults.py`) and `GearRattle1DOF.paper_fig4()`."""),
+derivations in `rattlejax/_models/driveline_defaults.py`) and `GearRattle1DOF.paper_fig4()`."""),
         ("code", SETUP),
         ("md", """## Fig. 2: the Eq. 3 driveline without tooth errors
 
@@ -72,7 +72,7 @@ plt.show()
 at = lambda fr: a[np.argmin(np.abs(f - fr))]
 print("amplitude at 330 / 360 / 390 Hz (engine orders 11, 12 = mesh, 13):", at(330) * 1e6, at(360) * 1e6, at(390) * 1e6, "um")"""),
         ("md", """The default driveline (mesh damping at zeta = 5e-3 on the Eq. 7 scale, the paper's forcing `B1`
-after the reduction, see `_driveline_defaults.py`) rattles double-sided: each excitation period the wheel
+after the reduction, see `_models/driveline_defaults.py`) rattles double-sided: each excitation period the wheel
 leaves the drive flank, crosses the backlash, bounces on the back flank several times and comes back. The
 alternating mesh force is almost all tooth (elastic) force. The linearised modes are at 10 Hz and 470 Hz by
 construction; the firing order (30 Hz) dominates the spectrum, and the mesh frequency (360 Hz, which with
@@ -139,7 +139,7 @@ practically near zero" for zeta = 1e-2. The exponents of Eq. 7 sum to exactly -2
 print("benchmarks/results/lyapunov_paper.json holds the long runs: zeta = 1e-3: 0.01044 +- 0.00019 (paper 0.00973);"
       " zeta = 1e-2: +0.0058 +- 0.0004, a weakly chaotic attractor where the paper reports ~0")"""),
         ("md", """**Differences.** The paper does not print its driveline data; ours are chosen or derived (see
-`_driveline_defaults.py`), so Figs. 2 and 3 match in structure (mode frequencies, no mesh line, version
+`_models/driveline_defaults.py`), so Figs. 2 and 3 match in structure (mode frequencies, no mesh line, version
 differences), not curve for curve. Fig. 4: the strongest line is at f* = 0.00155 as in the paper. Lyapunov
 exponents: this run gives 0.00965 +- 0.00046 at zeta = 1e-3 (paper 0.00973) and -0.0008 +- 0.0004 at zeta = 1e-2
 (paper: negative, near zero); `benchmarks/results/lyapunov_paper.json`, the same settings run with an earlier

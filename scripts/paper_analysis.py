@@ -1,11 +1,11 @@
-"""Write the paper's figures into docs/ (see rattlejax._reproduce). Usage: python scripts/paper_analysis.py [--quick]
+"""Write the paper's figures into docs/ (see rattlejax._analysis.reproduce). Usage: python scripts/paper_analysis.py [--quick]
 (the same as ``rattlejax reproduce --out docs``)."""
 
 import argparse
 import json
 from pathlib import Path
 
-from rattlejax._reproduce import reproduce
+from rattlejax._analysis.reproduce import reproduce
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()

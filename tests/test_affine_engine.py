@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._affine_engine import CODE_NONFINITE, CODE_OVERFLOW, solve_affine
+from rattlejax._solver.affine_engine import CODE_NONFINITE, CODE_OVERFLOW, solve_affine
 
 from reference import reference_solution
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._attractor_lyapunov import attractor_lyapunov
-from rattlejax._basins import basins, group_attractors, reduce_periods
-from rattlejax._periodic_orbit import periodic_orbit
+from rattlejax._dynamics.attractor_lyapunov import attractor_lyapunov
+from rattlejax._dynamics.basins import basins, group_attractors, reduce_periods
+from rattlejax._dynamics.periodic_orbit import periodic_orbit
 
 W, B1, ZETA, B0 = 0.8, 0.2, 0.02, 1.0
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from rattlejax._cli import main
+from rattlejax._cli.cli import main
 
 
 def test_demo_quick_writes_figure_and_summary(tmp_path):

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from rattlejax._cli import main
-from rattlejax._study import builtin_studies, load
+from rattlejax._cli.cli import main
+from rattlejax._cli.study import builtin_studies, load
 
 COMMANDS = ("simulate", "sweep", "bifurcation", "lyapunov", "montecarlo", "sensitivity", "reproduce")
 

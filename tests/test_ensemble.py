@@ -66,7 +66,7 @@ def test_chunk_size_does_not_change_results():
 
 
 def test_progress_moves_within_a_chunk():
-    import rattlejax._ensemble as ensemble
+    import rattlejax._ensembles.ensemble as ensemble
 
     ticks = []
     ensemble._GROUP_LISTENERS.append(ticks.append)
@@ -114,7 +114,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):
 
 
 def test_store_with_other_settings_is_refused(tmp_path):
-    from rattlejax._ensemble import _ChunkStore
+    from rattlejax._ensembles.ensemble import _ChunkStore
 
     (tmp_path / "settings.json").write_text(json.dumps({"hash": "another run", "settings": {}}))
     done = {k: np.ones(1) for k in rj.STAT_NAMES}

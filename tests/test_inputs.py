@@ -11,8 +11,8 @@ import pytest
 import xarray as xr
 
 import rattlejax as rj
-from rattlejax._cli import main
-from rattlejax._study import build_sampler, load
+from rattlejax._cli.cli import main
+from rattlejax._cli.study import build_sampler, load
 
 # a tiny sweep (one eta, one realisation, short spans): seconds, not minutes
 TINY = ["--set", "sweep.grid={eta=[6.0]}", "--set", "sweep.realisations=2", "--set", "sweep.chunk_size=1",
@@ -154,7 +154,7 @@ def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):
 
 
 def test_failed_members_of_a_sweep_exit_3_and_summary_is_valid_json(tmp_path, capsys, monkeypatch):
-    import rattlejax._ensemble as ensemble
+    import rattlejax._ensembles.ensemble as ensemble
 
     def every_member_fails(plan, run, place, tol, c):  # what a step limit does (test_ensemble: the real one)
         lo, hi = plan.chunk_range(c)
@@ -173,7 +173,7 @@ def test_failed_members_of_a_sweep_exit_3_and_summary_is_valid_json(tmp_path, ca
 
 
 def test_a_value_error_after_the_checks_is_not_a_configuration_error(tmp_path, capsys, monkeypatch):
-    import rattlejax._ensemble as ensemble
+    import rattlejax._ensembles.ensemble as ensemble
 
     def broken(*args, **kwargs):
         raise ValueError("something inside the run")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._lyapunov import _tangent_field
+from rattlejax._dynamics.lyapunov import _tangent_field
 
 
 def test_linear_system_exponents_are_real_parts_of_eigenvalues():

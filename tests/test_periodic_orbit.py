@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._periodic_orbit import periodic_orbit
+from rattlejax._dynamics.periodic_orbit import periodic_orbit
 
 ZETA = 0.02
 SETTINGS = dict(solver="dopri8", rtol=1e-12, atol=1e-12, tol=1e-11)

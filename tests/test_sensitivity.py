@@ -87,7 +87,7 @@ def test_sweep_gradient_matches_slope_of_the_curve():
 
 
 def test_timing_parameter_with_exact_kinks_warns():
-    from rattlejax._sensitivity import _warn_timing
+    from rattlejax._design.sensitivity import _warn_timing
 
     with pytest.warns(UserWarning, match="stiffness.width"):
         _warn_timing(periodic_gear(), ("zeta", "nu"))

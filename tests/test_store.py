@@ -96,7 +96,7 @@ def test_corrupt_chunks_are_named_moved_aside_and_recomputed(damage, tmp_path, c
 
 
 def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_path):
-    from rattlejax._ensemble import _ChunkStore
+    from rattlejax._ensembles.ensemble import _ChunkStore
 
     store = tmp_path / "s"
     store.mkdir()
@@ -112,7 +112,7 @@ def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_pat
 
 
 def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path):
-    from rattlejax._ensemble import plan_ensemble
+    from rattlejax._ensembles.ensemble import plan_ensemble
 
     store = tmp_path / "s"
     run(store, 0)
@@ -137,7 +137,7 @@ def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monke
 
 
 def test_a_default_run_has_many_chunks():
-    from rattlejax._ensemble import plan_ensemble
+    from rattlejax._ensembles.ensemble import plan_ensemble
 
     sweep = plan_ensemble(MODEL, grid={"eta": np.linspace(2, 24, 12), "zeta": np.geomspace(1e-3, 1e-1, 8)},
                           realisations=4, pitch=KW["pitch"], progress=False)  # the built-in sweep: 384 members
@@ -175,7 +175,7 @@ def test_two_concurrent_runs_on_one_store_compute_each_chunk_once(tmp_path):
 
 
 def test_a_claim_of_a_dead_process_is_taken_over(tmp_path):
-    from rattlejax._ensemble import _ChunkStore
+    from rattlejax._ensembles.ensemble import _ChunkStore
 
     store = tmp_path / "s"
     store.mkdir()
@@ -196,7 +196,7 @@ CLI_TINY = ["--set", "sweep.grid={eta=[6.0]}", "--set", "sweep.realisations=2", 
 
 
 def test_the_solver_a_study_names_is_the_solver_that_runs(tmp_path):
-    from rattlejax._cli import main
+    from rattlejax._cli.cli import main
 
     def refuse(name):
         raise ValueError(f"not JSON: {name}")
@@ -217,8 +217,8 @@ def test_the_solver_a_study_names_is_the_solver_that_runs(tmp_path):
 
 
 def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path, capsys, monkeypatch):
-    import rattlejax._ensemble as ensemble
-    from rattlejax._cli import main
+    import rattlejax._ensembles.ensemble as ensemble
+    from rattlejax._cli.cli import main
 
     real, calls = ensemble._compute_chunk, []
 

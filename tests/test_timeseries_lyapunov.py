@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rattlejax._timeseries_lyapunov import (
+from rattlejax._dynamics.timeseries_lyapunov import (
     delay_embedding,
     largest_lyapunov_timeseries,
     plot_divergence,

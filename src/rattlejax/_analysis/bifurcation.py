@@ -1,0 +1,242 @@
+"""Poincare sampling, period detection, bifurcation diagrams (independent and continuation) and regime maps."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .impacts import impact_statistics
+from .metrics import rms_dynamic_force
+from .._paths import check_tree, setter as _setter
+from .._models.model_base import AbstractRattleModel
+from .._solver.solve import SolverSettings, SolveConfig, solve_traced, solver_settings
+from .._validation import check_choice, check_int
+
+SAMPLES_PER_CYCLE = 32  # a power of two, so sample j * T_z / 32 with j = 32 n is exactly the cycle start n T_z
+
+
+
+def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, rtol, atol, *,
+                  samples_per_cycle: int = SAMPLES_PER_CYCLE, max_steps: int | None = None,
+                  solver: "str | SolverSettings | None" = None):
+    """Traced: integrate from the start of ``first_cycle`` over ``transient_cycles`` unsaved mesh cycles, then save
+    ``samples_per_cycle`` states per cycle over ``n_cycles`` cycles plus the final state.
+
+    Returns ``(ts, ys, result)`` with ``ts`` of shape ``(n_cycles * samples_per_cycle + 1,)``; ``ys[::samples_per_cycle]``
+    are the Poincare samples at the cycle starts ``n T_z``, ``ys[-1]`` is the state at the end.
+
+    ``solver``: a :class:`rattlejax.SolverSettings` or a method name (its method and ``max_steps`` are used here;
+    the tolerances are the traced ``rtol``, ``atol``); ``max_steps``, given, overrides the settings' limit.
+    """
+    if isinstance(solver, SolverSettings):
+        method, max_steps = solver.method, solver.max_steps if max_steps is None else max_steps
+    else:
+        method = SolverSettings().method if solver is None else solver
+        max_steps = SolverSettings().max_steps if max_steps is None else max_steps
+    period = model.mesh_period
+    start = first_cycle + transient_cycles
+    j = jnp.arange(n_cycles * samples_per_cycle + 1, dtype=jnp.result_type(period))
+    ts = (start + j / samples_per_cycle) * period
+    cfg = SolveConfig(solver=method, n_cycles=transient_cycles + n_cycles + 2, save_final=False, max_steps=max_steps)
+    sol = solve_traced(model, y0, first_cycle * period, ts[-1], rtol, atol, ts, None, cfg)
+    return sol.ts, sol.ys, sol.result
+
+
+def detect_period(points, *, max_period: int = 64, rtol: float = 1e-4) -> np.ndarray:
+    """Smallest ``p <= max_period`` with ``points[n + p] == points[n]`` (to ``rtol`` of the points' spread or size)
+    over the last half of the samples; 0 when none (quasi-periodic or chaotic).
+
+    Args:
+        points: Poincare samples, shape ``(..., n, d)`` (``n`` samples of a ``d``-dimensional state).
+
+    Returns:
+        integer periods in units of the sampling interval, shape ``(...)``.
+    """
+    x = np.asarray(points, dtype=float)
+    finite = np.all(np.isfinite(x), axis=(-2, -1))
+    x = np.where(np.isfinite(x), x, 0.0)
+    n = x.shape[-2]
+    tail = x[..., n // 2 :, :]
+    # tolerance relative to the spread of the points, or to their size when they barely spread (a fixed point)
+    scale = np.maximum(np.ptp(x, axis=-2).max(-1), np.abs(x).max(axis=(-2, -1))) + 1e-300
+    out = np.zeros(x.shape[:-2], dtype=int)
+    done = np.zeros(x.shape[:-2], dtype=bool)
+    for p in range(1, min(max_period, tail.shape[-2] - 1) + 1):
+        err = np.abs(tail[..., p:, :] - tail[..., :-p, :]).max(axis=(-2, -1))
+        hit = (err <= rtol * scale) & ~done & finite
+        out[hit] = p
+        done |= hit
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class BifurcationDiagram:
+    """Poincare samples (once per mesh period) against a parameter.
+
+    Attributes:
+        values: parameter values in sweep order, shape ``(n_values,)``.
+        samples: Poincare samples of the state, shape ``(n_values, n_samples, n_state)``.
+        final: state at the end of each value's run, shape ``(n_values, n_state)``.
+        period: detected period in mesh periods (0 = aperiodic), shape ``(n_values,)``.
+        success: solver success per value.
+        mode: ``"independent"`` or ``"continuation-up"`` / ``"continuation-down"``.
+        param: parameter name.
+    """
+
+    values: np.ndarray
+    samples: np.ndarray
+    final: np.ndarray
+    period: np.ndarray
+    success: np.ndarray
+    mode: str
+    param: str
+
+
+def bifurcation_diagram(
+    model: AbstractRattleModel,
+    param,
+    values,
+    *,
+    mode: str = "independent",
+    transient_cycles: int = 240,
+    n_samples: int = 120,
+    y0=None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    period_rtol: float = 1e-4,
+    solver: "SolverSettings | str | None" = None,
+    max_steps: int | None = None,
+) -> BifurcationDiagram | tuple[BifurcationDiagram, BifurcationDiagram]:
+    """Bifurcation diagram of ``model`` against ``param``, sampled once per mesh period (the paper's Fig. 5).
+
+    Modes:
+        ``"independent"``: every value from the same initial state (``y0``, default rest), all values in one
+        vmapped solve. ``"continuation"``: the values are swept up, then down; each value starts from the
+        previous value's final state and time (warm start), which follows a branch and exposes hysteresis and
+        coexisting regimes. Returns ``(up, down)`` for ``"continuation"``.
+
+    Args:
+        model: a single-DOF or driveline model.
+        param: field name (``"eta"``, ``"zeta"``, ``"mean_force"``, ...) or a callable ``(model, value) -> model``.
+        values: parameter values, shape ``(n_values,)``.
+        transient_cycles: mesh cycles discarded per value (default 240 = 20 excitation periods for z1 = 24).
+        n_samples: Poincare samples kept per value.
+        solver: :class:`rattlejax.SolverSettings` (or a method name); ``rtol``, ``atol``, ``max_steps``, given,
+            override its fields.
+    """
+    check_choice("mode", mode, ("independent", "continuation"))
+    transient_cycles = check_int("transient_cycles", transient_cycles, lower=0)
+    n_samples = check_int("n_samples", n_samples, lower=2)
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    rtol, atol = settings.rtol, settings.atol
+    vals = np.atleast_1d(np.asarray(values, dtype=float))
+    setter = _setter(param)
+    models = [setter(model, v) for v in vals]  # validates every value on the host
+    for m in models:
+        check_tree(m)
+    name = param if isinstance(param, str) else getattr(param, "__name__", "param")
+    y_start = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
+    spm = SAMPLES_PER_CYCLE
+    f = lambda v: jnp.asarray(v, dtype=float)
+
+    if mode == "independent":
+        batch = eqx.filter_vmap(lambda v: setter(model, v))(jnp.asarray(vals))
+
+        @eqx.filter_jit
+        def run(batch, y0, rtol, atol):
+            return eqx.filter_vmap(
+                lambda m: sample_cycles(m, y0, 0.0, transient_cycles, n_samples, rtol, atol, solver=settings)
+            )(batch)
+
+        ts, ys, res = run(batch, y_start, f(rtol), f(atol))
+        samples = np.asarray(ys[:, :-1:spm])
+        return BifurcationDiagram(vals, samples, np.asarray(ys[:, -1]),
+                                  detect_period(samples, rtol=period_rtol), np.asarray(res) == 0, mode, name)
+
+    @eqx.filter_jit
+    def sweep(batch, y0, rtol, atol):
+        def step(carry, m):
+            cycle, y = carry
+            _, ys, res = sample_cycles(m, y, cycle, transient_cycles, n_samples, rtol, atol, solver=settings)
+            return (cycle + transient_cycles + n_samples, ys[-1]), (ys[:-1:spm], ys[-1], res)
+
+        return jax.lax.scan(step, (jnp.asarray(0.0), y0), batch)[1]
+
+    out = []
+    for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
+        b = eqx.filter_vmap(lambda v: setter(model, v))(jnp.asarray(vals[order]))
+        samples, final, res = sweep(b, y_start, f(rtol), f(atol))
+        samples = np.asarray(samples)
+        out.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
+                                      np.asarray(res) == 0, f"continuation-{direction}", name))
+        y_start = jnp.asarray(final[-1])  # the down sweep starts where the up sweep ended
+    return tuple(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class RegimeMap:
+    """Regimes over a two-parameter grid: arrays of shape ``(len(x_values), len(y_values))``.
+
+    Attributes:
+        impact_class: 0 none, 1 single-sided, 2 double-sided (see :data:`rattlejax.IMPACT_CLASSES`).
+        period: response period in mesh periods (0: quasi-periodic or chaotic).
+        rms_force: RMS dynamic mesh force (model units).
+        impact_rate, back_impact_rate: re-contacts per unit time.
+        success: solver success.
+    """
+
+    x_param: str
+    x_values: np.ndarray
+    y_param: str
+    y_values: np.ndarray
+    impact_class: np.ndarray
+    period: np.ndarray
+    rms_force: np.ndarray
+    impact_rate: np.ndarray
+    back_impact_rate: np.ndarray
+    success: np.ndarray
+
+
+def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles: int = 240, n_cycles: int = 120,
+               rtol: float | None = None, atol: float | None = None, period_rtol: float = 1e-4,
+               solver: "SolverSettings | str | None" = None, max_steps: int | None = None) -> RegimeMap:
+    """Impact class, period and rattle metrics over a grid of two parameters (e.g. ``"eta"`` x ``"zeta"``), every
+    grid point from rest, all in one vmapped solve with 32 samples per mesh period after the transient.
+    ``solver``: :class:`rattlejax.SolverSettings` (or a method name), overridden by ``rtol``, ``atol``, ``max_steps``."""
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    rtol, atol = settings.rtol, settings.atol
+    xs = np.atleast_1d(np.asarray(x_values, dtype=float))
+    ys_ = np.atleast_1d(np.asarray(y_values, dtype=float))
+    sx, sy = _setter(x_param), _setter(y_param)
+    for a in xs:
+        for b in ys_:
+            check_tree(sy(sx(model, a), b))
+    gx, gy = np.meshgrid(xs, ys_, indexing="ij")
+    batch = eqx.filter_vmap(lambda a, b: sy(sx(model, a), b))(jnp.asarray(gx.ravel()), jnp.asarray(gy.ravel()))
+    y0 = model.rest_state()
+    f = lambda v: jnp.asarray(v, dtype=float)
+
+    @eqx.filter_jit
+    def run(batch, rtol, atol):
+        def member(m):
+            ts, ys, res = sample_cycles(m, y0, 0.0, transient_cycles, n_cycles, rtol, atol, solver=settings)
+            defl = jax.vmap(m.mesh_deflection)(ts, ys)
+            # relative velocity: the deflection's rate along the flow (the transmission error is piecewise constant)
+            rate = jax.vmap(lambda t, y: jax.jvp(lambda q: m.mesh_deflection(t, q), (y,), (m.vector_field(t, y),))[1])(ts, ys)
+            force = jax.vmap(m.mesh_force)(ts, ys)
+            return ts, ys, defl, rate, force, res
+
+        return eqx.filter_vmap(member)(batch)
+
+    ts, ys, defl, rate, force, res = (np.asarray(a) for a in run(batch, f(rtol), f(atol)))
+    gap = np.asarray(batch.backlash_gap)
+    stats = impact_statistics(ts, defl, rate, gap)
+    period = detect_period(ys[:, :-1:SAMPLES_PER_CYCLE], rtol=period_rtol)
+    shape = (xs.size, ys_.size)
+    r = lambda a: np.asarray(a).reshape(shape)
+    return RegimeMap(str(x_param), xs, str(y_param), ys_, r(stats.impact_class), r(period), r(rms_dynamic_force(force)),
+                     r(stats.impact_rate), r(stats.back_impact_rate), r(res == 0))

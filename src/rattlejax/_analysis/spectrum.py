@@ -1,0 +1,116 @@
+"""Amplitude spectra with window correction, peak finding and labelling of the lines a gearbox produces."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .._models.model_base import AbstractRattleModel
+
+WINDOWS = ("hann", "flattop", "rect")
+
+
+def _window(name: str, n: int) -> np.ndarray:
+    if name == "rect":
+        return np.ones(n)
+    # periodic ("DFT-even") windows, so that a line on a bin frequency reads its amplitude exactly
+    k = np.arange(n) * 2 * np.pi / n
+    if name == "hann":
+        return 0.5 - 0.5 * np.cos(k)
+    # flat-top (SRS coefficients, as in scipy.signal.windows.flattop): amplitude error < 0.02 % off-bin
+    a = [0.21557895, 0.41663158, 0.277263158, 0.083578947, 0.006947368]
+    return a[0] - a[1] * np.cos(k) + a[2] * np.cos(2 * k) - a[3] * np.cos(3 * k) + a[4] * np.cos(4 * k)
+
+
+def amplitude_spectrum(signal, dt: float, *, window: str = "hann", detrend: bool = True):
+    """One-sided amplitude spectrum of a uniformly sampled signal.
+
+    The window's coherent gain is divided out, so a sinusoid ``A sin(2 pi f t)`` at a bin frequency shows amplitude
+    ``A`` exactly (``hann``, ``rect``); between bins the Hann window under-reads by up to 15 %, the flat-top
+    window by < 0.1 % (use ``window="flattop"`` to read amplitudes, ``"hann"`` to separate close lines).
+
+    Args:
+        signal: samples, shape ``(..., n)`` (batch axes leading).
+        dt: sample spacing (model time unit: ``t*`` for Eq. 7 gives ``f*``; seconds give Hz).
+        window: ``"hann"`` (default), ``"flattop"`` or ``"rect"``.
+        detrend: subtract the mean first (default True).
+
+    Returns:
+        ``(f, amplitude)``: frequencies, shape ``(n // 2 + 1,)``, and amplitudes, shape ``(..., n // 2 + 1)``.
+    """
+    if window not in WINDOWS:
+        raise ValueError(f"window = {window!r} is not allowed: choose one of {WINDOWS}")
+    x = np.asarray(signal, dtype=float)
+    if x.shape[-1] < 4:
+        raise ValueError(f"signal has {x.shape[-1]} samples; a spectrum needs at least 4")
+    if not dt > 0:
+        raise ValueError(f"dt = {dt!r} is out of range: allowed dt > 0")
+    if detrend:
+        x = x - x.mean(axis=-1, keepdims=True)
+    w = _window(window, x.shape[-1])
+    amp = 2.0 * np.abs(np.fft.rfft(x * w, axis=-1)) / np.sum(w)
+    amp[..., 0] *= 0.5
+    return np.fft.rfftfreq(x.shape[-1], dt), amp
+
+
+@dataclasses.dataclass(frozen=True)
+class Peak:
+    frequency: float
+    amplitude: float
+    label: str
+
+
+def reference_lines(model: AbstractRattleModel, n_orders: int = 6) -> dict[str, float]:
+    """The frequencies a spectrum of ``model`` is read against, in cycles per model time unit (``f*`` for Eq. 7,
+    Hz for Eq. 1/3/6): engine orders ``E1..En`` (multiples of the firing frequency), the rotational frequency
+    ``rot`` and its harmonics ``rot*k`` (the pinion speed, firing / (N_e/2)), the mesh frequency ``mesh`` and its
+    second harmonic, and the natural frequency (``f_n`` for the single-DOF models; ``mode1..`` for drivelines,
+    linearised, clutch stage 1)."""
+    f_exc = 1.0 / float(model.excitation_period)
+    f_mesh = 1.0 / float(model.mesh_period)
+    cylinders = getattr(model, "cylinders", None) or getattr(getattr(model, "torque", None), "cylinders", None)
+    if cylinders is None:
+        cylinders = model.params.engine.cylinders
+    f_rot = f_exc / (0.5 * cylinders)
+    lines = {f"E{l}": l * f_exc for l in range(1, n_orders + 1)}
+    for k in range(1, 2 * n_orders + 1):
+        lines.setdefault(f"rot*{k}", k * f_rot)
+    lines["mesh"] = f_mesh
+    lines["mesh*2"] = 2 * f_mesh
+    if hasattr(model, "params"):
+        from .._models.modes import linear_modes
+
+        for i, f in enumerate(linear_modes(model.params).frequencies_hz, 1):
+            lines[f"mode{i}"] = float(f)
+    elif hasattr(model, "nu"):
+        lines["f_n"] = float(np.sqrt(model.stiffness.mean())) / (2 * np.pi)
+    else:
+        lines["f_n"] = float(np.sqrt(model.pair_stiffness * model.stiffness.mean() / model.mass)) / (2 * np.pi)
+    return lines
+
+
+def find_peaks(f, amplitude, *, lines: dict[str, float] | None = None, n: int = 10, rel_height: float = 1e-3,
+               tolerance: float | None = None) -> list[Peak]:
+    """The ``n`` largest local maxima of a 1-d spectrum above ``rel_height`` times the largest, labelled with the
+    nearest reference line within ``tolerance`` (default: 1.5 frequency bins), else ``""``."""
+    f = np.asarray(f)
+    a = np.asarray(amplitude)
+    if a.ndim != 1:
+        raise ValueError("find_peaks takes one spectrum (1-d amplitude)")
+    df = f[1] - f[0]
+    tol = 1.5 * df if tolerance is None else tolerance
+    inner = (a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:])
+    idx = np.flatnonzero(inner) + 1
+    idx = idx[a[idx] >= rel_height * a[1:].max()]
+    idx = idx[np.argsort(a[idx])[::-1][:n]]
+    peaks = []
+    for i in idx:
+        label = ""
+        if lines:
+            # prefer engine orders, then rotational harmonics, mesh, natural frequencies
+            best = min(lines.items(), key=lambda kv: abs(kv[1] - f[i]))
+            if abs(best[1] - f[i]) <= tol:
+                label = best[0]
+        peaks.append(Peak(float(f[i]), float(a[i]), label))
+    return peaks

@@ -1,0 +1,172 @@
+"""The ``rattlejax`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _demo(args) -> int:
+    from .demo import run_demo
+
+    summary = run_demo(args.out, quick=args.quick, periods=args.periods)
+    print(json.dumps({k: summary[k] for k in ("impact_class", "contact_fractions", "mesh_force", "spectrum", "num_steps", "success")}, indent=2))
+    print(f"wrote {', '.join(summary['outputs'])}")
+    return 0 if summary["success"] else 1
+
+
+def _modes(args) -> int:
+    from .._models.driveline_defaults import default_driveline_parameters
+    from .._models.modes import modes_table
+
+    print("default neutral-gear idle driveline (Eq. 3), linearised in mesh contact:")
+    print(modes_table(default_driveline_parameters(), mesh_stiffness=args.mesh_stiffness))
+    return 0
+
+
+EXAMPLES = {
+    "simulate": "rattlejax simulate paper_fig4 --set parameters.zeta=0.01 --out out/sim",
+    "sweep": "rattlejax sweep backlash_damping_sweep --set sweep.realisations=16 --out out/sweep",
+    "bifurcation": "rattlejax bifurcation fig5_bifurcation --set bifurcation.mode=continuation",
+    "lyapunov": "rattlejax lyapunov lyapunov_paper --set parameters.zeta=0.01",
+    "montecarlo": "rattlejax montecarlo iso_montecarlo --set pitch.grade=8 --set montecarlo.n=1024",
+    "sensitivity": "rattlejax sensitivity clutch_sensitivity --set 'sensitivity.params=[\"clutch.k1\"]'",
+    "reproduce": "rattlejax reproduce --out paper-figures",
+}
+
+
+def _run_study(args) -> int:
+    from .commands import COMMANDS, EXIT_FAILED
+    from .study import StudyError, load
+
+    run, default = COMMANDS[args.command]
+    if args.command == "reproduce":
+        if args.study is not None or args.set:
+            raise StudyError("reproduce takes no study file and no --set (it runs the paper's fixed cases); "
+                             "allowed: --out, --quick")
+        data, model, label = {}, None, "the paper's figures"
+    else:
+        data, model, label = load(args.study, default, args.set)
+    out = args.out or data.get("output", {}).get("folder") or f"rattlejax-{args.command}"
+    summary = run(data, model, label, out, quick=args.quick, progress=not args.no_progress)
+    print(f"wrote {out}/summary.json and {', '.join(summary.get('files', []))}")
+    failures = summary.get("failures")
+    if failures:
+        reasons = "; ".join(failures["reasons"]) or "unknown"
+        print(f"rattlejax: {failures['failed']} of {failures['total']} members failed ({reasons}); their metrics are "
+              f"null in {out}/summary.json (exit code {EXIT_FAILED})", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
+def _studies(args) -> int:
+    from .._paths import scalar_paths
+    from .study import StudyError, build_model, builtin_studies
+
+    studies = builtin_studies()
+    if args.paths:
+        model = build_model({"model": {"type": args.paths}})
+        print("\n".join(scalar_paths(model)))
+        return 0
+    if args.name is None:
+        for name, text in studies.items():
+            first = text.splitlines()[0].lstrip("# ")
+            print(f"{name:24s} {first}")
+        return 0
+    if args.name not in studies:
+        raise StudyError(f"study {args.name!r} is not built in; built-in: {', '.join(studies)}")
+    print(studies[args.name], end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rattlejax",
+        description="Gear-rattle simulation in JAX. Each study command takes a TOML study file (or the name of a "
+                    "built-in one: rattlejax studies) and --set overrides, and writes a dataset, PNG figures and "
+                    "summary.json into --out.",
+        epilog="examples:\n  rattlejax demo\n  " + "\n  ".join(EXAMPLES.values())
+               + "\n\nexit codes: 0 success, 1 the run failed, 2 bad configuration (nothing computed or written),\n"
+                 "  3 members failed (results written, their metrics null), 130 interrupted (finished chunks kept)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser(
+        "demo",
+        help="solve the paper's Fig. 4 case from rest; write a figure and a JSON summary",
+        description="Solve the paper's Fig. 4 case (Eq. 7, zeta=1e-3, eta=16.6666, uniform pitch deviations) from rest.",
+    )
+    demo.add_argument("--out", default="rattlejax-demo", help="output folder (default: rattlejax-demo)")
+    demo.add_argument("--quick", action="store_true", help="short span (6 excitation periods)")
+    demo.add_argument("--periods", type=int, default=None, help="span in excitation periods (default 40)")
+    demo.set_defaults(func=_demo)
+    helps = {
+        "simulate": "one solve: time histories, spectrum, rattle metrics",
+        "sweep": "an ensemble over a parameter grid times pitch realisations (chunked, resumable)",
+        "bifurcation": "bifurcation diagram (Poincare samples) against one parameter",
+        "lyapunov": "Lyapunov exponents by tangent-linear propagation",
+        "montecarlo": "Monte Carlo over Gaussian pitch deviations (ISO 1328 class) with confidence intervals",
+        "sensitivity": "gradient of the rattle intensity with finite-difference check, sweep and design",
+        "reproduce": "the paper's figures (Figs. 3-5 type) and their numbers",
+    }
+    from .commands import COMMANDS
+
+    for name, text in helps.items():
+        p = sub.add_parser(name, help=text, description=f"{text}. Default study: {COMMANDS[name][1]}.",
+                           epilog=f"example:\n  {EXAMPLES[name]}", formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("study", nargs="?", default=None,
+                       help="a TOML study file or a built-in study name (rattlejax studies lists them)")
+        p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                       help="override a study entry (value read as TOML), repeatable: --set parameters.zeta=0.01")
+        p.add_argument("--out", default=None, help="output folder (default: [output] folder or rattlejax-<command>)")
+        p.add_argument("--quick", action="store_true", help="a small version (short spans, few members) for a check")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.set_defaults(func=_run_study)
+    modes = sub.add_parser(
+        "modes",
+        help="natural frequencies of the default driveline for both clutch stages",
+        description="Natural frequencies of the default driveline (Eq. 3) linearised in mesh contact.",
+    )
+    modes.add_argument("--mesh-stiffness", choices=("mean", "single"), default="mean",
+                       help="mesh stiffness: cycle average of Eq. 8 (default) or one tooth pair")
+    modes.set_defaults(func=_modes)
+    studies = sub.add_parser("studies", help="list the built-in study files, or print one (to copy and edit)",
+                             description="List the built-in study files, print one, or list a model's parameter paths.",
+                             epilog="example:\n  rattlejax studies iso_montecarlo > my_study.toml",
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    studies.add_argument("name", nargs="?", default=None, help="a built-in study to print")
+    studies.add_argument("--paths", choices=("gear1dof", "driveline3dof", "driveline4dof"), default=None,
+                         help="list the parameter paths [parameters] and --set accept for a model type")
+    studies.set_defaults(func=_studies)
+    return parser
+
+
+#: Exit codes: 0 success; 1 the run itself failed (an error after the checks); 2 bad configuration (nothing was
+#: computed or written); 3 the run finished but members or solves failed (results written, failed metrics null);
+#: 130 interrupted (Ctrl-C; finished ensemble chunks are kept).
+EXIT_CODES = {0: "success", 1: "run failed", 2: "bad configuration", 3: "members failed", 130: "interrupted"}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "periods", None) is not None and args.periods < 2:
+        parser.error(f"--periods = {args.periods} is out of range: allowed --periods >= 2")
+    from .study import StudyError
+
+    try:
+        return args.func(args)
+    except StudyError as exc:  # bad configuration, found before anything is compiled or written
+        print(f"rattlejax: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:  # finished chunks stay in the store (the message says where)
+        print(f"rattlejax: {str(exc) or 'interrupted'}", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:  # the run itself failed (not the configuration)
+        print(f"rattlejax: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

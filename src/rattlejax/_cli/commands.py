@@ -1,0 +1,591 @@
+"""What each ``rattlejax`` subcommand does with a validated study: compute, then write a dataset, PNG figures and
+``summary.json`` into the output folder. Each ``run_*`` returns the summary dict."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .study import StudyError, build_sampler, check_command_keys, values_of
+
+
+#: exit code of a run whose members (or solves) failed: results are written, but they are not all results
+EXIT_FAILED = 3
+
+
+@contextlib.contextmanager
+def _config():
+    """Inside: any ``ValueError`` is a configuration error (the CLI's exit code 2); outside, after the checks, a
+    ``ValueError`` is a failure of the run itself."""
+    try:
+        yield
+    except StudyError:
+        raise
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
+
+
+def _check_out(out) -> Path:
+    """The output folder must be a folder we can create and write into (checked before compute)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"--out = {str(out)!r} is an existing file: allowed a folder (new or existing)")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise StudyError(f"--out = {str(out)!r} lies under the file {str(probe)!r}: allowed a writable folder path")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise StudyError(f"--out = {str(out)!r} is not writable ({str(probe)!r} is read-only): allowed a writable "
+                         f"folder")
+    return out
+
+
+def _setup(out) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out = _check_out(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StudyError(f"--out = {str(out)!r} cannot be created: {exc.strerror or exc}") from None
+    return out
+
+
+def _check_memory(what: str, n_bytes: float) -> None:
+    from .._ensembles.ensemble import _host_memory_bytes
+
+    limit = 0.5 * _host_memory_bytes()
+    if n_bytes > limit:
+        raise StudyError(f"{what} needs about {n_bytes / 2**30:.3g} GiB; allowed at most {limit / 2**30:.3g} GiB "
+                         f"(half this host's memory)")
+
+
+def _clean(v):
+    """JSON-ready: numpy to Python, non-finite floats to ``None`` (``null``)."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
+        v = v.item()
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if v is None or isinstance(v, (bool, int, str)):
+        return v
+    if hasattr(v, "tolist"):
+        return _clean(np.asarray(v).tolist())
+    return str(v)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _finish(out: Path, summary: dict, data: dict, label: str, started: float, solver=None) -> dict:
+    import jax
+
+    import rattlejax
+
+    summary = {"study": label, "command": summary.pop("command"), **summary,
+               "wall_s": time.perf_counter() - started,
+               "versions": {"rattlejax": rattlejax.__version__, "jax": jax.__version__},
+               "machine": platform.platform(), "settings": data}
+    if solver is not None:
+        summary["solver"] = solver.asdict()
+    summary = _clean(summary)
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False))
+    return summary
+
+
+def _failures(failed: int, total: int, reasons) -> dict | None:
+    """The ``failures`` entry of a summary (``None`` when every member succeeded)."""
+    if not failed:
+        return None
+    return {"failed": int(failed), "total": int(total), "reasons": list(reasons)[:3]}
+
+
+def _warn_if_no_rattle(summary: dict, without: int | None, total: int) -> None:
+    """One stderr line (and ``summary["rattle_warning"]``) when successful members had no impact in their steady
+    window: their force numbers measure the mesh damper, not rattle. ``without``: how many such members (None:
+    the command does not count impacts)."""
+    from .._analysis.metrics import NO_RATTLE_MESSAGE
+
+    if not without:
+        return
+    text = NO_RATTLE_MESSAGE if total == 1 else f"{without} of {total} members do not rattle: " + NO_RATTLE_MESSAGE.split(": ", 1)[1]
+    summary["rattle_warning"] = text
+    print(f"rattlejax: warning: {text}", file=sys.stderr)
+
+
+def _members_without_impacts(ds) -> int:
+    """Successful ensemble members with no drive- or back-flank impact in the statistics window."""
+    impacts = np.asarray(ds.drive_impacts) + np.asarray(ds.back_impacts)
+    return int(np.sum(np.asarray(ds.success, bool) & (impacts == 0)))
+
+
+def _save_dataset(ds, out: Path, data: dict, name: str = "results") -> str:
+    """Write ``ds`` under a temporary name and rename it into place (never a partial file at the final name)."""
+    import shutil
+
+    fmt = data.get("output", {}).get("format", "netcdf")
+    path = out / (f"{name}.zarr" if fmt == "zarr" else f"{name}.nc")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        if fmt == "zarr":
+            ds.to_zarr(tmp, mode="w", consolidated=False)
+            if path.exists():
+                shutil.rmtree(path)
+            os.replace(tmp, path)
+        else:
+            ds.to_netcdf(tmp, engine="scipy")
+            os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
+    return path.name
+
+
+def _time(data, quick, transient=10.0, duration=10.0):
+    t = data.get("time", {})
+    tr, du = float(t.get("transient", transient)), float(t.get("duration", duration))
+    if quick:
+        tr, du = min(tr, 2.0), min(du, 2.0)
+    return tr, du, t.get("unit", "excitation")
+
+
+def _solver(data):
+    """The study's :class:`rattlejax.SolverSettings` (``[solver] name, rtol, atol, max_steps``; library defaults
+    for what it leaves out)."""
+    from .._solver.solve import SolverSettings
+
+    s = data.get("solver", {})
+    with _config():
+        return SolverSettings().replace(method=s.get("name"), rtol=s.get("rtol"), atol=s.get("atol"),
+                                        max_steps=s.get("max_steps"))
+
+
+def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
+    """One solve: time history of the mesh force and deflection, spectrum, metrics."""
+    import xarray as xr
+
+    from .._analysis.metrics import solution_metrics
+    from .._solver.solve import solve
+    from .._analysis.spectrum import amplitude_spectrum, find_peaks, reference_lines
+
+    started = time.perf_counter()
+    check_command_keys(data, "simulate")
+    tr, du, unit = _time(data, quick, 20.0, 20.0)
+    settings = _solver(data)
+    spp = int(data.get("time", {}).get("samples_per_period", 512))
+    spp = min(spp, 128) if quick else spp
+    n = max(16, int(du * spp))
+    _check_memory(f"simulate with time.duration = {du:g} and time.samples_per_period = {spp}",
+                  8.0 * n * (len(model.state_names) + 4) * 4)
+    out = _setup(out)
+    sol = solve(model, tr + du, unit=unit, save=n, save_from=tr, solver=settings, on_failure="ignore")
+    ts, ys = np.asarray(sol.ts), np.asarray(sol.ys)
+    force, defl = np.asarray(sol.mesh_force()), np.asarray(sol.mesh_deflection())
+    ok = bool(sol.success)
+    ds = xr.Dataset({"state": (("time", "state_name"), ys), "mesh_force": ("time", force),
+                     "mesh_deflection": ("time", defl)},
+                    coords={"time": ts, "state_name": list(model.state_names)},
+                    attrs={"study": label, "solver": json.dumps(settings.asdict()), "success": int(ok)})
+    files = [_save_dataset(ds, out, data)]
+    peaks = []
+    if ok:  # metrics and spectrum of a failed solve would be computed over NaN samples: left out (null)
+        from .._analysis.impacts import IMPACT_CLASSES
+
+        f, a = amplitude_spectrum(ys[:, 0], ts[1] - ts[0], window="hann")
+        peaks = find_peaks(f, a, lines=reference_lines(model), n=6)
+        metrics = {k: float(v) for k, v in solution_metrics(sol, warn=False).items()}
+        metrics["impact_class"] = IMPACT_CLASSES[int(metrics["impact_class"])]
+        files.append(_plot_simulate(sol, f, a, peaks, model, out))
+    else:
+        metrics = None
+    summary = {"command": "simulate", "success": ok, "num_steps": int(sol.num_steps), "metrics": metrics,
+               "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label) for p in peaks],
+               "files": files, "failures": _failures(0 if ok else 1, 1, [m.split(": ", 1)[-1] for m in sol.messages()])}
+    _warn_if_no_rattle(summary, None if metrics is None else int(not metrics["rattles"]), 1)
+    return _finish(out, summary, data, label, started, settings)
+
+
+def _plot_simulate(sol, f, a, peaks, model, out) -> str:
+    import matplotlib.pyplot as plt
+
+    from .._analysis.plots import plot_spectrum, plot_time_history
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 9), constrained_layout=True)
+    plot_time_history(sol, ax=axes[0], quantity="deflection")
+    plot_time_history(sol, ax=axes[1], quantity="force")
+    plot_spectrum(f, a, peaks, ax=axes[2], model=model, fmax=3.0 / float(model.mesh_period))  # up to 3x mesh
+    fig.savefig(out / "simulate.png", dpi=100)
+    plt.close(fig)
+    return "simulate.png"
+
+
+def _check_value(model, path: str, value, key: str) -> None:
+    """``model`` with ``path = value`` must be valid (raises a :class:`StudyError` naming the study key)."""
+    from .._paths import check_tree, set_path
+
+    try:
+        check_tree(set_path(model, path, float(value)))
+    except ValueError as exc:
+        raise StudyError(f"{key}: {exc}") from None
+
+
+def _ensemble_failures(ds) -> dict | None:
+    from .._ensembles.ensemble import failure_reasons
+
+    return _failures(int(ds.attrs["failed_members"]), int(ds.success.size), failure_reasons(ds))
+
+
+def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
+    """An ensemble: the cartesian grid of ``[sweep] grid`` times ``realisations`` pitch realisations."""
+    import matplotlib.pyplot as plt
+
+    from .._ensembles.ensemble import execute_ensemble, plan_ensemble
+
+    started = time.perf_counter()
+    check_command_keys(data, "sweep")
+    sw = data.get("sweep", {})
+    grid = {k: values_of(v, f"sweep.grid.{k}") for k, v in sw.get("grid", {}).items()}
+    if quick:
+        grid = {k: v[:: max(1, len(v) // 3)][:3] for k, v in grid.items()}
+    realisations = int(sw.get("realisations", 0))
+    realisations = min(realisations, 2) if quick else realisations
+    with _config():
+        sampler = build_sampler(data, model) if realisations else None
+    if realisations and sampler is None:
+        raise StudyError("sweep.realisations > 0 needs [pitch] with kind = uniform, gaussian or iso")
+    tr, du, unit = _time(data, quick)
+    settings = _solver(data)
+    store = sw.get("store")
+    out_path = _check_out(out)
+    with _config():
+        plan = plan_ensemble(model, grid=grid, realisations=realisations, pitch=sampler,
+                             seed=int(data.get("pitch", {}).get("seed", 0)), transient=tr, duration=du, unit=unit,
+                             solver=settings, chunk_size=sw.get("chunk_size"), progress=progress,
+                             store=None if store is None else out_path / store,
+                             cycles_per_segment=int(sw.get("cycles_per_segment", 12)),
+                             n_poincare=int(sw.get("n_poincare", 0)),
+                             memory_budget_mb=float(sw.get("memory_budget_mb", 512.0)),
+                             batch_width=sw.get("batch_width"))
+    out = _setup(out)
+    ds = execute_ensemble(plan)
+    files = [_save_dataset(ds, out, data)]
+    names = list(grid)
+    stat = ds.force_rms.mean("realisation") if realisations else ds.force_rms
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    force_label = "RMS mesh force " + ("[P_N]" if ds.attrs.get("time_unit_of_model") == "t*" else "[N]")
+    log_axis = lambda v: len(v) > 2 and np.all(np.asarray(v) > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))  # noqa: E731
+    if len(names) == 1:
+        ax.plot(stat[names[0]], stat, "o-")
+        ax.set(xlabel=names[0], ylabel=force_label, title="Sweep")
+        if log_axis(np.asarray(grid[names[0]])):
+            ax.set_xscale("log")
+    elif len(names) >= 2:
+        s2 = stat
+        for extra in names[2:]:
+            s2 = s2.mean(extra)
+        im = ax.pcolormesh(s2[names[1]], s2[names[0]], np.asarray(s2), shading="auto")
+        fig.colorbar(im, ax=ax, label=force_label)
+        ax.set(xlabel=names[1], ylabel=names[0], title="Sweep")
+        if log_axis(np.asarray(grid[names[1]])):
+            ax.set_xscale("log")
+        if log_axis(np.asarray(grid[names[0]])):
+            ax.set_yscale("log")
+    fig.savefig(out / "sweep.png", dpi=100)
+    plt.close(fig)
+    files.append("sweep.png")
+    valid = np.asarray(ds.force_rms)[np.isfinite(np.asarray(ds.force_rms))]
+    summary = {"command": "sweep", "members": int(ds.success.size), "failed_members": int(ds.attrs["failed_members"]),
+               "dims": {k: int(v) for k, v in ds.sizes.items()}, "files": files,
+               "force_rms_range": [float(valid.min()), float(valid.max())] if valid.size else None,
+               "failures": _ensemble_failures(ds)}
+    _warn_if_no_rattle(summary, _members_without_impacts(ds), int(ds.success.size))
+    return _finish(out, summary, data, label, started, settings)
+
+
+def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict:
+    """A bifurcation diagram (Poincare samples once per mesh period) against one parameter."""
+    import matplotlib.pyplot as plt
+    import xarray as xr
+
+    from .._analysis.bifurcation import SAMPLES_PER_CYCLE, bifurcation_diagram
+    from .._analysis.plots import plot_bifurcation
+
+    started = time.perf_counter()
+    check_command_keys(data, "bifurcation")
+    b = data.get("bifurcation", {})
+    if "param" not in b or "values" not in b:
+        raise StudyError("bifurcation needs [bifurcation] param = \"eta\" and values = [...] or {start, stop, num}")
+    values = values_of(b["values"], "bifurcation.values")
+    if quick:
+        values = values[:: max(1, len(values) // 4)][:4]
+    settings = _solver(data)
+    mode = b.get("mode", "independent")
+    transient_cycles = int(b.get("transient_cycles", 48 if quick else 240))
+    n_samples = int(b.get("samples", 24 if quick else 96))
+    with _config():
+        for v in values:  # every value on the host, before compiling
+            _check_value(model, b["param"], v, "bifurcation.values")
+    _check_memory(f"bifurcation with {values.size} values and {n_samples} samples",
+                  8.0 * values.size * (n_samples * SAMPLES_PER_CYCLE + 1) * len(model.state_names) * 4)
+    out = _setup(out)
+    res = bifurcation_diagram(model, b["param"], values, mode=mode, transient_cycles=transient_cycles,
+                              n_samples=n_samples, solver=settings)
+    diagrams = res if isinstance(res, tuple) else (res,)
+    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    plot_bifurcation(*diagrams, ax=ax)
+    ax.set_xlabel(b["param"])
+    fig.savefig(out / "bifurcation.png", dpi=100)
+    plt.close(fig)
+    p = b["param"]
+    attrs = {"solver": json.dumps(settings.asdict()), "bifurcation_mode": mode}  # not "mode": scipy's netCDF writer keeps attributes on the file object
+    if len(diagrams) == 1:
+        d0 = diagrams[0]
+        ds = xr.Dataset({"poincare": ((p, "sample", "state_name"), d0.samples), "period": (p, d0.period),
+                         "success": (p, d0.success)},
+                        coords={p: d0.values, "state_name": list(model.state_names)}, attrs=attrs)
+    else:  # continuation: both sweeps, each on the common ascending value axis
+        order = [np.argsort(d.values) for d in diagrams]
+        ds = xr.Dataset({"poincare": (("direction", p, "sample", "state_name"),
+                                      np.stack([d.samples[o] for d, o in zip(diagrams, order)])),
+                         "period": (("direction", p), np.stack([d.period[o] for d, o in zip(diagrams, order)])),
+                         "success": (("direction", p), np.stack([d.success[o] for d, o in zip(diagrams, order)]))},
+                        coords={"direction": ["up", "down"], p: np.sort(values), "state_name": list(model.state_names)},
+                        attrs=attrs)
+    files = [_save_dataset(ds, out, data), "bifurcation.png"]
+    success = np.concatenate([np.asarray(d.success) for d in diagrams])
+    d0 = diagrams[0]
+    summary = {"command": "bifurcation", "param": p, "mode": mode, "values": d0.values, "period": d0.period,
+               "success": bool(np.all(success)), "files": files,
+               "failures": _failures(int((~success).sum()), success.size, ["solver failed (step limit or non-finite)"])}
+    if len(diagrams) == 2:
+        summary["values_down"], summary["period_down"] = diagrams[1].values, diagrams[1].period
+    _warn_if_no_rattle(summary, None, 0)  # Poincare samples once per mesh period cannot see impacts
+    return _finish(out, summary, data, label, started, settings)
+
+
+def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
+    """Lyapunov exponents by tangent-linear propagation (QR), with the running estimate plotted."""
+    import matplotlib.pyplot as plt
+    import xarray as xr
+
+    from .._dynamics.lyapunov import lyapunov_spectrum
+
+    started = time.perf_counter()
+    check_command_keys(data, "lyapunov")
+    ly = data.get("lyapunov", {})
+    settings = _solver(data)
+    duration = float(ly.get("duration", 200))
+    transient = float(ly.get("transient", 20))
+    if quick:
+        duration, transient = min(duration, 2.0), min(transient, 0.5)
+    with _config():
+        from .._dynamics.lyapunov import _check_smooth_clutch
+
+        _check_smooth_clutch(model)
+    n_state = len(model.state_names)
+    if ly.get("k", 1) > n_state:
+        raise StudyError(f"lyapunov.k = {ly['k']} is out of range: allowed 1 <= lyapunov.k <= {n_state} (the state size)")
+    interval = float(ly["interval"]) if "interval" in ly else float(model.mesh_period / model.excitation_period)
+    if round(duration / interval) < 10:
+        raise StudyError(f"lyapunov.duration = {duration:g} is out of range: allowed lyapunov.duration >= "
+                         f"{10 * interval:.4g} excitation periods (10 blocks of re-orthonormalisation intervals)")
+    out = _setup(out)
+    res = lyapunov_spectrum(model, duration=duration, transient=transient, unit="excitation",
+                            k=ly.get("k"), solver=settings,
+                            interval=float(ly["interval"]) if "interval" in ly else None)
+    running, times = np.asarray(res.running), np.asarray(res.times)
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    for j in range(running.shape[1]):
+        ax.plot(times, running[:, j], label=f"lambda_{j + 1}")
+    ax.set(xlabel="time after transient (model units)", ylabel="running exponent", title="Lyapunov exponents")
+    ax.legend()
+    fig.savefig(out / "lyapunov.png", dpi=100)
+    plt.close(fig)
+    exps = np.asarray(res.exponents)
+    k = exps.size
+    ds = xr.Dataset({"exponents": ("exponent", exps), "stderr": ("exponent", np.asarray(res.stderr)),
+                     "running": (("time", "exponent"), running),
+                     "block_exponents": (("block", "exponent"), np.asarray(res.block_exponents))},
+                    coords={"exponent": np.arange(1, k + 1), "time": times},
+                    attrs={"solver": json.dumps(settings.asdict()), "success": int(bool(res.success)),
+                           "time_unit_of_model": "t*" if hasattr(model, "nu") else "s"})
+    files = [_save_dataset(ds, out, data), "lyapunov.png"]
+    ok = bool(res.success)
+    summary = {"command": "lyapunov", "exponents": exps, "stderr": np.asarray(res.stderr), "sum": float(exps.sum()),
+               "success": ok, "files": files,
+               "failures": _failures(0 if ok else 1, 1, ["an interval's solve failed or gave non-finite values"])}
+    if hasattr(model, "zeta") and exps.size == 2:
+        summary["identity_sum_minus_2zeta"] = float(exps.sum() + 2 * float(model.zeta))
+    return _finish(out, summary, data, label, started, settings)
+
+
+def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
+    """Monte Carlo over pitch deviations (default: ISO class 6, Gaussian) with confidence intervals."""
+    from .._ensembles.ensemble import plan_ensemble
+    from .._ensembles.montecarlo import monte_carlo
+
+    started = time.perf_counter()
+    check_command_keys(data, "montecarlo")
+    mc = data.get("montecarlo", {})
+    with _config():
+        sampler = build_sampler(data, model)
+    if sampler is None:
+        raise StudyError("montecarlo needs [pitch] with kind = \"iso\", \"gaussian\" or \"uniform\"")
+    n = int(mc.get("n", 256))
+    n = min(n, 8) if quick else n
+    tr, du, unit = _time(data, quick)
+    settings = _solver(data)
+    seed = int(data.get("pitch", {}).get("seed", 0))
+    level = float(mc.get("level", 0.95))
+    with _config():
+        from .._paths import tooth_counts
+
+        z2 = tooth_counts(model)[1]
+        if z2 is not None and sampler.z2 != z2:
+            raise StudyError(f"the pitch sampler's wheel has {sampler.z2} teeth but the model's has {z2}")
+        plan_ensemble(model, realisations=n + (n % 2 if sampler.antithetic else 0), pitch=sampler, seed=seed,
+                      transient=tr, duration=du, unit=unit, solver=settings, progress=False)
+    out = _setup(out)
+    report = monte_carlo(model, sampler, n, seed=seed, level=level, transient=tr, duration=du, unit=unit,
+                         solver=settings, progress=progress)
+    files = [_save_dataset(report.dataset, out, data)]
+    import matplotlib.pyplot as plt
+
+    fig = report.plot(out / "montecarlo.png")
+    plt.close(fig)
+    files.append("montecarlo.png")
+    print(report)
+    summary = {"command": "montecarlo", **report.summary(), "files": files,
+               "failures": _ensemble_failures(report.dataset)}
+    _warn_if_no_rattle(summary, _members_without_impacts(report.dataset), int(report.dataset.success.size))
+    return _finish(out, summary, data, label, started, settings)
+
+
+def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict:
+    """Gradient with its finite-difference check; optional sweep (plotted) and design (optimiser vs grid)."""
+    import matplotlib.pyplot as plt
+
+    from .._design.design import grid_search, minimise_rattle
+    from .._design.objective import RattleObjective
+    from .._paths import get_path
+    from .._design.sensitivity import plot_sensitivity_sweep, sensitivity, sensitivity_sweep
+
+    started = time.perf_counter()
+    check_command_keys(data, "sensitivity")
+    se = data.get("sensitivity", {})
+    tr, du, _ = _time(data, quick, 20.0, 10.0)
+    if quick:
+        tr, du = min(tr, 1.0), min(du, 1.0)
+    settings = _solver(data)
+    if quick:  # plumbing only: tolerances no tighter than the library default (the full study's are for agreement)
+        settings = settings.replace(rtol=max(settings.rtol, 1e-8), atol=max(settings.atol, 1e-8))
+    params = tuple(se.get("params", ["clutch.k1"]))
+    params = params[:1] if quick else params
+    with _config():
+        objective = RattleObjective(transient=tr, duration=du, rtol=settings.rtol, atol=settings.atol,
+                                    solver=settings.method, max_steps=settings.max_steps)
+        for p in params + ((se["sweep_param"],) if "sweep_param" in se else ()):
+            if not isinstance(p, str):
+                raise StudyError(f"sensitivity parameter {p!r} must be a path string, e.g. \"clutch.k1\"")
+            get_path(model, p)
+    vals = None
+    if "sweep_param" in se:
+        vals = values_of(se.get("sweep_values", [5.0, 7.5, 10.0]), "sensitivity.sweep_values")
+        if quick:
+            vals = vals[[0, -1]] if len(vals) > 1 else vals
+        with _config():
+            for v in vals:
+                _check_value(model, se["sweep_param"], v, "sensitivity.sweep_values")
+    dparams, bounds = (), []
+    if "design_params" in se:
+        dparams = tuple(se["design_params"])
+        raw = se.get("design_bounds", [])
+        if len(raw) != len(dparams) or not all(
+                isinstance(b, list) and len(b) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                           and math.isfinite(x) for x in b) and b[0] < b[1] for b in raw):
+            raise StudyError(f"sensitivity.design_bounds = {raw!r} is out of range: allowed one [low, high] pair with "
+                             f"finite low < high per design parameter ({len(dparams)}: {', '.join(map(str, dparams))})")
+        bounds = [tuple(float(x) for x in b) for b in raw]
+        with _config():
+            for p, (lo, hi) in zip(dparams, bounds):
+                _check_value(model, p, lo, "sensitivity.design_bounds")
+                _check_value(model, p, hi, "sensitivity.design_bounds")
+    out = _setup(out)
+    s = sensitivity(model, params, objective=objective, mode=se.get("mode", "reverse"), fd_step=float(se.get("fd_step", 1e-4)))
+    print(s)
+    summary = {"command": "sensitivity", "params": list(params), "value": float(s.value), "gradient": s.gradient,
+               "finite_difference": s.finite_difference, "relative_error": s.relative_error, "ok": bool(s.ok)}
+    files = []
+    if vals is not None:
+        sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)
+        fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+        plot_sensitivity_sweep(sw, ax=ax)
+        fig.savefig(out / "sensitivity_sweep.png", dpi=100)
+        plt.close(fig)
+        files += [_save_dataset(sw.to_dataset(), out, data, "sensitivity_sweep"), "sensitivity_sweep.png"]
+        summary["sweep"] = {"param": sw.param, "values": sw.values, "intensity": sw.intensity, "gradient": sw.gradient}
+    if dparams:
+        opt = minimise_rattle(model, dparams, bounds, objective=objective,
+                              max_iterations=2 if quick else int(se.get("max_iterations", 30)))
+        n_grid = 2 if quick else int(se.get("design_grid", 11))
+        grid = grid_search(model, dparams, [np.linspace(lo, hi, n_grid) for lo, hi in bounds], objective=objective)
+        print("optimiser:", opt)
+        print("grid     :", grid)
+        summary["design"] = {"params": list(dparams), "bounds": bounds,
+                             "optimiser": {"x": opt.x, "value": opt.value, "evaluations": opt.evaluations,
+                                           "message": opt.message},
+                             "grid": {"x": grid.x, "value": grid.value, "evaluations": grid.evaluations}}
+    summary["files"] = files
+    # the objective integrates the force without sampling it: one solve of the same window says whether it rattles
+    from .._analysis.metrics import solution_metrics
+    from .._solver.solve import solve
+
+    check = solve(model, tr + du, unit="excitation", save=max(64, int(du * 1024)), save_from=tr, solver=settings,
+                  on_failure="ignore")
+    if bool(check.success):
+        met = solution_metrics(check, warn=False)
+        summary["rattles"] = bool(met["rattles"])
+        _warn_if_no_rattle(summary, int(not met["rattles"]), 1)
+    finite = math.isfinite(float(s.value))
+    summary["failures"] = _failures(0 if finite else 1, 1, ["the rattle intensity is not finite (a solve failed)"])
+    return _finish(out, summary, data, label, started, settings)
+
+
+def run_reproduce(data, model, label, out, quick=False, progress=True) -> dict:
+    """The paper's figures (see :func:`rattlejax._analysis.reproduce.reproduce`)."""
+    from .._analysis.reproduce import reproduce
+
+    started = time.perf_counter()
+    out = _setup(out)
+    result = reproduce(out, quick=quick)
+    summary = {"command": "reproduce", **result}
+    return _finish(out, summary, {}, label, started)
+
+
+COMMANDS = {
+    "simulate": (run_simulate, "paper_fig4"),
+    "sweep": (run_sweep, "backlash_damping_sweep"),
+    "bifurcation": (run_bifurcation, "fig5_bifurcation"),
+    "lyapunov": (run_lyapunov, "lyapunov_paper"),
+    "montecarlo": (run_montecarlo, "iso_montecarlo"),
+    "sensitivity": (run_sensitivity, "clutch_sensitivity"),
+    "reproduce": (run_reproduce, "paper_fig4"),
+}

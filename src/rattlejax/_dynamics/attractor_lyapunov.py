@@ -1,0 +1,139 @@
+"""Largest Lyapunov exponent per attractor, with its spread over initial conditions and over tolerances.
+
+Method: for every attractor of a :class:`rattlejax.BasinMap`, up to ``members`` grid members on it (evenly
+spread over its members) are continued from their end states with the tangent method
+(:func:`rattlejax.lyapunov_traced`: jvp tangent, QR once per mesh period; Benettin et al. 1980) at each of the
+tolerances ``rtols``; all members and tolerances run in one vmapped call. The result keeps every exponent, so
+the uncertainty of an attractor's exponent can be read as what it is: the spread over initial conditions on
+the same attractor, the change with the tolerance, and the block standard error along one trajectory
+(the only measure a single run gives, which does not see which attractor the run landed on).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .basins import BasinMap
+from .lyapunov import _check_smooth_clutch, lyapunov_traced
+from .._validation import check_int, check_positive, finite_float
+
+
+@dataclasses.dataclass(frozen=True)
+class AttractorLyapunov:
+    """Largest exponents per attractor (per unit model time).
+
+    Attributes:
+        names: the attractors' names (:attr:`rattlejax.Attractor.name`), shape ``(n_attractors,)``.
+        members: grid indices ``(ix, iy)`` of the members used, shape ``(n_attractors, n_members, 2)``
+            (``-1`` where an attractor has fewer members).
+        rtols: the tolerances (``atol = rtol``), shape ``(n_tol,)``.
+        exponents: ``(n_attractors, n_members, n_tol)``, NaN where no member or the solve failed.
+        block_stderr: the block standard error of each run, same shape.
+        mean: mean over members and tolerances, shape ``(n_attractors,)``.
+        spread_members: standard deviation over members at the tightest tolerance, shape ``(n_attractors,)``.
+        spread_tolerance: largest change of a member's exponent between tolerances, shape ``(n_attractors,)``.
+        duration: averaging time per run (model time).
+    """
+
+    names: tuple[str, ...]
+    members: np.ndarray
+    rtols: np.ndarray
+    exponents: np.ndarray
+    block_stderr: np.ndarray
+    mean: np.ndarray
+    spread_members: np.ndarray
+    spread_tolerance: np.ndarray
+    duration: float
+
+    def summary(self) -> str:
+        lines = []
+        for a, name in enumerate(self.names):
+            lines.append(f"{name}: lambda_1 = {self.mean[a]:.5g} (spread over members {self.spread_members[a]:.2g}, "
+                         f"over tolerance {self.spread_tolerance[a]:.2g}, block stderr "
+                         f"{np.nanmean(self.block_stderr[a]):.2g})")
+        return "\n".join(lines)
+
+
+@eqx.filter_jit
+def _run(model, y0s, rtols, t0, interval, n_intervals: int, n_cycles: int, n_blocks: int, max_steps: int):
+    def one(y, rtol):
+        return lyapunov_traced(model, y, t0, interval, n_intervals, 1, rtol, rtol, n_cycles=n_cycles,
+                               max_steps=max_steps, n_blocks=n_blocks)
+
+    return jax.vmap(one)(y0s, rtols)
+
+
+def attractor_lyapunov(
+    model,
+    basin: BasinMap,
+    *,
+    members: int = 4,
+    duration: float = 20.0,
+    rtols=(1e-8, 1e-10),
+    n_blocks: int = 10,
+    max_steps_per_interval: int = 100_000,
+) -> AttractorLyapunov:
+    """Largest Lyapunov exponent of each attractor of ``basin`` (method: module docstring).
+
+    Args:
+        model: the model ``basin`` was computed for.
+        basin: :func:`rattlejax.basins` result; its members' end states at ``basin.t_end`` are the starts.
+        members: members per attractor (default 4), evenly spread over the attractor's members in grid order.
+        duration: averaging time in excitation periods (default 20), re-orthonormalised once per mesh period.
+        rtols: tolerances (``atol = rtol``) each member is run at (default ``(1e-8, 1e-10)``).
+        n_blocks: blocks of the block standard error.
+        max_steps_per_interval: step limit per mesh period.
+
+    Returns:
+        :class:`AttractorLyapunov`.
+    """
+    if not isinstance(basin, BasinMap):
+        raise ValueError("basin must be a rattlejax.BasinMap (from rattlejax.basins)")
+    _check_smooth_clutch(model)
+    members = check_int("members", members, lower=1)
+    duration = finite_float("duration", duration)
+    check_positive("duration", duration)
+    tols = np.atleast_1d(np.asarray(rtols, dtype=float))
+    check_positive("rtols", tols)
+    n_blocks = check_int("n_blocks", n_blocks, lower=2)
+    interval = float(model.mesh_period)
+    n_intervals = int(math.ceil(duration * float(model.excitation_period) / interval - 1e-9))
+    if n_intervals < n_blocks:
+        raise ValueError(f"duration covers {n_intervals} mesh periods, fewer than n_blocks = {n_blocks}")
+    n_att = len(basin.attractors)
+    picked = np.full((n_att, members, 2), -1, dtype=int)
+    for a in range(n_att):
+        idx = np.argwhere(basin.label == a)
+        take = idx[np.unique(np.linspace(0, len(idx) - 1, min(members, len(idx))).round().astype(int))]
+        picked[a, : len(take)] = take
+    valid = picked[..., 0] >= 0
+    flat = picked[valid]
+    starts = basin.final[flat[:, 0], flat[:, 1]]
+    y0s = np.repeat(starts, tols.size, axis=0)
+    rt = np.tile(tols, len(starts))
+    n_cycles = n_intervals + 3
+    res = _run(model, jnp.asarray(y0s), jnp.asarray(rt), jnp.asarray(basin.t_end), jnp.asarray(interval),
+               n_intervals, n_cycles, n_blocks, max_steps_per_interval)
+    lam = np.where(np.asarray(res.success), np.asarray(res.exponents)[:, 0], np.nan).reshape(len(starts), tols.size)
+    err = np.asarray(res.stderr)[:, 0].reshape(len(starts), tols.size)
+    exps = np.full((n_att, members, tols.size), np.nan)
+    errs = np.full_like(exps, np.nan)
+    exps[valid], errs[valid] = lam, err
+    with warnings.catch_warnings():  # all-NaN rows (every run of an attractor failed) stay NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(exps, axis=(1, 2))
+        tight = exps[..., np.argmin(tols)]
+        spread_m = np.where(np.sum(np.isfinite(tight), axis=1) > 1, np.nanstd(tight, axis=1, ddof=1), 0.0)
+        spread_t = np.nanmax(np.nanmax(exps, axis=2) - np.nanmin(exps, axis=2), axis=1)
+    return AttractorLyapunov(tuple(a.name for a in basin.attractors), picked, tols, exps, errs, mean, spread_m,
+                             spread_t, n_intervals * interval)
+
+
+__all__ = ["AttractorLyapunov", "attractor_lyapunov"]

@@ -1,0 +1,346 @@
+"""Coexisting attractors and their basins over a grid of initial conditions, for one parameter point.
+
+Method (brute force, as ChaosTools.jl's ``basins_of_attraction`` with a fixed transient; Nusse and Yorke,
+*Dynamics: Numerical Explorations*, 1998): every initial state of a grid in two state components (the other
+components from the rest state) is integrated over ``transient`` excitation periods and then sampled
+``samples_per_cycle`` times per mesh period over a window, all members in one vmapped solve per chunk. Each
+member's end state is classified by
+
+- its period, from the Poincare samples once per mesh period (:func:`rattlejax.detect_period`; 0 = none found:
+  quasi-periodic, chaotic or not yet settled), reduced to the smallest divisor that repeats to the grouping
+  tolerance (:func:`reduce_periods`: a member still approaching a period-12 orbit along a negative multiplier
+  can first pass the detection at 24),
+- its impact class over the window (none / single-sided / double-sided, :func:`rattlejax.impact_statistics`),
+
+and members with the same period whose Poincare cycles coincide (to ``period_rtol`` of the state scale, allowing
+a cyclic shift by whole forcing periods, so that the phases of one subharmonic count as one attractor) are one
+attractor. Members without a period are grouped by impact class ("aperiodic"); distinguishing coexisting chaotic
+attractors needs more than the samples (e.g. their Lyapunov exponents), and a member still in a long chaotic
+transient lands here too: lengthen ``transient`` to tell them apart. The basin fraction of an attractor is its
+share of the grid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._analysis.bifurcation import detect_period, sample_cycles
+from .._analysis.impacts import IMPACT_CLASSES, impact_statistics
+from .._models.model_base import AbstractRattleModel
+from .._validation import check_int, check_positive, finite_float
+
+
+@dataclasses.dataclass(frozen=True)
+class Attractor:
+    """One attractor found on the grid.
+
+    Attributes:
+        label: its index in :attr:`BasinMap.attractors` (the value in :attr:`BasinMap.label`).
+        period: period in mesh periods (0: aperiodic group).
+        impact_class: 0 none, 1 single-sided, 2 double-sided.
+        state: a representative member's state at the end time :attr:`BasinMap.t_end`, shape ``(n_state,)``.
+        cycle: that member's last ``max(period, 1)`` Poincare samples, shape ``(max(period, 1), n_state)``.
+        count: grid members on it; fraction: ``count`` over all grid members.
+    """
+
+    label: int
+    period: int
+    impact_class: int
+    state: np.ndarray
+    cycle: np.ndarray
+    count: int
+    fraction: float
+
+    @property
+    def name(self) -> str:
+        kind = f"period {self.period}" if self.period > 0 else "aperiodic"
+        return f"{kind}, {IMPACT_CLASSES[self.impact_class]}"
+
+
+@dataclasses.dataclass(frozen=True)
+class BasinMap:
+    """Basins of attraction over a grid of initial states (arrays of shape ``(len(x_values), len(y_values))``).
+
+    Attributes:
+        x_values, y_values: the initial values of state components ``components[0]`` and ``components[1]``.
+        components: the two state components varied (names in ``state_names``).
+        state_names: the model's state names.
+        label: attractor index of each member (``-1``: the solve failed).
+        period: detected period in mesh periods (0: none).
+        impact_class: impact class over the sampling window.
+        final: each member's state at ``t_end``, shape ``(nx, ny, n_state)``.
+        success: solver success per member.
+        attractors: the :class:`Attractor` list, by decreasing basin fraction.
+        t_end: model time of ``final`` (``transient`` plus ``window``, in whole mesh periods).
+    """
+
+    x_values: np.ndarray
+    y_values: np.ndarray
+    components: tuple[int, int]
+    state_names: tuple[str, ...]
+    label: np.ndarray
+    period: np.ndarray
+    impact_class: np.ndarray
+    final: np.ndarray
+    success: np.ndarray
+    attractors: tuple[Attractor, ...]
+    t_end: float
+
+    @property
+    def fractions(self) -> np.ndarray:
+        """Basin fraction of each attractor, shape ``(n_attractors,)``."""
+        return np.array([a.fraction for a in self.attractors])
+
+    @property
+    def multistable(self) -> bool:
+        """More than one attractor (an aperiodic group counts as one) was found on the grid."""
+        return len(self.attractors) > 1
+
+    def lyapunov(self, model, **kwargs):
+        """The largest Lyapunov exponent of each attractor with its spread over members and tolerances:
+        :func:`rattlejax._dynamics.attractor_lyapunov.attractor_lyapunov` (``members``, ``duration``, ``rtols``, ...)."""
+        from .attractor_lyapunov import attractor_lyapunov
+
+        return attractor_lyapunov(model, self, **kwargs)
+
+    def summary(self) -> str:
+        lines = [f"{len(self.attractors)} attractor(s) on a {self.label.shape[0]} x {self.label.shape[1]} grid"]
+        for a in self.attractors:
+            lines.append(f"  [{a.label}] {a.name}: fraction {a.fraction:.3f} ({a.count} members)")
+        failed = int((self.label < 0).sum())
+        if failed:
+            lines.append(f"  failed solves: {failed}")
+        return "\n".join(lines)
+
+    def plot(self, path=None, ax=None):
+        """The basin picture: each initial state coloured by its attractor. Returns the axes."""
+        import matplotlib
+        from matplotlib.colors import ListedColormap
+
+        from .._analysis.plots import _axes
+
+        ax = _axes(ax, (7, 5), path)
+        n = max(len(self.attractors), 1)
+        colours = matplotlib.colormaps["tab10"](np.arange(n) % 10)
+        cmap = ListedColormap(np.vstack([[0.6, 0.6, 0.6, 1.0], colours]))
+        ax.pcolormesh(self.x_values, self.y_values, self.label.T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
+                      shading="nearest")
+        for a, c in zip(self.attractors, colours):
+            ax.plot([], [], "s", color=c, label=f"{a.name} ({100 * a.fraction:.1f} %)")
+        i, j = self.components
+        ax.set(xlabel=f"initial {self.state_names[i]}", ylabel=f"initial {self.state_names[j]}",
+               title="Basins of attraction")
+        ax.legend(loc="upper right", fontsize=8)
+        if path is not None:
+            ax.figure.savefig(path, dpi=110)
+        return ax
+
+
+def _same_cycle(a, b, shift: int, tol: float) -> bool:
+    """Whether Poincare cycles ``a`` and ``b`` (shape ``(p, n)``) coincide up to a cyclic shift by multiples of
+    ``shift`` samples."""
+    p = a.shape[0]
+    for s in range(0, p, max(shift, 1)):
+        if np.max(np.abs(np.roll(b, s, axis=0) - a)) <= tol:
+            return True
+    return False
+
+
+def reduce_periods(cycles, period, tol: float):
+    """The smallest divisor ``d`` of each detected period ``p`` whose last ``p`` samples repeat with period ``d``
+    to ``tol`` (the grouping tolerance, looser than the detection's). A member still converging to a period-``d``
+    orbit with a negative multiplier can pass the detection at ``2 d`` before it passes at ``d``; this names
+    it by the orbit it converges to. Shapes: ``cycles (n_members, n, n_state)``, ``period (n_members,)``."""
+    out = np.array(period, dtype=int, copy=True)
+    for m in np.nonzero(out > 1)[0]:
+        p = int(out[m])
+        c = cycles[m, -p:]
+        for d in range(1, p):
+            if p % d == 0 and np.max(np.abs(c[d:] - c[:-d])) <= tol:
+                out[m] = d
+                break
+    return out
+
+
+def group_attractors(cycles, period, impact_class, ok, *, shift: int = 1, tol: float):
+    """Group members into attractors (host side).
+
+    Args:
+        cycles: each member's last Poincare samples, shape ``(n_members, n_last, n_state)`` with ``n_last``
+            at least the largest period.
+        period: detected periods (0 = none), shape ``(n_members,)``.
+        impact_class: shape ``(n_members,)``.
+        ok: solver success, shape ``(n_members,)``.
+        shift: cyclic shifts allowed, in samples (the forcing period in mesh periods: the phases of one
+            subharmonic are one attractor).
+        tol: largest difference (state units) between two members' cycles on the same attractor.
+
+    Returns:
+        ``(labels, representatives)``: labels of shape ``(n_members,)`` (``-1`` for failed members) and, per
+        label, the index of its first member.
+    """
+    labels = np.full(period.shape, -1, dtype=int)
+    reps: list[int] = []
+    for m in range(period.size):
+        if not ok[m]:
+            continue
+        p = int(period[m])
+        for lab, r in enumerate(reps):
+            if int(period[r]) != p:
+                continue
+            if p == 0:
+                if impact_class[r] == impact_class[m]:
+                    labels[m] = lab
+                    break
+                continue
+            if impact_class[r] == impact_class[m] and _same_cycle(cycles[r, -p:], cycles[m, -p:], shift, tol):
+                labels[m] = lab
+                break
+        if labels[m] < 0:
+            labels[m] = len(reps)
+            reps.append(m)
+    return labels, reps
+
+
+@eqx.filter_jit
+def _run_chunk(model, y0s, rtol, atol, transient_cycles: int, n_cycles: int, spc: int, max_steps: int):
+    """One vmapped chunk of members (module level, so repeated calls reuse the compilation)."""
+
+    def member(y):
+        ts, ys_, res = sample_cycles(model, y, 0.0, transient_cycles, n_cycles, rtol, atol,
+                                     samples_per_cycle=spc, max_steps=max_steps)
+        defl = jax.vmap(model.mesh_deflection)(ts, ys_)
+        rate = jax.vmap(lambda t, q: jax.jvp(lambda s: model.mesh_deflection(t, s), (q,),
+                                             (model.vector_field(t, q),))[1])(ts, ys_)
+        return ts, ys_[::spc], defl, rate, res
+
+    return jax.vmap(member)(y0s)
+
+
+def basins(
+    model: AbstractRattleModel,
+    x_values,
+    y_values,
+    *,
+    components: tuple[int, int] = (0, 1),
+    base_state=None,
+    transient: float = 100.0,
+    window: float = 6.0,
+    max_period: int | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    period_rtol: float = 1e-4,
+    chunk: int = 256,
+    samples_per_cycle: int = 32,
+    max_steps: int = 50_000_000,
+) -> BasinMap:
+    """Attractors and basins of ``model`` over a grid of initial states (method: module docstring).
+
+    Args:
+        model: a rattlejax model at one parameter point (e.g. ``GearRattle1DOF.paper_fig4(zeta=1e-2,
+            pitch_errors=False)``).
+        x_values, y_values: initial values of the state components ``components`` (default ``(0, 1)``:
+            ``z`` and ``z'`` for Eq. 7), shapes ``(nx,)`` and ``(ny,)``.
+        base_state: the other components (default: the rest state).
+        transient: excitation periods integrated before sampling (default 100), rounded up to whole mesh
+            periods; all members start at ``t = 0``.
+        window: excitation periods sampled after the transient (default 6), ``samples_per_cycle`` per mesh
+            period; the period is detected over its second half.
+        max_period: longest period looked for, in mesh periods (default: half the window less one, 35 for
+            the paper's case: up to period-2 subharmonics of the forcing, 24 mesh periods).
+        rtol, atol: solver tolerances (default 1e-8).
+        period_rtol: tolerance of the period detection and of the attractor grouping, relative to the state
+            scale (default 1e-4).
+        chunk: members per vmapped solve (one compilation for all chunks; the last is padded).
+        samples_per_cycle: samples per mesh period for the impact classification (default 32).
+        max_steps: step limit of each member's solve.
+
+    Returns:
+        :class:`BasinMap`.
+    """
+    if not isinstance(model, AbstractRattleModel):
+        raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
+    xs = np.atleast_1d(np.asarray(x_values, dtype=float))
+    ys = np.atleast_1d(np.asarray(y_values, dtype=float))
+    if xs.ndim != 1 or ys.ndim != 1 or xs.size == 0 or ys.size == 0 or not (np.all(np.isfinite(xs))
+                                                                             and np.all(np.isfinite(ys))):
+        raise ValueError("x_values and y_values must be non-empty 1-d sequences of finite numbers")
+    n_state = len(model.state_names)
+    i, j = (check_int("components[0]", components[0], lower=0, upper=n_state - 1),
+            check_int("components[1]", components[1], lower=0, upper=n_state - 1))
+    if i == j:
+        raise ValueError(f"components = {components} must name two different state components")
+    base = model.rest_state() if base_state is None else jnp.asarray(base_state, dtype=float)
+    if base.shape != (n_state,):
+        raise ValueError(f"base_state has shape {base.shape}; expected ({n_state},)")
+    transient = finite_float("transient", transient)
+    window = finite_float("window", window)
+    check_positive("transient", transient)
+    check_positive("window", window)
+    check_positive("rtol", rtol)
+    check_positive("atol", atol)
+    check_positive("period_rtol", period_rtol)
+    chunk = check_int("chunk", chunk, lower=1)
+    cycles_per_exc = float(model.excitation_period) / float(model.mesh_period)
+    transient_cycles = int(math.ceil(transient * cycles_per_exc - 1e-9))
+    n_cycles = max(4, int(math.ceil(window * cycles_per_exc - 1e-9)))
+    # detect_period looks for p over the window's second half, so p <= n_cycles / 2 - 1
+    max_period = n_cycles // 2 - 1 if max_period is None else check_int("max_period", max_period, lower=1)
+    if 2 * (max_period + 1) > n_cycles:
+        raise ValueError(f"max_period = {max_period} needs a window of at least {2 * (max_period + 1)} mesh periods "
+                         f"(window = {window} excitation periods = {n_cycles} mesh periods)")
+    spc = check_int("samples_per_cycle", samples_per_cycle, lower=2)
+    # the forcing period in mesh periods, when it is a whole number: the phases of one subharmonic differ by it
+    shift = int(round(cycles_per_exc)) if abs(cycles_per_exc - round(cycles_per_exc)) < 1e-9 else 1
+
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    n_members = gx.size
+    y0 = np.tile(np.asarray(base), (n_members, 1))
+    y0[:, i] = gx.ravel()
+    y0[:, j] = gy.ravel()
+    size = min(chunk, n_members)
+    pad = (-n_members) % size
+    y0 = np.concatenate([y0, np.repeat(y0[-1:], pad, axis=0)])
+
+    f = lambda v: jnp.asarray(v, dtype=float)
+    outs = []
+    for s in range(0, y0.shape[0], size):
+        out = _run_chunk(model, jnp.asarray(y0[s : s + size]), f(rtol), f(atol), transient_cycles, n_cycles, spc,
+                         max_steps)
+        outs.append([np.asarray(a) for a in out])
+    ts, poincare, defl, rate, res = (np.concatenate([o[k] for o in outs])[:n_members] for k in range(5))
+    ok = (res == 0) & np.all(np.isfinite(poincare), axis=(-2, -1))
+    samples = poincare[:, :-1]  # the Poincare samples at the cycle starts; the last row is the end state
+    period = np.where(ok, detect_period(samples, max_period=max_period, rtol=period_rtol), 0)
+    stats = impact_statistics(ts, defl, rate, np.asarray(model.backlash_gap))
+    impact = np.where(ok, stats.impact_class, 0)
+    scale = float(np.nanmax(np.abs(samples[ok]))) if ok.any() else 1.0
+    tol = 10 * period_rtol * (1.0 + scale)
+    period = reduce_periods(samples, period, tol)
+    labels, reps = group_attractors(samples, period, impact, ok, shift=shift, tol=tol)
+
+    counts = np.bincount(labels[labels >= 0], minlength=len(reps))
+    order = np.argsort(-counts, kind="stable")
+    relabel = np.full(len(reps) + 1, -1)
+    relabel[order] = np.arange(len(reps))
+    labels = np.where(labels >= 0, relabel[labels], -1)
+    final = poincare[:, -1]
+    attractors = []
+    for new, old in enumerate(order):
+        r = reps[old]
+        p = int(period[r])
+        attractors.append(Attractor(new, p, int(impact[r]), final[r], samples[r, -max(p, 1):], int(counts[old]),
+                                    float(counts[old]) / n_members))
+    shape = (xs.size, ys.size)
+    return BasinMap(xs, ys, (i, j), tuple(model.state_names), labels.reshape(shape), period.reshape(shape),
+                    impact.reshape(shape), final.reshape(shape + (n_state,)), ok.reshape(shape), tuple(attractors),
+                    float(ts[0, -1]))
+
+
+__all__ = ["Attractor", "BasinMap", "basins", "group_attractors", "reduce_periods"]

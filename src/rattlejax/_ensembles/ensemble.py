@@ -1,0 +1,794 @@
+"""Ensembles: parameter grids times random pitch-deviation realisations, chunked, streamed, resumable.
+
+Layers: :func:`run_ensemble` validates on the host, lays out the members, and runs them chunk by chunk; each
+chunk is one jitted, vmapped call of :func:`member_statistics` (sharded over the local devices with
+``jax.shard_map`` when there are several). Each finished chunk is written to the store at once, so an
+interrupted run resumes and computes only the chunks that are missing.
+
+Memory: the statistics are accumulated over segments of mesh cycles (a ``lax.scan``), so a member's memory does
+not grow with the simulated horizon; Poincare samples, when asked for, are kept up to a bound.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import os
+import socket
+import sys
+import threading
+import uuid
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
+from .._models.model_base import AbstractRattleModel
+from .._paths import check_tree, setter, tooth_counts, with_pitch
+from .._kernels.pitch import PitchDeviations
+from .._solver.solve import SolverSettings, solver_settings
+from .._validation import check_choice, check_int, check_nonnegative, check_positive
+
+STAT_NAMES = (
+    "deflection_min", "deflection_max", "deflection_mean", "deflection_rms",
+    "force_min", "force_max", "force_mean", "force_rms",
+    "drive_losses", "drive_impacts", "back_impacts", "fraction_gap", "fraction_back",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class PitchSampler:
+    """How each realisation's pitch deviations are drawn (units of the model: ``x_st`` for Eq. 7).
+
+    ``kind="uniform"``: ``|x_p| < pinion``, ``|x_w| < wheel``; ``kind="gaussian"``: standard deviations
+    ``pinion``, ``wheel`` (``remove_mean`` subtracts each gear's sample mean). Realisation ``r`` uses
+    ``jax.random.fold_in(jax.random.key(seed), r)``: the same ``r`` gives the same deviations whatever the
+    number of members, chunk size or device count.
+
+    ``antithetic=True`` (variance reduction): realisations ``2k`` and ``2k + 1`` are an antithetic pair, drawn
+    from the key of ``k`` with the second negated (both distributions are symmetric, so each member keeps the
+    same marginal distribution). Estimators must then treat pairs as the independent samples
+    (:func:`rattlejax.mean_ci` with ``antithetic=True``; :class:`rattlejax.MonteCarloReport` does).
+    """
+
+    kind: str
+    pinion: float
+    wheel: float
+    z2: int
+    remove_mean: bool = False
+    antithetic: bool = False
+
+    def __post_init__(self):
+        check_choice("pitch kind", self.kind, ("uniform", "gaussian"))
+        check_nonnegative("pinion", self.pinion)
+        check_nonnegative("wheel", self.wheel)
+        check_int("z2", self.z2, lower=1)
+
+    def draw(self, key, z1: int) -> PitchDeviations:
+        if self.kind == "uniform":
+            return PitchDeviations.uniform(key, z1, self.z2, self.pinion, self.wheel)
+        return PitchDeviations.gaussian(key, z1, self.z2, self.pinion, self.wheel, remove_mean=self.remove_mean)
+
+    def realisation(self, seed: int, r: int, z1: int) -> PitchDeviations:
+        """The deviations of realisation ``r`` (``r >= 0``) under master seed ``seed``."""
+        if not self.antithetic:
+            return self.draw(realisation_key(seed, r), z1)
+        p = self.draw(realisation_key(seed, r // 2), z1)
+        return p if r % 2 == 0 else PitchDeviations(-p.pinion, -p.wheel, width=p.width)
+
+
+def realisation_key(seed: int, r):
+    return jax.random.fold_in(jax.random.key(seed), r)
+
+
+def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_per_segment: int, rtol, atol,
+                      *, n_poincare: int = 0, max_steps: int = 10_000_000, solver: str | None = None):
+    """Traced: statistics of one member over ``n_segments * cycles_per_segment`` mesh cycles after
+    ``transient_cycles``, with memory independent of the horizon. Returns a dict of scalars (``STAT_NAMES``,
+    ``result``, ``finite``) plus ``poincare`` of shape ``(n_poincare, n_state)`` when asked."""
+    spm = SAMPLES_PER_CYCLE
+    gap = model.backlash_gap
+    _, ys0, res0 = sample_cycles(model, y0, 0.0, transient_cycles, 1, rtol, atol, max_steps=max_steps, solver=solver)
+    y_start = ys0[-1]
+    n_per = cycles_per_segment * spm
+    zero = jnp.zeros((), dtype=float)
+    init = dict(
+        dmin=jnp.inf + zero, dmax=-jnp.inf + zero, dsum=zero, dsq=zero,
+        fmin=jnp.inf + zero, fmax=-jnp.inf + zero, fsum=zero, fsq=zero,
+        losses=zero, impacts=zero, back=zero, ngap=zero, nback=zero, prev_drive=jnp.asarray(True),
+        prev_back=jnp.asarray(False), result=res0, finite=jnp.all(jnp.isfinite(y_start)),
+    )
+
+    def segment(carry, k):
+        acc, y = carry
+        first = transient_cycles + 1.0 + k * cycles_per_segment
+        ts, ys_all, res = sample_cycles(model, y, first, 0, cycles_per_segment, rtol, atol, max_steps=max_steps,
+                                        solver=solver)
+        ts, ys, y_end = ts[:-1], ys_all[:-1], ys_all[-1]  # the last sample starts the next segment
+        d = jax.vmap(model.mesh_deflection)(ts, ys)
+        f = jax.vmap(model.mesh_force)(ts, ys)
+        drive = d > 0
+        back = d < -gap
+        prev_d = jnp.concatenate([acc["prev_drive"][None], drive[:-1]])
+        prev_b = jnp.concatenate([acc["prev_back"][None], back[:-1]])
+        new = dict(
+            dmin=jnp.minimum(acc["dmin"], d.min()), dmax=jnp.maximum(acc["dmax"], d.max()),
+            dsum=acc["dsum"] + d.sum(), dsq=acc["dsq"] + (d**2).sum(),
+            fmin=jnp.minimum(acc["fmin"], f.min()), fmax=jnp.maximum(acc["fmax"], f.max()),
+            fsum=acc["fsum"] + f.sum(), fsq=acc["fsq"] + (f**2).sum(),
+            losses=acc["losses"] + jnp.sum(prev_d & ~drive), impacts=acc["impacts"] + jnp.sum(~prev_d & drive),
+            back=acc["back"] + jnp.sum(~prev_b & back), ngap=acc["ngap"] + jnp.sum(~drive & ~back),
+            nback=acc["nback"] + jnp.sum(back), prev_drive=drive[-1], prev_back=back[-1],
+            result=jnp.maximum(acc["result"], res), finite=acc["finite"] & jnp.all(jnp.isfinite(ys)),
+        )
+        return (new, y_end), ys[::spm]
+
+    (acc, _), poincare = jax.lax.scan(segment, (init, y_start), jnp.arange(n_segments, dtype=float))
+    n = n_segments * n_per
+    out = {
+        "deflection_min": acc["dmin"], "deflection_max": acc["dmax"], "deflection_mean": acc["dsum"] / n,
+        "deflection_rms": jnp.sqrt(acc["dsq"] / n), "force_min": acc["fmin"], "force_max": acc["fmax"],
+        "force_mean": acc["fsum"] / n, "force_rms": jnp.sqrt(acc["fsq"] / n),
+        "drive_losses": acc["losses"], "drive_impacts": acc["impacts"], "back_impacts": acc["back"],
+        "fraction_gap": acc["ngap"] / n, "fraction_back": acc["nback"] / n,
+        "result": acc["result"], "finite": acc["finite"],
+    }
+    if n_poincare:
+        out["poincare"] = poincare.reshape(-1, poincare.shape[-1])[:n_poincare]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    names: tuple[str, ...]
+    values: tuple[np.ndarray, ...]
+    n_real: int
+
+    @property
+    def shape(self):
+        return tuple(v.size for v in self.values) + ((self.n_real,) if self.n_real else ())
+
+    @property
+    def size(self):
+        return int(np.prod(self.shape)) if self.shape else 1
+
+    def member(self, i: int):
+        idx = np.unravel_index(i, self.shape) if self.shape else ()
+        params = {n: float(v[j]) for n, v, j in zip(self.names, self.values, idx)}
+        r = int(idx[-1]) if self.n_real else -1
+        return params, r
+
+
+def _build_member(model, setters, params, r, *, pitch, seed):
+    m = model
+    for name, value in params.items():
+        m = setters[name](m, value)
+    if pitch is not None:
+        m = with_pitch(m, pitch.realisation(seed, r, tooth_counts(m)[0]))
+    return m
+
+
+def stack_models(models):
+    """One batched model from a sequence of models of the same structure: every array leaf gets a leading member
+    axis ``(B, ...)`` (static fields such as tooth counts must agree). The input of the vmapped layers and the fused
+    engines (:func:`rattlejax.solve_affine`, :func:`rattlejax.solve_event_rk`)."""
+    models = list(models)
+    if not models:
+        raise ValueError("models = [] is empty: stack at least one model")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+
+
+_stack = stack_models
+
+
+def _config_hash(cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _sharded(fn, n_dev: int):
+    """``fn`` (a vmapped function of a batched pytree) sharded over its leading axis across ``n_dev`` local
+    devices with ``jax.shard_map`` on a mesh with an explicit axis (a jitted vmapped diffrax solve fed a sharded
+    array otherwise fails). Returns ``(jitted function, placer)``; the placer puts a batch on the mesh."""
+    if n_dev <= 1:
+        return eqx.filter_jit(fn), lambda batch: batch
+    from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
+
+    mesh = jax.make_mesh((n_dev,), ("members",), axis_types=(AxisType.Explicit,), devices=jax.local_devices()[:n_dev])
+    sharding = NamedSharding(mesh, P("members"))
+    # check_vma=False: equinox's runtime checks inside diffrax are not annotated for varying manual axes
+    mapped = eqx.filter_jit(jax.shard_map(fn, mesh=mesh, in_specs=(P("members"), P(), P()), out_specs=P("members"),
+                                          check_vma=False))
+    place = lambda batch: jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding) if eqx.is_array(x) else x, batch)
+    return mapped, place
+
+
+#: Members vmapped together (the vector width of the compiled member code). XLA's vectorised code rounds
+#: differently from its code for one member, and a chaotic member amplifies that last bit (force_rms 0.563 vs
+#: 0.498 for the same member at widths 1 and 4, measured); with the width fixed, a member's result does not
+#: depend on the chunk size or the device count (each device runs its share in groups of this width). 32: on the
+#: 2-core CPU, 96 members took 11.5 s in groups of 32 and 21.5 s in groups of 8 (one vmapped while loop per group).
+DEFAULT_BATCH_WIDTH = 32
+
+
+#: callables told the member count of every group that finishes (the progress bars of the running ensembles)
+_GROUP_LISTENERS: list = []
+
+
+def _group_done(result) -> None:
+    for listener in list(_GROUP_LISTENERS):
+        listener(int(np.size(result)))
+
+
+@functools.lru_cache(maxsize=32)
+def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, max_steps, n_dev, method=None,
+                  batch_width=1):
+    """The jitted (and sharded) chunk function for one static configuration, built once per process so that
+    repeated runs with the same structure reuse the compiled code; tolerances are traced arguments. Each
+    device's members run in groups of ``batch_width`` (``lax.map`` over groups, ``vmap`` within one)."""
+
+    def group_fn(group, rtol, atol):
+        return jax.vmap(lambda m: member_statistics(m, m.rest_state(), transient_cycles, n_segments,
+                                                    cycles_per_segment, rtol, atol, n_poincare=n_poincare,
+                                                    max_steps=max_steps, solver=method))(group)
+
+    def one_group(group, rtol, atol):
+        out = group_fn(group, rtol, atol)
+        jax.debug.callback(_group_done, out["result"])  # progress inside a chunk (after this group's solves)
+        return out
+
+    def chunk_fn(batch, rtol, atol):
+        leaves = [x for x in jax.tree_util.tree_leaves(batch) if eqx.is_array(x)]
+        n = leaves[0].shape[0]
+        groups = jax.tree_util.tree_map(
+            lambda x: x.reshape((n // batch_width, batch_width) + x.shape[1:]) if eqx.is_array(x) else x, batch)
+        out = jax.lax.map(lambda g: one_group(g, rtol, atol), groups)
+        return jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), out)
+
+    return _sharded(chunk_fn, n_dev)
+
+
+#: A default run is split into about this many chunks (so the progress bar moves, and an interruption keeps work).
+TARGET_CHUNKS = 16
+#: Bytes the host may spend on one run's chunk and dataset (refused beyond, before anything is compiled).
+def _host_memory_bytes() -> float:
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8.0 * 2**30
+
+
+class EnsembleInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_ensemble`: every finished chunk is kept in the store (the message says where)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnsemblePlan:
+    """Everything :func:`run_ensemble` decided before computing (validated, nothing written yet)."""
+
+    model: object
+    setters: dict
+    layout: _Layout
+    pitch: PitchSampler | None
+    seed: int
+    solver: SolverSettings
+    transient_cycles: int
+    n_segments: int
+    cycles_per_segment: int
+    n_poincare: int
+    chunk_size: int
+    n_chunks: int
+    n_dev: int
+    settings: dict
+    key: str
+    store: Path | None
+    p_index: int
+    p_count: int
+    wait_timeout: float
+    progress: bool
+    batch_width: int = 1
+
+    def chunk_range(self, c: int) -> tuple[int, int]:
+        return c * self.chunk_size, min((c + 1) * self.chunk_size, self.layout.size)
+
+    @property
+    def data_keys(self) -> tuple[str, ...]:
+        return STAT_NAMES + ("result", "finite") + (("poincare",) if self.n_poincare else ())
+
+
+def _check_store_writable(path: Path) -> None:
+    """A store folder we can create and write into (checked before any compute; nothing is created)."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"store = {str(path)!r} is a file, not a folder: allowed a folder path that is writable")
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"store = {str(path)!r} lies under the file {str(probe)!r}: allowed a writable folder path")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"store = {str(path)!r} is not writable ({str(probe)!r} is read-only): allowed a writable folder")
+
+
+def plan_ensemble(
+    model: AbstractRattleModel, *, grid=None, realisations: int = 0, pitch: PitchSampler | None = None, seed: int = 0,
+    transient: float = 10, duration: float = 10, unit: str = "excitation", cycles_per_segment: int = 12,
+    n_poincare: int = 0, rtol=None, atol=None, chunk_size: int | None = None, memory_budget_mb: float = 512.0,
+    store=None, progress: bool = True, devices: int | None = None, max_steps=None, process_index=None,
+    process_count=None, wait_timeout: float = 3600.0, solver: SolverSettings | str | None = None,
+    batch_width: int | None = None,
+) -> EnsemblePlan:
+    """Validate the arguments of :func:`run_ensemble` and lay out the run; raises ``ValueError`` (naming the
+    argument, its value and the allowed range) before anything is compiled or written."""
+    grid = dict(grid or {})
+    setters = {name: setter(name) for name in grid}
+    values = tuple(np.atleast_1d(np.asarray(v, dtype=float)) for v in grid.values())
+    for name, vals in zip(grid, values):
+        if vals.ndim != 1 or vals.size == 0 or not np.all(np.isfinite(vals)):
+            raise ValueError(f"grid {name} = {vals.tolist()!r} is out of range: allowed a non-empty 1-d list of "
+                             f"finite numbers")
+        if np.unique(vals).size != vals.size:
+            dup = sorted({float(v) for v in vals if np.sum(vals == v) > 1})
+            raise ValueError(f"grid {name} = {vals.tolist()!r} repeats {dup}: allowed distinct values")
+    realisations = check_int("realisations", realisations, lower=0)
+    seed = check_int("seed", seed, lower=0, upper=2**63 - 1)
+    if realisations and pitch is None:
+        raise ValueError("realisations > 0 needs a pitch sampler (pitch=PitchSampler(...))")
+    if pitch is not None and not realisations:
+        raise ValueError("pitch given but realisations = 0: ask for at least one realisation")
+    check_choice("unit", unit, ("excitation", "mesh"))
+    check_positive("duration", duration)
+    check_nonnegative("transient", transient)
+    check_positive("memory_budget_mb", memory_budget_mb)
+    check_positive("wait_timeout", wait_timeout)
+    settings_ = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    cycles_per_segment = check_int("cycles_per_segment", cycles_per_segment, lower=1)
+    n_poincare = check_int("n_poincare", n_poincare, lower=0)
+    layout = _Layout(tuple(grid), values, realisations)
+    # validate every grid value on the host before compiling
+    for name, vals in zip(layout.names, values):
+        for v in vals:
+            check_tree(setters[name](model, v))
+    per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
+    transient_cycles = int(round(transient * per_exc))
+    n_segments = max(1, int(round(duration * per_exc / cycles_per_segment)))
+    n_state = len(model.state_names)
+    if n_poincare > n_segments * cycles_per_segment:
+        raise ValueError(f"n_poincare = {n_poincare} is out of range: allowed 0 <= n_poincare <= "
+                         f"{n_segments * cycles_per_segment} (mesh cycles in the duration)")
+    bytes_per_member = 8 * (SAMPLES_PER_CYCLE * cycles_per_segment + 1) * (n_state + 4) * 4 + 8 * n_poincare * n_state
+    n_dev = len(jax.local_devices()) if devices is None else check_int("devices", devices, lower=1)
+    if chunk_size is None:
+        by_memory = max(1, int(memory_budget_mb * 2**20 // bytes_per_member))
+        chunk_size = int(max(1, min(layout.size, by_memory, math.ceil(layout.size / TARGET_CHUNKS))))
+    chunk_size = check_int("chunk_size", chunk_size, lower=1)
+    batch_width = DEFAULT_BATCH_WIDTH if batch_width is None else check_int("batch_width", batch_width, lower=1)
+    step = batch_width * n_dev
+    chunk_size = int(math.ceil(chunk_size / step) * step)  # whole groups on every device
+    n_chunks = int(math.ceil(layout.size / chunk_size))
+    need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
+    limit = 0.5 * _host_memory_bytes()
+    if need > limit:
+        raise ValueError(f"the run needs about {need / 2**30:.3g} GiB (chunk_size = {chunk_size}, {layout.size} members, "
+                         f"n_poincare = {n_poincare}); allowed at most {limit / 2**30:.3g} GiB (half this host's memory)")
+    record = dict(
+        model=type(model).__name__, grid={k: v.tolist() for k, v in zip(layout.names, values)}, realisations=realisations,
+        pitch=dataclasses.asdict(pitch) if pitch else None, seed=seed, transient_cycles=transient_cycles,
+        n_segments=n_segments, cycles_per_segment=cycles_per_segment, n_poincare=n_poincare,
+        rtol=settings_.rtol, atol=settings_.atol, chunk_size=chunk_size, batch_width=batch_width,
+        max_steps=settings_.max_steps,
+        solver=settings_.asdict(),
+        model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
+    )
+    key = _config_hash(record)
+    p_count = jax.process_count() if process_count is None else check_int("process_count", process_count, lower=1)
+    p_index = jax.process_index() if process_index is None else check_int("process_index", process_index, lower=0,
+                                                                           upper=p_count - 1)
+    store_path = Path(store) if store is not None else None
+    if p_count > 1 and store_path is None:
+        raise ValueError(f"process_count = {p_count}: a multi-process run needs a shared store folder (store=...)")
+    if store_path is not None:
+        _check_store_writable(store_path)
+        _ChunkStore(store_path, key, record).check_settings()
+    return EnsemblePlan(model, setters, layout, pitch, seed, settings_, transient_cycles, n_segments, cycles_per_segment,
+                        n_poincare, chunk_size, n_chunks, n_dev, record, key, store_path, p_index, p_count,
+                        float(wait_timeout), bool(progress), batch_width)
+
+
+def _warn(message: str) -> None:
+    print(f"rattlejax: {message}", file=sys.stderr, flush=True)
+
+
+class _ChunkStore:
+    """The store folder: ``settings.json`` (what run it holds), ``chunk_NNNNN.npz`` (each chunk's statistics with
+    the settings hash, chunk index and member range inside), ``chunk_NNNNN.claim`` (a run is computing it).
+
+    A chunk file is used only when its contents prove it belongs to this run (same hash, index, range, keys and
+    shapes; loaded with pickling off). Any other file at a chunk's name is moved aside (``*.rejected-*``), named on
+    stderr, and the chunk is recomputed. Files are written under unique temporary names and renamed into place,
+    so a chunk file is complete or absent. A claim (created exclusively) makes concurrent runs on one store compute
+    each chunk once; a claim whose process died (same host) is stale and taken over."""
+
+    def __init__(self, path: Path, key: str, record: dict):
+        self.path, self.key, self.record = Path(path), key, record
+        self.me = f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}"
+
+    def chunk(self, c: int) -> Path:
+        return self.path / f"chunk_{c:05d}.npz"
+
+    def _claim_path(self, c: int) -> Path:
+        return self.path / f"chunk_{c:05d}.claim"
+
+    def _other_chunks(self) -> list[Path]:
+        """Chunk files of another run (by their hash) that hold results: at least one member that succeeded (the
+        chunks of a run whose members all failed are not results, and are set aside when their turn comes)."""
+        out = []
+        for p in sorted(self.path.glob("chunk_*.npz")):
+            try:
+                with np.load(p, allow_pickle=False) as z:
+                    if str(z["_hash"]) != self.key and np.any((z["result"] == 0) & z["finite"].astype(bool)):
+                        out.append(p)
+            except Exception:  # unreadable or not a chunk: not evidence of another run's results
+                continue
+        return out
+
+    def check_settings(self) -> None:
+        """Refuse a folder that holds finished chunks of a run with other settings (a stale ``settings.json`` of a
+        run that finished no chunk does not lock the folder)."""
+        meta = self.path / "settings.json"
+        if not meta.exists():
+            return
+        try:
+            held = json.loads(meta.read_text()).get("hash")
+        except (OSError, ValueError):
+            held = None
+        if held == self.key:
+            return
+        others = self._other_chunks()
+        if others:
+            raise ValueError(f"store {self.path} holds {len(others)} chunk(s) of a run with other settings; use "
+                             f"another folder or delete it")
+
+    def open(self) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._write_atomic(self.path / "settings.json",
+                           json.dumps({"hash": self.key, "settings": self.record}, default=str).encode())
+
+    def _write_atomic(self, target: Path, payload: bytes | None = None, writer=None) -> None:
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(payload) if writer is None else writer(fh)
+            os.replace(tmp, target)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+    def read(self, c: int, lo: int, hi: int, keys) -> tuple[dict | None, str | None]:
+        """``(data, None)`` for a valid chunk file, ``(None, None)`` when absent, ``(None, reason)`` when the file
+        there is not this run's chunk ``c``."""
+        path = self.chunk(c)
+        if not path.exists():
+            return None, None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            return None, None
+        except Exception as exc:  # BadZipFile, EOFError, pickled arrays, ...
+            return None, f"is unreadable ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'empty'})"
+        meta = {k: data.pop(k, None) for k in ("_hash", "_chunk", "_lo", "_hi")}
+        if meta["_hash"] is None or str(meta["_hash"]) != self.key:
+            return None, "belongs to a run with other settings"
+        if meta["_chunk"] is None or int(meta["_chunk"]) != c or int(meta["_lo"]) != lo or int(meta["_hi"]) != hi:
+            return None, f"holds another chunk (index {meta['_chunk']}, members {meta['_lo']}-{meta['_hi']})"
+        missing = [k for k in keys if k not in data]
+        if missing:
+            return None, f"lacks {', '.join(missing)}"
+        bad = [k for k in keys if data[k].shape[:1] != (hi - lo,)]
+        if bad:
+            return None, f"has wrong shapes for {', '.join(bad)}"
+        return {k: data[k] for k in keys}, None
+
+    def set_aside(self, c: int, reason: str) -> None:
+        path = self.chunk(c)
+        aside = path.with_name(f"{path.name}.rejected-{uuid.uuid4().hex[:8]}")
+        try:
+            os.replace(path, aside)
+        except FileNotFoundError:
+            return
+        _warn(f"chunk file {path} {reason}; moved aside to {aside.name}, recomputing it")
+
+    def save(self, c: int, lo: int, hi: int, data: dict) -> None:
+        meta = dict(_hash=np.asarray(self.key), _chunk=np.asarray(c), _lo=np.asarray(lo), _hi=np.asarray(hi))
+        self._write_atomic(self.chunk(c), writer=lambda fh: np.savez(fh, **data, **meta))
+
+    def claim(self, c: int) -> bool:
+        """Take the claim of chunk ``c`` (True), or False while another live run holds it."""
+        path = self._claim_path(c)
+        for _ in range(2):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                if not self._stale(path):
+                    return False
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(self.me)
+            return True
+        return False
+
+    def _stale(self, path: Path) -> bool:
+        """A claim is stale when its owner (``host:pid:thread``) is gone: on this host, a process that no longer
+        exists, or a thread of this process that has finished. Another host's claim is trusted."""
+        try:
+            host, pid, thread = path.read_text().rsplit(":", 2)
+        except FileNotFoundError:
+            return True
+        except ValueError:
+            return True  # not a claim we wrote (an empty or foreign file)
+        if host != socket.gethostname() or not pid.isdigit() or not thread.isdigit():
+            return False  # another host's claim: its owner renames the chunk in, or the wait times out
+        if int(pid) == os.getpid():
+            return int(thread) not in {t.ident for t in threading.enumerate()}
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+
+    def release(self, c: int) -> None:
+        path = self._claim_path(c)
+        try:
+            if path.read_text() == self.me:
+                path.unlink()
+        except FileNotFoundError:
+            pass
+
+
+def _compute_chunk(plan: EnsemblePlan, run, place, tol, c: int) -> dict:
+    lo, hi = plan.chunk_range(c)
+    members = [_build_member(plan.model, plan.setters, *plan.layout.member(i), pitch=plan.pitch, seed=plan.seed)
+               for i in range(lo, hi)]
+    members += [members[-1]] * (plan.chunk_size - len(members))  # pad: same shapes, one compilation
+    out = run(place(_stack(members)), *tol)
+    return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
+
+
+def execute_ensemble(plan: EnsemblePlan):
+    """Compute (or load from the store) every chunk of ``plan`` and assemble the dataset."""
+    import time
+
+    store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
+    if store is not None:
+        store.open()
+    run, place = _chunk_runner(plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare,
+                               plan.solver.max_steps, plan.n_dev, plan.solver.method, plan.batch_width)
+    tol = (jnp.asarray(plan.solver.rtol, dtype=float), jnp.asarray(plan.solver.atol, dtype=float))
+    results: dict[int, dict] = {}
+    computed = 0
+    bar = None
+    if plan.progress:
+        from tqdm.auto import tqdm
+
+        desc = "rattlejax ensemble" + (f" (process {plan.p_index}/{plan.p_count})" if plan.p_count > 1 else "")
+        bar = tqdm(total=plan.layout.size, unit="member", desc=desc)
+        done = [0]  # members of the obtained chunks; the bar moves with each finished group in between
+
+        def tick(k):
+            bar.update(max(0, min(k, bar.total - bar.n)))  # padding members may overshoot; settle() corrects
+
+        def settle():
+            done[0] = sum(plan.chunk_range(c)[1] - plan.chunk_range(c)[0] for c in results)
+            bar.n = done[0]
+            bar.refresh()
+
+        _GROUP_LISTENERS.append(tick)
+
+    def obtain(c: int, may_compute: bool) -> bool:
+        """Load or compute chunk ``c``; False while another run is computing it (or it is another process's)."""
+        nonlocal computed
+        lo, hi = plan.chunk_range(c)
+        if store is None:
+            results[c] = _compute_chunk(plan, run, place, tol, c)
+            computed += 1
+            return True
+        data, _ = store.read(c, lo, hi, plan.data_keys)
+        if data is None and may_compute and store.claim(c):
+            try:
+                data, reason = store.read(c, lo, hi, plan.data_keys)  # again, under the claim
+                if data is None:
+                    if reason is not None:
+                        store.set_aside(c, reason)
+                    data = _compute_chunk(plan, run, place, tol, c)
+                    store.save(c, lo, hi, data)
+                    computed += 1
+            finally:
+                store.release(c)
+        if data is None:
+            return False
+        results[c] = data
+        return True
+
+    mine = [c for c in range(plan.n_chunks) if c % plan.p_count == plan.p_index]
+    try:
+        pending = []
+        for c in mine:
+            if not obtain(c, True):
+                pending.append(c)
+            elif bar is not None:
+                settle()
+        pending += [c for c in range(plan.n_chunks) if c not in results and c not in pending]
+        if bar is not None:
+            settle()
+        deadline = time.monotonic() + plan.wait_timeout
+        while pending:
+            still = []
+            for c in pending:
+                if obtain(c, plan.p_count == 1 or c in mine):
+                    if bar is not None:
+                        settle()
+                else:
+                    still.append(c)
+            pending = still
+            if pending:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"waited {plan.wait_timeout} s for chunks {pending[:10]} of the other "
+                                       f"processes in {plan.store}")
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        kept = "" if store is None else (f"; {len(list(plan.store.glob('chunk_*.npz')))} of {plan.n_chunks} chunks "
+                                         f"are kept in {plan.store}, rerun the same command to resume")
+        raise EnsembleInterrupted(f"interrupted{kept}") from None
+    finally:
+        if bar is not None:
+            _GROUP_LISTENERS.remove(tick)
+            bar.close()
+    ds = _assemble(plan, results)
+    ds.attrs["chunks_computed"] = computed
+    if plan.store is not None and plan.p_index == 0:
+        write_netcdf_atomic(ds, plan.store / "ensemble.nc")
+    return ds
+
+
+def write_netcdf_atomic(ds, path) -> None:
+    """``ds.to_netcdf(path)`` through a temporary name in the same folder and a rename: ``path`` is the old file
+    or the complete new one, never a partial file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        ds.to_netcdf(tmp, engine="scipy")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def failure_reasons(ds, n: int = 3) -> list[str]:
+    """The distinct reasons of the failed members of an ensemble dataset, most common first (at most ``n``)."""
+    from .._solver.solution import _result_message
+
+    codes = np.asarray(ds.result).reshape(-1)
+    ok = np.asarray(ds.success).reshape(-1)
+    reasons = [(_result_message(int(code)) if code != 0 else "non-finite values in the solution")
+               for code in codes[~ok]]
+    uniq, counts = np.unique(np.asarray(reasons, dtype=str), return_counts=True) if reasons else ([], [])
+    order = np.argsort(-np.asarray(counts), kind="stable")
+    return [f"{uniq[i]} ({counts[i]})" for i in order[:n]]
+
+
+def _assemble(plan: EnsemblePlan, results: dict):
+    import diffrax
+    import xarray as xr
+
+    layout, model = plan.layout, plan.model
+    merged = {k: np.concatenate([results[c][k] for c in range(plan.n_chunks)]) for k in plan.data_keys}
+    success = (merged["result"] == 0) & merged["finite"].astype(bool)
+    dims = list(layout.names) + (["realisation"] if layout.n_real else [])
+    coords = {n: v for n, v in zip(layout.names, layout.values)}
+    if layout.n_real:
+        coords["realisation"] = np.arange(layout.n_real)
+    shape = layout.shape
+    data = {}
+    for name in STAT_NAMES:
+        arr = np.where(success, merged[name].astype(float), np.nan)
+        data[name] = (dims, arr.reshape(shape))
+    data["success"] = (dims, success.reshape(shape))
+    data["result"] = (dims, merged["result"].reshape(shape))
+    if plan.n_poincare:
+        pts = np.where(success[:, None, None], merged["poincare"], np.nan)
+        data["poincare"] = (dims + ["sample", "state"], pts.reshape(shape + pts.shape[1:]))
+        coords["state"] = list(model.state_names)
+    return xr.Dataset(data, coords=coords, attrs={
+        "settings": json.dumps({k: v for k, v in plan.settings.items() if k != "model_leaves"}, default=str),
+        "solver": json.dumps(plan.solver.asdict()),
+        "settings_hash": plan.key, "seed": plan.seed if plan.seed < 2**31 else str(plan.seed),
+        "failed_members": int((~success).sum()),
+        "versions": json.dumps({"jax": jax.__version__, "diffrax": diffrax.__version__, "equinox": eqx.__version__}),
+        "time_unit_of_model": "t*" if hasattr(model, "nu") else "s",
+    })
+
+
+def run_ensemble(
+    model: AbstractRattleModel,
+    *,
+    grid: dict | None = None,
+    realisations: int = 0,
+    pitch: PitchSampler | None = None,
+    seed: int = 0,
+    transient: float = 10,
+    duration: float = 10,
+    unit: str = "excitation",
+    cycles_per_segment: int = 12,
+    n_poincare: int = 0,
+    rtol: float | None = None,
+    atol: float | None = None,
+    chunk_size: int | None = None,
+    memory_budget_mb: float = 512.0,
+    store: str | os.PathLike | None = None,
+    progress: bool = True,
+    devices: int | None = None,
+    max_steps: int | None = None,
+    process_index: int | None = None,
+    process_count: int | None = None,
+    wait_timeout: float = 3600.0,
+    solver: SolverSettings | str | None = None,
+    batch_width: int | None = None,
+):
+    """Run a grid of parameters times ``realisations`` random pitch realisations; return a labelled dataset.
+
+    Args:
+        model: the base model (e.g. :class:`rattlejax.GearRattle1DOF`).
+        grid: ``{field name: values}``, a cartesian grid (one dataset dimension per field, in this order; values
+            distinct).
+        realisations: number of pitch realisations (a ``realisation`` dimension; needs ``pitch``).
+        pitch: :class:`PitchSampler`; realisation ``r`` is drawn from ``fold_in(key(seed), r)``.
+        transient, duration: in ``unit`` (``"excitation"`` or ``"mesh"`` periods), rounded to whole
+            segments of ``cycles_per_segment`` mesh cycles.
+        n_poincare: keep this many Poincare samples (once per mesh period) per member (0: statistics only).
+        solver: :class:`rattlejax.SolverSettings` (or a method name; default ``SolverSettings()``: tsit5,
+            rtol = atol = 1e-8, ``max_steps`` per segment solve 1e6); ``rtol``, ``atol`` and ``max_steps``, given,
+            override its fields. The settings used are in the dataset's ``solver`` attribute.
+        chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),
+            rounded up to whole groups of ``batch_width`` on every device; the last chunk is padded.
+        batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A
+            member's result depends on this width (XLA's vector code rounds differently from its one-member code,
+            and chaos amplifies the last bit) but not on ``chunk_size``, the device count or the process count:
+            with the same ``batch_width`` every member is bit-identical however the run is split.
+        store: folder for the finished chunks (``chunk_00000.npz`` ...) and the final ``ensemble.nc``; a rerun
+            with the same settings resumes, computing only the missing chunks. Each chunk file carries the
+            settings hash, its index and member range; a file that does not prove it belongs to this run
+            (another run's, corrupt, truncated) is moved aside with a line on stderr and recomputed. Concurrent
+            runs on one store claim chunks, so each is computed once. Ctrl-C raises
+            :class:`EnsembleInterrupted` (a ``KeyboardInterrupt``) and keeps every finished chunk.
+        progress: show a progress bar (members done, rate, ETA).
+        devices: local devices to shard each chunk over (default: all).
+        process_index, process_count: this process's share of a multi-host run (default
+            ``jax.process_index()`` and ``jax.process_count()``, i.e. after ``jax.distributed.initialize``).
+            Process ``p`` computes the chunks ``c`` with ``c % process_count == p`` and writes them to ``store``,
+            which must be a folder all processes share; every process then waits (up to ``wait_timeout`` s) for
+            the other chunks and returns the whole dataset; process 0 writes ``ensemble.nc``.
+
+    Returns:
+        ``xarray.Dataset`` with one variable per statistic (``STAT_NAMES``), ``success``, ``result``, and
+        ``poincare`` when asked; dimensions named after the grid fields and ``realisation``; attributes with the
+        settings, the solver settings, the seed and the package versions. Failed members keep NaN statistics and
+        ``success = False``: select ``ds.where(ds.success)`` for statistics over the valid ones.
+    """
+    plan = plan_ensemble(model, grid=grid, realisations=realisations, pitch=pitch, seed=seed, transient=transient,
+                         duration=duration, unit=unit, cycles_per_segment=cycles_per_segment, n_poincare=n_poincare,
+                         rtol=rtol, atol=atol, chunk_size=chunk_size, memory_budget_mb=memory_budget_mb, store=store,
+                         progress=progress, devices=devices, max_steps=max_steps, process_index=process_index,
+                         process_count=process_count, wait_timeout=wait_timeout, solver=solver,
+                         batch_width=batch_width)
+    return execute_ensemble(plan)

@@ -1,0 +1,199 @@
+"""Monte Carlo over Gaussian pitch deviations: an ISO 1328 class in, statistics with confidence intervals out."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+
+from .ensemble import PitchSampler, run_ensemble
+from .estimators import exceedance, mean_ci, quantile_ci, wilson_ci
+from .._kernels.iso1328 import DEFAULT_SIGMAS_PER_TOLERANCE, ISO1328_EDITION, pitch_sigma
+from .._paths import tooth_counts
+from .._validation import check_int, check_positive
+
+QUANTILES = (0.05, 0.5, 0.95, 0.99)
+
+
+def iso_pitch_sampler(grade: int, gear, *, length_unit: float, sigmas_per_tolerance: float = DEFAULT_SIGMAS_PER_TOLERANCE,
+                      remove_mean: bool = True, antithetic: bool = False) -> PitchSampler:
+    """Gaussian pitch deviations for an ISO 1328-1:2013 flank tolerance class.
+
+    Each gear's standard deviation is ``f_pT / sigmas_per_tolerance`` (:func:`rattlejax.single_pitch_tolerance`
+    at the gear's reference diameter and the module), projected on the line of action (``cos alpha``, the
+    models' displacement direction) and expressed in the model's length unit.
+
+    Args:
+        grade: ISO 1328 class 1-11.
+        gear: :class:`rattlejax.SpurGearPair` (module, tooth counts, reference diameters, pressure angle).
+        length_unit: metres per model length unit: ``x_st = P_N / k_gl`` for Eq. 7 (6e-6 m for the default
+            data, ``rattlejax.DEFAULT_NOMINAL_LOAD / 1e8``), 1.0 for Eq. 1, 3 and 6 (SI).
+        remove_mean: subtract each gear's sample mean (the cumulative pitch deviation closes over a revolution).
+        antithetic: draw antithetic pairs (see :class:`rattlejax.PitchSampler`).
+    """
+    check_positive("length_unit", length_unit, unit="m")
+    m_mm = gear.module * 1e3
+    project = math.cos(gear.pressure_angle) * 1e-6 / length_unit
+    s1 = pitch_sigma(grade, m_mm, 2e3 * gear.reference_radius1, sigmas_per_tolerance=sigmas_per_tolerance) * project
+    s2 = pitch_sigma(grade, m_mm, 2e3 * gear.reference_radius2, sigmas_per_tolerance=sigmas_per_tolerance) * project
+    return PitchSampler("gaussian", s1, s2, gear.z2, remove_mean=remove_mean, antithetic=antithetic)
+
+
+def member_quantities(ds) -> dict[str, np.ndarray]:
+    """Per-member Monte Carlo quantities from an ensemble dataset (flattened over its members):
+
+    - ``peak_force``: ``max |F|`` over the window (model force units);
+    - ``rattle_intensity``: RMS of the alternating mesh force ``sqrt(F_rms^2 - F_mean^2)``;
+    - ``impact_rate``: drive-side impacts (contact re-established) per mesh cycle;
+    - ``double_sided``: 1 where the back flank was hit at least once, else 0.
+
+    Failed members are NaN (left out of every estimate; counted in the report)."""
+    f_max = np.asarray(ds.force_max).reshape(-1)
+    f_min = np.asarray(ds.force_min).reshape(-1)
+    rms, mean = np.asarray(ds.force_rms).reshape(-1), np.asarray(ds.force_mean).reshape(-1)
+    settings = json.loads(ds.attrs["settings"])
+    cycles = settings["n_segments"] * settings["cycles_per_segment"]
+    back = np.asarray(ds.back_impacts).reshape(-1)
+    return {
+        "peak_force": np.maximum(np.abs(f_max), np.abs(f_min)),
+        "rattle_intensity": np.sqrt(np.maximum(rms**2 - mean**2, 0.0)),
+        "impact_rate": np.asarray(ds.drive_impacts).reshape(-1) / cycles,
+        "double_sided": np.where(np.isfinite(back), (back > 0).astype(float), np.nan),
+    }
+
+
+@dataclasses.dataclass
+class MonteCarloReport:
+    """Statistics of a Monte Carlo run with confidence intervals (see :mod:`rattlejax._ensembles.estimators`).
+
+    Attributes:
+        dataset: the ensemble's ``xarray.Dataset`` (dimension ``realisation``).
+        quantities: per-member arrays (:func:`member_quantities`).
+        sampler: the :class:`rattlejax.PitchSampler`; level: confidence level.
+    """
+
+    dataset: object
+    quantities: dict
+    sampler: PitchSampler
+    level: float = 0.95
+    info: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(next(iter(self.quantities.values())).size)
+
+    @property
+    def failed(self) -> int:
+        return int(np.sum(~np.isfinite(self.quantities["peak_force"])))
+
+    def estimates(self, n: int | None = None) -> dict:
+        """Estimates from the first ``n`` members (default all): mean with CI for each quantity, quantiles
+        with CIs for the continuous ones, and the probability of double-sided impacts (Wilson)."""
+        n = self.n if n is None else n
+        anti = self.sampler.antithetic
+        out = {}
+        for name, x in self.quantities.items():
+            x = x[:n]
+            if name == "double_sided":
+                ok = np.isfinite(x)
+                p, lo, hi = wilson_ci(int(x[ok].sum()), int(ok.sum()), self.level)
+                out["p_double_sided"] = {"estimate": p, "ci": [lo, hi]}
+                continue
+            m, lo, hi = mean_ci(x, self.level, antithetic=anti)
+            entry = {"mean": m, "mean_ci": [lo, hi]}
+            for q in QUANTILES:
+                v, ql, qh = quantile_ci(x, q, self.level)
+                entry[f"q{q:g}"] = {"estimate": v, "ci": [ql, qh]}
+            out[name] = entry
+        return out
+
+    def convergence(self, sizes=None) -> dict[str, np.ndarray]:
+        """Mean estimates and CI half-widths of each quantity for growing ``n`` (prefixes of the run)."""
+        if sizes is None:
+            sizes = np.unique(np.geomspace(min(8, self.n), self.n, 12).astype(int))
+        if self.sampler.antithetic:
+            sizes = np.unique(np.maximum(2, sizes // 2 * 2))
+        out = {"n": np.asarray(sizes)}
+        for name, x in self.quantities.items():
+            rows = [mean_ci(x[:k], self.level, antithetic=self.sampler.antithetic) for k in sizes]
+            out[name] = np.array(rows)
+        return out
+
+    def summary(self) -> dict:
+        """JSON-ready summary: settings, counts and :meth:`estimates`."""
+        return {"members": self.n, "failed": self.failed, "level": self.level,
+                "sampler": dataclasses.asdict(self.sampler), **self.info, "estimates": self.estimates()}
+
+    def __str__(self) -> str:
+        est = self.estimates()
+        lines = [f"Monte Carlo: {self.n} realisations ({self.failed} failed), {int(self.level * 100)} % intervals"]
+        for name in ("peak_force", "rattle_intensity", "impact_rate"):
+            e = est[name]
+            lines.append(f"  {name:17s} mean {e['mean']:.5g} [{e['mean_ci'][0]:.5g}, {e['mean_ci'][1]:.5g}]"
+                         f"   q0.95 {e['q0.95']['estimate']:.5g} [{e['q0.95']['ci'][0]:.5g}, {e['q0.95']['ci'][1]:.5g}]")
+        p = est["p_double_sided"]
+        lines.append(f"  P(double-sided)   {p['estimate']:.4f} [{p['ci'][0]:.4f}, {p['ci'][1]:.4f}]")
+        return "\n".join(lines)
+
+    def plot(self, path=None):
+        """Histograms, exceedance curves and CI-against-N convergence in one figure (saved if ``path``)."""
+        import matplotlib.pyplot as plt
+
+        names = ("peak_force", "rattle_intensity")
+        force_unit = "[P_N]" if self.dataset.attrs.get("time_unit_of_model", "t*") == "t*" else "[N]"
+        labels = {"peak_force": f"peak mesh force {force_unit}",
+                  "rattle_intensity": f"rattle intensity (RMS alternating force) {force_unit}"}
+        fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+        conv = self.convergence()
+        for row, name in enumerate(names):
+            x = self.quantities[name]
+            x = x[np.isfinite(x)]
+            axes[row, 0].hist(x, bins=max(5, int(np.sqrt(x.size))), color="C0", alpha=0.8)
+            axes[row, 0].set_xlabel(labels[name])
+            axes[row, 0].set_ylabel("members")
+            v, p, lo, hi = exceedance(x, self.level)
+            axes[row, 1].step(v, p, where="post", color="C1")
+            axes[row, 1].fill_between(v, lo, hi, step="post", color="C1", alpha=0.2, label="DKW band")
+            axes[row, 1].set_yscale("log")
+            axes[row, 1].set_xlabel(labels[name])
+            axes[row, 1].set_ylabel("P(X > x)")
+            axes[row, 1].legend(fontsize=8)
+            c = conv[name]
+            axes[row, 2].plot(conv["n"], c[:, 0], "o-", color="C2")
+            axes[row, 2].fill_between(conv["n"], c[:, 1], c[:, 2], color="C2", alpha=0.25, label=f"{int(self.level * 100)} % CI")
+            axes[row, 2].set_xscale("log")
+            axes[row, 2].set_xlabel("realisations N")
+            axes[row, 2].set_ylabel(f"mean {labels[name]}")
+            axes[row, 2].legend(fontsize=8)
+        fig.tight_layout()
+        if path is not None:
+            fig.savefig(path, dpi=120)
+        return fig
+
+
+def monte_carlo(model, sampler: PitchSampler, n: int, *, seed: int = 0, level: float = 0.95, **ensemble_kwargs) -> MonteCarloReport:
+    """Run ``n`` pitch-deviation realisations of ``model`` through :func:`rattlejax.run_ensemble` and report
+    statistics with confidence intervals (:class:`MonteCarloReport`).
+
+    Args:
+        model: any rattlejax model (its own pitch deviations are replaced per realisation).
+        sampler: e.g. :func:`iso_pitch_sampler` or a :class:`rattlejax.PitchSampler`.
+        n: realisations; with an antithetic sampler, ``n`` is rounded up to even.
+        seed: master seed (realisation ``r`` from ``fold_in(key(seed), r)``).
+        level: confidence level of every interval.
+        ensemble_kwargs: passed on (``transient``, ``duration``, ``unit``, ``store`` to resume, ``progress``,
+            ``chunk_size``, ``devices``, ``solver`` (a :class:`rattlejax.SolverSettings`), ``rtol``, ``atol``, ...).
+    """
+    n = check_int("n", n, lower=1)
+    if not (0.0 < level < 1.0):
+        raise ValueError(f"level = {level!r} is out of range: allowed 0 < level < 1")
+    z2 = tooth_counts(model)[1]  # None for Eq. 7, which does not carry the wheel
+    if z2 is not None and sampler.z2 != z2:
+        raise ValueError(f"sampler.z2 = {sampler.z2} but the model's wheel has {z2} teeth")
+    if sampler.antithetic and n % 2:
+        n += 1
+    ds = run_ensemble(model, realisations=n, pitch=sampler, seed=seed, **ensemble_kwargs)
+    info = {"seed": seed, "iso_edition": ISO1328_EDITION}
+    return MonteCarloReport(ds, member_quantities(ds), sampler, level, info)

@@ -1,0 +1,210 @@
+"""Exact resolution of one grid step for the members that (may) change backlash branch inside it.
+
+Called on a compacted buffer of ``C`` members (see :mod:`rattlejax._solver.affine_engine`). A member is carried as its
+branch ``b`` (0 drive flank, 1 gap, 2 back flank), a *virtual initial state* ``Y = (Y_w, Y_v)`` at the step start
+for the flow of that branch (so that its trajectory is ``w(theta) = Y_w A(theta) + Y_v B(theta) + P(theta)`` with
+the shared series of :mod:`rattlejax._solver.affine_maps`), and the point ``theta_s`` up to which the step is resolved.
+Each iteration of a ``while_loop`` (all buffer members together, masked):
+
+1. evaluates the distance ``g >= 0`` to each boundary of the branch (``w`` on the drive flank, ``-w`` on the back
+   flank; ``-w`` and ``w + eta`` in the gap) at the ``M + 1`` nodes;
+2. takes the first node interval after ``theta_s`` whose right end is outside (``g < 0``: a crossing) or which
+   comes closer to a boundary than the interpolation bound ``rho_fine`` allows to exclude (a possible grazing
+   excursion);
+3. on that interval, in the local Taylor series (exact to ~1e-16): a crossing is located by a safeguarded
+   Newton-bisection; a possible grazing excursion is resolved by locating the minimum of ``g`` (Newton on
+   ``g'``) and, if it lies outside, the first root before it (a double crossing inside one node interval: it is
+   *counted* as grazing and handled exactly, never dropped);
+4. at a crossing the member switches branch and flow; ``Y`` for the new flow follows from the crossing state by
+   inverting the new flow's 2x2 fundamental matrix at the crossing (determinant ``exp(-2 zeta t)``, Liouville);
+   without crossing the member advances to the interval's right node.
+
+A member is finished when no interval is flagged; one that needs more than ``max_iterations`` iterations is
+returned as unresolved (flagged by the caller). Shapes: per-member arrays ``(C,)``; tables as in
+:class:`rattlejax._solver.affine_maps.AffineTables` for one step (leading ``T`` dropped).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+NEWTON_ITERATIONS = 6
+MIN_ITERATIONS = 4
+
+
+def _poly(c, x):
+    """Horner: ``sum_n c[..., n] x^n`` and its derivative in ``x``; ``c`` (C, D+1), ``x`` (C,)."""
+    v = c[:, -1]
+    d = jnp.zeros_like(x)
+    for n in range(c.shape[1] - 2, -1, -1):
+        d = d * x + v
+        v = v * x + c[:, n]
+    return v, d
+
+
+def _poly2(c, x):
+    """Value, first and second derivative of the polynomial ``c`` at ``x``."""
+    n = jnp.arange(c.shape[1], dtype=c.dtype)
+    v, d = _poly(c, x)
+    _, dd = _poly(c[:, 1:] * n[1:], x)
+    return v, d, dd
+
+
+def _select(table, f):
+    """``table[f]`` per member: ``table`` (2, ...), ``f`` (C,) in {0, 1}."""
+    return jnp.take(table, f, axis=0)
+
+
+def _interval(local, f, q):
+    """``local[f, q]`` per member: ``local`` (2, M, 3, D+1) -> (C, 3, D+1)."""
+    M = local.shape[1]
+    return jnp.take(local.reshape((2 * M,) + local.shape[2:]), f * M + q, axis=0)
+
+
+def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterations: int):
+    """Resolve one step exactly for ``C`` members.
+
+    Args:
+        z, v: states at the step start, ``(C,)``.
+        e: transmission error of the step's mesh cycle, ``(C,)``; eta: backlash ``(C,)``.
+        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)``, rho_fine ``(2, 3)``: this step's tables.
+        h: step length (scalar, model time).
+        active: ``(C,)`` bool, the buffer slots holding a member (the others are padding and stay idle).
+
+    Returns:
+        ``(z1, v1, crossings, grazing, unresolved)``: end states ``(C,)``, branch changes in the step (int),
+        crossings found by the grazing test (no sign change at the nodes), and a bool for members left unresolved.
+    """
+    M = nodes.shape[-1] - 1
+    hl = h / M
+    u = z + e
+    drive = (u > 0) | ((u == 0) & (v > 0))
+    back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
+    b = jnp.where(drive, 0, jnp.where(back, 2, 1))
+    c = e + jnp.where(back, eta, 0.0)
+    w = z + c
+    g1 = jnp.where(b == 0, w, -w)
+    g2 = jnp.where(b == 1, w + eta, jnp.inf)
+    zero_i = jnp.zeros(z.shape, dtype=jnp.int32)
+    state = dict(b=b, yw=w, yv=v, ths=jnp.zeros_like(z), gs1=g1, gs2=g2, active=active,
+                 cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
+    jj = jnp.arange(M)
+    nodes_w = nodes[:, 0::2]
+
+    def body(s):
+        b, yw, yv, ths, active = s["b"], s["yw"], s["yv"], s["ths"], s["active"]
+        f = (b == 1).astype(jnp.int32)
+        nv = _select(nodes_w, f)  # (C, 3, M+1): A, B, P at the nodes
+        wn = yw[:, None] * nv[:, 0] + yv[:, None] * nv[:, 1] + nv[:, 2]
+        s1 = jnp.where(b == 0, 1.0, -1.0)
+        gap = b == 1
+        # distance to the nearer boundary at every node (one array for both of the gap's boundaries)
+        gn = jnp.where(gap[:, None], jnp.minimum(-wn, wn + eta[:, None]), s1[:, None] * wn)
+        rf = _select(rho_fine, f)
+        rho = jnp.abs(yw) * rf[:, 0] + jnp.abs(yv) * rf[:, 1] + rf[:, 2]
+        qs = jnp.clip(jnp.floor(ths * M).astype(jnp.int32), 0, M - 1)
+        valid = jj[None, :] >= qs[:, None]
+        first = jj[None, :] == qs[:, None]
+        gs = jnp.minimum(s["gs1"], s["gs2"])
+        left = jnp.where(first, gs[:, None], gn[:, :-1])
+        right = gn[:, 1:]
+        # in the interval where the member has just crossed into the branch (g = 0 at theta_s, moving inward)
+        # only a sign change counts: a dip needs a maximum and a minimum inside one node interval
+        entered = first & (gs == 0)[:, None]
+        flag = valid & ((right < 0) | ((jnp.minimum(left, right) < rho[:, None]) & ~entered))
+        has = jnp.any(flag, axis=1) & active
+        q = jnp.argmax(flag, axis=1).astype(jnp.int32)
+        w_r = jnp.take_along_axis(wn, q[:, None] + 1, 1)[:, 0]
+        # which boundary: in the gap the back flank's when the node lies in its half
+        use2 = gap & (w_r < -0.5 * eta)
+        # the distance polynomial on interval q, in phi in [0, 1]
+        L = _interval(local, f, q)  # (C, 3, D+1)
+        wc = yw[:, None] * L[:, 0] + yv[:, None] * L[:, 1] + L[:, 2]
+        sig = jnp.where(use2, 1.0, s1)
+        gc = sig[:, None] * wc
+        gc = gc.at[:, 0].add(jnp.where(use2, eta, 0.0))
+        phi_a = jnp.where(q == qs, jnp.clip(ths * M - q, 0.0, 1.0), 0.0)
+        g_a, gp_a = _poly(gc, phi_a)
+        g_b, gp_b = _poly(gc, jnp.ones_like(phi_a))
+        exit_ = g_b < 0
+        has_min = ~exit_ & (gp_a < 0) & (gp_b > 0)
+        # minimum of g: Newton on g' from the root of its linear interpolant (only when some member needs it)
+
+        def minimum(_):
+            p = jnp.clip(phi_a - gp_a * (1.0 - phi_a) / jnp.where(gp_b != gp_a, gp_b - gp_a, 1.0), phi_a, 1.0)
+            for _ in range(MIN_ITERATIONS):
+                _, d1, d2 = _poly2(gc, p)
+                p = jnp.clip(p - d1 / jnp.where(d2 != 0, d2, 1.0), phi_a, 1.0)
+            gm, _, d2 = _poly2(gc, p)
+            # start for the root before the minimum: the parabola through it (exact in the grazing limit)
+            start = jnp.clip(p - jnp.sqrt(jnp.maximum(-2.0 * gm / jnp.where(d2 > 0, d2, 1.0), 0.0)), phi_a, p)
+            return p, gm, start
+
+        phi_m, g_m, dip_start = jax.lax.cond(jnp.any(has_min & has), minimum,
+                                             lambda _: (jnp.ones_like(g_b), g_b, jnp.ones_like(g_b)), None)
+        dip = has_min & (g_m < 0)
+        event = has & (exit_ | dip)
+        lo = phi_a
+        hi = jnp.where(exit_, 1.0, phi_m)
+        g_hi = jnp.where(exit_, g_b, g_m)
+        ga = jnp.maximum(g_a, 0.0)
+        phi = lo + (hi - lo) * ga / jnp.where(ga - g_hi > 0, ga - g_hi, 1.0)
+        # right after a crossing g(phi_a) = 0 is the old root: search the next one from the right end
+        just_crossed = (q == qs) & (jnp.where(use2, s["gs2"], s["gs1"]) == 0)
+        # (start there from the parabola with the slope at theta_s through the right end)
+        span = jnp.maximum(1.0 - phi_a, 1e-300)
+        curv = (g_b - gp_a * span) / (span * span)
+        back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
+        phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
+        for _ in range(NEWTON_ITERATIONS):
+            gv, gd = _poly(gc, phi)
+            lo = jnp.where(gv > 0, phi, lo)
+            hi = jnp.where(gv <= 0, phi, hi)
+            nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
+            phi = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
+        # crossing state and the new branch
+        _, wd = _poly(wc, phi)
+        vc = wd / hl
+        up = ~use2  # crossed the boundary g1 (drive/back contact boundary or the gap's drive side)
+        b_new = jnp.where(b == 1, jnp.where(up, 0, 2), 1)
+        w_new = jnp.where((b == 2) & (b_new == 1), -eta, 0.0)
+        f_new = (b_new == 1).astype(jnp.int32)
+        Ln = _interval(local, f_new, q)
+        A, Ad = _poly(Ln[:, 0], phi)
+        B, Bd = _poly(Ln[:, 1], phi)
+        P, Pd = _poly(Ln[:, 2], phi)
+        Ad, Bd, Pd = Ad / hl, Bd / hl, Pd / hl
+        det = A * Bd - B * Ad
+        rw, rv = w_new - P, vc - Pd
+        yw_new = (rw * Bd - B * rv) / det
+        yv_new = (A * rv - Ad * rw) / det
+        th_c = (q + phi) / M
+        gs1_new = jnp.where(b_new == 1, jnp.where(b == 2, eta, 0.0), 0.0)
+        gs2_new = jnp.where(b_new == 1, jnp.where(b == 2, 0.0, eta), jnp.inf)
+        # no event: advance to the right node of interval q
+        th_r = (q + 1.0) / M
+        gr1 = s1 * w_r
+        gr2 = jnp.where(gap, w_r + eta, jnp.inf)
+        ev = event
+        adv = has & ~event
+        done = active & (~has | (adv & (q == M - 1)))
+        pick = lambda a, new, old: jnp.where(a, new, old)  # noqa: E731
+        return dict(
+            b=pick(ev, b_new, b), yw=pick(ev, yw_new, yw), yv=pick(ev, yv_new, yv),
+            ths=pick(ev, th_c, pick(adv, th_r, ths)),
+            gs1=pick(ev, gs1_new, pick(adv, gr1, s["gs1"])), gs2=pick(ev, gs2_new, pick(adv, gr2, s["gs2"])),
+            active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
+            graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1,
+        )
+
+    s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
+    f = (s["b"] == 1).astype(jnp.int32)
+    nv = _select(nodes, f)[:, :, -1]  # (C, 6)
+    w1 = s["yw"] * nv[:, 0] + s["yv"] * nv[:, 2] + nv[:, 4]
+    v1 = s["yw"] * nv[:, 1] + s["yv"] * nv[:, 3] + nv[:, 5]
+    c1 = e + jnp.where(s["b"] == 2, eta, 0.0)
+    return w1 - c1, v1, s["cross"], s["graze"], s["active"]
+
+
+__all__ = ["resolve_step"]

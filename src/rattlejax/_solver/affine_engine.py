@@ -1,0 +1,260 @@
+"""The affine ensemble engine for Eq. 7: exact branch maps for every member, exact crossings for the few that cross.
+
+Method (issue 16). All members advance together in one ``lax.scan`` over a common step grid that lands on every
+Eq. 8 kink and mesh-cycle start (:func:`rattlejax._solver.affine_maps.step_grid`). Inside a step Eq. 7 is linear in each
+backlash branch, so the step is an exact affine map per branch, the same for all members
+(:mod:`rattlejax._solver.affine_maps`, built once per run). Per step and member:
+
+1. the branch (drive flank, gap, back flank) from ``u = z + e_n``; the map of that branch applied to the branch
+   coordinate ``w = z + c`` (about 12 flops; time-only terms are in the shared maps);
+2. a *safe* test: the member's exact trajectory at ``K`` interior detection nodes and at the end (3 flops per
+   node) stays inside its branch by more than the interpolation bound ``|w0| rho_A + |w0'| rho_B + rho_P``;
+   then the map's result is exact (no crossing can hide between the nodes);
+3. members that are not safe (they cross, or may graze a boundary) are compacted into a fixed-capacity buffer
+   (``jnp.nonzero(size=capacity)``, gather, scatter; more passes while any remain, up to ``max_passes``) and
+   resolved exactly by :func:`rattlejax._solver.affine_crossing.resolve_step`: every crossing located on the exact
+   local Taylor series, any number of crossings per step (double crossings and grazing excursions are found by
+   the interpolation bound and a minimum search, and counted).
+
+Every step is exact to rounding (~1e-14 per step), so the error does not depend on ``steps_per_mesh``: that
+parameter trades main-path work against the fraction of members that need the buffer.
+
+Result codes (bit flags, per member, sticky over the run): 1 = needed the buffer but it stayed full after
+``max_passes`` passes (that step's state is the unchecked branch map: not trustworthy); 2 = more crossings and
+grazing checks in one step than ``max_iterations``; 4 = non-finite state (excluded from the buffer, so it
+cannot crowd out the others). ``success`` is ``code == 0``.
+
+Scope: :class:`rattlejax.GearRattle1DOF` (either ``damping_mode``) with exact backlash and exact pitch jumps
+(widths 0), a piecewise-linear
+stiffness (:class:`rattlejax.SatoStiffness` with width 0 or :class:`rattlejax.ConstantStiffness`); all members share
+``zeta``, ``nu``, stiffness, ``B0`` and the forcing harmonics; ``eta``, the pitch deviations and the initial
+state are per member. Validated in ``tests/test_affine_engine.py``; measured in ``benchmarks/peers.py``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .affine_crossing import resolve_step
+from .affine_maps import affine_tables, step_grid
+from .._models.gear_model import GearRattle1DOF
+from .._kernels.stiffness import ConstantStiffness, SatoStiffness
+from .._validation import check_choice, check_int, check_positive, finite_float
+
+CODE_OVERFLOW = 1
+CODE_UNRESOLVED = 2
+CODE_NONFINITE = 4
+
+
+class AffineResult(eqx.Module):
+    """Output of :func:`solve_affine` for ``B`` members.
+
+    Attributes:
+        ys: final states ``(B, 2)`` (``z``, ``z'``) at ``t1``.
+        code: per-member result bit flags ``(B,)`` (0 = success; see :mod:`rattlejax._solver.affine_engine`).
+        crossings: backlash crossings per member over the run ``(B,)``.
+        multi_crossing_steps: steps in which the member crossed twice or more ``(B,)`` (handled exactly).
+        grazing: crossings found only by the grazing test (no sign change at any node) ``(B,)``.
+        buffered: member-steps resolved in the buffer (scalar), ``passes_max``: most buffer passes in one step.
+        poincare: states at the mesh-cycle starts ``n T_z`` inside ``(0, t1]`` and at ``t1``, shape
+            ``(n_samples, B, 2)``, or ``None``; ``poincare_times`` the matching times (a tuple of floats).
+        steps: grid steps of the run.
+    """
+
+    ys: jax.Array
+    code: jax.Array
+    crossings: jax.Array
+    multi_crossing_steps: jax.Array
+    grazing: jax.Array
+    buffered: jax.Array
+    passes_max: jax.Array
+    poincare: jax.Array | None
+    poincare_times: tuple | None = eqx.field(static=True)
+    steps: int = eqx.field(static=True)
+
+    @property
+    def success(self):
+        return self.code == 0
+
+
+def _shared(models, b, name, value):
+    a = np.asarray(value)
+    if a.ndim and a.shape[0] == b and b > 1 and not np.all(a == a[:1]):
+        raise ValueError(f"solve_affine: all members must share {name} (per-member {name} is not supported yet)")
+    return a[0] if a.ndim and a.shape[0] == b else a
+
+
+@eqx.filter_jit
+def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_mask):
+    B = z0.shape[0]
+
+    def step(carry, x):
+        z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
+        e = E[x["cycle"]]
+        u = z + e
+        drive = (u > 0) | ((u == 0) & (v > 0))
+        back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
+        gap = ~drive & ~back
+        c = e + jnp.where(back, eta, 0.0)
+        w = z + c
+        mk, mg = x["maps"][0], x["maps"][1]
+        w1 = jnp.where(gap, w + mg[2] * v + mg[4], mk[0] * w + mk[2] * v + mk[4])
+        v1 = jnp.where(gap, mg[3] * v + mg[5], mk[1] * w + mk[3] * v + mk[5])
+        dk, dg = x["detect"][0], x["detect"][1]  # (3, K)
+        nodes = jnp.where(gap[None, :], w[None, :] + dg[1][:, None] * v[None, :] + dg[2][:, None],
+                          dk[0][:, None] * w[None, :] + dk[1][:, None] * v[None, :] + dk[2][:, None])
+        # the interpolant runs through the start node too: a member that has just entered a branch starts close
+        # to its boundary and may leave again before the first detection node
+        lo = jnp.minimum(jnp.minimum(jnp.min(nodes, axis=0), w1), w)
+        hi = jnp.maximum(jnp.maximum(jnp.max(nodes, axis=0), w1), w)
+        rk, rg = x["rho"][0], x["rho"][1]
+        rho = jnp.where(gap, rg[1] * jnp.abs(v) + rg[2], rk[0] * jnp.abs(w) + rk[1] * jnp.abs(v) + rk[2])
+        safe = jnp.where(drive, lo - rho > 0, jnp.where(back, hi + rho < 0, (hi + rho < 0) & (lo - rho > -eta)))
+        finite = jnp.isfinite(z) & jnp.isfinite(v)
+        need = ~safe & finite
+        z_new, v_new = w1 - c, v1
+
+        def pass_(s):
+            zn, vn, remaining, nc, nm, ng, p = s
+            idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+            take = lambda a: jnp.take(a, idx, mode="fill", fill_value=0.0)  # noqa: E731
+            zb, vb, cb, gb, unres = resolve_step(take(z), take(v), take(e), jnp.take(eta, idx, mode="fill",
+                                                 fill_value=1.0), x["nodes"], x["local"], x["rho_fine"], x["h"],
+                                                 idx < B, max_iterations=max_iterations)
+            put = lambda a, val: a.at[idx].set(val, mode="drop")  # noqa: E731
+            zn, vn = put(zn, zb), put(vn, vb)
+            nc = nc.at[idx].add(cb, mode="drop")
+            nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
+            ng = ng.at[idx].add(gb, mode="drop")
+            remaining = put(remaining, jnp.zeros(capacity, bool))
+            unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
+            return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
+
+        def cond(s):
+            return jnp.any(s[2]) & (s[6] < max_passes)
+
+        def body(s):
+            *rest, unres_acc = s
+            out = pass_(tuple(rest))
+            return out[:-1] + (unres_acc | out[-1],)
+
+        init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
+        z_new, v_new, left, ncross, nmulti, ngraze, passes, unres = jax.lax.while_loop(cond, body, init)
+        code = (code | jnp.where(left, CODE_OVERFLOW, 0) | jnp.where(unres, CODE_UNRESOLVED, 0)
+                | jnp.where(finite, 0, CODE_NONFINITE))
+        nbuf = nbuf + jnp.sum(need).astype(nbuf.dtype)
+        carry = (z_new, v_new, code, ncross, nmulti, ngraze, nbuf, jnp.maximum(pmax, passes))
+        return carry, (jnp.stack([z_new, v_new], -1) if poincare_mask is not None else None)
+
+    zi = jnp.zeros(B, jnp.int32)
+    init = (z0, v0, zi, zi, zi, zi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    carry, ys = jax.lax.scan(step, init, xs)
+    z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
+    pc = None if poincare_mask is None else ys[np.asarray(poincare_mask)]
+    return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf, pmax, pc
+
+
+def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 24,
+                 y0=None, nodes: int = 16, detect_nodes: int = 3, capacity: int | None = None,
+                 max_passes: int = 8, max_iterations: int = 32, poincare: bool = False) -> AffineResult:
+    """Final states of a batch of Eq. 7 members after ``t1`` from rest (or ``y0``), by exact affine maps.
+
+    Args:
+        models: a :class:`rattlejax.GearRattle1DOF` with a leading member axis ``(B, ...)`` on its array leaves
+            (e.g. stacked pitch realisations), or a single model. ``eta`` and the pitch deviations may differ
+            per member; ``zeta``, ``nu``, stiffness, ``mean_force``, ``amplitudes`` and ``phases`` must be shared.
+        t1: end time in ``unit`` (``"excitation"`` or ``"mesh"`` periods, or ``"time"``, model time ``t*``).
+        steps_per_mesh: grid steps per mesh period (kinks and cycle starts are added); accuracy does not depend
+            on it (every step is exact), speed does (default 24).
+        y0: initial states ``(B, 2)`` (default rest).
+        nodes: node intervals per step for the crossing search (``M``); ``detect_nodes``: interior detection
+            nodes of the safe test (``K``); ``M`` must be a multiple of ``K + 1``.
+        capacity: buffer size for crossing members per pass (default ``max(16, B // 4)``, a multiple of 8);
+            ``max_passes``: passes per step before the remaining members are flagged (code 1);
+            ``max_iterations``: crossing/grazing iterations per member and step before code 2.
+        poincare: also return the states at every mesh-cycle start ``n T_z`` in ``(0, t1]`` (and at ``t1``).
+
+    Returns:
+        :class:`AffineResult` (final states, result codes, crossing and grazing counters).
+    """
+    if not isinstance(models, GearRattle1DOF):
+        raise ValueError(f"models = {type(models).__name__}: solve_affine handles GearRattle1DOF (Eq. 7) only")
+    check_choice("unit", unit, ("excitation", "mesh", "time"))
+    steps_per_mesh = check_int("steps_per_mesh", steps_per_mesh, lower=2)
+    nodes = check_int("nodes", nodes, lower=2)
+    detect_nodes = check_int("detect_nodes", detect_nodes, lower=0)
+    max_passes = check_int("max_passes", max_passes, lower=1)
+    max_iterations = check_int("max_iterations", max_iterations, lower=1)
+    eta_all = np.atleast_1d(np.asarray(models.eta, dtype=np.float64))
+    if eta_all.ndim != 1:
+        raise ValueError(f"eta has shape {eta_all.shape}: expected one leading member axis")
+    single = np.ndim(models.eta) == 0
+    b = eta_all.size
+    if np.any(np.asarray(models.backlash_width) != 0):
+        raise ValueError("solve_affine needs exact backlash (backlash_width = 0): it locates the kinks itself")
+    stiff = models.stiffness
+    if isinstance(stiff, SatoStiffness):
+        if np.any(np.asarray(stiff.width) != 0):
+            raise ValueError("solve_affine needs the exact Eq. 8 stiffness (width = 0): it is linear between kinks")
+        stiff = SatoStiffness(float(_shared(models, b, "stiffness", stiff.eps_alpha)))
+    elif isinstance(stiff, ConstantStiffness):
+        stiff = ConstantStiffness(float(_shared(models, b, "stiffness", stiff.value)))
+    else:
+        raise ValueError(f"stiffness {type(stiff).__name__} is not piecewise linear: use rj.solve")
+    if models.pitch is not None and np.any(np.asarray(models.pitch.width) != 0):
+        raise ValueError("solve_affine needs exact pitch jumps (pitch width = 0)")
+    zeta = float(_shared(models, b, "zeta", models.zeta))
+    nu = float(_shared(models, b, "nu", models.nu))
+    mean = float(_shared(models, b, "mean_force", models.mean_force))
+    amps = np.atleast_1d(_shared(models, b, "amplitudes", models.amplitudes)).astype(np.float64)
+    phases = np.atleast_1d(_shared(models, b, "phases", models.phases)).astype(np.float64)
+    period = 2.0 * np.pi / nu
+    w1 = 0.5 * models.cylinders * nu / models.z1
+    scale = {"time": 1.0, "mesh": period, "excitation": 2.0 * np.pi / w1}[unit]
+    t_end = finite_float("t1", t1) * scale
+    check_positive("t1", t_end)
+    grid = step_grid(stiff, period, t_end, steps_per_mesh)
+    mode = getattr(models, "damping_mode", "always")
+    if mode not in ("always", "contact"):
+        raise ValueError(f"damping_mode = {mode!r} is not handled by solve_affine")
+    tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), phases, nodes=nodes,
+                        detect_nodes=detect_nodes, gap_damping=mode == "always")
+    if models.pitch is None:
+        E = np.zeros((grid.n_cycles, b))
+    else:  # e_n = x_p[n mod z1] - x_w[n mod z2] per member (host side)
+        n = np.arange(grid.n_cycles)
+        xp = np.asarray(models.pitch.pinion, dtype=np.float64).reshape((b, -1))
+        xw = np.asarray(models.pitch.wheel, dtype=np.float64).reshape((b, -1))
+        E = (xp[:, n % xp.shape[1]] - xw[:, n % xw.shape[1]]).T
+    if y0 is None:
+        y0 = np.zeros((b, 2))
+    y0 = np.asarray(y0, dtype=np.float64).reshape((b, 2)) if single else np.asarray(y0, dtype=np.float64)
+    if y0.shape != (b, 2):
+        raise ValueError(f"y0 has shape {y0.shape}; expected ({b}, 2)")
+    if capacity is None:
+        capacity = max(16, b // 4)
+    capacity = int(min(check_int("capacity", capacity, lower=1), b) + 7) // 8 * 8
+    xs = dict(cycle=jnp.asarray(grid.cycle, jnp.int32), h=jnp.asarray(grid.h), maps=jnp.asarray(tab.maps),
+              detect=jnp.asarray(tab.detect), rho=jnp.asarray(tab.rho_coarse), nodes=jnp.asarray(tab.nodes),
+              local=jnp.asarray(tab.local), rho_fine=jnp.asarray(tab.rho_fine))
+    ends = grid.t0 + grid.h
+    mask = None
+    ptimes = None
+    if poincare:
+        k = np.round(ends / period)
+        on = np.isclose(ends, k * period, rtol=0, atol=1e-9 * period) | (np.arange(ends.size) == ends.size - 1)
+        mask, ptimes = tuple(np.flatnonzero(on).tolist()), tuple(ends[on].tolist())
+    ys, code, nc, nm, ng, nbuf, pmax, pc = _run(
+        jnp.asarray(y0[:, 0]), jnp.asarray(y0[:, 1]), jnp.asarray(eta_all), jnp.asarray(E), xs,
+        jnp.asarray(max_passes, jnp.int32), jnp.asarray(max_iterations, jnp.int32), capacity=capacity,
+        poincare_mask=mask)
+    if single:
+        ys, code, nc, nm, ng = ys[0], code[0], nc[0], nm[0], ng[0]
+        pc = None if pc is None else pc[:, 0]
+    return AffineResult(ys, code, nc, nm, ng, nbuf, pmax, pc, ptimes, int(grid.h.size))
+
+
+__all__ = ["AffineResult", "solve_affine"]

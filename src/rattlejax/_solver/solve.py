@@ -1,0 +1,435 @@
+"""Integrating a model with diffrax.
+
+Layers (as in dynamiqs): :func:`solve` validates and converts on the host, then calls a jitted function of a
+single model whose structure (solver, save mode, breakpoint count) is static and whose numbers (parameters,
+tolerances, span) are traced arrays, so changing a tolerance or a parameter does not recompile. The inner
+function :func:`solve_traced` is pure and can itself be ``vmap``-ed, ``grad``-ed or called under ``jit``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._models.model_base import AbstractRattleModel
+from .solution import Solution
+from .._validation import check_choice, check_int, check_positive, finite_float, is_concrete
+
+EXPLICIT_SOLVERS = {
+    "tsit5": diffrax.Tsit5,
+    "dopri5": diffrax.Dopri5,
+    "dopri8": diffrax.Dopri8,
+    "bosh3": diffrax.Bosh3,
+    "heun": diffrax.Heun,
+    "ralston": diffrax.Ralston,
+    "midpoint": diffrax.Midpoint,
+    "euler": diffrax.Euler,
+}
+IMPLICIT_SOLVERS = {
+    "kvaerno3": diffrax.Kvaerno3,
+    "kvaerno4": diffrax.Kvaerno4,
+    "kvaerno5": diffrax.Kvaerno5,
+}
+# KenCarp (IMEX) is left out on purpose: run all-implicit on Eq. 7 (an empty explicit term) diffrax 0.7.2's
+# KenCarp3/4/5 needed 1e6 steps where Kvaerno5 needed 1.6e4 (benchmarks/results/solver_choice.json, first run),
+# and a damped linear oscillator took ~100x the steps of Kvaerno. The models have no stiff/non-stiff split
+# that IMEX could exploit.
+SOLVERS = {**EXPLICIT_SOLVERS, **IMPLICIT_SOLVERS}
+#: Classical order of each solver's solution (used by the convergence tests and docs).
+SOLVER_ORDER = {
+    "tsit5": 5, "dopri5": 5, "dopri8": 8, "bosh3": 3, "heun": 2, "ralston": 2, "midpoint": 2, "euler": 1,
+    "kvaerno3": 3, "kvaerno4": 4, "kvaerno5": 5,
+}
+#: The default solver; see the README section "Choosing a solver" for the measurement behind it.
+DEFAULT_SOLVER = "tsit5"
+UNITS = ("time", "mesh", "excitation")
+
+
+#: Default tolerances and step limit of every entry point (defined here once; see :class:`SolverSettings`).
+DEFAULT_RTOL = 1e-8
+DEFAULT_ATOL = 1e-8
+DEFAULT_MAX_STEPS = 1_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverSettings:
+    """One value for the solver choices of every entry point (``solve``, ``run_ensemble``, ``monte_carlo``,
+    ``bifurcation_diagram``, ``regime_map``, ``sample_cycles``, ``lyapunov_spectrum``, ``lyapunov_map``) and of the
+    ``[solver]`` table of a study file. The defaults are defined once, here.
+
+    Attributes:
+        method: a name in ``rattlejax.SOLVERS`` (explicit ``tsit5`` by default, implicit ``kvaerno3/4/5``, ...).
+        rtol, atol: tolerances of the adaptive step-size controller (``> 0``).
+        max_steps: step limit of each integration call (a member that reaches it fails, it is not raised).
+    """
+
+    method: str = DEFAULT_SOLVER
+    rtol: float = DEFAULT_RTOL
+    atol: float = DEFAULT_ATOL
+    max_steps: int = DEFAULT_MAX_STEPS
+
+    def __post_init__(self):
+        check_choice("solver", self.method, SOLVERS)
+        check_positive("rtol", self.rtol)
+        check_positive("atol", self.atol)
+        object.__setattr__(self, "rtol", float(self.rtol))
+        object.__setattr__(self, "atol", float(self.atol))
+        object.__setattr__(self, "max_steps", check_int("max_steps", self.max_steps, lower=1))
+
+    def replace(self, **changes) -> "SolverSettings":
+        """A copy with ``changes`` (entries that are ``None`` are left as they are)."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def asdict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def solver_settings(solver=None, *, rtol=None, atol=None, max_steps=None, default: SolverSettings | None = None
+                    ) -> SolverSettings:
+    """The :class:`SolverSettings` of a call: ``solver`` is a :class:`SolverSettings`, a method name or ``None``
+    (``default``, else ``SolverSettings()``); the loose keyword arguments, when given, override its fields (the
+    backward-compatible form ``rtol=..., atol=..., max_steps=...``)."""
+    base = SolverSettings() if default is None else default
+    if isinstance(solver, SolverSettings):
+        base = solver
+    elif solver is not None:
+        if not isinstance(solver, str):
+            raise ValueError(f"solver = {solver!r} must be a SolverSettings or a solver name ({', '.join(SOLVERS)})")
+        base = base.replace(method=solver)
+    return base.replace(rtol=rtol, atol=atol, max_steps=max_steps)
+
+
+class RattlejaxSolverWarning(UserWarning):
+    """Some members of a solve failed (step limit, non-finite values); the others are valid."""
+
+
+class SolverError(RuntimeError):
+    """Raised by :func:`solve` with ``on_failure="raise"`` when any member failed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveConfig:
+    """The static part of a solve (changing it recompiles)."""
+
+    solver: str = DEFAULT_SOLVER
+    n_cycles: int = 1
+    save_final: bool = True
+    max_steps: int = 1_000_000
+    fixed_grid: bool = False
+    #: "recursive" (reverse mode, diffrax's RecursiveCheckpointAdjoint) or "forward" (jvp/jacfwd, ForwardMode)
+    adjoint: str = "recursive"
+
+
+def _make_solver(name: str, rtol, atol):
+    if name in EXPLICIT_SOLVERS:
+        return EXPLICIT_SOLVERS[name]()
+    # implicit stages: Newton (chord) tolerances tied to the step tolerances, explicitly, so that the
+    # fixed-step path (no adaptive controller to read them from) works too
+    return IMPLICIT_SOLVERS[name](root_finder=diffrax.VeryChord(rtol=rtol, atol=atol))
+
+
+def end_of_span(model: AbstractRattleModel, t1):
+    """Where the integration actually stops for a span ending at ``t1``.
+
+    The transmission error is right-continuous at mesh-cycle starts. A step that ends exactly on one
+    evaluates its last (``c = 1``) stage in the next cycle, an O(h) error; diffrax also stretches any step
+    ending within ~100 ulp of ``t1`` to ``t1``. So when ``t1`` is a cycle start of a model with jumps, the
+    integration stops ``1e-13 |t1|`` earlier (about 450 ulp) and the state is carried to ``t1`` by one
+    first-order Taylor step with the left-limit vector field (error ~ 1e-26 |t1|^2 |y''|).
+    """
+    if not model.has_jumps:
+        return t1
+    period = model.mesh_period
+    n = jnp.round(t1 / period)
+    on_boundary = jnp.abs(t1 - n * period) <= 8.0 * jnp.finfo(jnp.result_type(t1)).eps * jnp.maximum(jnp.abs(t1), 1.0)
+    return jnp.where(on_boundary, t1 - 1e-13 * jnp.maximum(jnp.abs(t1), 1.0), t1)
+
+
+def _controller(model: AbstractRattleModel, t0, rtol, atol, grid, config: SolveConfig):
+    """Fixed grid, or PID steps clipped to the stiffness kinks (``step_ts``) and mesh-cycle jumps (``jump_ts``)."""
+    if config.fixed_grid:
+        return diffrax.StepTo(ts=grid)
+    controller = diffrax.PIDController(rtol=rtol, atol=atol)
+    period = model.mesh_period
+    first = jnp.floor(t0 / period)
+    # the breakpoints only steer the step sizes: with their gradient the controller's error ratio (~0 on
+    # the short steps that land on them) is differentiated, which blows the gradient up (1e26 for nu)
+    kinks, jumps = jax.lax.stop_gradient(model.breakpoint_times(first, config.n_cycles))
+    step_ts = kinks if kinks.shape[0] > 0 else None
+    jump_ts = jumps if model.has_jumps else None
+    if step_ts is not None or jump_ts is not None:
+        controller = diffrax.ClipStepSizeController(controller, step_ts=step_ts, jump_ts=jump_ts)
+    return controller
+
+
+def _adjoint(config: SolveConfig):
+    return diffrax.ForwardMode() if config.adjoint == "forward" else diffrax.RecursiveCheckpointAdjoint()
+
+
+def integrate_quadrature(model: AbstractRattleModel, y0, t0, t1, rtol, atol, integrand, config: SolveConfig):
+    """Traced: ``(y(t1), Q)`` with ``Q = int_t0^t1 integrand(t, y(t)) dt`` integrated with the state (so the
+    step-size control covers it; no sampling). ``integrand`` returns an array of shape ``(n_q,)``. The span's
+    ends may carry gradients (restored as ``y' dt`` and ``integrand dt``, as in :func:`solve_traced`)."""
+    t0_in, t1_in = t0, t1
+    t0, t1 = jax.lax.stop_gradient(t0), jax.lax.stop_gradient(t1)
+    t_stop = end_of_span(model, t1)
+    q0 = integrand(t0, y0)
+    # starting later at the same state is starting at the same time from the state moved back along the flow
+    y0 = y0 - (t0_in - t0) * model.vector_field(t0, y0)
+    terms = diffrax.ODETerm(lambda t, y, args: (model.vector_field(t, y[0]), integrand(t, y[0])))
+    sol = diffrax.diffeqsolve(
+        terms, _make_solver(config.solver, rtol, atol), t0, t_stop, None, (y0, jnp.zeros_like(q0)),
+        saveat=diffrax.SaveAt(t1=True), stepsize_controller=_controller(model, t0, rtol, atol, None, config),
+        max_steps=config.max_steps, adjoint=_adjoint(config), throw=False,
+    )
+    y1, q = sol.ys[0][-1], sol.ys[1][-1]
+    dy, dq = model.vector_field(t_stop, y1), integrand(t_stop, y1)
+    y1 = y1 + (t1_in - t_stop) * dy
+    q = q + (t1_in - t_stop) * dq - (t0_in - t0) * q0
+    return y1, q, sol.result._value
+
+
+def solve_traced(
+    model: AbstractRattleModel,
+    y0,
+    t0,
+    t1,
+    rtol,
+    atol,
+    save_ts,
+    grid,
+    config: SolveConfig,
+):
+    """Solve one model; every argument but ``config`` may be traced. Returns a :class:`Solution`.
+
+    Args:
+        model: the model (array leaves may be tracers).
+        y0: initial state, shape ``(n_state,)``.
+        t0, t1: span in the model's time unit.
+        rtol, atol: tolerances of the adaptive controller (ignored on a fixed grid, except by implicit
+            solvers' Newton iterations).
+        save_ts: save times (shape ``(n_save,)``) or ``None`` when ``config.save_final``.
+        grid: the fixed step grid (strictly increasing, from ``t0`` to ``t1``) or ``None`` for adaptive steps.
+        config: :class:`SolveConfig`.
+    """
+    solver = _make_solver(config.solver, rtol, atol)
+    terms = diffrax.ODETerm(model.vector_field)
+    # The span and save times enter diffrax without their gradient (differentiating diffeqsolve in t1 gave
+    # NaN with breakpoints near the end); their derivative is restored below, exactly, as y'(t) dt.
+    ts_nominal = jnp.reshape(t1, (1,)) if save_ts is None else save_ts
+    t1 = jax.lax.stop_gradient(t1)
+    t_stop = end_of_span(model, t1)
+    if save_ts is not None:
+        save_ts = jnp.minimum(jax.lax.stop_gradient(save_ts), t_stop)
+    controller = _controller(model, t0, rtol, atol, grid, config)
+    saveat = diffrax.SaveAt(t1=True) if config.save_final else diffrax.SaveAt(ts=save_ts)
+    sol = diffrax.diffeqsolve(
+        terms,
+        solver,
+        t0,
+        t_stop,
+        None,
+        y0,
+        saveat=saveat,
+        stepsize_controller=controller,
+        max_steps=config.max_steps,
+        adjoint=_adjoint(config),
+        throw=False,
+    )
+    stats = sol.stats
+    # > 0 only for save times beyond t_stop (a first-order Taylor step, see end_of_span); its derivative is
+    # the save times' derivative
+    gap = ts_nominal - sol.ts
+    slopes = jax.vmap(model.vector_field, in_axes=(0, 0))(sol.ts, sol.ys)
+    ys = sol.ys + gap[:, None] * slopes
+    return Solution(
+        ts=ts_nominal,
+        ys=ys,
+        model=model,
+        result=sol.result._value,
+        num_steps=stats["num_steps"],
+        num_accepted_steps=stats["num_accepted_steps"],
+        num_rejected_steps=stats["num_rejected_steps"],
+        solver=config.solver,
+    )
+
+
+@eqx.filter_jit
+def _solve_jit(model, y0, t0, t1, rtol, atol, save_ts, grid, config):
+    return solve_traced(model, y0, t0, t1, rtol, atol, save_ts, grid, config)
+
+
+def _period_of(model: AbstractRattleModel, unit: str) -> float:
+    if unit == "time":
+        return 1.0
+    value = model.mesh_period if unit == "mesh" else model.excitation_period
+    return float(value)
+
+
+def poincare_times(model: AbstractRattleModel, t_start: float, t_end: float) -> np.ndarray:
+    """Mesh-cycle starts ``n T_z`` in ``[t_start, t_end]``, computed exactly as the solver's jump times."""
+    period = float(model.mesh_period)
+    n0 = math.ceil(t_start / period - 1e-12)
+    n1 = math.floor(t_end / period + 1e-12)
+    n = np.arange(n0, n1 + 1, dtype=np.float64)
+    ts = n * np.float64(period)
+    return ts[(ts >= t_start - 1e-12 * period) & (ts <= t_end)]
+
+
+def fixed_grid(model: AbstractRattleModel, t0: float, t1: float, dt: float) -> np.ndarray:
+    """A strictly increasing step grid from ``t0`` to ``t1`` with steps at most ``dt``, landing on every
+    stiffness breakpoint and mesh-cycle boundary (just before and at each jump, so no stage of a step reads
+    the next cycle's transmission error)."""
+    period = float(model.mesh_period)
+    n0 = math.floor(t0 / period)
+    n1 = math.ceil(t1 / period) + 1
+    n = np.arange(n0, n1, dtype=np.float64)
+    starts = n * np.float64(period)
+    phases = np.asarray(model.stiffness.kink_phases(), dtype=np.float64)
+    kinks = (starts[:, None] + phases[None, :] * period).reshape(-1)
+    points = np.concatenate([[t0, t1], kinks])
+    if model.has_jumps:
+        inside = starts[(starts > t0) & (starts < t1)]
+        points = np.concatenate([points, inside, np.nextafter(inside, -np.inf)])
+    points = np.unique(points[(points >= t0) & (points <= t1)])
+    pieces = []
+    for a, b in zip(points[:-1], points[1:]):
+        m = max(1, math.ceil((b - a) / dt - 1e-9))
+        pieces.append(a + (b - a) * np.arange(m) / m)
+    pieces.append([t1])
+    grid = np.concatenate(pieces)
+    return grid
+
+
+def solve(
+    model: AbstractRattleModel,
+    t1: float,
+    *,
+    t0: float = 0.0,
+    unit: str = "time",
+    y0=None,
+    solver: "str | SolverSettings" = DEFAULT_SOLVER,
+    rtol: float | None = None,
+    atol: float | None = None,
+    dt: float | None = None,
+    save="final",
+    save_from: float | None = None,
+    max_steps: int | None = None,
+    on_failure: str = "warn",
+) -> Solution:
+    """Integrate ``model`` from ``t0`` to ``t1``.
+
+    Method: diffrax Runge-Kutta solvers. With ``dt=None`` (default) steps are adaptive (PID controller with
+    ``rtol``/``atol``); the stiffness breakpoints of Eq. 8 are passed as ``step_ts`` and, when the model has
+    pitch deviations, the mesh-cycle boundaries (where the transmission error jumps) as ``jump_ts``, so no step
+    straddles a known time discontinuity. Backlash contact changes depend on the state and are handled by
+    error control (the mesh function is continuous, so the solution stays C2 and the adaptive step resolves
+    them). With ``dt`` given, a fixed grid with steps ``<= dt`` that lands on every breakpoint is used.
+
+    Args:
+        model: a model, e.g. :class:`rattlejax.GearRattle1DOF`.
+        t1: end of the span, in ``unit``.
+        t0: start of the span, in ``unit`` (default 0).
+        unit: ``"time"`` (the model's time unit: ``t*`` for Eq. 7, seconds for Eq. 6), ``"mesh"`` (mesh periods)
+            or ``"excitation"`` (periods of the first excitation harmonic).
+        y0: initial state, default :meth:`rest_state` (rest, in contact position).
+        solver: a :class:`SolverSettings` (method, tolerances, step limit in one value) or one of ``rattlejax.SOLVERS``: explicit ``tsit5`` (default), ``dopri5``, ``dopri8``, ``bosh3``,
+            ``heun``, ``ralston``, ``midpoint``, ``euler``; implicit ``kvaerno3/4/5``. See the README for the
+            measurement behind the default (and why KenCarp is not offered).
+        rtol, atol: tolerances of the adaptive controller (default 1e-8; given, they override ``solver``'s).
+        dt: fixed step (in the model's time unit) for the fixed-step path; ``None`` for adaptive steps.
+        save: ``"final"`` (only ``t1``), ``"poincare"`` (once per mesh period, at cycle starts ``n T_z``),
+            an int ``n`` (``n`` equally spaced times), or an array of times in ``unit``.
+        save_from: first save time in ``unit`` for ``"poincare"`` and int ``save`` (skip a transient);
+            default ``t0``.
+        max_steps: step limit per member (a member that reaches it is reported, not raised).
+        on_failure: ``"warn"`` (default: a :class:`RattlejaxSolverWarning` names the failed members),
+            ``"raise"`` (:class:`SolverError`) or ``"ignore"`` (inspect ``Solution.success``).
+
+    Returns:
+        :class:`rattlejax.Solution` with ``ts`` of shape ``(n_save,)`` and ``ys`` of shape ``(n_save, n_state)``.
+
+    Raises:
+        ValueError: for invalid arguments, before anything is compiled.
+    """
+    if not isinstance(model, AbstractRattleModel):
+        raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
+    if not is_concrete(model):
+        raise ValueError("solve needs concrete model parameters; under jit/vmap/grad use rattlejax.solve_traced")
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    solver, rtol, atol, max_steps = settings.method, settings.rtol, settings.atol, settings.max_steps
+    check_choice("unit", unit, UNITS)
+    check_choice("on_failure", on_failure, ("warn", "raise", "ignore"))
+    scale = _period_of(model, unit)
+    t0_ = finite_float("t0", t0) * scale
+    t1_ = finite_float("t1", t1) * scale
+    if not t1_ > t0_:
+        raise ValueError(f"t1 = {t1!r} is out of range: allowed t1 > t0 = {t0!r} ({unit})")
+    start = t0_ if save_from is None else finite_float("save_from", save_from) * scale
+    if not (t0_ <= start <= t1_):
+        raise ValueError(f"save_from = {save_from!r} is out of range: allowed t0 <= save_from <= t1 ({unit})")
+
+    n_state = len(model.state_names)
+    y0 = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
+    if y0.shape != (n_state,):
+        raise ValueError(f"y0 has shape {y0.shape}; expected ({n_state},) for states {model.state_names}")
+    if not bool(jnp.all(jnp.isfinite(y0))):
+        raise ValueError(f"y0 = {np.asarray(y0)} must be finite")
+
+    save_ts = None
+    save_final = False
+    if isinstance(save, str):
+        check_choice("save", save, ("final", "poincare"))
+        if save == "final":
+            save_final = True
+        else:
+            save_ts = poincare_times(model, start, t1_)
+            if save_ts.size == 0:
+                raise ValueError("save = 'poincare' found no mesh-cycle start in [save_from, t1]: lengthen the span")
+    elif isinstance(save, (int, np.integer)) and not isinstance(save, bool):
+        n = check_int("save", save, lower=1)
+        save_ts = np.linspace(start, t1_, n) if n > 1 else np.array([t1_])
+    else:
+        arr = np.asarray(save, dtype=float).reshape(-1) * scale
+        if arr.size == 0 or not np.all(np.isfinite(arr)):
+            raise ValueError("save times must be a non-empty array of finite numbers")
+        if np.any(np.diff(arr) <= 0) or arr[0] < t0_ or arr[-1] > t1_:
+            raise ValueError(f"save times must increase strictly inside [t0, t1] = [{t0}, {t1}] ({unit})")
+        save_ts = arr
+
+    period = float(model.mesh_period)
+    n_cycles = int(math.floor(t1_ / period) - math.floor(t0_ / period)) + 2
+    grid = None
+    if dt is not None:
+        check_positive("dt", dt)
+        grid = jnp.asarray(fixed_grid(model, t0_, float(end_of_span(model, t1_)), float(dt)))
+        if grid.shape[0] - 1 > max_steps:
+            raise ValueError(f"dt = {dt!r} needs {grid.shape[0] - 1} steps, more than max_steps = {max_steps}")
+    config = SolveConfig(
+        solver=solver, n_cycles=n_cycles, save_final=save_final, max_steps=max_steps, fixed_grid=grid is not None
+    )
+    f = lambda v: jnp.asarray(v, dtype=float)
+    sol = _solve_jit(
+        model, y0, f(t0_), f(t1_), f(rtol), f(atol), None if save_ts is None else f(save_ts), grid, config
+    )
+    _report(sol, on_failure)
+    return sol
+
+
+def _report(sol: Solution, on_failure: str) -> None:
+    if on_failure == "ignore":
+        return
+    messages = sol.messages()
+    if not messages:
+        return
+    text = f"{len(messages)} member(s) failed: " + "; ".join(messages[:10]) + (" ..." if len(messages) > 10 else "")
+    if on_failure == "raise":
+        raise SolverError(text)
+    warnings.warn(text, RattlejaxSolverWarning, stacklevel=3)
