@@ -125,7 +125,7 @@ def test_vmapped_members_equal_single_solves_and_failure_stays_local():
 
 
 def test_changing_numbers_does_not_recompile():
-    from rattlejax import _solve
+    from rattlejax._solver import solve as _solve
 
     traced = eqx.debug.assert_max_traces(_solve.solve_traced.__wrapped__ if hasattr(_solve.solve_traced, "__wrapped__") else _solve.solve_traced, max_traces=1)
     jitted = eqx.filter_jit(traced)
