@@ -97,7 +97,7 @@ def reproduce(folder, quick: bool = False) -> dict:
     DOCS.mkdir(parents=True, exist_ok=True)
     out = {}
     periods, transient = (12, 4) if quick else (60, 20)
-    fig, out["fig2_driveline"] = driveline_rattle_figure(periods=14 if quick else 50)
+    fig, out["fig2_driveline"] = driveline_rattle_figure(periods=12 if quick else 50, shown=2 if quick else 4)
     fig.savefig(DOCS / "driveline_fig2.png", dpi=100)
 
     fig = Figure(figsize=(13, 8), constrained_layout=True)
