@@ -110,3 +110,22 @@ def finite_float(name: str, value) -> float:
     if not math.isfinite(out):
         raise ValueError(f"{name} = {out!r} must be finite")
     return out
+
+
+def check_writable_folder(name: str, path) -> None:
+    """``path`` can be a folder we create and write into: not an existing file, not below a file, and its nearest
+    existing ancestor writable. Checked before any compute; nothing is created. Raises ``ValueError`` naming
+    ``name`` (e.g. ``"--out"``, ``"store"``)."""
+    import os
+    from pathlib import Path
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{name} = {str(path)!r} is an existing file: allowed a folder (new or existing)")
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"{name} = {str(path)!r} lies under the file {str(probe)!r}: allowed a writable folder path")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{name} = {str(path)!r} is not writable ({str(probe)!r} is read-only): allowed a writable folder")

@@ -74,7 +74,8 @@ def solution_metrics(sol: Solution, steady_from: float | None = None, *, warn: b
         raise ValueError(f"steady_from = {steady_from!r} leaves fewer than 2 samples (saved t in [{ts.min()}, {ts.max()}])")
     pick = lambda a: np.asarray(a)[..., keep]  # noqa: E731
     d, rate, ts = pick(sol.mesh_deflection()), pick(sol.mesh_rate()), ts[..., keep]
-    force, elastic, damping = pick(sol.mesh_force()), pick(sol.elastic_force()), pick(sol.damping_force())
+    elastic, damping = pick(sol.elastic_force()), pick(sol.damping_force())
+    force = elastic + damping  # the mesh force of every model is this sum (no third evaluation)
     stats = impact_statistics(ts, d, rate, np.asarray(sol.model.backlash_gap))
     e_rms, d_rms = rms_dynamic_force(elastic), rms_dynamic_force(damping)
     with np.errstate(invalid="ignore", divide="ignore"):

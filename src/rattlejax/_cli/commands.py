@@ -35,18 +35,13 @@ def _config():
 
 def _check_out(out) -> Path:
     """The output folder must be a folder we can create and write into (checked before compute)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise StudyError(f"--out = {str(out)!r} is an existing file: allowed a folder (new or existing)")
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise StudyError(f"--out = {str(out)!r} lies under the file {str(probe)!r}: allowed a writable folder path")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise StudyError(f"--out = {str(out)!r} is not writable ({str(probe)!r} is read-only): allowed a writable "
-                         f"folder")
-    return out
+    from .._validation import check_writable_folder
+
+    try:
+        check_writable_folder("--out", out)
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
+    return Path(out)
 
 
 def _setup(out) -> Path:

@@ -33,7 +33,7 @@ from .._models.model_base import AbstractRattleModel
 from .._paths import check_tree, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
 from .._solver.solve import SolverSettings, solver_settings
-from .._validation import check_choice, check_int, check_nonnegative, check_positive
+from .._validation import check_choice, check_int, check_nonnegative, check_positive, check_writable_folder
 
 STAT_NAMES = (
     "deflection_min", "deflection_max", "deflection_mean", "deflection_rms",
@@ -303,15 +303,7 @@ class EnsemblePlan:
 
 def _check_store_writable(path: Path) -> None:
     """A store folder we can create and write into (checked before any compute; nothing is created)."""
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"store = {str(path)!r} is a file, not a folder: allowed a folder path that is writable")
-    probe = path
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ValueError(f"store = {str(path)!r} lies under the file {str(probe)!r}: allowed a writable folder path")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ValueError(f"store = {str(path)!r} is not writable ({str(probe)!r} is read-only): allowed a writable folder")
+    check_writable_folder("store", path)
 
 
 def plan_ensemble(
