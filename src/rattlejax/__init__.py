@@ -122,6 +122,7 @@ from ._kernels.smoothing import smooth_ramp as smooth_ramp, smooth_sign as smoot
 from ._solver.solution import Solution as Solution
 from ._solver.solve import (
     DEFAULT_SOLVER as DEFAULT_SOLVER,
+    ENGINES as ENGINES,
     SOLVERS as SOLVERS,
     SOLVER_ORDER as SOLVER_ORDER,
     RattlejaxSolverWarning as RattlejaxSolverWarning,

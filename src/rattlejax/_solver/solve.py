@@ -50,6 +50,11 @@ SOLVER_ORDER = {
 #: The default solver; see the README section "Choosing a solver" for the measurement behind it.
 DEFAULT_SOLVER = "tsit5"
 UNITS = ("time", "mesh", "excitation")
+#: Engines of the ensemble entry points: ``"auto"`` uses the fast engine (:func:`rattlejax.solve_affine`) where it
+#: is valid for the model and the call and diffrax otherwise; ``"diffrax"`` always integrates with diffrax (the
+#: general, reference and differentiable path); ``"affine"`` insists on the fast engine (an error names why it
+#: does not apply). Entry points with no fast engine accept ``"auto"`` and ``"diffrax"`` only.
+ENGINES = ("auto", "diffrax", "affine")
 
 
 #: Default tolerances and step limit of every entry point (defined here once; see :class:`SolverSettings`).
@@ -68,15 +73,19 @@ class SolverSettings:
         method: a name in ``rattlejax.SOLVERS`` (explicit ``tsit5`` by default, implicit ``kvaerno3/4/5``, ...).
         rtol, atol: tolerances of the adaptive step-size controller (``> 0``).
         max_steps: step limit of each integration call (a member that reaches it fails, it is not raised).
+        engine: one of ``rattlejax.ENGINES`` (``"auto"`` by default): which engine the ensemble entry points use;
+            ``method``, ``rtol`` and ``atol`` apply to the diffrax path.
     """
 
     method: str = DEFAULT_SOLVER
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
     max_steps: int = DEFAULT_MAX_STEPS
+    engine: str = "auto"
 
     def __post_init__(self):
         check_choice("solver", self.method, SOLVERS)
+        check_choice("engine", self.engine, ENGINES)
         check_positive("rtol", self.rtol)
         check_positive("atol", self.atol)
         object.__setattr__(self, "rtol", float(self.rtol))
