@@ -163,14 +163,14 @@ def _time(data, quick, transient=10.0, duration=10.0):
 
 
 def _solver(data):
-    """The study's :class:`rattlejax.SolverSettings` (``[solver] name, rtol, atol, max_steps``; library defaults
+    """The study's :class:`rattlejax.SolverSettings` (``[solver] name, rtol, atol, max_steps, engine``; library defaults
     for what it leaves out)."""
     from .._solver.solve import SolverSettings
 
     s = data.get("solver", {})
     with _config():
         return SolverSettings().replace(method=s.get("name"), rtol=s.get("rtol"), atol=s.get("atol"),
-                                        max_steps=s.get("max_steps"))
+                                        max_steps=s.get("max_steps"), engine=s.get("engine"))
 
 
 def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:

@@ -8,7 +8,7 @@ A study file has these tables (all optional but ``[model]``; see the files in ``
     [pitch]       kind = "none" | "uniform" | "gaussian" | "iso"; pinion, wheel (bounds or sigmas);
                   grade, length_unit (iso: metres per model length unit, gear1dof only; drivelines are SI);
                   remove_mean, antithetic; seed
-    [solver]      name, rtol, atol, max_steps
+    [solver]      name, rtol, atol, max_steps, engine = "auto" | "diffrax" | "affine"
     [time]        transient, duration (in unit), unit = "excitation" | "mesh"
     [sweep]       grid = { eta = [..], zeta = {start, stop, num, log} }; realisations; chunk_size; store;
                   batch_width (members vectorised together; results do not depend on chunk_size or devices)
@@ -44,7 +44,7 @@ SCHEMA: dict[str, dict[str, tuple] | None] = {
     "parameters": None,
     "pitch": {"kind": (str,), "pinion": _NUM, "wheel": _NUM, "grade": (int,), "length_unit": _NUM,
               "sigmas_per_tolerance": _NUM, "remove_mean": (bool,), "antithetic": (bool,), "seed": (int,)},
-    "solver": {"name": (str,), "rtol": _NUM, "atol": _NUM, "max_steps": (int,)},
+    "solver": {"name": (str,), "rtol": _NUM, "atol": _NUM, "max_steps": (int,), "engine": (str,)},
     "time": {"transient": _NUM, "duration": _NUM, "unit": (str,), "samples_per_period": (int,)},
     "sweep": {"grid": (dict,), "realisations": (int,), "chunk_size": (int,), "store": (str,),
               "cycles_per_segment": (int,), "n_poincare": (int,), "memory_budget_mb": _NUM, "batch_width": (int,)},
