@@ -113,3 +113,35 @@ def test_period_reduced_to_the_orbit_a_member_approaches():
     assert list(reduce_periods(x[None], np.array([4]), tol=1e-2)) == [2]
     assert list(reduce_periods(x[None], np.array([4]), tol=1e-12)) == [4]
     assert list(reduce_periods(x[None], np.array([0]), tol=1e-2)) == [0]
+
+
+def test_initial_phase_is_a_start_time(bistable):
+    # a member started at phase 1/2 from the state a phase-0 member has reached at T_e / 2 is the same trajectory:
+    # the same end state and attractor (a start time ignored or mis-scaled would give another trajectory)
+    m, _ = bistable
+    y_start = np.array([3.0, 0.5])
+    te = float(m.excitation_period)
+    half = rj.solve(m, 0.5 * te, unit="time", y0=y_start, save="final", solver="tsit5", rtol=1e-10, atol=1e-10)
+    y_half = np.asarray(half.ys[-1])
+    kw = dict(transient=20, window=3, rtol=1e-10, atol=1e-10)
+    a = basins(m, [y_start[0]], [y_start[1]], phases=[0.0], **kw)
+    b = basins(m, [y_half[0]], [y_half[1]], phases=[0.5], **kw)
+    assert a.label.shape == (1, 1, 1) and b.phases.tolist() == [0.5]
+    np.testing.assert_allclose(b.final[0, 0, 0], a.final[0, 0, 0], atol=1e-6)
+    # the same state at the two phases is two initial conditions: not the same trajectory
+    c = basins(m, [y_start[0]], [y_start[1]], phases=[0.5], **kw)
+    assert np.max(np.abs(c.final[0, 0, 0] - a.final[0, 0, 0])) > 1e-3 or c.attractors[0].name != a.attractors[0].name
+
+
+def test_phase_axis_and_fractions(bistable):
+    m, _ = bistable
+    b = basins(m, np.linspace(-3, 4, 3), np.linspace(-3, 3, 3), phases=[0.0, 0.25, 0.5], transient=100, window=3)
+    assert b.label.shape == (3, 3, 3) and b.final.shape == (3, 3, 3, 2)
+    f = b.phase_fractions()
+    assert f.shape == (3, len(b.attractors))
+    np.testing.assert_allclose(f.sum(axis=1), 1.0)  # no failed member here: every member is on an attractor
+    np.testing.assert_allclose(f.mean(axis=0), b.fractions)
+    r = b.lyapunov(m, members=1, duration=2, rtols=(1e-8,), n_blocks=2)
+    assert r.members.shape[-1] == 3 and np.all(np.isfinite(r.exponents))
+    with pytest.raises(ValueError, match="phases"):
+        basins(m, [0.0], [0.0], phases=[1.0])

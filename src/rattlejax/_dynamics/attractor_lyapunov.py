@@ -31,8 +31,8 @@ class AttractorLyapunov:
 
     Attributes:
         names: the attractors' names (:attr:`rattlejax.Attractor.name`), shape ``(n_attractors,)``.
-        members: grid indices ``(ix, iy)`` of the members used, shape ``(n_attractors, n_members, 2)``
-            (``-1`` where an attractor has fewer members).
+        members: grid indices ``(ix, iy)`` (``(iphase, ix, iy)`` for a several-phase map) of the members used,
+            shape ``(n_attractors, n_members, 2 or 3)`` (``-1`` where an attractor has fewer members).
         rtols: the tolerances (``atol = rtol``), shape ``(n_tol,)``.
         exponents: ``(n_attractors, n_members, n_tol)``, NaN where no member or the solve failed.
         block_stderr: the block standard error of each run, same shape.
@@ -108,14 +108,14 @@ def attractor_lyapunov(
     if n_intervals < n_blocks:
         raise ValueError(f"duration covers {n_intervals} mesh periods, fewer than n_blocks = {n_blocks}")
     n_att = len(basin.attractors)
-    picked = np.full((n_att, members, 2), -1, dtype=int)
+    picked = np.full((n_att, members, basin.label.ndim), -1, dtype=int)
     for a in range(n_att):
         idx = np.argwhere(basin.label == a)
         take = idx[np.unique(np.linspace(0, len(idx) - 1, min(members, len(idx))).round().astype(int))]
         picked[a, : len(take)] = take
     valid = picked[..., 0] >= 0
     flat = picked[valid]
-    starts = basin.final[flat[:, 0], flat[:, 1]]
+    starts = basin.final[tuple(flat.T)]
     y0s = np.repeat(starts, tols.size, axis=0)
     rt = np.tile(tols, len(starts))
     n_cycles = n_intervals + 3

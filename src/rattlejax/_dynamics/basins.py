@@ -2,9 +2,13 @@
 
 Method (brute force, as ChaosTools.jl's ``basins_of_attraction`` with a fixed transient; Nusse and Yorke,
 *Dynamics: Numerical Explorations*, 1998): every initial state of a grid in two state components (the other
-components from the rest state) is integrated over ``transient`` excitation periods and then sampled
-``samples_per_cycle`` times per mesh period over a window, all members in one vmapped solve per chunk. Each
-member's end state is classified by
+components from the rest state), optionally at several initial phases of the forcing (start times ``t0 = phase
+T_e``), is integrated to the common section time ``transient`` excitation periods and then sampled
+``samples_per_cycle`` times per mesh period over a window, all members in one vmapped solve per chunk. The
+system is non-autonomous: the same initial state at another phase of the excitation is another initial
+condition, so a basin in the state plane depends on the phase. Because all members are sampled at the same times
+whatever their start, their Poincare samples lie on one section and are compared directly. Each member's end
+state is classified by
 
 - its period, from the Poincare samples once per mesh period (:func:`rattlejax.detect_period`; 0 = none found:
   quasi-periodic, chaotic or not yet settled), reduced to the smallest divisor that repeats to the grouping
@@ -30,9 +34,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._analysis.bifurcation import detect_period, sample_cycles
+from .._analysis.bifurcation import detect_period
 from .._analysis.impacts import IMPACT_CLASSES, impact_statistics
 from .._models.model_base import AbstractRattleModel
+from .._solver.solve import DEFAULT_SOLVER, SolveConfig, solve_traced
 from .._validation import check_int, check_positive, finite_float
 
 
@@ -67,6 +72,9 @@ class Attractor:
 class BasinMap:
     """Basins of attraction over a grid of initial states (arrays of shape ``(len(x_values), len(y_values))``).
 
+    With several initial phases (``basins(..., phases=[...])``) every per-member array has a leading phase axis:
+    shape ``(n_phases, nx, ny)``.
+
     Attributes:
         x_values, y_values: the initial values of state components ``components[0]`` and ``components[1]``.
         components: the two state components varied (names in ``state_names``).
@@ -74,10 +82,12 @@ class BasinMap:
         label: attractor index of each member (``-1``: the solve failed).
         period: detected period in mesh periods (0: none).
         impact_class: impact class over the sampling window.
-        final: each member's state at ``t_end``, shape ``(nx, ny, n_state)``.
+        final: each member's state at ``t_end``, shape ``(..., nx, ny, n_state)``.
         success: solver success per member.
-        attractors: the :class:`Attractor` list, by decreasing basin fraction.
+        attractors: the :class:`Attractor` list, by decreasing basin fraction (over all phases).
         t_end: model time of ``final`` (``transient`` plus ``window``, in whole mesh periods).
+        phases: the initial phases in excitation periods (start times ``phase * T_e``), shape ``(n_phases,)``;
+            ``None`` for a single phase-0 grid (arrays without the phase axis).
     """
 
     x_values: np.ndarray
@@ -91,6 +101,7 @@ class BasinMap:
     success: np.ndarray
     attractors: tuple[Attractor, ...]
     t_end: float
+    phases: np.ndarray | None = None
 
     @property
     def fractions(self) -> np.ndarray:
@@ -110,7 +121,9 @@ class BasinMap:
         return attractor_lyapunov(model, self, **kwargs)
 
     def summary(self) -> str:
-        lines = [f"{len(self.attractors)} attractor(s) on a {self.label.shape[0]} x {self.label.shape[1]} grid"]
+        grid = " x ".join(str(n) for n in self.label.shape[-2:])
+        at = "" if self.phases is None else f" at {len(self.phases)} initial phases"
+        lines = [f"{len(self.attractors)} attractor(s) on a {grid} grid{at}"]
         for a in self.attractors:
             lines.append(f"  [{a.label}] {a.name}: fraction {a.fraction:.3f} ({a.count} members)")
         failed = int((self.label < 0).sum())
@@ -118,8 +131,16 @@ class BasinMap:
             lines.append(f"  failed solves: {failed}")
         return "\n".join(lines)
 
-    def plot(self, path=None, ax=None):
-        """The basin picture: each initial state coloured by its attractor. Returns the axes."""
+    def phase_fractions(self) -> np.ndarray:
+        """Basin fraction of each attractor per initial phase, shape ``(n_phases, n_attractors)`` (one row for a
+        single-phase map)."""
+        lab = self.label.reshape((-1,) + self.label.shape[-2:])
+        n = len(self.attractors)
+        return np.stack([np.bincount(l[l >= 0].ravel(), minlength=n)[:n] / l.size for l in lab])
+
+    def plot(self, path=None, ax=None, phase: int = 0):
+        """The basin picture: each initial state coloured by its attractor (at initial phase index ``phase``
+        for a several-phase map). Returns the axes."""
         import matplotlib
         from matplotlib.colors import ListedColormap
 
@@ -129,13 +150,15 @@ class BasinMap:
         n = max(len(self.attractors), 1)
         colours = matplotlib.colormaps["tab10"](np.arange(n) % 10)
         cmap = ListedColormap(np.vstack([[0.6, 0.6, 0.6, 1.0], colours]))
-        ax.pcolormesh(self.x_values, self.y_values, self.label.T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
+        label = self.label if self.phases is None else self.label[phase]
+        ax.pcolormesh(self.x_values, self.y_values, label.T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
                       shading="nearest")
         for a, c in zip(self.attractors, colours):
             ax.plot([], [], "s", color=c, label=f"{a.name} ({100 * a.fraction:.1f} %)")
         i, j = self.components
-        ax.set(xlabel=f"initial {self.state_names[i]}", ylabel=f"initial {self.state_names[j]}",
-               title="Basins of attraction")
+        title = "Basins of attraction" if self.phases is None else \
+            f"Basins of attraction, initial phase {self.phases[phase]:.3g} T_e"
+        ax.set(xlabel=f"initial {self.state_names[i]}", ylabel=f"initial {self.state_names[j]}", title=title)
         ax.legend(loc="upper right", fontsize=8)
         if path is not None:
             ax.figure.savefig(path, dpi=110)
@@ -208,19 +231,31 @@ def group_attractors(cycles, period, impact_class, ok, *, shift: int = 1, tol: f
     return labels, reps
 
 
+def sample_from(model, y, t0, transient_cycles: int, n_cycles: int, rtol, atol, spc: int, max_steps: int):
+    """Traced: start at time ``t0`` (traced, before the section), integrate to the section time
+    ``transient_cycles`` mesh periods, then save ``spc`` states per mesh period over ``n_cycles`` periods and
+    the end state (as :func:`rattlejax._analysis.bifurcation.sample_cycles`, from any start time)."""
+    period = model.mesh_period
+    j = jnp.arange(n_cycles * spc + 1, dtype=jnp.result_type(period))
+    ts = (transient_cycles + j / spc) * period
+    cfg = SolveConfig(solver=DEFAULT_SOLVER, n_cycles=transient_cycles + n_cycles + 2, save_final=False,
+                      max_steps=max_steps)
+    sol = solve_traced(model, y, t0, ts[-1], rtol, atol, ts, None, cfg)
+    return sol.ts, sol.ys, sol.result
+
+
 @eqx.filter_jit
-def _run_chunk(model, y0s, rtol, atol, transient_cycles: int, n_cycles: int, spc: int, max_steps: int):
+def _run_chunk(model, y0s, t0s, rtol, atol, transient_cycles: int, n_cycles: int, spc: int, max_steps: int):
     """One vmapped chunk of members (module level, so repeated calls reuse the compilation)."""
 
-    def member(y):
-        ts, ys_, res = sample_cycles(model, y, 0.0, transient_cycles, n_cycles, rtol, atol,
-                                     samples_per_cycle=spc, max_steps=max_steps)
+    def member(y, t0):
+        ts, ys_, res = sample_from(model, y, t0, transient_cycles, n_cycles, rtol, atol, spc, max_steps)
         defl = jax.vmap(model.mesh_deflection)(ts, ys_)
         rate = jax.vmap(lambda t, q: jax.jvp(lambda s: model.mesh_deflection(t, s), (q,),
                                              (model.vector_field(t, q),))[1])(ts, ys_)
         return ts, ys_[::spc], defl, rate, res
 
-    return jax.vmap(member)(y0s)
+    return jax.vmap(member)(y0s, t0s)
 
 
 def basins(
@@ -230,6 +265,7 @@ def basins(
     *,
     components: tuple[int, int] = (0, 1),
     base_state=None,
+    phases=None,
     transient: float = 100.0,
     window: float = 6.0,
     max_period: int | None = None,
@@ -248,8 +284,12 @@ def basins(
         x_values, y_values: initial values of the state components ``components`` (default ``(0, 1)``:
             ``z`` and ``z'`` for Eq. 7), shapes ``(nx,)`` and ``(ny,)``.
         base_state: the other components (default: the rest state).
-        transient: excitation periods integrated before sampling (default 100), rounded up to whole mesh
-            periods; all members start at ``t = 0``.
+        phases: initial phases of the forcing, in excitation periods, each in ``[0, 1)``: the members start at
+            ``t0 = phase * T_e`` (``None``, default: one grid at ``t0 = 0``, arrays of shape ``(nx, ny)``; a
+            sequence adds a leading phase axis, ``(n_phases, nx, ny)``). All members are sampled at the same
+            times, so a later phase has a transient shorter by its start time.
+        transient: excitation periods from ``t = 0`` to the first sample (default 100), rounded up to whole mesh
+            periods; with ``phases`` at least one excitation period.
         window: excitation periods sampled after the transient (default 6), ``samples_per_cycle`` per mesh
             period; the period is detected over its second half.
         max_period: longest period looked for, in mesh periods (default: half the window less one, 35 for
@@ -287,6 +327,16 @@ def basins(
     check_positive("atol", atol)
     check_positive("period_rtol", period_rtol)
     chunk = check_int("chunk", chunk, lower=1)
+    if phases is None:
+        phase_list = np.zeros(1)
+    else:
+        phase_list = np.atleast_1d(np.asarray(phases, dtype=float))
+        if phase_list.ndim != 1 or phase_list.size == 0 or not np.all((phase_list >= 0) & (phase_list < 1)):
+            raise ValueError(f"phases = {phases!r} is out of range: allowed a non-empty 1-d sequence with "
+                             "0 <= phase < 1 (excitation periods)")
+        if transient < 1.0:
+            raise ValueError(f"transient = {transient!r} is out of range: allowed transient >= 1 excitation period "
+                             "with phases (every start must come before the first sample)")
     cycles_per_exc = float(model.excitation_period) / float(model.mesh_period)
     transient_cycles = int(math.ceil(transient * cycles_per_exc - 1e-9))
     n_cycles = max(4, int(math.ceil(window * cycles_per_exc - 1e-9)))
@@ -299,20 +349,22 @@ def basins(
     # the forcing period in mesh periods, when it is a whole number: the phases of one subharmonic differ by it
     shift = int(round(cycles_per_exc)) if abs(cycles_per_exc - round(cycles_per_exc)) < 1e-9 else 1
 
-    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    gp, gx, gy = np.meshgrid(phase_list, xs, ys, indexing="ij")
     n_members = gx.size
     y0 = np.tile(np.asarray(base), (n_members, 1))
     y0[:, i] = gx.ravel()
     y0[:, j] = gy.ravel()
+    t0 = gp.ravel() * float(model.excitation_period)
     size = min(chunk, n_members)
     pad = (-n_members) % size
     y0 = np.concatenate([y0, np.repeat(y0[-1:], pad, axis=0)])
+    t0 = np.concatenate([t0, np.repeat(t0[-1:], pad)])
 
     f = lambda v: jnp.asarray(v, dtype=float)
     outs = []
     for s in range(0, y0.shape[0], size):
-        out = _run_chunk(model, jnp.asarray(y0[s : s + size]), f(rtol), f(atol), transient_cycles, n_cycles, spc,
-                         max_steps)
+        out = _run_chunk(model, jnp.asarray(y0[s : s + size]), jnp.asarray(t0[s : s + size]), f(rtol), f(atol),
+                         transient_cycles, n_cycles, spc, max_steps)
         outs.append([np.asarray(a) for a in out])
     ts, poincare, defl, rate, res = (np.concatenate([o[k] for o in outs])[:n_members] for k in range(5))
     ok = (res == 0) & np.all(np.isfinite(poincare), axis=(-2, -1))
@@ -337,10 +389,10 @@ def basins(
         p = int(period[r])
         attractors.append(Attractor(new, p, int(impact[r]), final[r], samples[r, -max(p, 1):], int(counts[old]),
                                     float(counts[old]) / n_members))
-    shape = (xs.size, ys.size)
+    shape = (xs.size, ys.size) if phases is None else (phase_list.size, xs.size, ys.size)
     return BasinMap(xs, ys, (i, j), tuple(model.state_names), labels.reshape(shape), period.reshape(shape),
                     impact.reshape(shape), final.reshape(shape + (n_state,)), ok.reshape(shape), tuple(attractors),
-                    float(ts[0, -1]))
+                    float(ts[0, -1]), None if phases is None else phase_list)
 
 
-__all__ = ["Attractor", "BasinMap", "basins", "group_attractors", "reduce_periods"]
+__all__ = ["Attractor", "BasinMap", "basins", "group_attractors", "reduce_periods", "sample_from"]
