@@ -33,6 +33,8 @@ EXAMPLES = {
     "montecarlo": "rattlejax montecarlo iso_montecarlo --set pitch.grade=8 --set montecarlo.n=1024",
     "sensitivity": "rattlejax sensitivity clutch_sensitivity --set 'sensitivity.params=[\"clutch.k1\"]'",
     "reproduce": "rattlejax reproduce --out paper-figures",
+    "orbits": "rattlejax orbits zeta1e-2_orbits --set solver.rtol=1e-12 --set solver.atol=1e-12",
+    "basins": "rattlejax basins zeta1e-2_basins --set 'basins.phases=[0.0, 0.25, 0.5, 0.75]'",
 }
 
 
@@ -109,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
         "montecarlo": "Monte Carlo over Gaussian pitch deviations (ISO 1328 class) with confidence intervals",
         "sensitivity": "gradient of the rattle intensity with finite-difference check, sweep and design",
         "reproduce": "the paper's figures (Figs. 3-5 type) and their numbers",
+        "orbits": "periodic orbits by shooting with Floquet multipliers (a parameter list or a continued branch)",
+        "basins": "basins of attraction over initial states and phases, with each attractor's largest exponent",
     }
     from .commands import COMMANDS
 

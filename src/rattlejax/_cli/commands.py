@@ -575,6 +575,20 @@ def run_reproduce(data, model, label, out, quick=False, progress=True) -> dict:
     return _finish(out, summary, {}, label, started)
 
 
+def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
+    """Periodic orbits with Floquet multipliers (:func:`rattlejax._cli.dynamics_commands.run_orbits`)."""
+    from .dynamics_commands import run_orbits as run
+
+    return run(data, model, label, out, quick=quick, progress=progress)
+
+
+def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
+    """Basins of attraction and exponents per attractor (:func:`rattlejax._cli.dynamics_commands.run_basins`)."""
+    from .dynamics_commands import run_basins as run
+
+    return run(data, model, label, out, quick=quick, progress=progress)
+
+
 COMMANDS = {
     "simulate": (run_simulate, "paper_fig4"),
     "sweep": (run_sweep, "backlash_damping_sweep"),
@@ -583,4 +597,6 @@ COMMANDS = {
     "montecarlo": (run_montecarlo, "iso_montecarlo"),
     "sensitivity": (run_sensitivity, "clutch_sensitivity"),
     "reproduce": (run_reproduce, "paper_fig4"),
+    "orbits": (run_orbits, "zeta1e-2_orbits"),
+    "basins": (run_basins, "zeta1e-2_basins"),
 }

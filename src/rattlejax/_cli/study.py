@@ -15,6 +15,11 @@ A study file has these tables (all optional but ``[model]``; see the files in ``
     [bifurcation] param, values, mode, transient_cycles, samples
     [lyapunov]    k, duration, transient, interval (excitation periods)
     [montecarlo]  n, level
+    [orbits]      mode = "independent" | "continuation"; param, values (independent) or start, stop, step, diagram
+                  (continuation); period, unit, guess, t0, transient, tol, max_iter, monodromy
+    [basins]      x, y (initial values), components, phases (excitation periods), base_state, transient, window,
+                  max_period, period_rtol, chunk, samples_per_cycle; lyapunov_members, lyapunov_duration,
+                  lyapunov_rtols (the exponent per attractor; lyapunov_members = 0 skips it)
     [sensitivity] params, mode, fd_step; sweep_param, sweep_values; design_params, design_bounds, design_grid
     [output]      folder, format = "netcdf" | "zarr"
 
@@ -55,6 +60,13 @@ SCHEMA: dict[str, dict[str, tuple] | None] = {
     "sensitivity": {"params": _LIST, "mode": (str,), "fd_step": _NUM, "sweep_param": (str,),
                     "sweep_values": _ANY_NUM_OR_RANGE, "design_params": _LIST, "design_bounds": _LIST,
                     "design_grid": (int,), "max_iterations": (int,)},
+    "orbits": {"mode": (str,), "param": (str,), "values": _ANY_NUM_OR_RANGE, "start": _NUM, "stop": _NUM,
+               "step": _NUM, "diagram": (bool,), "period": _NUM, "unit": (str,), "guess": _LIST, "t0": _NUM,
+               "transient": _NUM, "tol": _NUM, "max_iter": (int,), "monodromy": (str,)},
+    "basins": {"x": _ANY_NUM_OR_RANGE, "y": _ANY_NUM_OR_RANGE, "components": _LIST, "phases": _ANY_NUM_OR_RANGE,
+               "base_state": _LIST, "transient": _NUM, "window": _NUM, "max_period": (int,), "period_rtol": _NUM,
+               "chunk": (int,), "samples_per_cycle": (int,), "lyapunov_members": (int,), "lyapunov_duration": _NUM,
+               "lyapunov_rtols": _LIST},
     "output": {"folder": (str,), "format": (str,)},
 }
 _INF = float("inf")
@@ -80,6 +92,14 @@ RANGES = {
     ("montecarlo", "n"): (1, True, 10**7, True), ("montecarlo", "level"): (0, False, 1, False),
     ("sensitivity", "fd_step"): (0, False, 1, False), ("sensitivity", "design_grid"): (2, True, 10**4, True),
     ("sensitivity", "max_iterations"): (1, True, 10**4, True),
+    ("orbits", "period"): (0, False, _MAX_PERIODS, True), ("orbits", "step"): (0, False, _INF, False),
+    ("orbits", "t0"): (-_INF, False, _INF, False), ("orbits", "transient"): (0, False, _MAX_PERIODS, True),
+    ("orbits", "tol"): (0, False, 1, False), ("orbits", "max_iter"): (1, True, 1000, True),
+    ("basins", "transient"): (0, False, _MAX_PERIODS, True), ("basins", "window"): (0, False, _MAX_PERIODS, True),
+    ("basins", "max_period"): (1, True, 10**5, True), ("basins", "period_rtol"): (0, False, 1, False),
+    ("basins", "chunk"): (1, True, 10**7, True), ("basins", "samples_per_cycle"): (2, True, 10**4, True),
+    ("basins", "lyapunov_members"): (0, True, 10**4, True),
+    ("basins", "lyapunov_duration"): (0, False, _MAX_PERIODS, True),
 }
 _COMMON = {"study": None, "model": None, "parameters": None, "solver": None, "output": None}
 #: the tables (and, where a table is shared, the keys) each command reads; anything else is refused
@@ -90,6 +110,8 @@ COMMAND_KEYS = {
     "lyapunov": {**_COMMON, "lyapunov": None},
     "montecarlo": {**_COMMON, "pitch": None, "time": ("transient", "duration", "unit"), "montecarlo": None},
     "sensitivity": {**_COMMON, "time": ("transient", "duration"), "sensitivity": None},
+    "orbits": {**_COMMON, "orbits": None},
+    "basins": {**_COMMON, "basins": None},
 }
 #: keys that only one model type reads
 MODEL_KEYS = {("model", "seed"): ("gear1dof",)}
@@ -101,6 +123,9 @@ CHOICES = {
     ("bifurcation", "mode"): ("independent", "continuation"),
     ("sensitivity", "mode"): ("reverse", "forward"),
     ("output", "format"): ("netcdf", "zarr"),
+    ("orbits", "mode"): ("independent", "continuation"),
+    ("orbits", "unit"): ("excitation", "mesh", "time"),
+    ("orbits", "monodromy"): ("variational", "jacfwd"),
 }
 
 
