@@ -93,6 +93,7 @@ nav:
       - Several devices and hosts: how-to/devices.md
       - Choosing an engine and a solver: how-to/solvers.md
       - Reproducing the paper: how-to/reproduce.md
+      - Load sharing of pitch errors: how-to/pitch-load-sharing.md
   - Notebooks:
       - The paper, reproduced: notebooks/01_paper_reproduced.ipynb
       - Monte Carlo over an ISO 1328 class: notebooks/02_montecarlo_iso.ipynb

@@ -105,3 +105,58 @@ class SatoStiffness(AbstractMeshStiffness):
         r = lambda x: smooth_ramp(x, w)
         a = (20.0 / 3.0) / d
         return 1.0 + a * (r(phase) - r(phase - 0.1 * d) - r(phase - 0.9 * d) + r(phase - d))
+
+    def pair_split(self, t: Float[ArrayLike, ""], period: Float[ArrayLike, ""]):
+        r"""The two tooth pairs' shares of :meth:`__call__` at time ``t``: ``(n_in, k_out, k_in)``.
+
+        Cycle ``n`` starts when tooth pair ``n`` enters mesh; during the double-contact zone ``0 <= tau < d``
+        (``d = (eps_alpha - 1) T_z``) pair ``n`` (incoming, ``k_in``) and pair ``n - 1`` (outgoing, ``k_out``)
+        are both in contact, afterwards pair ``n`` alone. Past the middle of the single-contact zone the cycle is
+        centred on the next one exactly as in :meth:`__call__`, so ``n_in`` is the index (a float) of the pair
+        whose entry is nearest: there ``k_in = 0`` and the pair carrying the load is ``n_in - 1``.
+
+        The paper (Eq. 8) gives only the sum ``k = k_out + k_in``. Its split is fixed here by four choices the
+        paper does not make:
+
+        1. each pair's stiffness is continuous along its path of contact: ``k_in`` starts at 0 when the pair
+           enters and reaches the single-pair value 1 where single contact begins (``tau = d``); ``k_out``
+           falls from 1 to 0 over the same zone;
+        2. the path of contact is symmetric: ``k_out(tau) = k_in(d - tau)``;
+        3. the shares are piecewise linear with Eq. 8's own breakpoints ``0, 0.1 d, 0.9 d, d`` (no new kinks,
+           so the solver's ``step_ts`` stay the same);
+        4. the rise of Eq. 8 (``0 <= tau < 0.1 d``) is the incoming pair's engagement alone and its fall
+           (``0.9 d <= tau < d``) the outgoing pair's release alone.
+
+        (1)-(3) leave one number free, the incoming share ``a`` at ``tau = 0.1 d`` (``0 <= a <= 5/3``, the
+        outgoing share there is ``5/3 - a``); (4) sets ``a = 2/3``. The incoming pair then carries
+
+        - ``0 <= tau < 0.1 d``: ``k_in = (20/3) tau / d`` (0 to 2/3), ``k_out = 1``,
+        - ``0.1 d <= tau < 0.9 d``: ``k_in = 2/3 + (5/12)(tau - 0.1 d) / d`` (2/3 to 1), ``k_out = 5/3 - k_in``,
+        - ``0.9 d <= tau < d``: ``k_in = 1``, ``k_out = (20/3)(d - tau) / d`` (2/3 to 0),
+        - ``d <= tau < T_z``: ``k_in = 1``, ``k_out = 0``,
+
+        so a pair's stiffness along its path rises 0 -> 2/3 -> 1, stays 1 in single contact and falls
+        1 -> 2/3 -> 0: low at tip contact, highest in the middle, as the per-pair stiffness of ISO 6336-1 and
+        Sato et al. are shaped. ``k_in`` is written with the same ramps as :meth:`__call__`
+        (``k_in = s_r r(p) + (s_m - s_r) r(p - 0.1 d) - s_m r(p - 0.9 d)``, ``s_r = 20 / (3 d)``,
+        ``s_m = 5 / (12 d)``) and ``k_out = k - k_in``, so the shares sum to :meth:`__call__` in the exact
+        (``width = 0``) and the smoothed form alike (up to one rounding).
+
+        Args:
+            t: time, scalar (same unit as ``period``); period: mesh period ``T_z``.
+
+        Returns:
+            ``(n_in, k_out, k_in)``: scalars; stiffnesses relative to the single-pair stiffness.
+        """
+        n, tau = cycle_time(t, period)
+        phase = tau / period
+        d = self.eps_alpha - 1.0
+        late = phase >= 0.5 * (1.0 + d)
+        phase = jnp.where(late, phase - 1.0, phase)
+        n_in = jnp.where(late, n + 1.0, n)
+        w = self.width
+        r = lambda x: smooth_ramp(x, w)
+        rise, mid = (20.0 / 3.0) / d, (5.0 / 12.0) / d
+        k = 1.0 + rise * (r(phase) - r(phase - 0.1 * d) - r(phase - 0.9 * d) + r(phase - d))
+        k_in = rise * r(phase) + (mid - rise) * r(phase - 0.1 * d) - mid * r(phase - 0.9 * d)
+        return n_in, k - k_in, k_in
