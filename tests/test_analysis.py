@@ -124,3 +124,29 @@ def test_reference_lines_of_the_paper_case():
     assert lines["rot*1"] == pytest.approx(lines["E1"] / 2)
     d = rj.reference_lines(rj.default_driveline())
     assert d["mesh"] == pytest.approx(360.0) and d["E1"] == pytest.approx(30.0) and d["mode1"] == pytest.approx(10.0, rel=1e-3)
+
+
+def test_plot_functions_draw_on_the_given_axes_and_never_switch_the_backend(tmp_path):
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    backend = matplotlib.get_backend()
+    lam = np.array([[0.1, -0.2], [np.inf, 0.3]])
+    ok = np.array([[True, True], [False, True]])
+    ax = Figure().subplots()
+    assert rj.plot_exponent_map(lam, ok, [1.0, 2.0], [1e-3, 1e-2], ax=ax) is ax
+    shown = np.ma.filled(ax.collections[0].get_array().astype(float), np.nan).reshape(2, 2)
+    np.testing.assert_array_equal(shown, np.where(ok, lam, np.nan))  # a failed member is left blank
+    ax = Figure().subplots()
+    values, intensity, gradient = np.array([1.0, 2.0, 3.0, 4.0]), np.array([1.0, 4.0, 9.0, 16.0]), 2 * np.arange(1.0, 5)
+    keep = np.array([True, True, False, True])
+    assert rj.plot_sensitivity_curve("k1", values, intensity, gradient, keep, ax=ax) is ax
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), intensity[keep])
+    x = np.random.default_rng(0).normal(size=200)
+    sizes = np.array([10, 100, 200])
+    conv = np.array([[x[:n].mean(), x[:n].mean() - 0.1, x[:n].mean() + 0.1] for n in sizes])
+    fig = rj.plot_distributions({"q": x}, {"q": rj.exceedance(x, 0.95)}, sizes, {"q": conv}, {"q": "q [N]"}, 0.95,
+                                path=tmp_path / "mc.png")
+    counts = [p.get_height() for p in fig.axes[0].patches]
+    assert sum(counts) == x.size and (tmp_path / "mc.png").stat().st_size > 0
+    assert matplotlib.get_backend() == backend

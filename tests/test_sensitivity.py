@@ -1,5 +1,7 @@
 """Gradients of the rattle intensity: AD (reverse and forward) against central differences; design."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -87,11 +89,13 @@ def test_sweep_gradient_matches_slope_of_the_curve():
 
 
 def test_timing_parameter_with_exact_kinks_warns():
-    from rattlejax._design.sensitivity import _warn_timing
-
-    with pytest.warns(UserWarning, match="stiffness.width"):
-        _warn_timing(periodic_gear(), ("zeta", "nu"))
-    _warn_timing(rj.set_path(periodic_gear(), "stiffness.width", 0.02), ("nu",))  # smoothed: silent
+    # the warning comes before the values are checked: an empty sweep stops right after it, nothing compiles
+    with pytest.warns(UserWarning, match="stiffness.width"), pytest.raises(ValueError, match="values"):
+        rj.sensitivity_sweep(periodic_gear(), "nu", [])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # smoothed kinks: silent
+        with pytest.raises(ValueError, match="values"):
+            rj.sensitivity_sweep(rj.set_path(periodic_gear(), "stiffness.width", 0.02), "nu", [])
 
 
 def test_bad_parameter_names_and_modes_fail_before_compiling():
@@ -135,3 +139,15 @@ def test_ensemble_summary_flags_diverging_member_gradients():
     periodic = rj.Sensitivity(("eta",), np.array([16.67]), np.ones(4), fd * (1 + 1e-5), fd, np.ones(4, bool), "reverse", 1e-4)
     s = periodic.ensemble_summary()
     assert not s["ill_conditioned"][0] and s["agree"][0]
+
+
+def test_solver_settings_reach_the_objective_and_the_loose_form_still_works():
+    settings = rj.SolverSettings(rtol=1e-10, atol=1e-9)
+    assert rj.RattleObjective(rtol=1e-10).settings == settings == rj.RattleObjective(settings=settings).settings
+    assert rj.RattleObjective().settings == rj.SolverSettings(rtol=1e-9, atol=1e-9)  # the objective's default
+    assert rj.RattleObjective(settings=settings, rtol=1e-7).rtol == 1e-7  # a loose keyword overrides
+    # a step limit of 3 cannot cover one excitation period: the member must report the failure
+    tiny = rj.RattleObjective(transient=0.0, duration=0.2)
+    sw = rj.sensitivity_sweep(periodic_gear(), "zeta", [0.05], objective=tiny,
+                              settings=rj.SolverSettings(max_steps=3))
+    assert not sw.ok[0]

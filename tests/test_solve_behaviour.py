@@ -125,9 +125,7 @@ def test_vmapped_members_equal_single_solves_and_failure_stays_local():
 
 
 def test_changing_numbers_does_not_recompile():
-    from rattlejax._solver import solve as _solve
-
-    traced = eqx.debug.assert_max_traces(_solve.solve_traced.__wrapped__ if hasattr(_solve.solve_traced, "__wrapped__") else _solve.solve_traced, max_traces=1)
+    traced = eqx.debug.assert_max_traces(rj.solve_traced, max_traces=1)
     jitted = eqx.filter_jit(traced)
     m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     cfg = rj.SolveConfig(n_cycles=30, save_final=True, max_steps=100_000)

@@ -103,21 +103,17 @@ from ._ensembles.montecarlo import (
 from ._design.objective import RattleObjective as RattleObjective
 from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path, with_pitch as with_pitch
 from ._kernels.pitch import PitchDeviations as PitchDeviations
-from ._kernels.load_sharing import (
-    PITCH_SHARING as PITCH_SHARING,
-    pair_mesh_terms as pair_mesh_terms,
-    shared_backlash_force as shared_backlash_force,
-    shared_contact_factor as shared_contact_factor,
-    shared_error as shared_error,
-)
 from ._analysis.plots import (
     plot_bifurcation as plot_bifurcation,
+    plot_distributions as plot_distributions,
+    plot_exponent_map as plot_exponent_map,
     plot_regime_map as plot_regime_map,
+    plot_sensitivity_curve as plot_sensitivity_curve,
     plot_spectrum as plot_spectrum,
     plot_time_history as plot_time_history,
 )
 from ._models.reduction import reduce_to_single_dof as reduce_to_single_dof
-from ._analysis.reproduce import driveline_rattle_figure as driveline_rattle_figure
+from ._analysis.reproduce import driveline_rattle_figure as driveline_rattle_figure, reproduce as reproduce
 from ._design.sensitivity import (
     Sensitivity as Sensitivity,
     SensitivitySweep as SensitivitySweep,

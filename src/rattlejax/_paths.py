@@ -12,6 +12,7 @@ import difflib
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 
 def _walk(obj, parts):
@@ -96,17 +97,25 @@ def check_tree(model) -> None:
     visit(model)
 
 
-def _holder(model):
-    """The module that holds the pitch deviations and tooth counts: the model, or a driveline's ``params``."""
-    return model.params if hasattr(model, "params") else model
+def check_points(model, params, points) -> None:
+    """Validate ``model`` at every parameter point before anything is compiled: ``params`` is a sequence of
+    paths (or ``(model, value) -> model`` callables), ``points`` an array of shape ``(n_points, len(params))``.
+    Each point is set and its tree checked (:func:`check_tree`), so a bad grid value is reported with the
+    parameter's own message (name, value, allowed range)."""
+    setters = [setter(p) for p in params]
+    for point in np.asarray(points, dtype=float).reshape(-1, len(setters)):
+        m = model
+        for set_value, v in zip(setters, point):
+            m = set_value(m, v)
+        check_tree(m)
 
 
 def tooth_counts(model) -> tuple[int, int | None]:
-    """``(z1, z2)`` of a model (``z2`` is ``None`` for Eq. 7, which does not carry it)."""
-    holder = _holder(model)
-    return holder.z1, getattr(holder, "z2", None)
+    """``(z1, z2)`` of a model (``z2`` is ``None`` for Eq. 6 / Eq. 7, which do not carry it)."""
+    return model.tooth_counts
 
 
 def with_pitch(model, pitch):
-    """A copy of ``model`` with its pitch deviations replaced (``None`` for error-free gears)."""
-    return eqx.tree_at(lambda m: _holder(m).pitch, model, pitch, is_leaf=lambda x: x is None)
+    """A copy of ``model`` with its pitch deviations replaced (``None`` for error-free gears):
+    :meth:`AbstractRattleModel.with_pitch`."""
+    return model.with_pitch(pitch)

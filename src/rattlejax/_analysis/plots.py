@@ -21,11 +21,7 @@ def _axes(ax, figsize=(8, 4), path=None):
 
 
 def _units(model):
-    return ("t*", "f*") if hasattr(model, "nu") else ("t [s]", "f [Hz]")
-
-
-def _is_dimensionless(model) -> bool:
-    return hasattr(model, "nu")
+    return ("t*", "f*") if model.is_dimensionless else ("t [s]", "f [Hz]")
 
 
 def plot_time_history(sol, ax=None, quantity: str = "force", *, t_range=None, mark_impacts: bool = True):
@@ -39,7 +35,7 @@ def plot_time_history(sol, ax=None, quantity: str = "force", *, t_range=None, ma
     ax = _axes(ax)
     tl, _ = _units(sol.model)
     ts = np.asarray(sol.ts)
-    dimensionless = _is_dimensionless(sol.model)
+    dimensionless = sol.model.is_dimensionless
     keep = np.ones(ts.shape, bool) if t_range is None else (ts >= t_range[0]) & (ts <= t_range[1])
     if quantity == "force":
         ax.plot(ts[keep], np.asarray(sol.mesh_force())[keep], lw=0.6)
@@ -67,7 +63,7 @@ def plot_spectrum(f, amplitude, peaks=(), ax=None, model=None, fmax=None, ylabel
     """Log-amplitude spectrum with labelled peaks (from :func:`rattlejax.find_peaks`). ``ylabel`` should name
     the signal and its unit (default: "amplitude", with ``[x_st]`` for an Eq. 7 ``model``)."""
     if ylabel is None:
-        ylabel = "amplitude [x_st]" if model is not None and _is_dimensionless(model) else "amplitude"
+        ylabel = "amplitude [x_st]" if model is not None and model.is_dimensionless else "amplitude"
     ax = _axes(ax)
     f = np.asarray(f)
     a = np.asarray(amplitude)
@@ -102,11 +98,15 @@ def _log_spaced(values) -> bool:
     return bool(np.allclose(r, r[0], rtol=1e-6) and abs(r[0] - 1) > 1e-6 and not np.allclose(np.diff(v), v[1] - v[0]))
 
 
-def plot_regime_map(rm, path=None):
+def plot_regime_map(rm, path=None, axes=None):
     """Three panels over the grid: impact class, period (mesh periods; 0 = aperiodic), RMS dynamic force
     (model units: ``P_N`` for Eq. 7, N for the drivelines). Log-spaced parameters get log axes. With ``path``
-    the figure is drawn without pyplot (no backend is switched) and saved."""
-    if path is None:
+    the figure is drawn without pyplot (no backend is switched) and saved; ``axes``: three existing axes.
+    Returns the figure."""
+    if axes is not None:
+        axes = np.asarray(axes).reshape(3)
+        fig = axes[0].figure
+    elif path is None:
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
@@ -129,4 +129,94 @@ def plot_regime_map(rm, path=None):
         fig.colorbar(m, ax=ax)
     if path is not None:
         fig.savefig(path, dpi=110)
+    return fig
+
+
+def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None):
+    """Heat map of the largest Lyapunov exponent ``largest`` (shape ``(len(eta), len(zeta))``, per unit ``t*``)
+    over backlash ``eta`` and damping ``zeta`` (log-scaled axis), diverging around 0 (> 0: chaotic); members
+    with ``success`` False are left blank. Returns the axes (saved to ``path`` when given, without pyplot)."""
+    lam = np.asarray(largest)
+    ok = np.asarray(success)
+    ax = _axes(ax, (7, 5), path)
+    lim = np.nanmax(np.abs(lam[ok])) if ok.any() else 1.0
+    data = np.where(ok, lam, np.nan)
+    mesh = ax.pcolormesh(np.asarray(zeta), np.asarray(eta), data, cmap="RdBu_r", vmin=-lim, vmax=lim, shading="nearest")
+    ax.set_xscale("log")
+    ax.set(xlabel="damping ratio zeta", ylabel="backlash eta [x_st]", title="Largest Lyapunov exponent (per unit t*)")
+    ax.figure.colorbar(mesh, ax=ax, label="lambda_1 (> 0: chaotic)")
+    if path is not None:
+        ax.figure.savefig(path, dpi=110)
+    return ax
+
+
+def plot_sensitivity_curve(param: str, values, intensity, gradient, ok, ax=None, unit: str = ""):
+    """Rattle intensity (left axis) and its AD gradient (right axis) against the swept parameter ``param``
+    (arrays of shape ``(n,)``; members with ``ok`` False are left out), with ``np.gradient`` of the intensity
+    curve as a visual cross-check. Returns the left axes (the gradient's twin axes share its figure)."""
+    ok = np.asarray(ok, dtype=bool)
+    x, y, g = np.asarray(values)[ok], np.asarray(intensity)[ok], np.asarray(gradient)[ok]
+    ax = _axes(ax, (6.4, 3.8))
+    ax.plot(x, y, "o-", color="C0", label="rattle intensity")
+    ax.set_xlabel(f"{param} {unit}".strip())
+    ax.set_ylabel("rattle intensity (RMS alternating mesh force)", color="C0")
+    ax2 = ax.twinx()
+    ax2.plot(x, g, "s--", color="C1", label="gradient (AD)")
+    if ok.sum() > 2:
+        ax2.plot(x, np.gradient(y, x), ":", color="C2", label="np.gradient of the curve")
+    ax2.set_ylabel(f"d intensity / d {param}", color="C1")
+    ax2.legend(loc="upper left", fontsize=8)
+    return ax
+
+
+def plot_distributions(samples: dict, exceedance_curves: dict, sizes, convergence: dict, labels: dict,
+                       level: float, path=None, axes=None):
+    """One row per quantity (Monte Carlo members): histogram, exceedance ``P(X > x)`` with its confidence band,
+    and the mean with its interval against the number of members.
+
+    Args:
+        samples: name -> finite member values, shape ``(n,)``.
+        exceedance_curves: name -> ``(x, p, lo, hi)`` (:func:`rattlejax.exceedance`).
+        sizes: member counts ``(m,)`` of the convergence column; convergence: name -> ``(m, 3)`` rows
+            ``(mean, lo, hi)`` (:func:`rattlejax.mean_ci` of growing prefixes).
+        labels: name -> axis label with its unit; level: confidence level of the bands.
+        path: save the figure there (drawn without pyplot); axes: an existing ``(len(samples), 3)`` array.
+
+    Returns:
+        the figure.
+    """
+    names = list(samples)
+    if axes is None:
+        size = (13, 3.5 * len(names))
+        if path is None:
+            import matplotlib.pyplot as plt
+
+            fig, axes = plt.subplots(len(names), 3, figsize=size, squeeze=False, constrained_layout=True)
+        else:
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=size, constrained_layout=True)
+            axes = fig.subplots(len(names), 3, squeeze=False)
+    axes = np.asarray(axes).reshape(len(names), 3)
+    fig = axes[0, 0].figure
+    percent = f"{int(level * 100)} %"
+    for row, name in enumerate(names):
+        x = np.asarray(samples[name])
+        hist, exc, conv = axes[row]
+        hist.hist(x, bins=max(5, int(np.sqrt(x.size))), color="C0", alpha=0.8)
+        hist.set(xlabel=labels[name], ylabel="members")
+        v, p, lo, hi = exceedance_curves[name]
+        exc.step(v, p, where="post", color="C1")
+        exc.fill_between(v, lo, hi, step="post", color="C1", alpha=0.2, label="DKW band")
+        exc.set_yscale("log")
+        exc.set(xlabel=labels[name], ylabel="P(X > x)")
+        exc.legend(fontsize=8)
+        c = np.asarray(convergence[name])
+        conv.plot(sizes, c[:, 0], "o-", color="C2")
+        conv.fill_between(sizes, c[:, 1], c[:, 2], color="C2", alpha=0.25, label=f"{percent} CI")
+        conv.set_xscale("log")
+        conv.set(xlabel="realisations N", ylabel=f"mean {labels[name]}")
+        conv.legend(fontsize=8)
+    if path is not None:
+        fig.savefig(path, dpi=120)
     return fig

@@ -69,24 +69,13 @@ def reference_lines(model: AbstractRattleModel, n_orders: int = 6) -> dict[str, 
     linearised, clutch stage 1)."""
     f_exc = 1.0 / float(model.excitation_period)
     f_mesh = 1.0 / float(model.mesh_period)
-    cylinders = getattr(model, "cylinders", None) or getattr(getattr(model, "torque", None), "cylinders", None)
-    if cylinders is None:
-        cylinders = model.params.engine.cylinders
-    f_rot = f_exc / (0.5 * cylinders)
+    f_rot = f_mesh / model.tooth_counts[0]  # the pinion turns once per z1 mesh cycles
     lines = {f"E{l}": l * f_exc for l in range(1, n_orders + 1)}
     for k in range(1, 2 * n_orders + 1):
         lines.setdefault(f"rot*{k}", k * f_rot)
     lines["mesh"] = f_mesh
     lines["mesh*2"] = 2 * f_mesh
-    if hasattr(model, "params"):
-        from .._models.modes import linear_modes
-
-        for i, f in enumerate(linear_modes(model.params).frequencies_hz, 1):
-            lines[f"mode{i}"] = float(f)
-    elif hasattr(model, "nu"):
-        lines["f_n"] = float(np.sqrt(model.stiffness.mean())) / (2 * np.pi)
-    else:
-        lines["f_n"] = float(np.sqrt(model.pair_stiffness * model.stiffness.mean() / model.mass)) / (2 * np.pi)
+    lines.update(model.natural_frequencies())
     return lines
 
 

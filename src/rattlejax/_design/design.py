@@ -15,7 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .objective import RattleObjective
-from .._paths import check_tree, set_path
+from .._paths import check_points
+from .._solver.batching import pad_rows
+from .._solver.solve import SolverSettings
 from .sensitivity import _check_params, _value_and_grad, _values
 from .._validation import check_int
 
@@ -58,7 +60,8 @@ def _check_bounds(params, bounds):
 
 
 def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjective | None = None,
-                    max_iterations: int = 30, tolerance: float = 1e-6) -> DesignResult:
+                    max_iterations: int = 30, tolerance: float = 1e-6,
+                    settings: SolverSettings | None = None) -> DesignResult:
     """Minimise the rattle intensity over ``params`` within box ``bounds`` (L-BFGS-B with AD gradients).
 
     Args:
@@ -68,21 +71,18 @@ def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjectiv
         x0: start (default: the model's current values, clipped into the bounds).
         objective: :class:`RattleObjective`.
         max_iterations: L-BFGS-B iterations; tolerance: its relative decrease tolerance (``ftol``).
+        settings: :class:`rattlejax.SolverSettings` of the solves (given, it replaces ``objective``'s).
 
     A gradient optimiser finds a local minimum; compare with :func:`grid_search` (the README and the
     sensitivity notebook do).
     """
     from scipy.optimize import minimize
 
-    objective = RattleObjective() if objective is None else objective
+    objective = (RattleObjective() if objective is None else objective).with_settings(settings)
     params, current = _check_params(model, params)
     bounds = _check_bounds(params, bounds)
     max_iterations = check_int("max_iterations", max_iterations, lower=1)
-    for corner in itertools.product(*bounds):
-        m = model
-        for p, v in zip(params, corner):
-            m = set_path(m, p, v)
-        check_tree(m)
+    check_points(model, params, np.array(list(itertools.product(*bounds))))
     lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     start = np.clip(current if x0 is None else np.asarray(x0, dtype=float), lo, hi)
     static, numbers = objective.static(model), objective.numbers()
@@ -108,10 +108,11 @@ def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjectiv
 
 
 def grid_search(model, params, grids, *, objective: RattleObjective | None = None,
-                batch: int = 64) -> DesignResult:
+                batch: int = 64, settings: SolverSettings | None = None) -> DesignResult:
     """Evaluate the rattle intensity on the cartesian product of ``grids`` (one 1-d array per parameter),
-    ``batch`` points per vmapped call, and return the best point (``history`` holds every point)."""
-    objective = RattleObjective() if objective is None else objective
+    ``batch`` points per vmapped call, and return the best point (``history`` holds every point);
+    ``settings`` as in :func:`minimise_rattle`."""
+    objective = (RattleObjective() if objective is None else objective).with_settings(settings)
     params, _ = _check_params(model, params)
     if len(params) == 1 and np.ndim(grids[0]) == 0:
         grids = [grids]
@@ -119,18 +120,14 @@ def grid_search(model, params, grids, *, objective: RattleObjective | None = Non
     if len(grids) != len(params):
         raise ValueError(f"grids has {len(grids)} arrays; one is needed per parameter {params}")
     points = np.array(list(itertools.product(*grids)))
-    for x in points:
-        m = model
-        for p, v in zip(params, x):
-            m = set_path(m, p, v)
-        check_tree(m)
+    check_points(model, params, points)
     static, numbers = objective.static(model), objective.numbers()
     batch = check_int("batch", batch, lower=1)
     batch = min(batch, len(points))
     values = []
     for i in range(0, len(points), batch):
         chunk = points[i:i + batch]
-        pad = np.concatenate([chunk, np.repeat(chunk[-1:], batch - len(chunk), axis=0)])
+        pad = pad_rows(chunk, batch)  # one compiled batch width for every chunk
         out, ok = _values(model, params, jnp.asarray(pad), static, numbers)
         out = np.where(np.asarray(ok), np.asarray(out), np.inf)
         values.append(out[: len(chunk)])

@@ -7,12 +7,15 @@ import math
 
 import jax.numpy as jnp
 
-from .._solver.solve import SOLVERS, SolveConfig, integrate_quadrature, solve_traced
-from .._validation import check_choice, check_int, check_nonnegative, check_positive
+from .._solver.solve import SolveConfig, SolverSettings, integrate_quadrature, solve_traced, solver_settings
+from .._validation import check_choice, check_nonnegative, check_positive
 
 
 #: What :class:`RattleObjective` takes the RMS of.
 QUANTITIES = ("mesh_force", "elastic_force")
+#: The objective's solver defaults: the library's (:class:`rattlejax.SolverSettings`) with tolerances 1e-9, so
+#: that central differences at the default relative step 1e-4 resolve the gradient (error ~ tol / h).
+OBJECTIVE_SETTINGS = SolverSettings(rtol=1e-9, atol=1e-9)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,28 +43,43 @@ class RattleObjective:
 
     Attributes:
         transient, duration: excitation periods (floats >= 0 and > 0).
-        rtol, atol: solver tolerances.
-        solver: a name in ``rattlejax.SOLVERS``.
-        max_steps: step limit (a member that reaches it reports ``ok = False``).
+        settings: :class:`rattlejax.SolverSettings` (method, tolerances, step limit; a member that reaches the
+            step limit reports ``ok = False``), as every entry point takes it; default
+            ``SolverSettings(rtol=1e-9, atol=1e-9)`` (``OBJECTIVE_SETTINGS``).
+        rtol, atol, solver, max_steps: the older loose form; given, they override ``settings``' fields. After
+            construction they hold the values in use (the fields of ``settings``).
         quantity: ``"mesh_force"`` or ``"elastic_force"`` (see above).
     """
 
     transient: float = 20.0
     duration: float = 10.0
-    rtol: float = 1e-9
-    atol: float = 1e-9
-    solver: str = "tsit5"
-    max_steps: int = 1_000_000
+    rtol: float | None = None
+    atol: float | None = None
+    solver: str | None = None
+    max_steps: int | None = None
     quantity: str = "mesh_force"
+    settings: SolverSettings | None = None
 
     def __post_init__(self):
         check_nonnegative("transient", self.transient)
         check_positive("duration", self.duration)
-        check_positive("rtol", self.rtol)
-        check_positive("atol", self.atol)
-        check_choice("solver", self.solver, SOLVERS)
-        check_int("max_steps", self.max_steps, lower=1)
         check_choice("quantity", self.quantity, QUANTITIES)
+        if self.settings is not None and not isinstance(self.settings, SolverSettings):
+            raise ValueError(f"settings = {self.settings!r} must be a rattlejax.SolverSettings")
+        settings = solver_settings(self.settings if self.settings is not None else self.solver, rtol=self.rtol,
+                                   atol=self.atol, max_steps=self.max_steps, default=OBJECTIVE_SETTINGS)
+        if self.settings is not None and self.solver is not None:
+            settings = settings.replace(method=self.solver)
+        for name, value in (("settings", settings), ("rtol", settings.rtol), ("atol", settings.atol),
+                            ("solver", settings.method), ("max_steps", settings.max_steps)):
+            object.__setattr__(self, name, value)
+
+    def with_settings(self, settings: SolverSettings | None) -> "RattleObjective":
+        """The same objective with the solver ``settings`` (``None``: unchanged)."""
+        if settings is None:
+            return self
+        return RattleObjective(transient=self.transient, duration=self.duration, quantity=self.quantity,
+                               settings=settings)
 
     def static(self, model, adjoint: str = "recursive") -> "_StaticObjective":
         """The structural part for ``model`` (hashable; changing it recompiles)."""

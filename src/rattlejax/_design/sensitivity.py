@@ -16,7 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .objective import RattleObjective, objective_traced
-from .._paths import check_tree, get_path, set_path
+from .._analysis.plots import plot_sensitivity_curve
+from .._kernels.stiffness import SatoStiffness
+from .._paths import check_points, check_tree, get_path, set_path
+from .._solver.solve import SolverSettings
 from .._validation import check_choice, check_int, check_positive
 
 MODES = ("reverse", "forward")
@@ -163,9 +166,8 @@ TIMING_PARAMS = ("nu", "engine.speed", "params.engine.speed", "stiffness.eps_alp
 
 
 def _warn_timing(model, params):
-    stiffness = getattr(model, "stiffness", None)
-    width = getattr(stiffness, "width", None)
-    if width is None or float(width) > 0:
+    # only the Eq. 8 trapezoid has kinks that move with these parameters (a constant stiffness has none)
+    if not isinstance(model.stiffness, SatoStiffness) or float(model.stiffness.width) > 0:
         return
     moving = [p for p in params if p in TIMING_PARAMS]
     if moving:
@@ -195,6 +197,7 @@ def sensitivity(
     realisations: int = 0,
     pitch=None,
     seed: int = 0,
+    settings: SolverSettings | None = None,
 ) -> Sensitivity:
     """Gradient of the rattle intensity (:class:`RattleObjective`) with respect to ``params``.
 
@@ -223,11 +226,12 @@ def sensitivity(
         mode: ``"reverse"`` or ``"forward"``.
         check: also compute the central differences.
         fd_step: relative finite-difference step.
+        settings: :class:`rattlejax.SolverSettings` of the solves (given, it replaces ``objective``'s).
 
     Returns:
         :class:`Sensitivity`.
     """
-    objective = RattleObjective() if objective is None else objective
+    objective = (RattleObjective() if objective is None else objective).with_settings(settings)
     check_choice("mode", mode, MODES)
     check_positive("fd_step", fd_step)
     check_tree(model)
@@ -282,38 +286,24 @@ class SensitivitySweep:
 
 
 def sensitivity_sweep(model, param: str, values, *, objective: RattleObjective | None = None,
-                      mode: str = "forward") -> SensitivitySweep:
+                      mode: str = "forward", settings: SolverSettings | None = None) -> SensitivitySweep:
     """Rattle intensity and d(intensity)/d(param) at each of ``values`` (one vmapped call; ``mode`` as in
-    :func:`sensitivity`, forward by default since there is one parameter)."""
-    objective = RattleObjective() if objective is None else objective
+    :func:`sensitivity`, forward by default since there is one parameter; ``settings`` as there)."""
+    objective = (RattleObjective() if objective is None else objective).with_settings(settings)
     check_choice("mode", mode, MODES)
     params, _ = _check_params(model, param)
     _warn_timing(model, params)
     vals = np.atleast_1d(np.asarray(values, dtype=float))
     if vals.ndim != 1 or vals.size == 0 or not np.all(np.isfinite(vals)):
         raise ValueError(f"values = {values!r} must be a non-empty 1-d array of finite numbers")
-    for v in vals:
-        check_tree(set_path(model, params[0], v))
+    check_points(model, params, vals[:, None])
     static = objective.static(model, adjoint="forward" if mode == "forward" else "recursive")
     value, grad, ok = _swept_value_and_grad(model, params, jnp.asarray(vals[:, None]), static, objective.numbers(), mode)
     return SensitivitySweep(params[0], vals, np.asarray(value), np.asarray(grad)[:, 0], np.asarray(ok))
 
 
 def plot_sensitivity_sweep(sweep: SensitivitySweep, ax=None, unit: str = ""):
-    """Rattle intensity (left axis) and its gradient (right axis) against the swept parameter."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(6.4, 3.8))
-    ok = sweep.ok
-    ax.plot(sweep.values[ok], sweep.intensity[ok], "o-", color="C0", label="rattle intensity")
-    ax.set_xlabel(f"{sweep.param} {unit}".strip())
-    ax.set_ylabel("rattle intensity (RMS alternating mesh force)", color="C0")
-    ax2 = ax.twinx()
-    ax2.plot(sweep.values[ok], sweep.gradient[ok], "s--", color="C1", label="gradient (AD)")
-    fd = np.gradient(sweep.intensity[ok], sweep.values[ok]) if ok.sum() > 2 else None
-    if fd is not None:
-        ax2.plot(sweep.values[ok], fd, ":", color="C2", label="np.gradient of the curve")
-    ax2.set_ylabel(f"d intensity / d {sweep.param}", color="C1")
-    ax2.legend(loc="upper left", fontsize=8)
-    return ax
+    """Rattle intensity (left axis) and its gradient (right axis) against the swept parameter: the figure is
+    drawn by :func:`rattlejax.plot_sensitivity_curve` (returns the left axes)."""
+    return plot_sensitivity_curve(sweep.param, sweep.values, sweep.intensity, sweep.gradient, sweep.ok, ax=ax,
+                                  unit=unit)

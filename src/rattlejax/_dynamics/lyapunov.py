@@ -20,16 +20,29 @@ reference exponents used in the tests.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._analysis.plots import plot_exponent_map
+from .._ensembles.ensemble import _sharded  # the ensemble engine's sharding over local devices
+from .._kernels.clutch import DualStageClutch
 from .._models.model_base import AbstractRattleModel
-from .._solver.solve import SolverSettings, _make_solver, solve_traced, SolveConfig, solver_settings
+from .._paths import check_points, set_path
+from .._solver.batching import pad_rows, padded_size
+from .._solver.solve import (
+    SolveConfig,
+    SolverError,
+    SolverSettings,
+    integrate_field,
+    solve,
+    solve_traced,
+    solver_settings,
+)
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -68,62 +81,121 @@ def _tangent_field(f):
     return rhs
 
 
-def _controller(system, rtol, atol, t0, t1, n_cycles):
-    pid = diffrax.PIDController(rtol=rtol, atol=atol)
-    if not isinstance(system, AbstractRattleModel):
-        return pid
-    first = jnp.floor(t0 / system.mesh_period)
-    kinks, jumps = system.breakpoint_times(first, n_cycles)
-    step_ts = kinks if kinks.shape[0] else None
-    jump_ts = jumps if system.has_jumps else None
-    if step_ts is None and jump_ts is None:
-        return pid
-    return diffrax.ClipStepSizeController(pid, step_ts=step_ts, jump_ts=jump_ts)
-
-
+# --- single-member core (traced) ---------------------------------------------------------------------------
 def lyapunov_traced(system, y0, t0, interval, n_intervals: int, k: int, rtol, atol, *, solver="tsit5",
                     n_cycles: int = 0, max_steps: int = 100_000, n_blocks: int = 10, args=None):
-    """Pure, jit/vmap-able core of :func:`lyapunov_spectrum` (no transient, no validation)."""
-    f = _field_of(system)
-    rhs = _tangent_field(f)
-    n = y0.shape[0]
-    q0 = jnp.eye(n, k, dtype=y0.dtype)
-    ctrl = _controller(system, rtol, atol, t0, t0 + n_intervals * interval, n_cycles)
-    ode_solver = _make_solver(solver, rtol, atol)
-    term = diffrax.ODETerm(rhs)
+    """Pure, jit/vmap-able core of :func:`lyapunov_spectrum` (no transient, no validation): one member.
+
+    Each interval is one solve of the state and its ``k`` tangents with the library's step-size controller
+    (:func:`rattlejax._solver.solve.step_size_controller`: a model's stiffness kinks and cycle jumps over
+    ``n_cycles`` mesh cycles from the cycle of ``t0``; a plain vector field gets the PID controller)."""
+    model = system if isinstance(system, AbstractRattleModel) else None
+    rhs = _tangent_field(_field_of(system))
+    q0 = jnp.eye(y0.shape[0], k, dtype=y0.dtype)
+    config = SolveConfig(solver=solver, n_cycles=n_cycles, max_steps=max_steps)
 
     def one(carry, i):
         y, q, ok = carry
         ta = t0 + i * interval
         tb = t0 + (i + 1.0) * interval
-        sol = diffrax.diffeqsolve(term, ode_solver, ta, tb, None, (y, q), args=args, stepsize_controller=ctrl,
-                                  max_steps=max_steps, throw=False)
-        y1, q1 = sol.ys[0][-1], sol.ys[1][-1]
+        # the controller's breakpoints are those of the whole run (from the cycle of t0), as one solve would see
+        (y1, q1), result = integrate_field(rhs, (y, q), ta, tb, rtol, atol, config, model=model, args=args,
+                                           controller_t0=t0)
         qn, r = jnp.linalg.qr(q1)
         d = jnp.diagonal(r)
         logs = jnp.log(jnp.abs(d))
         qn = qn * jnp.sign(d)[None, :]
-        ok = ok & (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(logs))
+        ok = ok & (result == 0) & jnp.all(jnp.isfinite(logs))
         return (y1, qn, ok), logs
 
     idx = jnp.arange(n_intervals, dtype=jnp.result_type(interval))
     (_, _, ok), logs = jax.lax.scan(one, (y0, q0, jnp.asarray(True)), idx)
-    times = (idx + 1.0) * interval
+    return _estimates(logs, interval, n_blocks, ok)
+
+
+def _estimates(logs, interval, n_blocks: int, ok) -> LyapunovResult:
+    """Running, final and block exponents from the per-interval ``log|R_ii|`` (shape ``(n_intervals, k)``)."""
+    n_intervals, k = logs.shape
+    times = (jnp.arange(n_intervals, dtype=logs.dtype) + 1.0) * interval
     running = jnp.cumsum(logs, axis=0) / times[:, None]
-    exps = running[-1]
     per_block = n_intervals // n_blocks
     blocks = logs[: per_block * n_blocks].reshape(n_blocks, per_block, k).sum(axis=1) / (per_block * interval)
     stderr = jnp.std(blocks, axis=0, ddof=1) / math.sqrt(n_blocks)
-    return LyapunovResult(exps, stderr, running, times, blocks, ok)
+    return LyapunovResult(running[-1], stderr, running, times, blocks, ok)
 
 
+@eqx.filter_jit
+def _lyapunov_jit(system, y0, t0, interval, rtol, atol, args, *, n_intervals, k, solver, n_cycles, max_steps, n_blocks):
+    return lyapunov_traced(system, y0, t0, interval, n_intervals, k, rtol, atol, solver=solver, n_cycles=n_cycles,
+                           max_steps=max_steps, n_blocks=n_blocks, args=args)
+
+
+# --- host layer: validation and conversion -----------------------------------------------------------------
 def _check_smooth_clutch(system):
-    clutch = getattr(getattr(system, "params", None), "clutch", None)
-    if clutch is not None and float(jnp.min(clutch.rate_width)) <= 0.0:
+    # any dual-stage clutch in the model's tree (the drivelines carry one in their parameters)
+    clutches = [c for c in jax.tree_util.tree_leaves(system, is_leaf=lambda x: isinstance(x, DualStageClutch))
+                if isinstance(c, DualStageClutch)]
+    if any(float(jnp.min(c.rate_width)) <= 0.0 for c in clutches):
         raise ValueError(
             "clutch rate_width = 0: the exact friction sign has zero derivative, so tangent dynamics would drop "
             "the friction jump; use a smoothed clutch (rate_width > 0, e.g. 1e-3 rad/s)"
         )
+
+
+def _step_limit(settings: SolverSettings, max_steps_per_interval) -> int:
+    limit = settings.max_steps if max_steps_per_interval is None else max_steps_per_interval
+    return check_int("max_steps_per_interval", limit, lower=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class _SpectrumPlan:
+    """What :func:`lyapunov_spectrum` runs, in the model's time unit (host values, validated)."""
+
+    transient: float
+    interval: float
+    n_intervals: int
+    n_blocks: int
+    n_cycles: int
+
+
+def _spectrum_plan(system, is_model: bool, *, duration, transient, interval, unit, n_blocks) -> _SpectrumPlan:
+    check_choice("unit", unit, ("time", "mesh", "excitation") if is_model else ("time",))
+    scale = system.time_scale(unit) if is_model else 1.0
+    duration = finite_float("duration", duration) * scale
+    transient = finite_float("transient", transient) * scale
+    check_positive("duration", duration)
+    if transient < 0:
+        raise ValueError(f"transient = {transient!r} is out of range: allowed transient >= 0")
+    if interval is None:
+        interval = float(system.mesh_period) if is_model else 1.0
+    else:
+        interval = finite_float("interval", interval) * scale
+    check_positive("interval", interval)
+    n_intervals = int(round(duration / interval))
+    n_blocks = check_int("n_blocks", n_blocks, lower=2)
+    if n_intervals < n_blocks:
+        raise ValueError(f"duration / interval = {n_intervals} intervals is fewer than n_blocks = {n_blocks}")
+    n_cycles = system.cycles_spanned(transient, transient + duration) if is_model else 0
+    return _SpectrumPlan(transient, interval, n_intervals, n_blocks, n_cycles)
+
+
+@eqx.filter_jit
+def _field_transient(field, y0, t1, rtol, atol, args, config):
+    return integrate_field(field, y0, 0.0, t1, rtol, atol, config, args=args)
+
+
+def _after_transient(system, is_model: bool, y0, plan: _SpectrumPlan, settings: SolverSettings, args):
+    """The state after ``plan.transient`` (state only; a failed transient raises :class:`SolverError`)."""
+    if plan.transient <= 0:
+        return y0
+    if is_model:
+        return solve(system, plan.transient, y0=y0, solver=settings, on_failure="raise").ys[-1]
+    config = SolveConfig(solver=settings.method, max_steps=settings.max_steps)
+    f = lambda v: jnp.asarray(v, dtype=float)
+    y1, result = _field_transient(system, y0, f(plan.transient), f(settings.rtol), f(settings.atol), args, config)
+    if int(result) != 0:
+        raise SolverError(f"the transient of {plan.transient} time units failed (diffrax result {int(result)})")
+    return y1
 
 
 def lyapunov_spectrum(
@@ -145,6 +217,8 @@ def lyapunov_spectrum(
     """The first ``k`` Lyapunov exponents of a rattlejax model or of any vector field ``f(t, y, args)``.
 
     Method: tangent-linear propagation with ``jax.jvp`` and QR re-orthonormalisation (module docstring).
+    Layers: this function validates and converts on the host, integrates the transient, and calls a jitted
+    single-member core (:func:`lyapunov_traced`); :func:`lyapunov_map` is the vectorised layer over a grid.
 
     Args:
         system: a rattlejax model (e.g. :class:`rattlejax.GearRattle1DOF`) or a callable ``f(t, y, args)``.
@@ -165,35 +239,15 @@ def lyapunov_spectrum(
 
     Raises:
         ValueError: for invalid arguments, or a driveline whose clutch uses the exact friction sign.
+        SolverError: when the transient fails.
     """
     is_model = isinstance(system, AbstractRattleModel)
     if not is_model and not callable(system):
         raise ValueError(f"system = {system!r} must be a rattlejax model or a callable f(t, y, args)")
     settings = solver_settings(solver, rtol=rtol, atol=atol)
-    solver, rtol, atol = settings.method, settings.rtol, settings.atol
-    if max_steps_per_interval is None:
-        max_steps_per_interval = settings.max_steps
-    max_steps_per_interval = check_int("max_steps_per_interval", max_steps_per_interval, lower=1)
-    check_choice("unit", unit, ("time", "mesh", "excitation") if is_model else ("time",))
-    scale = 1.0
-    if unit == "mesh":
-        scale = float(system.mesh_period)
-    elif unit == "excitation":
-        scale = float(system.excitation_period)
-    duration = finite_float("duration", duration) * scale
-    transient = finite_float("transient", transient) * scale
-    check_positive("duration", duration)
-    if transient < 0:
-        raise ValueError(f"transient = {transient!r} is out of range: allowed transient >= 0")
-    if interval is None:
-        interval = float(system.mesh_period) if is_model else 1.0
-    else:
-        interval = finite_float("interval", interval) * scale
-    check_positive("interval", interval)
-    n_intervals = int(round(duration / interval))
-    n_blocks = check_int("n_blocks", n_blocks, lower=2)
-    if n_intervals < n_blocks:
-        raise ValueError(f"duration / interval = {n_intervals} intervals is fewer than n_blocks = {n_blocks}")
+    max_steps = _step_limit(settings, max_steps_per_interval)
+    plan = _spectrum_plan(system, is_model, duration=duration, transient=transient, interval=interval, unit=unit,
+                          n_blocks=n_blocks)
     if y0 is None:
         if not is_model:
             raise ValueError("y0 is required when system is a callable")
@@ -203,30 +257,11 @@ def lyapunov_spectrum(
     k = n if k is None else check_int("k", k, lower=1, upper=n)
     if is_model:
         _check_smooth_clutch(system)
-    if transient > 0:
-        if is_model:
-            from .._solver.solve import solve
-
-            y0 = solve(system, transient, y0=y0, solver=settings, on_failure="raise").ys[-1]
-        else:
-            sol = diffrax.diffeqsolve(diffrax.ODETerm(system), _make_solver(solver, rtol, atol), 0.0, transient, None,
-                                      y0, args=args, stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-                                      max_steps=settings.max_steps)
-            y0 = sol.ys[-1]
-    n_cycles = 0
-    if is_model:
-        p = float(system.mesh_period)
-        n_cycles = int(math.floor((transient + duration) / p) - math.floor(transient / p)) + 2
+    y0 = _after_transient(system, is_model, y0, plan, settings, args)
     f = lambda v: jnp.asarray(v, dtype=float)
-    return _lyapunov_jit(system, y0, f(transient), f(interval), f(rtol), f(atol), args,
-                         n_intervals=n_intervals, k=k, solver=solver, n_cycles=n_cycles,
-                         max_steps=max_steps_per_interval, n_blocks=n_blocks)
-
-
-@eqx.filter_jit
-def _lyapunov_jit(system, y0, t0, interval, rtol, atol, args, *, n_intervals, k, solver, n_cycles, max_steps, n_blocks):
-    return lyapunov_traced(system, y0, t0, interval, n_intervals, k, rtol, atol, solver=solver, n_cycles=n_cycles,
-                           max_steps=max_steps, n_blocks=n_blocks, args=args)
+    return _lyapunov_jit(system, y0, f(plan.transient), f(plan.interval), f(settings.rtol), f(settings.atol), args,
+                         n_intervals=plan.n_intervals, k=k, solver=settings.method, n_cycles=plan.n_cycles,
+                         max_steps=max_steps, n_blocks=plan.n_blocks)
 
 
 def largest_lyapunov_two_trajectory(
@@ -246,11 +281,10 @@ def largest_lyapunov_two_trajectory(
     check_positive("separation", separation)
     interval = float(system.mesh_period) if interval is None else finite_float("interval", interval)
     y = system.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
-    from .._solver.solve import solve
-
     if transient > 0:
         y = solve(system, transient, y0=y, solver=solver, rtol=rtol, atol=atol, on_failure="raise").ys[-1]
     n_intervals = int(round(duration / interval))
+    # each interval is its own solve from ta: the cycles one interval can touch, wherever it starts, plus one
     n_cycles = int(math.ceil(interval / float(system.mesh_period))) + 2
     cfg = SolveConfig(solver=solver, n_cycles=n_cycles, save_final=True, max_steps=1_000_000)
 
@@ -271,6 +305,17 @@ def largest_lyapunov_two_trajectory(
         return jnp.sum(logs) / (n_intervals * interval)
 
     return float(run(system, y, jnp.asarray(transient, dtype=float)))
+
+
+# --- vectorised layer: a grid of members -------------------------------------------------------------------
+def _grid_members(model, etas, zetas, n_dev: int):
+    """The ``eta x zeta`` members stacked (``eqx.filter_vmap`` of :func:`rattlejax.set_path`), padded with
+    copies of the last member to a multiple of ``n_dev`` (dropped afterwards)."""
+    ee, zz = np.meshgrid(etas, zetas, indexing="ij")
+    points = np.stack([ee.ravel(), zz.ravel()], axis=1)
+    points = pad_rows(points, padded_size(points.shape[0], n_dev))
+    build = lambda e, z: set_path(set_path(model, "eta", e), "zeta", z)
+    return eqx.filter_vmap(build)(jnp.asarray(points[:, 0]), jnp.asarray(points[:, 1]))
 
 
 def lyapunov_map(
@@ -295,44 +340,31 @@ def lyapunov_map(
     devices (``jax.shard_map``, as in :func:`rattlejax.run_ensemble`). Returns a :class:`LyapunovResult` of numpy
     arrays with the leading shape ``(len(eta), len(zeta))``; ``success`` flags each member on its own.
     ``solver``: :class:`rattlejax.SolverSettings` (or a method name), as in :func:`lyapunov_spectrum`.
+    ``model`` needs the scalar parameters ``eta`` and ``zeta`` (:class:`rattlejax.GearRattle1DOF`).
     """
     settings = solver_settings(solver, rtol=rtol, atol=atol)
-    rtol, atol = settings.rtol, settings.atol
-    if max_steps_per_interval is None:
-        max_steps_per_interval = settings.max_steps
-    max_steps_per_interval = check_int("max_steps_per_interval", max_steps_per_interval, lower=1)
-    if not hasattr(model, "eta") or not hasattr(model, "zeta"):
-        raise ValueError("lyapunov_map needs a model with eta and zeta (GearRattle1DOF)")
+    max_steps = _step_limit(settings, max_steps_per_interval)
     etas = np.atleast_1d(np.asarray(eta, dtype=float))
     zetas = np.atleast_1d(np.asarray(zeta, dtype=float))
     if etas.ndim != 1 or zetas.ndim != 1:
         raise ValueError("eta and zeta must be 1-d sequences")
-    type(model)  # validate every grid point on the host, before compiling
-    for e in etas:
-        for z in zetas:
-            eqx.tree_at(lambda m: (m.eta, m.zeta), model, (jnp.asarray(e), jnp.asarray(z))).__check_init__()
+    # every grid point validated on the host, before compiling (a path the model lacks is named here too)
+    ee, zz = np.meshgrid(etas, zetas, indexing="ij")
+    check_points(model, ("eta", "zeta"), np.stack([ee.ravel(), zz.ravel()], axis=1))
     check_choice("unit", unit, ("time", "mesh", "excitation"))
-    scale = {"time": 1.0, "mesh": float(model.mesh_period), "excitation": float(model.excitation_period)}[unit]
+    scale = model.time_scale(unit)
     duration = finite_float("duration", duration) * scale
     transient = finite_float("transient", transient) * scale
     interval = float(model.mesh_period)
     n_intervals = int(round(duration / interval))
     if n_intervals < n_blocks:
         raise ValueError(f"duration covers {n_intervals} mesh periods, fewer than n_blocks = {n_blocks}")
-    ee, zz = np.meshgrid(etas, zetas, indexing="ij")
-    n_members = ee.size
+    n_members = etas.size * zetas.size
     n_dev = len(jax.local_devices())
-    pad = (-n_members) % n_dev  # shard evenly: pad with copies of the last member, dropped below
-    e_flat = np.concatenate([ee.ravel(), np.repeat(ee.ravel()[-1:], pad)])
-    z_flat = np.concatenate([zz.ravel(), np.repeat(zz.ravel()[-1:], pad)])
-    batch = eqx.filter_vmap(lambda e, z: eqx.tree_at(lambda m: (m.eta, m.zeta), model, (e, z)))(
-        jnp.asarray(e_flat), jnp.asarray(z_flat)
-    )
-    p = float(model.mesh_period)
-    n_cycles = int(math.floor((transient + duration) / p)) + 3
+    batch = _grid_members(model, etas, zetas, n_dev)
+    n_cycles = model.cycles_spanned(0.0, transient + duration, spare=3)
     cfg = SolveConfig(solver=settings.method, n_cycles=n_cycles, save_final=True, max_steps=settings.max_steps)
     f = lambda v: jnp.asarray(v, dtype=float)
-
     t_tr, t_int = f(transient), f(interval)
 
     def run(batch, rt, at):
@@ -341,32 +373,18 @@ def lyapunov_map(
             if transient > 0:
                 y = solve_traced(m, y, 0.0, t_tr, rt, at, None, None, cfg).ys[-1]
             return lyapunov_traced(m, y, t_tr, t_int, n_intervals, k, rt, at, solver=settings.method, n_cycles=n_cycles,
-                                   max_steps=max_steps_per_interval, n_blocks=n_blocks)
+                                   max_steps=max_steps, n_blocks=n_blocks)
 
         return eqx.filter_vmap(member)(batch)
 
-    from .._ensembles.ensemble import _sharded  # the ensemble engine's sharding over local devices
-
     mapped, place = _sharded(run, n_dev)
-    res = mapped(place(batch), f(rtol), f(atol))
+    res = mapped(place(batch), f(settings.rtol), f(settings.atol))
     shape = (etas.size, zetas.size)
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res)
 
 
 def plot_lyapunov_map(result: LyapunovResult, eta, zeta, path=None, ax=None):
-    """Heat map of the largest exponent over ``eta x zeta`` (log-scaled zeta axis); members that failed are
-    hatched grey. Returns the matplotlib axes."""
-    from .._analysis.plots import _axes
-
-    lam = np.asarray(result.exponents[..., 0])
-    ok = np.asarray(result.success)
-    ax = _axes(ax, (7, 5), path)
-    lim = np.nanmax(np.abs(lam[ok])) if ok.any() else 1.0
-    data = np.where(ok, lam, np.nan)
-    mesh = ax.pcolormesh(np.asarray(zeta), np.asarray(eta), data, cmap="RdBu_r", vmin=-lim, vmax=lim, shading="nearest")
-    ax.set_xscale("log")
-    ax.set(xlabel="damping ratio zeta", ylabel="backlash eta [x_st]", title="Largest Lyapunov exponent (per unit t*)")
-    ax.figure.colorbar(mesh, ax=ax, label="lambda_1 (> 0: chaotic)")
-    if path is not None:
-        ax.figure.savefig(path, dpi=110)
-    return ax
+    """Heat map of the largest exponent over ``eta x zeta`` (log-scaled zeta axis); members that failed are left
+    blank (NaN). Returns the matplotlib axes (drawn by :func:`rattlejax.plot_exponent_map`)."""
+    return plot_exponent_map(np.asarray(result.exponents[..., 0]), np.asarray(result.success), eta, zeta,
+                             path=path, ax=ax)

@@ -707,7 +707,7 @@ def _assemble(plan: EnsemblePlan, results: dict):
         "settings_hash": plan.key, "seed": plan.seed if plan.seed < 2**31 else str(plan.seed),
         "failed_members": int((~success).sum()),
         "versions": json.dumps({"jax": jax.__version__, "diffrax": diffrax.__version__, "equinox": eqx.__version__}),
-        "time_unit_of_model": "t*" if hasattr(model, "nu") else "s",
+        "time_unit_of_model": model.time_unit,
     })
 
 

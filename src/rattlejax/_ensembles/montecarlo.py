@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from .ensemble import PitchSampler, run_ensemble
+from .._analysis.plots import plot_distributions
 from .estimators import exceedance, mean_ci, quantile_ci, wilson_ci
 from .._kernels.iso1328 import DEFAULT_SIGMAS_PER_TOLERANCE, ISO1328_EDITION, pitch_sigma
 from .._paths import tooth_counts
@@ -137,40 +138,18 @@ class MonteCarloReport:
         lines.append(f"  P(double-sided)   {p['estimate']:.4f} [{p['ci'][0]:.4f}, {p['ci'][1]:.4f}]")
         return "\n".join(lines)
 
-    def plot(self, path=None):
-        """Histograms, exceedance curves and CI-against-N convergence in one figure (saved if ``path``)."""
-        import matplotlib.pyplot as plt
-
+    def plot(self, path=None, axes=None):
+        """Histograms, exceedance curves and CI-against-N convergence in one figure (saved if ``path``): the
+        figure is drawn by :func:`rattlejax.plot_distributions` (``axes``: an existing ``(2, 3)`` array)."""
         names = ("peak_force", "rattle_intensity")
         force_unit = "[P_N]" if self.dataset.attrs.get("time_unit_of_model", "t*") == "t*" else "[N]"
         labels = {"peak_force": f"peak mesh force {force_unit}",
                   "rattle_intensity": f"rattle intensity (RMS alternating force) {force_unit}"}
-        fig, axes = plt.subplots(2, 3, figsize=(13, 7))
         conv = self.convergence()
-        for row, name in enumerate(names):
-            x = self.quantities[name]
-            x = x[np.isfinite(x)]
-            axes[row, 0].hist(x, bins=max(5, int(np.sqrt(x.size))), color="C0", alpha=0.8)
-            axes[row, 0].set_xlabel(labels[name])
-            axes[row, 0].set_ylabel("members")
-            v, p, lo, hi = exceedance(x, self.level)
-            axes[row, 1].step(v, p, where="post", color="C1")
-            axes[row, 1].fill_between(v, lo, hi, step="post", color="C1", alpha=0.2, label="DKW band")
-            axes[row, 1].set_yscale("log")
-            axes[row, 1].set_xlabel(labels[name])
-            axes[row, 1].set_ylabel("P(X > x)")
-            axes[row, 1].legend(fontsize=8)
-            c = conv[name]
-            axes[row, 2].plot(conv["n"], c[:, 0], "o-", color="C2")
-            axes[row, 2].fill_between(conv["n"], c[:, 1], c[:, 2], color="C2", alpha=0.25, label=f"{int(self.level * 100)} % CI")
-            axes[row, 2].set_xscale("log")
-            axes[row, 2].set_xlabel("realisations N")
-            axes[row, 2].set_ylabel(f"mean {labels[name]}")
-            axes[row, 2].legend(fontsize=8)
-        fig.tight_layout()
-        if path is not None:
-            fig.savefig(path, dpi=120)
-        return fig
+        samples = {name: self.quantities[name][np.isfinite(self.quantities[name])] for name in names}
+        curves = {name: exceedance(x, self.level) for name, x in samples.items()}
+        return plot_distributions(samples, curves, conv["n"], {name: conv[name] for name in names}, labels,
+                                  self.level, path=path, axes=axes)
 
 
 def monte_carlo(model, sampler: PitchSampler, n: int, *, seed: int = 0, level: float = 0.95, **ensemble_kwargs) -> MonteCarloReport:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -9,7 +10,8 @@ import jax.numpy as jnp
 from .._kernels.backlash import DAMPING_MODES, backlash, damping_factor
 from .._kernels.clutch import DualStageClutch
 from .._kernels.forcing import EngineTorque
-from .model_base import AbstractRattleModel
+from .model_base import AbstractRattleModel, transmission_error
+from .modes import linear_modes
 from .._kernels.pitch import PitchDeviations
 from .._kernels.smoothing import smooth_ramp
 from .._kernels.stiffness import AbstractMeshStiffness
@@ -112,9 +114,7 @@ class DrivelineParameters(eqx.Module):
         return 2.0 * jnp.pi / (self.z1 * self.engine.speed)
 
     def transmission_error(self, t):
-        if self.pitch is None:
-            return jnp.zeros_like(jnp.asarray(t, dtype=float))
-        return self.pitch(t, self.mesh_period)
+        return transmission_error(self.pitch, t, self.mesh_period)
 
     def elastic_force(self, t, x):
         """``k_gl k(t) F(x + e(t), backlash)`` [N]: the tooth (impact) force along the line of action."""
@@ -163,6 +163,18 @@ class _AbstractDriveline(AbstractRattleModel):
     @property
     def backlash_gap(self):
         return self.params.backlash
+
+    time_unit: ClassVar[str] = "s"
+
+    @property
+    def tooth_counts(self):
+        return self.params.z1, self.params.z2
+
+    def with_pitch(self, pitch):
+        return eqx.tree_at(lambda m: m.params.pitch, self, pitch, is_leaf=lambda x: x is None)
+
+    def natural_frequencies(self):
+        return {f"mode{i}": float(f) for i, f in enumerate(linear_modes(self.params).frequencies_hz, 1)}
 
 
 class Driveline4DOF(_AbstractDriveline):

@@ -1,13 +1,31 @@
-"""The interface every rattlejax model implements, and what the solver needs from it."""
+"""The interface every rattlejax model implements, and what the solver needs from it.
 
-from __future__ import annotations
+(No ``from __future__ import annotations`` here: equinox reads the ``AbstractVar`` annotations as objects.)
+"""
+
 
 import abc
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
 
+from .._kernels.pitch import PitchDeviations
+from .._kernels.stiffness import AbstractMeshStiffness
 from .._typing import Array, ArrayLike, Float, State
+
+#: The time units a model can integrate in: the paper's dimensionless ``t* = omega_n t`` (Eq. 7) or seconds.
+TIME_UNITS = ("t*", "s")
+#: What a span or a save time may be measured in (see :meth:`AbstractRattleModel.time_scale`).
+SPAN_UNITS = ("time", "mesh", "excitation")
+
+
+def transmission_error(pitch: PitchDeviations | None, t: Float[ArrayLike, "*t"], period) -> Float[Array, "*t"]:
+    """The transmission error ``e(t)`` of ``pitch`` over mesh cycles of ``period`` (0 for error-free gears):
+    the one definition that every model's mesh deflection uses."""
+    if pitch is None:
+        return jnp.zeros_like(jnp.asarray(t, dtype=float))
+    return pitch(t, period)
 
 
 class AbstractRattleModel(eqx.Module):
@@ -18,9 +36,14 @@ class AbstractRattleModel(eqx.Module):
     ``step_ts`` / ``jump_ts``) and its excitation period (to express spans in excitation periods).
     """
 
-    # Subclasses provide ``stiffness`` (an AbstractMeshStiffness) and ``pitch`` (PitchDeviations or None),
-    # as fields or properties: the solver reads them to place breakpoints.
-    # (no annotations here: they would make fields, and the drivelines provide both as properties)
+    # What every consumer (solver, analysis, plots, spectra, paths) may read, declared here so that nothing
+    # dispatches on hasattr. Fields or properties of the subclasses provide them (equinox's AbstractVar).
+    #: Mesh stiffness shape (Eq. 8 or constant): the solver places its kinks as ``step_ts``.
+    stiffness: eqx.AbstractVar[AbstractMeshStiffness]
+    #: Pitch deviations (``None`` for error-free gears): their cycle starts are the ``jump_ts``.
+    pitch: eqx.AbstractVar[PitchDeviations | None]
+    #: ``"t*"`` (dimensionless Eq. 7: lengths in ``x_st``, forces in ``P_N``) or ``"s"`` (SI: m, N, rad).
+    time_unit: eqx.AbstractClassVar[str]
 
     @abc.abstractmethod
     def vector_field(self, t: Float[ArrayLike, ""], y: State, args=None) -> State:
@@ -66,6 +89,47 @@ class AbstractRattleModel(eqx.Module):
     @abc.abstractmethod
     def backlash_gap(self) -> Float[Array, ""]:
         """Backlash in the unit of :meth:`mesh_deflection`."""
+
+    @property
+    @abc.abstractmethod
+    def tooth_counts(self) -> tuple[int, int | None]:
+        """``(z1, z2)``: pinion and wheel tooth numbers (``z2`` is ``None`` where the model does not carry the
+        wheel, Eq. 6 / Eq. 7)."""
+
+    @abc.abstractmethod
+    def natural_frequencies(self) -> dict[str, float]:
+        """Linear natural frequencies in cycles per model time unit (``f*`` for Eq. 7, Hz otherwise), labelled
+        (``"f_n"`` for the single-DOF models, ``"mode1".."modeN"`` for the drivelines): the lines a spectrum
+        is read against (:func:`rattlejax.reference_lines`)."""
+
+    @abc.abstractmethod
+    def with_pitch(self, pitch: PitchDeviations | None) -> "AbstractRattleModel":
+        """A copy with the pitch deviations replaced (``None`` for error-free gears)."""
+
+    # --- derived, final ---------------------------------------------------------------------------------------
+    @property
+    def is_dimensionless(self) -> bool:
+        """Whether the model integrates in the paper's dimensionless time ``t*`` (Eq. 7)."""
+        return self.time_unit == "t*"
+
+    def transmission_error(self, t: Float[ArrayLike, "*t"]) -> Float[Array, "*t"]:
+        """Transmission error ``e(t)`` of the pitch deviations, in the unit of :meth:`mesh_deflection`."""
+        return transmission_error(self.pitch, t, self.mesh_period)
+
+    def time_scale(self, unit: str) -> float:
+        """Model time units per ``unit``: 1 for ``"time"``, the mesh period for ``"mesh"``, the excitation
+        period for ``"excitation"`` (the one conversion every entry point uses for spans given in periods)."""
+        if unit not in SPAN_UNITS:
+            raise ValueError(f"unit = {unit!r} is not allowed: choose one of {SPAN_UNITS}")
+        if unit == "time":
+            return 1.0
+        return float(self.mesh_period if unit == "mesh" else self.excitation_period)
+
+    def cycles_spanned(self, t0: float, t1: float, spare: int = 2) -> int:
+        """Number of mesh cycles whose breakpoints a solve over ``[t0, t1]`` needs (static): the cycles
+        touched plus ``spare`` (the cycle of ``t0`` itself and one past ``t1``, where the stopping step ends)."""
+        period = float(self.mesh_period)
+        return int(math.floor(t1 / period) - math.floor(t0 / period)) + spare
 
     def rest_state(self) -> State:
         """State at rest in the contact position (all displacements and rates 0)."""

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .driveline import DrivelineParameters
+if TYPE_CHECKING:  # annotations only: driveline.py imports this module for its natural frequencies
+    from .driveline import DrivelineParameters
 
 
 @dataclasses.dataclass(frozen=True)

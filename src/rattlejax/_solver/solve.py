@@ -161,21 +161,50 @@ def end_of_span(model: AbstractRattleModel, t1):
     return jnp.where(on_boundary, t1 - 1e-13 * jnp.maximum(jnp.abs(t1), 1.0), t1)
 
 
-def _controller(model: AbstractRattleModel, t0, rtol, atol, grid, config: SolveConfig):
-    """Fixed grid, or PID steps clipped to the stiffness kinks (``step_ts``) and mesh-cycle jumps (``jump_ts``)."""
-    if config.fixed_grid:
+def step_size_controller(model: AbstractRattleModel | None, t0, rtol, atol, n_cycles: int, grid=None):
+    """The one step-size controller of every diffrax solve in rattlejax (traced arguments but ``n_cycles``).
+
+    ``grid`` given: fixed steps on it (``diffrax.StepTo``). Otherwise a PID controller with ``rtol``/``atol``,
+    clipped (``diffrax.ClipStepSizeController``) to the stiffness kinks of ``n_cycles`` mesh cycles from the cycle
+    of ``t0`` (``step_ts``) and, for a model with pitch-deviation jumps, to the cycle starts (``jump_ts``);
+    ``model = None`` (a plain vector field) gets the PID controller alone.
+    """
+    if grid is not None:
         return diffrax.StepTo(ts=grid)
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
-    period = model.mesh_period
-    first = jnp.floor(t0 / period)
+    if model is None:
+        return controller
+    first = jnp.floor(t0 / model.mesh_period)
     # the breakpoints only steer the step sizes: with their gradient the controller's error ratio (~0 on
     # the short steps that land on them) is differentiated, which blows the gradient up (1e26 for nu)
-    kinks, jumps = jax.lax.stop_gradient(model.breakpoint_times(first, config.n_cycles))
+    kinks, jumps = jax.lax.stop_gradient(model.breakpoint_times(first, n_cycles))
     step_ts = kinks if kinks.shape[0] > 0 else None
     jump_ts = jumps if model.has_jumps else None
     if step_ts is not None or jump_ts is not None:
         controller = diffrax.ClipStepSizeController(controller, step_ts=step_ts, jump_ts=jump_ts)
     return controller
+
+
+def _controller(model: AbstractRattleModel, t0, rtol, atol, grid, config: SolveConfig):
+    """:func:`step_size_controller` for a :class:`SolveConfig` (fixed grid or adaptive)."""
+    return step_size_controller(model, t0, rtol, atol, config.n_cycles, grid if config.fixed_grid else None)
+
+
+def integrate_field(field, y0, t0, t1, rtol, atol, config: SolveConfig, *, model: AbstractRattleModel | None = None,
+                    args=None, controller_t0=None):
+    """Traced: the state at ``t1`` of ``dy/dt = field(t, y, args)`` from ``y0`` at ``t0`` (any pytree state) and
+    the diffrax result code (0 = success; failures are returned, not raised). Steps from
+    :func:`step_size_controller` with ``model``'s breakpoints (``model = None``: PID alone); method and step
+    limit from ``config``; the breakpoints start at the cycle of ``controller_t0`` (default ``t0``), so the pieces of
+    a longer run share one controller. For augmented systems (state with tangents) that :func:`solve_traced`
+    does not cover."""
+    first = t0 if controller_t0 is None else controller_t0
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), _make_solver(config.solver, rtol, atol), t0, t1, None, y0, args=args,
+        saveat=diffrax.SaveAt(t1=True), stepsize_controller=step_size_controller(model, first, rtol, atol, config.n_cycles),
+        max_steps=config.max_steps, adjoint=_adjoint(config), throw=False,
+    )
+    return jax.tree_util.tree_map(lambda a: a[-1], sol.ys), sol.result._value
 
 
 def _adjoint(config: SolveConfig):
@@ -275,13 +304,6 @@ def _solve_jit(model, y0, t0, t1, rtol, atol, save_ts, grid, config):
     return solve_traced(model, y0, t0, t1, rtol, atol, save_ts, grid, config)
 
 
-def _period_of(model: AbstractRattleModel, unit: str) -> float:
-    if unit == "time":
-        return 1.0
-    value = model.mesh_period if unit == "mesh" else model.excitation_period
-    return float(value)
-
-
 def poincare_times(model: AbstractRattleModel, t_start: float, t_end: float) -> np.ndarray:
     """Mesh-cycle starts ``n T_z`` in ``[t_start, t_end]``, computed exactly as the solver's jump times."""
     period = float(model.mesh_period)
@@ -368,15 +390,50 @@ def solve(
     Raises:
         ValueError: for invalid arguments, before anything is compiled.
     """
+    check_model(model, "solve")
+    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    check_choice("on_failure", on_failure, ("warn", "raise", "ignore"))
+    t0_, t1_, start, scale = _span(model, t0, t1, unit, save_from)
+    y0 = initial_state(model, y0)
+    save_final, save_ts = _save_times(model, save, t0_, t1_, start, scale, (t0, t1, unit))
+    grid = None
+    if dt is not None:
+        check_positive("dt", dt)
+        grid = jnp.asarray(fixed_grid(model, t0_, float(end_of_span(model, t1_)), float(dt)))
+        if grid.shape[0] - 1 > settings.max_steps:
+            raise ValueError(f"dt = {dt!r} needs {grid.shape[0] - 1} steps, more than max_steps = {settings.max_steps}")
+    config = SolveConfig(solver=settings.method, n_cycles=model.cycles_spanned(t0_, t1_), save_final=save_final,
+                         max_steps=settings.max_steps, fixed_grid=grid is not None)
+    f = lambda v: jnp.asarray(v, dtype=float)
+    sol = _solve_jit(model, y0, f(t0_), f(t1_), f(settings.rtol), f(settings.atol),
+                     None if save_ts is None else f(save_ts), grid, config)
+    _report(sol, on_failure)
+    return sol
+
+
+def check_model(model, caller: str) -> None:
+    """The model checks of every host entry point: a rattlejax model with concrete parameters."""
     if not isinstance(model, AbstractRattleModel):
         raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
     if not is_concrete(model):
-        raise ValueError("solve needs concrete model parameters; under jit/vmap/grad use rattlejax.solve_traced")
-    settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
-    solver, rtol, atol, max_steps = settings.method, settings.rtol, settings.atol, settings.max_steps
+        raise ValueError(f"{caller} needs concrete model parameters; under jit/vmap/grad use rattlejax.solve_traced")
+
+
+def initial_state(model: AbstractRattleModel, y0=None):
+    """``y0`` as a float array of the model's state shape (default: the rest state), checked finite."""
+    n_state = len(model.state_names)
+    y0 = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
+    if y0.shape != (n_state,):
+        raise ValueError(f"y0 has shape {y0.shape}; expected ({n_state},) for states {model.state_names}")
+    if not bool(jnp.all(jnp.isfinite(y0))):
+        raise ValueError(f"y0 = {np.asarray(y0)} must be finite")
+    return y0
+
+
+def _span(model, t0, t1, unit, save_from):
+    """``(t0, t1, first save time, scale)`` in the model's time unit, from arguments in ``unit``."""
     check_choice("unit", unit, UNITS)
-    check_choice("on_failure", on_failure, ("warn", "raise", "ignore"))
-    scale = _period_of(model, unit)
+    scale = model.time_scale(unit)
     t0_ = finite_float("t0", t0) * scale
     t1_ = finite_float("t1", t1) * scale
     if not t1_ > t0_:
@@ -384,52 +441,29 @@ def solve(
     start = t0_ if save_from is None else finite_float("save_from", save_from) * scale
     if not (t0_ <= start <= t1_):
         raise ValueError(f"save_from = {save_from!r} is out of range: allowed t0 <= save_from <= t1 ({unit})")
+    return t0_, t1_, start, scale
 
-    n_state = len(model.state_names)
-    y0 = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
-    if y0.shape != (n_state,):
-        raise ValueError(f"y0 has shape {y0.shape}; expected ({n_state},) for states {model.state_names}")
-    if not bool(jnp.all(jnp.isfinite(y0))):
-        raise ValueError(f"y0 = {np.asarray(y0)} must be finite")
 
-    save_ts = None
-    save_final = False
+def _save_times(model, save, t0_, t1_, start, scale, given):
+    """``(save_final, save_ts)`` of the ``save`` argument of :func:`solve` (times in the model's unit)."""
+    t0, t1, unit = given
     if isinstance(save, str):
         check_choice("save", save, ("final", "poincare"))
         if save == "final":
-            save_final = True
-        else:
-            save_ts = poincare_times(model, start, t1_)
-            if save_ts.size == 0:
-                raise ValueError("save = 'poincare' found no mesh-cycle start in [save_from, t1]: lengthen the span")
-    elif isinstance(save, (int, np.integer)) and not isinstance(save, bool):
+            return True, None
+        save_ts = poincare_times(model, start, t1_)
+        if save_ts.size == 0:
+            raise ValueError("save = 'poincare' found no mesh-cycle start in [save_from, t1]: lengthen the span")
+        return False, save_ts
+    if isinstance(save, (int, np.integer)) and not isinstance(save, bool):
         n = check_int("save", save, lower=1)
-        save_ts = np.linspace(start, t1_, n) if n > 1 else np.array([t1_])
-    else:
-        arr = np.asarray(save, dtype=float).reshape(-1) * scale
-        if arr.size == 0 or not np.all(np.isfinite(arr)):
-            raise ValueError("save times must be a non-empty array of finite numbers")
-        if np.any(np.diff(arr) <= 0) or arr[0] < t0_ or arr[-1] > t1_:
-            raise ValueError(f"save times must increase strictly inside [t0, t1] = [{t0}, {t1}] ({unit})")
-        save_ts = arr
-
-    period = float(model.mesh_period)
-    n_cycles = int(math.floor(t1_ / period) - math.floor(t0_ / period)) + 2
-    grid = None
-    if dt is not None:
-        check_positive("dt", dt)
-        grid = jnp.asarray(fixed_grid(model, t0_, float(end_of_span(model, t1_)), float(dt)))
-        if grid.shape[0] - 1 > max_steps:
-            raise ValueError(f"dt = {dt!r} needs {grid.shape[0] - 1} steps, more than max_steps = {max_steps}")
-    config = SolveConfig(
-        solver=solver, n_cycles=n_cycles, save_final=save_final, max_steps=max_steps, fixed_grid=grid is not None
-    )
-    f = lambda v: jnp.asarray(v, dtype=float)
-    sol = _solve_jit(
-        model, y0, f(t0_), f(t1_), f(rtol), f(atol), None if save_ts is None else f(save_ts), grid, config
-    )
-    _report(sol, on_failure)
-    return sol
+        return False, (np.linspace(start, t1_, n) if n > 1 else np.array([t1_]))
+    arr = np.asarray(save, dtype=float).reshape(-1) * scale
+    if arr.size == 0 or not np.all(np.isfinite(arr)):
+        raise ValueError("save times must be a non-empty array of finite numbers")
+    if np.any(np.diff(arr) <= 0) or arr[0] < t0_ or arr[-1] > t1_:
+        raise ValueError(f"save times must increase strictly inside [t0, t1] = [{t0}, {t1}] ({unit})")
+    return False, arr
 
 
 def _report(sol: Solution, on_failure: str) -> None:
