@@ -103,6 +103,13 @@ from ._ensembles.montecarlo import (
 from ._design.objective import RattleObjective as RattleObjective
 from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path, with_pitch as with_pitch
 from ._kernels.pitch import PitchDeviations as PitchDeviations
+from ._kernels.load_sharing import (
+    PITCH_SHARING as PITCH_SHARING,
+    pair_mesh_terms as pair_mesh_terms,
+    shared_backlash_force as shared_backlash_force,
+    shared_contact_factor as shared_contact_factor,
+    shared_error as shared_error,
+)
 from ._analysis.plots import (
     plot_bifurcation as plot_bifurcation,
     plot_distributions as plot_distributions,

@@ -9,7 +9,8 @@ import jax.numpy as jnp
 
 from .._kernels.backlash import DAMPING_MODES, backlash, damping_factor
 from .._kernels.forcing import EngineTorque
-from .gear_model import GearRattle1DOF, default_stiffness
+from .._kernels.load_sharing import PITCH_SHARING, pair_mesh_terms, shared_backlash_force, shared_contact_factor
+from .gear_model import GearRattle1DOF, check_pitch_sharing, default_stiffness, pitch_error
 from .model_base import AbstractRattleModel
 from .._kernels.pitch import PitchDeviations
 from .._kernels.stiffness import AbstractMeshStiffness
@@ -47,6 +48,9 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         backlash_width: smoothing width of the backlash kinks [m] (0 = exact).
         z1: pinion tooth number (static).
         damping_mode: ``"always"`` (the paper) or ``"contact"`` (static; see :class:`GearRattle1DOF`).
+        pitch_sharing: ``"lumped"`` (the paper, default) or ``"per_pair"`` (static): how the pitch errors load the
+            double-contact zone, as in :class:`GearRattle1DOF` (per pair ``k_gl (k_out F(x + e_{n-1}, x_eta) +
+            k_in F(x + e_n, x_eta))``).
     """
 
     mass: Float[Array, ""]
@@ -63,6 +67,7 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
     backlash_width: Float[Array, ""]
     z1: int = eqx.field(static=True)
     damping_mode: str = eqx.field(static=True)
+    pitch_sharing: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -81,6 +86,7 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         pitch: PitchDeviations | None = None,
         backlash_width=0.0,
         damping_mode: str = "always",
+        pitch_sharing: str = "lumped",
     ):
         f = lambda v: jnp.asarray(v, dtype=float)
         self.mass = f(mass)
@@ -98,6 +104,8 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         self.z1 = check_int("z1", z1, lower=1)
         check_choice("damping_mode", damping_mode, DAMPING_MODES)
         self.damping_mode = damping_mode
+        check_choice("pitch_sharing", pitch_sharing, PITCH_SHARING)
+        self.pitch_sharing = pitch_sharing
 
     def __check_init__(self):
         check_positive("mass", self.mass, unit="kg")
@@ -115,6 +123,7 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
             raise ValueError(f"torque = {self.torque!r} must be an EngineTorque")
         if self.pitch is not None and self.pitch.z1 != self.z1:
             raise ValueError(f"pitch has {self.pitch.z1} pinion teeth but z1 = {self.z1}")
+        check_pitch_sharing(self.pitch_sharing, self.stiffness, self.pitch)
 
     # --- scales --------------------------------------------------------------------------------------------
     @property
@@ -147,6 +156,11 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
     def backlash_gap(self):
         return self.backlash
 
+    @property
+    def has_jumps(self) -> bool:
+        # per_pair: a pair enters and leaves mesh with zero stiffness, so the force is continuous in time
+        return self.pitch is not None and self.pitch_sharing == "lumped"
+
     # --- the declared interface (AbstractRattleModel) ------------------------------------------------------
     time_unit: ClassVar[str] = "s"
 
@@ -162,6 +176,10 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         return {"f_n": float(jnp.sqrt(self.pair_stiffness * self.stiffness.mean() / self.mass)) / (2.0 * jnp.pi)}
 
     # --- physics -------------------------------------------------------------------------------------------
+    def transmission_error(self, t):
+        """``e(t)`` [m]: the cycle's pair error (``"lumped"``) or the stiffness-weighted error (``"per_pair"``)."""
+        return pitch_error(self.pitch_sharing, self.stiffness, self.pitch, t, self.mesh_period)
+
     def mesh_deflection(self, t, y):
         return y[0] + self.transmission_error(t)
 
@@ -170,12 +188,19 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
 
     def elastic_force(self, t, y):
         """``k_gl k(t) F(x + e, x_eta)`` [N]."""
+        if self.pitch_sharing == "per_pair":
+            terms = pair_mesh_terms(self.stiffness, self.pitch, t, self.mesh_period)
+            return self.pair_stiffness * shared_backlash_force(y[0], *terms, self.backlash, self.backlash_width)
         k = self.stiffness(t, self.mesh_period)
         return self.pair_stiffness * k * backlash(self.mesh_deflection(t, y), self.backlash, self.backlash_width)
 
     def damping_force(self, t, y):
         """``c_g x'`` [N] (``damping_mode = "always"``), or ``c_g x' chi(x + e)`` in contact only."""
-        factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.backlash, self.backlash_width)
+        if self.pitch_sharing == "per_pair" and self.damping_mode == "contact":
+            terms = pair_mesh_terms(self.stiffness, self.pitch, t, self.mesh_period)
+            factor = shared_contact_factor(y[0], *terms, self.backlash, self.backlash_width)
+        else:
+            factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.backlash, self.backlash_width)
         return self.damping * y[1] * factor
 
     def mesh_force(self, t, y):
@@ -208,4 +233,5 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
             z1=self.z1,
             cylinders=self.torque.cylinders,
             damping_mode=self.damping_mode,
+            pitch_sharing=self.pitch_sharing,
         )

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from .._kernels.backlash import DAMPING_MODES, backlash, damping_factor
 from .._kernels.forcing import harmonic_sum
+from .._kernels.load_sharing import PITCH_SHARING, pair_mesh_terms, shared_backlash_force, shared_contact_factor, shared_error
 from .model_base import AbstractRattleModel
 from .._kernels.pitch import PitchDeviations
 from .._kernels.stiffness import AbstractMeshStiffness, ConstantStiffness, SatoStiffness
@@ -51,6 +52,13 @@ class GearRattle1DOF(AbstractRattleModel):
         damping_mode: where ``2 zeta z'`` acts (static): ``"always"`` (the paper, default) or ``"contact"``
             (only while a flank is in contact, Kahraman and Singh 1990; smoothed over ``backlash_width``).
         cylinders: ``N_e`` (static, default 4).
+        pitch_sharing: how the pitch errors load the double-contact zone (static, one of
+            ``rattlejax.PITCH_SHARING``): ``"lumped"`` (the paper, default): ``k(t*)`` carries the incoming
+            pair's error over the whole cycle, ``e`` jumps at cycle starts; ``"per_pair"``: each pair its own
+            stiffness share and error, ``k_out F(z + e_{n-1}, eta) + k_in F(z + e_n, eta)`` (needs a
+            :class:`SatoStiffness`; see :meth:`rattlejax.SatoStiffness.pair_split`). With ``"per_pair"``
+            :meth:`transmission_error` is the stiffness-weighted error, the force has no jump (no ``jump_ts``)
+            and ``pitch.width`` must be 0 (there is no jump to smooth).
 
     Reference: the paper's Eqs. 5, 7, 8; our reading in ``shared/notes/model.md``.
     """
@@ -67,6 +75,7 @@ class GearRattle1DOF(AbstractRattleModel):
     z1: int = eqx.field(static=True)
     cylinders: int = eqx.field(static=True)
     damping_mode: str = eqx.field(static=True)
+    pitch_sharing: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -83,6 +92,7 @@ class GearRattle1DOF(AbstractRattleModel):
         backlash_width=0.0,
         cylinders: int = 4,
         damping_mode: str = "always",
+        pitch_sharing: str = "lumped",
     ):
         self.zeta = jnp.asarray(zeta, dtype=float)
         self.eta = jnp.asarray(eta, dtype=float)
@@ -97,6 +107,8 @@ class GearRattle1DOF(AbstractRattleModel):
         self.cylinders = check_int("cylinders", cylinders, lower=1)
         check_choice("damping_mode", damping_mode, DAMPING_MODES)
         self.damping_mode = damping_mode
+        check_choice("pitch_sharing", pitch_sharing, PITCH_SHARING)
+        self.pitch_sharing = pitch_sharing
 
     def __check_init__(self):
         check_nonnegative("zeta", self.zeta)
@@ -119,6 +131,7 @@ class GearRattle1DOF(AbstractRattleModel):
                 raise ValueError(f"pitch = {self.pitch!r} must be a PitchDeviations or None")
             if self.pitch.z1 != self.z1:
                 raise ValueError(f"pitch has {self.pitch.z1} pinion teeth but z1 = {self.z1}")
+        check_pitch_sharing(self.pitch_sharing, self.stiffness, self.pitch)
 
     # --- timing --------------------------------------------------------------------------------------------
     @property
@@ -142,6 +155,11 @@ class GearRattle1DOF(AbstractRattleModel):
     def backlash_gap(self):
         return self.eta
 
+    @property
+    def has_jumps(self) -> bool:
+        # per_pair: a pair enters and leaves mesh with zero stiffness, so the force is continuous in time
+        return self.pitch is not None and self.pitch_sharing == "lumped"
+
     # --- the declared interface (AbstractRattleModel) ------------------------------------------------------
     time_unit: ClassVar[str] = "t*"
 
@@ -157,6 +175,11 @@ class GearRattle1DOF(AbstractRattleModel):
         return {"f_n": float(jnp.sqrt(self.stiffness.mean())) / (2.0 * math.pi)}
 
     # --- physics -------------------------------------------------------------------------------------------
+    def transmission_error(self, t) -> Float[Array, ""]:
+        """``e(t*)`` in ``x_st``: the cycle's pair error (``"lumped"``) or the stiffness-weighted error of the
+        pairs in contact (``"per_pair"``, :func:`rattlejax._kernels.load_sharing.shared_error`)."""
+        return pitch_error(self.pitch_sharing, self.stiffness, self.pitch, t, self.mesh_period)
+
     def forcing(self, t) -> Float[Array, ""]:
         """Right-hand side ``B0 + sum_l B_l sin(...)`` of Eq. 7."""
         return harmonic_sum(t, self.mean_force, self.amplitudes, self.phases, self.excitation_frequency)
@@ -168,14 +191,22 @@ class GearRattle1DOF(AbstractRattleModel):
         return y[1]
 
     def elastic_force(self, t, y) -> Float[Array, ""]:
-        """``k(t*) F(z + e, eta)``: the elastic mesh force in units of the nominal load."""
+        """``k(t*) F(z + e, eta)`` (``"lumped"``) or ``k_out F(z + e_{n-1}, eta) + k_in F(z + e_n, eta)``
+        (``"per_pair"``): the elastic mesh force in units of the nominal load."""
+        if self.pitch_sharing == "per_pair":
+            terms = pair_mesh_terms(self.stiffness, self.pitch, t, self.mesh_period)
+            return shared_backlash_force(y[0], *terms, self.eta, self.backlash_width)
         k = self.stiffness(t, self.mesh_period)
         return k * backlash(self.mesh_deflection(t, y), self.eta, self.backlash_width)
 
     def damping_force(self, t, y) -> Float[Array, ""]:
         """``2 zeta z'`` (the paper's proportional viscous damping, ``damping_mode = "always"``), or
         ``2 zeta z' chi(z + e)`` acting only in contact (``"contact"``, see :func:`rattlejax.contact_indicator`)."""
-        factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.eta, self.backlash_width)
+        if self.pitch_sharing == "per_pair" and self.damping_mode == "contact":
+            terms = pair_mesh_terms(self.stiffness, self.pitch, t, self.mesh_period)
+            factor = shared_contact_factor(y[0], *terms, self.eta, self.backlash_width)
+        else:
+            factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.eta, self.backlash_width)
         return 2.0 * self.zeta * y[1] * factor
 
     def mesh_force(self, t, y):
@@ -196,13 +227,14 @@ class GearRattle1DOF(AbstractRattleModel):
         pitch_errors: bool = True,
         seed: int = 0,
         stiffness: AbstractMeshStiffness | None = None,
+        pitch_sharing: str = "lumped",
     ) -> "GearRattle1DOF":
         """The paper's Fig. 4 case.
 
         ``zeta = 1e-3``, ``eta = 16.6666``, ``B0 = 0`` (idle), ``B1 = 0.25932``, ``B2 = B1 / 4``, zero phases,
         ``z1 = 24`` and ``nu = 2 pi 0.01859245`` (both implied by the paper's spectrum lines), Eq. 8 stiffness for
         the default gear pair (:func:`default_gear_pair`), and, with ``pitch_errors``, uniform pitch deviations
-        ``|x_p| < 0.5``, ``|x_w| < 0.6`` drawn from ``jax.random.key(seed)``.
+        ``|x_p| < 0.5``, ``|x_w| < 0.6`` drawn from ``jax.random.key(seed)``; ``pitch_sharing`` as in the class.
         """
         gear = default_gear_pair()
         pitch = (
@@ -217,7 +249,35 @@ class GearRattle1DOF(AbstractRattleModel):
             z1=gear.z1,
             stiffness=default_stiffness() if stiffness is None else stiffness,
             pitch=pitch,
+            pitch_sharing=pitch_sharing,
         )
+
+
+def check_pitch_sharing(sharing: str, stiffness, pitch) -> None:
+    """``"per_pair"`` needs the double-contact zone of Eq. 8 and exact pitch errors (nothing to smooth)."""
+    if sharing != "per_pair":
+        return
+    if not isinstance(stiffness, SatoStiffness):
+        raise ValueError(
+            f"pitch_sharing = 'per_pair' splits the double-contact zone of the Eq. 8 stiffness: stiffness must be a "
+            f"SatoStiffness, got {type(stiffness).__name__} (use pitch_sharing = 'lumped')"
+        )
+    if pitch is not None and is_concrete(pitch.width) and float(jnp.max(pitch.width)) != 0.0:
+        raise ValueError(
+            f"pitch width = {float(jnp.max(pitch.width))!r} is not allowed with pitch_sharing = 'per_pair': allowed "
+            "0 (each pair keeps its error while in mesh, the force has no jump to smooth; smooth the stiffness "
+            "and the backlash instead)"
+        )
+
+
+def pitch_error(sharing: str, stiffness, pitch, t, period):
+    """Transmission error of either sharing (0 for ``pitch = None``): the lumped cycle error ``pitch(t)`` or
+    the stiffness-weighted error of the two pairs (:func:`rattlejax._kernels.load_sharing.shared_error`)."""
+    if pitch is None:
+        return jnp.zeros_like(jnp.asarray(t, dtype=float))
+    if sharing == "per_pair":
+        return shared_error(*pair_mesh_terms(stiffness, pitch, t, period))
+    return pitch(t, period)
 
 
 def default_gear_pair():
