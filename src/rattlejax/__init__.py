@@ -169,6 +169,11 @@ from ._dynamics.timeseries_lyapunov import (
     plot_divergence as plot_divergence,
 )
 from ._dynamics.basins import Attractor as Attractor, BasinMap as BasinMap, basins as basins
+from ._dynamics.continuation import (
+    BifurcationPoint as BifurcationPoint,
+    Branch as Branch,
+    continue_orbit as continue_orbit,
+)
 from ._dynamics.attractor_lyapunov import AttractorLyapunov as AttractorLyapunov, attractor_lyapunov as attractor_lyapunov
 
 __version__ = "0.1.0"

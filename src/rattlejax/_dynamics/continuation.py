@@ -25,7 +25,8 @@ count a Neimark-Sacker point (a complex pair through the circle). Each is locate
 Grazing: the largest and smallest mesh deflection of every branch point over one period (sampled
 ``samples_per_mesh`` times per mesh period, :mod:`rattlejax._dynamics.orbit_flanks`; one vmapped solve for the
 whole branch); where ``max d`` or ``min d`` crosses a flank (0 or ``-eta``) between two points, the orbit grazes
-that flank (it starts or stops touching it, or starts or stops leaving it), located by linear interpolation.
+that flank (it starts or stops touching it, or starts or stops leaving it), located by bisection on the sign of
+that margin (``locate_iter`` halvings) and linear interpolation over the last bracket.
 A grazing at an interior turning point of ``d`` (a local extremum touching a flank while the global ones do not)
 changes the number of contacts per period without moving ``max d`` or ``min d`` through a flank: it is not
 detected.
@@ -426,19 +427,44 @@ def continue_orbit(
         model, f(values), f(ys), f(t0), f(periods), f(rtol), f(atol), setter=setter, n_samples=n_per * n_mesh,
         config=mconfig))
     section = traj[:, :-1:n_per]  # the orbit at every mesh-cycle start (the segment starts when one per mesh period)
-    eta = -back - low
-    # a flank is grazed where the orbit's largest or smallest deflection crosses it: max d or min d through 0
-    # (drive flank), min d or max d through -eta (back flank)
-    crossings = ((drive, "grazing-drive"), (low, "grazing-drive"), (low + eta, "grazing-back"),
-                 (drive + eta, "grazing-back"))
-    for margin, kind in crossings:
-        for k in np.nonzero(np.sign(margin[:-1]) * np.sign(margin[1:]) < 0)[0]:
-            w = margin[k] / (margin[k] - margin[k + 1])
-            value = values[k] + w * (values[k + 1] - values[k])
-            near = k if w <= 0.5 else k + 1
-            bifs.append(BifurcationPoint(kind, float(value), (float(min(values[k], values[k + 1])),
-                                                              float(max(values[k], values[k + 1]))),
-                                         complex("nan"), ys[near]))
+
+    def crossing_margins(drive, back, low):
+        # a flank is grazed where the orbit's largest or smallest deflection crosses it: max d or min d
+        # through 0 (drive flank), min d or max d through -eta (back flank)
+        e = -back - low
+        return np.stack([drive, low, low + e, drive + e], axis=-1)
+
+    kinds = ("grazing-drive", "grazing-drive", "grazing-back", "grazing-back")
+    g_all = crossing_margins(drive, back, low)
+
+    def margins_at(value, ys_guess):
+        ok_m, y_m, _, _, _, per_m = correct(value, ys_guess)
+        if not ok_m:
+            return None
+        out = _margins(model, f([value]), f(y_m[None, 0]), f(t0), f([per_m]), f(rtol), f(atol), setter=setter,
+                       n_samples=n_per * n_mesh, config=mconfig)
+        d_hi, b_m, d_lo = (float(np.asarray(a)[0]) for a in out[:3])
+        return y_m, crossing_margins(d_hi, b_m, d_lo)
+
+    for j, kind in enumerate(kinds):
+        for k in np.nonzero(np.sign(g_all[:-1, j]) * np.sign(g_all[1:, j]) < 0)[0]:
+            lo_v, hi_v, lo_g, hi_g = values[k], values[k + 1], g_all[k, j], g_all[k + 1, j]
+            lo_y, hi_y = segs[k], segs[k + 1]
+            for _ in range(locate_iter):  # bisection on the margin's sign, each point by Newton
+                v = 0.5 * (lo_v + hi_v)
+                got = margins_at(v, 0.5 * (lo_y + hi_y))
+                if got is None:
+                    break
+                y_m, g_m = got
+                if np.sign(g_m[j]) == np.sign(lo_g):
+                    lo_v, lo_g, lo_y = v, g_m[j], y_m
+                else:
+                    hi_v, hi_g, hi_y = v, g_m[j], y_m
+            w = lo_g / (lo_g - hi_g)
+            value = lo_v + w * (hi_v - lo_v)
+            near = lo_y if w <= 0.5 else hi_y
+            bifs.append(BifurcationPoint(kind, float(value), (float(min(lo_v, hi_v)), float(max(lo_v, hi_v))),
+                                         complex("nan"), near[0]))
     bifs.sort(key=lambda b: direction * b.value)
     return Branch(name, values, ys, t0, periods, mus, np.array([p[3] for p in pts]), np.array([p[4] for p in pts]),
                   drive, back, impact_class_of(drive, back, low), section, tuple(bifs), end, tuple(model.state_names))

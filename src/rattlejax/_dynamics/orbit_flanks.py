@@ -10,8 +10,9 @@ The mesh deflection ``d(t)`` of an orbit (Eq. 5: drive-flank contact for ``d > 0
 A margin crossing zero along a branch of orbits is a grazing bifurcation (the orbit touches a flank with zero
 relative velocity; di Bernardo et al., *Piecewise-smooth Dynamical Systems*, 2008, ch. 7): the contact pattern,
 and with it the orbit's impact class, changes there, and the Floquet multipliers (computed from the one-sided
-pieces of the flow) are not defined at the crossing itself. The maximum is taken over the samples, so a margin
-carries the sampling error ``~ (h / 2)^2 max |d''| / 2`` of the sample spacing ``h``.
+pieces of the flow) are not defined at the crossing itself. The extremes are the largest (smallest) sample refined
+by the parabola through it and its neighbours (sample spacing ``h``: error ``O(h^3)``; a kink keeps the
+sample).
 """
 
 from __future__ import annotations
@@ -64,7 +65,20 @@ def flank_margins_traced(model, y0, t0, period, rtol, atol, n_samples: int, conf
     sol = solve_traced(model, y0, t0, t0 + period, rtol, atol, ts, None, config)
     d = jax.vmap(model.mesh_deflection)(sol.ts, sol.ys)
     gap = model.backlash_gap
-    return jnp.max(d), jnp.max(-gap - d), jnp.min(d), sol.ts, sol.ys, sol.result == 0
+    d_max, d_min = _vertex(d), -_vertex(-d)
+    return d_max, -gap - d_min, d_min, sol.ts, sol.ys, sol.result == 0
+
+
+def _vertex(d):
+    """The largest value of the periodic samples ``d`` (first = last sample), refined by the parabola through
+    the largest sample and its two neighbours: error ``O(h^3)`` instead of ``O(h^2)`` for a smooth maximum."""
+    x = d[:-1]
+    i = jnp.argmax(x)
+    a, b, c = x[i - 1], x[i], x[(i + 1) % x.shape[0]]
+    curv = a - 2 * b + c
+    # the vertex value b - (c - a)^2 / (8 curv) of the parabola; a kink (curv ~ 0 or > 0) keeps the sample
+    refined = b - (c - a) ** 2 / (8 * jnp.where(curv < 0, curv, -1.0))
+    return jnp.where(curv < 0, jnp.maximum(refined, b), b)
 
 
 def impact_class_of(drive_margin, back_margin, min_deflection) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""Continuation of periodic branches: the linear (contact-free) branch against its closed form, a grazing point
+against the closed-form amplitude, Liouville's identity along the branch, the multiple-shooting system."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import rattlejax as rj
+from rattlejax._dynamics.multiple_shooting import cyclic_jacobian, monodromy_product
+
+ZETA, B0, B1 = 0.02, 1.0, 0.2
+
+
+def oscillator(w=0.8):
+    # constant mesh stiffness 1 (natural frequency 1), mean load B0, one harmonic B1 sin(w t), backlash 2
+    return rj.GearRattle1DOF(zeta=ZETA, eta=2.0, nu=12 * w, z1=24, amplitudes=[B1], mean_force=B0,
+                             stiffness=rj.ConstantStiffness(1.0))
+
+
+def linear_orbit(w):
+    """The contact-free steady state z = B0 + Im(H B1 exp(i w t)), H = 1 / (1 - w^2 + 2 i zeta w), at t = 0."""
+    h = B1 / (1 - w**2 + 2j * ZETA * w)
+    return np.array([B0 + h.imag, (1j * w * h).imag]), abs(h)
+
+
+@pytest.fixture(scope="module")
+def branch():
+    w0 = 8.0 / 12
+    return rj.continue_orbit(oscillator(), "nu", 8.0, 11.0, linear_orbit(w0)[0], step=0.4, rtol=1e-10,
+                             atol=1e-10)
+
+
+def test_linear_branch_is_the_closed_form_forced_response(branch):
+    quiet = branch.impact_class == 0
+    assert quiet.sum() >= 5 and quiet[0]
+    w = branch.values[quiet] / 12
+    expected = np.stack([linear_orbit(x)[0] for x in w])
+    np.testing.assert_allclose(branch.y0[quiet], expected, atol=1e-7)
+    # the multipliers of a linear oscillator over one period T = 2 pi / w: exp((-zeta +- i sqrt(1 - zeta^2)) T)
+    T = 2 * np.pi / w
+    lam = -ZETA + 1j * math.sqrt(1 - ZETA**2)
+    mu = np.sort_complex(branch.multipliers[quiet])
+    np.testing.assert_allclose(mu, np.sort_complex(np.stack([np.exp(lam * T), np.exp(np.conj(lam) * T)], 1)),
+                               atol=1e-7)
+    assert np.all(branch.stable[quiet])
+    np.testing.assert_allclose(branch.period, 2 * np.pi / (branch.values / 12), rtol=1e-12)
+
+
+def test_liouville_along_the_branch(branch):
+    # trace of the Jacobian = -2 zeta everywhere (damping always acting), impacts or not
+    np.testing.assert_allclose(branch.liouville, -2 * ZETA, rtol=1e-6)
+
+
+def test_grazing_where_the_closed_form_amplitude_reaches_the_mean_load(branch):
+    # the contact-free orbit leaves the drive flank when its amplitude |H(w)| B1 reaches B0: min d = 0
+    w_graze = brentq(lambda w: linear_orbit(w)[1] - B0, 0.7, 0.99)
+    graze = branch.of_kind("grazing-drive")
+    assert len(graze) >= 1, branch.summary()
+    g = graze[0]
+    lo, hi = g.bracket
+    # the margins are sampled extremes (64 per mesh period, parabola-refined), so the bracket may miss the
+    # exact value by their error: ~1e-7 in d, ~1e-6 in nu here
+    assert lo - 1e-6 <= 12 * w_graze <= hi + 1e-6
+    # bisection (8 halvings of the 0.4 step, fewer if the step was halved), then interpolation in the last bracket
+    assert hi - lo < 0.4 / 2**7 and g.value == pytest.approx(12 * w_graze, abs=0.1 * (hi - lo) + 1e-6)
+    assert not branch.of_kind("period-doubling") and not branch.of_kind("neimark-sacker")
+
+
+def test_branch_plot(branch, tmp_path):
+    ax = branch.plot(path=tmp_path / "branch.png")
+    assert (tmp_path / "branch.png").stat().st_size > 5_000 and ax.get_xlabel() == "nu"
+    assert "grazing-drive" in branch.summary()
+
+
+def test_multiple_shooting_jacobian_is_the_cyclic_block_system():
+    # r_i = phi_{i-1}(Y_{i-1}) - Y_i with linear segment maps Y -> A_i Y: its Jacobian, and the product of
+    # the A_i is the monodromy (for N = 1 the system is single shooting, M - I)
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(3, 2, 2))
+    y = rng.normal(size=(3, 2))
+    r = lambda ys: (np.roll(np.einsum("kij,kj->ki", a, ys), 1, axis=0) - ys).ravel()
+    jac = np.stack([(r(y + 1e-7 * e.reshape(3, 2)) - r(y - 1e-7 * e.reshape(3, 2))) / 2e-7 for e in np.eye(6)], 1)
+    np.testing.assert_allclose(np.asarray(cyclic_jacobian(jnp.asarray(a))), jac, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(monodromy_product(jnp.asarray(a))), a[2] @ a[1] @ a[0], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(cyclic_jacobian(jnp.asarray(a[:1]))), a[0] - np.eye(2), atol=1e-15)
+
+
+def test_bad_continuation_arguments():
+    m = oscillator()
+    with pytest.raises(ValueError, match="start != stop"):
+        rj.continue_orbit(m, "nu", 8.0, 8.0, [1.0, 0.0])
+    with pytest.raises(ValueError, match="min_step"):
+        rj.continue_orbit(m, "nu", 8.0, 9.0, [1.0, 0.0], step=0.1, min_step=0.2)
+    with pytest.raises(ValueError, match="B3"):
+        rj.continue_orbit(m, "B3", 0.1, 0.2, [1.0, 0.0])
+    with pytest.raises(ValueError, match="y0"):
+        rj.continue_orbit(m, "nu", 8.0, 9.0, [1.0])
