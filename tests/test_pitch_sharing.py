@@ -295,3 +295,15 @@ def test_per_pair_solve_matches_an_independent_integration():
     sol = rj.solve(model, t_end, y0=jnp.asarray(y0), rtol=1e-11, atol=1e-11)
     ref = per_pair_reference(model, t_end, y0)
     np.testing.assert_allclose(np.asarray(sol.ys).reshape(-1), ref, atol=2e-7)
+
+
+def test_the_option_survives_the_ensemble_plumbing():
+    # members are built with with_pitch and stacked: both keep the static field, so no member falls back to lumped
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False, pitch_sharing="per_pair")
+    members = [rj.with_pitch(m, rj.PitchDeviations.uniform(jax.random.key(i), 24, 50, 0.5, 0.6)) for i in range(2)]
+    assert all(x.pitch_sharing == "per_pair" and not x.has_jumps for x in members)
+    batch = rj.stack_models(members)
+    assert batch.pitch_sharing == "per_pair"
+    t, y = 0.05 * float(m.mesh_period), jnp.array([0.2, 0.0])
+    got = jax.vmap(lambda mm: mm.elastic_force(t, y))(batch)
+    np.testing.assert_array_equal(np.asarray(got), [float(x.elastic_force(t, y)) for x in members])
