@@ -145,3 +145,19 @@ def test_phase_axis_and_fractions(bistable):
     assert r.members.shape[-1] == 3 and np.all(np.isfinite(r.exponents))
     with pytest.raises(ValueError, match="phases"):
         basins(m, [0.0], [0.0], phases=[1.0])
+
+
+def test_multistability_per_parameter_point(bistable):
+    # the batched map (models vmapped with the members) at W = 0.8 finds what basins() found on the same grid, and
+    # far below resonance (W = 0.3: linear amplitude 0.22 < B0, |H| B1 small) the grid reaches one attractor
+    m, b = bistable
+    r = rj.multistability(m, "nu", [12 * W, 12 * 0.3], np.linspace(-3, 4, 6), np.linspace(-3, 3, 6), transient=200,
+                          window=3)
+    assert r.n_attractors[0] == 2 and bool(r.multistable[0])
+    assert [a.name for a in r.attractors[0]] == [a.name for a in b.attractors]
+    np.testing.assert_allclose([a.fraction for a in r.attractors[0]], b.fractions)
+    np.testing.assert_allclose([sum(d.values()) for d in r.fractions()], 1.0)
+    assert r.failed.tolist() == [0, 0] and r.n_members == 36
+    assert "multistable" in r.summary()
+    ax = r.plot()
+    assert ax[0].get_title().startswith("Coexisting attractors")

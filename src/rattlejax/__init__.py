@@ -169,6 +169,7 @@ from ._dynamics.timeseries_lyapunov import (
     plot_divergence as plot_divergence,
 )
 from ._dynamics.basins import Attractor as Attractor, BasinMap as BasinMap, basins as basins
+from ._dynamics.multistability import MultistabilityMap as MultistabilityMap, multistability as multistability
 from ._dynamics.continuation import (
     BifurcationPoint as BifurcationPoint,
     Branch as Branch,

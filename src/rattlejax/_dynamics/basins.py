@@ -258,6 +258,48 @@ def _run_chunk(model, y0s, t0s, rtol, atol, transient_cycles: int, n_cycles: int
     return jax.vmap(member)(y0s, t0s)
 
 
+def classify_members(ts, poincare, defl, rate, res, gap, *, max_period: int, period_rtol: float, shift: int):
+    """Classify and group sampled members into attractors (host side; the method of the module docstring).
+
+    Args:
+        ts: sample times, shape ``(n_members, n_samples)``.
+        poincare: Poincare samples once per mesh period and the end state, shape ``(n_members, n_cycles + 1,
+            n_state)``.
+        defl, rate: mesh deflection and its rate at ``ts``.
+        res: solver result codes (0 = success), shape ``(n_members,)``.
+        gap: the backlash (scalar).
+        max_period, period_rtol, shift: as in :func:`basins` (``shift``: the forcing period in mesh periods).
+
+    Returns:
+        ``(labels, period, impact_class, ok, final, attractors)``: per member (``labels`` ``-1`` for failed
+        members; attractors by decreasing count), ``final`` the end states.
+    """
+    n_members = poincare.shape[0]
+    ok = (res == 0) & np.all(np.isfinite(poincare), axis=(-2, -1))
+    samples = poincare[:, :-1]  # the Poincare samples at the cycle starts; the last row is the end state
+    period = np.where(ok, detect_period(samples, max_period=max_period, rtol=period_rtol), 0)
+    stats = impact_statistics(ts, defl, rate, gap)
+    impact = np.where(ok, stats.impact_class, 0)
+    scale = float(np.nanmax(np.abs(samples[ok]))) if ok.any() else 1.0
+    tol = 10 * period_rtol * (1.0 + scale)
+    period = reduce_periods(samples, period, tol)
+    labels, reps = group_attractors(samples, period, impact, ok, shift=shift, tol=tol)
+
+    counts = np.bincount(labels[labels >= 0], minlength=len(reps))
+    order = np.argsort(-counts, kind="stable")
+    relabel = np.full(len(reps) + 1, -1)
+    relabel[order] = np.arange(len(reps))
+    labels = np.where(labels >= 0, relabel[labels], -1)
+    final = poincare[:, -1]
+    attractors = []
+    for new, old in enumerate(order):
+        r = reps[old]
+        p = int(period[r])
+        attractors.append(Attractor(new, p, int(impact[r]), final[r], samples[r, -max(p, 1):], int(counts[old]),
+                                    float(counts[old]) / n_members))
+    return labels, period, impact, ok, final, tuple(attractors)
+
+
 def basins(
     model: AbstractRattleModel,
     x_values,
@@ -367,32 +409,13 @@ def basins(
                          transient_cycles, n_cycles, spc, max_steps)
         outs.append([np.asarray(a) for a in out])
     ts, poincare, defl, rate, res = (np.concatenate([o[k] for o in outs])[:n_members] for k in range(5))
-    ok = (res == 0) & np.all(np.isfinite(poincare), axis=(-2, -1))
-    samples = poincare[:, :-1]  # the Poincare samples at the cycle starts; the last row is the end state
-    period = np.where(ok, detect_period(samples, max_period=max_period, rtol=period_rtol), 0)
-    stats = impact_statistics(ts, defl, rate, np.asarray(model.backlash_gap))
-    impact = np.where(ok, stats.impact_class, 0)
-    scale = float(np.nanmax(np.abs(samples[ok]))) if ok.any() else 1.0
-    tol = 10 * period_rtol * (1.0 + scale)
-    period = reduce_periods(samples, period, tol)
-    labels, reps = group_attractors(samples, period, impact, ok, shift=shift, tol=tol)
-
-    counts = np.bincount(labels[labels >= 0], minlength=len(reps))
-    order = np.argsort(-counts, kind="stable")
-    relabel = np.full(len(reps) + 1, -1)
-    relabel[order] = np.arange(len(reps))
-    labels = np.where(labels >= 0, relabel[labels], -1)
-    final = poincare[:, -1]
-    attractors = []
-    for new, old in enumerate(order):
-        r = reps[old]
-        p = int(period[r])
-        attractors.append(Attractor(new, p, int(impact[r]), final[r], samples[r, -max(p, 1):], int(counts[old]),
-                                    float(counts[old]) / n_members))
+    labels, period, impact, ok, final, attractors = classify_members(
+        ts, poincare, defl, rate, res, np.asarray(model.backlash_gap), max_period=max_period,
+        period_rtol=period_rtol, shift=shift)
     shape = (xs.size, ys.size) if phases is None else (phase_list.size, xs.size, ys.size)
     return BasinMap(xs, ys, (i, j), tuple(model.state_names), labels.reshape(shape), period.reshape(shape),
-                    impact.reshape(shape), final.reshape(shape + (n_state,)), ok.reshape(shape), tuple(attractors),
+                    impact.reshape(shape), final.reshape(shape + (n_state,)), ok.reshape(shape), attractors,
                     float(ts[0, -1]), None if phases is None else phase_list)
 
 
-__all__ = ["Attractor", "BasinMap", "basins", "group_attractors", "reduce_periods", "sample_from"]
+__all__ = ["Attractor", "BasinMap", "basins", "classify_members", "group_attractors", "reduce_periods", "sample_from"]
