@@ -58,7 +58,10 @@ class GearRattle1DOF(AbstractRattleModel):
             stiffness share and error, ``k_out F(z + e_{n-1}, eta) + k_in F(z + e_n, eta)`` (needs a
             :class:`SatoStiffness`; see :meth:`rattlejax.SatoStiffness.pair_split`). With ``"per_pair"``
             :meth:`transmission_error` is the stiffness-weighted error, the force has no jump (no ``jump_ts``)
-            and ``pitch.width`` must be 0 (there is no jump to smooth).
+            and ``pitch.width`` must be 0 (there is no jump to smooth). :meth:`mesh_deflection` ``z + e_eff`` then
+            decides contact for the analysis (impact counts, contact fractions) exactly while both pairs are on
+            the same side of a flank; inside the double-contact zone one pair can touch while ``z + e_eff`` is
+            still in the gap (by at most ``|e_n - e_{n-1}|``), so those counts are approximate there.
 
     Reference: the paper's Eqs. 5, 7, 8; our reading in ``shared/notes/model.md``.
     """
