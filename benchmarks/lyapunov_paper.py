@@ -3,7 +3,13 @@ and a map of the largest exponent over eta x zeta.
 
 Paper: largest exponent 0.0097319731 at zeta = 1e-3 (from a time history); "negative values practically near
 zero" at zeta = 1e-2. Writes results/lyapunov_paper.json and results/lyapunov_map.png.
-Usage: ``python benchmarks/lyapunov_paper.py [--quick]``.
+
+Besides the single-trajectory estimates (whose block standard error does not see which attractor a run is on),
+the exponent per attractor: basins over a grid of initial states and two initial phases (rj.basins), each
+attractor's members continued with the tangent method at two tolerances (rj.attractor_lyapunov), reported as the
+mean with its spread over initial conditions and over tolerance; at zeta = 1e-2 also the stable period-1 orbit's
+largest Floquet exponent (rj.periodic_orbit, the exact value on that attractor).
+Usage: ``python benchmarks/lyapunov_paper.py [--quick] [--part all|cases|attractors|map]``.
 """
 
 from __future__ import annotations
@@ -17,11 +23,58 @@ import rattlejax as rj
 from _common import RESULTS, save
 
 
+#: a state on the stable period-1 orbit of zeta = 1e-2 at t = 0 (its Newton basin is ~1e-3 wide)
+ORBIT_GUESS = [-16.72817494, 0.05576209]
+
+
+def per_attractor(zeta: float, quick: bool) -> dict:
+    """The largest exponent per attractor with its spreads over initial conditions and tolerance."""
+    m = rj.GearRattle1DOF.paper_fig4(zeta=zeta, pitch_errors=False)
+    n, transient, members, duration = (3, 10, 2, 5) if quick else (8, 100, 4, 100)
+    t = time.perf_counter()
+    b = rj.basins(m, np.linspace(-19.0, 2.0, n), np.linspace(-2.0, 2.0, n), phases=[0.0, 0.5], transient=transient,
+                  window=6)
+    t_basins = time.perf_counter() - t
+    t = time.perf_counter()
+    r = b.lyapunov(m, members=members, duration=duration, rtols=(1e-8, 1e-10))
+    t_lyap = time.perf_counter() - t
+    out = {"grid": [n, n], "phases": [0.0, 0.5], "transient_excitation_periods": transient,
+           "duration_excitation_periods": duration, "rtols": [1e-8, 1e-10], "members_per_attractor": members,
+           "basins_wall_s": t_basins, "lyapunov_wall_s": t_lyap, "attractors": []}
+    for k, a in enumerate(b.attractors):
+        out["attractors"].append({
+            "name": a.name, "fraction": a.fraction, "members": a.count, "mean": float(r.mean[k]),
+            "spread_members": float(r.spread_members[k]), "spread_tolerance": float(r.spread_tolerance[k]),
+            "block_stderr": float(np.nanmean(r.block_stderr[k])), "exponents": np.asarray(r.exponents[k]).tolist()})
+    if zeta == 1e-2:
+        o = rj.periodic_orbit(m, 1.0, y0=ORBIT_GUESS, rtol=1e-10, atol=1e-10)
+        out["period_1_orbit"] = {"converged": bool(o.converged), "multipliers_real": o.multipliers.real.tolist(),
+                                 "largest_floquet_exponent": float(o.floquet_exponents.real.max()),
+                                 "liouville_plus_2zeta": float(o.liouville + 2 * zeta)}
+    print(zeta, b.summary())
+    print(r.summary())
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--part", choices=("all", "cases", "attractors", "map"), default="all")
     args = ap.parse_args()
     duration, transient = (20, 10) if args.quick else (200, 20)
+    name = "lyapunov_paper" + ("_quick" if args.quick else "") + ("" if args.part == "all" else f"_{args.part}")
+    report = {"paper": {"zeta=1e-3": 0.0097319731, "zeta=1e-2": "negative, practically near zero"}}
+    if args.part in ("all", "attractors"):
+        report["per_attractor"] = {str(z): per_attractor(z, args.quick) for z in (1e-3, 1e-2)}
+    if args.part in ("all", "cases"):
+        report["cases"] = single_runs(duration, transient)
+    if args.part in ("all", "map"):
+        report["map"] = lyapunov_map_section(args.quick)
+    save(name, report)
+
+
+def single_runs(duration, transient) -> dict:
+    """One trajectory per case: the tangent method and the two-trajectory estimate."""
     cases = {}
     for zeta in (1e-3, 1e-2):
         m = rj.GearRattle1DOF.paper_fig4(zeta=zeta, pitch_errors=False)
@@ -42,22 +95,23 @@ def main():
             "transient_excitation_periods": transient,
         }
         print(zeta, cases[str(zeta)])
-    etas = np.array([2.0, 4.0, 8.0, 12.0, 16.6666, 24.0]) if not args.quick else np.array([4.0, 16.6666])
-    zetas = np.array([1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2]) if not args.quick else np.array([1e-3, 1e-2])
+    return cases
+
+
+def lyapunov_map_section(quick: bool) -> dict:
+    """The largest exponent over eta x zeta (one vmapped call)."""
+    etas = np.array([2.0, 4.0, 8.0, 12.0, 16.6666, 24.0]) if not quick else np.array([4.0, 16.6666])
+    zetas = np.array([1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2]) if not quick else np.array([1e-3, 1e-2])
     base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
-    d_map, tr_map = (20, 10) if not args.quick else (10, 5)
+    d_map, tr_map = (20, 10) if not quick else (10, 5)
     t = time.perf_counter()
     res = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=d_map, transient=tr_map)
     wall = time.perf_counter() - t
-    rj.plot_lyapunov_map(res, etas, zetas, path=RESULTS / ("lyapunov_map" + ("_quick" if args.quick else "") + ".png"))
-    save("lyapunov_paper" + ("_quick" if args.quick else ""), {
-        "paper": {"zeta=1e-3": 0.0097319731, "zeta=1e-2": "negative, practically near zero"},
-        "cases": cases,
-        "map": {"eta": etas.tolist(), "zeta": zetas.tolist(), "largest": np.asarray(res.exponents[..., 0]).tolist(),
-                "stderr": np.asarray(res.stderr[..., 0]).tolist(), "success": np.asarray(res.success).tolist(),
-                "duration_excitation_periods": d_map, "transient_excitation_periods": tr_map, "wall_s": wall,
-                "members": int(etas.size * zetas.size)},
-    })
+    rj.plot_lyapunov_map(res, etas, zetas, path=RESULTS / ("lyapunov_map" + ("_quick" if quick else "") + ".png"))
+    return {"eta": etas.tolist(), "zeta": zetas.tolist(), "largest": np.asarray(res.exponents[..., 0]).tolist(),
+            "stderr": np.asarray(res.stderr[..., 0]).tolist(), "success": np.asarray(res.success).tolist(),
+            "duration_excitation_periods": d_map, "transient_excitation_periods": tr_map, "wall_s": wall,
+            "members": int(etas.size * zetas.size)}
 
 
 if __name__ == "__main__":

@@ -385,9 +385,13 @@ def continue_orbit(
         return BifurcationPoint(kind, float(value), (float(min(lo[0], hi[0])), float(max(lo[0], hi[0]))), mu,
                                 near[1][0])
 
-    while len(pts) < max_points and direction * (stop - pts[-1][0]) > 1e-12 * span:
+    def left(v):  # distance still to go, below rounding (of the values, or of a step) counted as none
+        d = direction * (stop - v)
+        return d if d > 1e-9 * min_step + 4 * np.finfo(float).eps * abs(stop) else 0.0
+
+    while len(pts) < max_points and left(pts[-1][0]) > 0:
         v_k = pts[-1][0]
-        v_next = v_k + direction * min(h, direction * (stop - v_k))
+        v_next = stop if left(v_k) <= h * (1 + 1e-9) else v_k + direction * h
         if len(pts) >= 2:
             ratio = (v_next - v_k) / (v_k - pts[-2][0])
             y_pred = pts[-1][1] + ratio * (pts[-1][1] - pts[-2][1])
@@ -413,7 +417,7 @@ def continue_orbit(
         if it <= 2:
             h = min(1.5 * h, step)
     else:
-        if direction * (stop - pts[-1][0]) > 1e-12 * span:
+        if left(pts[-1][0]) > 0:
             end = f"max_points = {max_points} reached at {name} = {pts[-1][0]:.6g}"
 
     values = np.array([p[0] for p in pts])
