@@ -58,6 +58,9 @@ def members(n: int, zeta: float):
 
 
 REFERENCE_TIMEOUT_S = 60
+#: 2: the reference finds grazing excursions on its dense output (v1 missed ~1 % of members' grazing pairs, up to
+#: 8e-6 off at this problem)
+REFERENCE_VERSION = 2
 
 
 def _reference_one(kw):
@@ -93,6 +96,7 @@ def references(ms, t_end, processes: int = 1, cache: Path | None = None):
         import hashlib
 
         h = hashlib.sha256()
+        h.update(f"reference v{REFERENCE_VERSION}".encode())  # a fixed reference invalidates the cached one
         for kw in kws:
             for v in kw.values():
                 h.update(np.asarray(v, dtype=float).tobytes())

@@ -3,7 +3,10 @@
 Written from the paper's equations, not from rattlejax's kernels: scipy DOP853 at tight tolerances, restarted
 at every stiffness breakpoint and mesh-cycle boundary, and at every backlash crossing, which is located as an
 event. Between restarts the right-hand side is one smooth (linear-in-z) branch, so the integrator never sees
-a kink.
+a kink. scipy's event test is a sign change between accepted steps, which misses an excursion out of a branch
+and back within one step (a grazing contact); each segment's dense output is therefore also scanned for such
+excursions (:func:`_grazing_event`). Without that scan ~1 % of the members of ``benchmarks/peers.py`` missed a
+grazing pair and were off by up to 8e-6.
 """
 
 from __future__ import annotations
@@ -137,15 +140,22 @@ def reference_solution(
             sol = solve_ivp(rhs, (t, t_cut), y, method="DOP853", rtol=rtol, atol=atol, events=events,
                             dense_output=True)
             t_stop = sol.t[-1]
+            hit = [i for i, te in enumerate(sol.t_events) if te.size] if sol.status == 1 else []
+            event = (float(sol.t_events[hit[0]][0]), hit[0]) if hit else None
+            # scipy sees an event only as a sign change between two accepted steps: a grazing excursion (out of
+            # the branch and back within one step; steps in the gap are long) is missed. Search the dense output.
+            missed = _grazing_event(sol.sol, events, t, t_stop)
+            if missed is not None and (event is None or missed[0] < event[0] - 1e-9):
+                event = missed
+                t_stop = missed[0]
             if sel.any():
                 take = sel & (t_eval <= t_stop)
                 if take.any():
                     out[take] = sol.sol(t_eval[take]).T
-            if sol.status == 1:
-                hit = [i for i, te in enumerate(sol.t_events) if te.size]
-                i = hit[0]
-                t = float(sol.t_events[i][0])
-                y = np.array(sol.y_events[i][0], float)
+            if event is not None:
+                t, i = event
+                y = np.array(sol.y_events[i][0] if hit and t == float(sol.t_events[hit[0]][0]) else sol.sol(t),
+                             float)
                 region = nxt[i]
                 crossings.append((t, region))
             else:
@@ -153,3 +163,50 @@ def reference_solution(
                 y = sol.y[:, -1].copy()
             n_seg += 1
     return out, crossings
+
+
+
+#: spacing (model time t*) of the dense-output scan for grazing excursions. A sampled local minimum of a boundary
+#: distance below GRAZE_SLACK is refined on the dense output to ~1e-14. Why that finds every excursion: a dip of
+#: depth d under curvature a = |g''| lasts 2 sqrt(2 d / a); if no sample falls inside it, the nearest samples lie
+#: within GRAZE_SAMPLE of its minimum, where the distance is below a GRAZE_SAMPLE^2 / 2 = 5e-5 a < GRAZE_SLACK for
+#: a < 20 (here |g''| = |f - 2 zeta w' - k w| is a few units), so the dip is refined and found.
+GRAZE_SAMPLE = 0.01
+GRAZE_SLACK = 1e-3
+
+
+def _grazing_event(dense, events, t0, t1):
+    """The first crossing on ``(t0, t1]`` on the dense output ``dense``: ``(time, event index)`` or None.
+
+    scipy sees an event only as a sign change between two accepted steps, so an excursion out of the branch and
+    back within one step (grazing; steps in the gap are long) is missed. With ``s = -direction * g`` (positive
+    inside the branch) a crossing is a sample with ``s < 0``, or a sampled local minimum whose refined minimum is
+    negative; the crossing time is the root of ``s`` before it (Brent on the dense output)."""
+    from scipy.optimize import brentq, minimize_scalar
+
+    if t1 - t0 <= 1e-12:
+        return None
+    n = max(int(math.ceil((t1 - t0) / GRAZE_SAMPLE)), 8)
+    ts = np.linspace(t0, t1, n + 1)
+    ys = dense(ts)
+    best = None
+    for k, ev in enumerate(events):
+        sgn = -float(ev.direction)
+        f = lambda tt, ev=ev, sgn=sgn: sgn * ev(tt, dense(tt))  # noqa: E731
+        s = sgn * np.asarray(ev(ts, ys), dtype=float)
+        neg = np.flatnonzero(s[1:] < 0)
+        stop = int(neg[0]) + 1 if neg.size else n + 1  # first sample outside
+        found = None
+        mins = np.flatnonzero((s[1:-1] <= s[:-2]) & (s[1:-1] <= s[2:]) & (s[1:-1] < GRAZE_SLACK)) + 1
+        for j in mins[mins < stop]:
+            lo, hi = ts[j - 1], ts[j + 1]
+            res = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-14})
+            if res.fun < 0 and f(lo) > 0:
+                found = brentq(f, lo, res.x, xtol=1e-15)
+                break
+        if found is None and stop <= n:
+            a, b = ts[stop - 1], ts[stop]
+            found = brentq(f, a, b, xtol=1e-15) if f(a) > 0 else a
+        if found is not None and found > t0 + 1e-12 and (best is None or found < best[0]):
+            best = (found, k)
+    return best

@@ -13,6 +13,8 @@ from .impacts import impact_statistics
 from .metrics import rms_dynamic_force
 from .._paths import check_tree, setter as _setter
 from .._models.model_base import AbstractRattleModel
+from .._solver.affine_engine import resolve_engine
+from .._solver.affine_samples import affine_sample_cycles
 from .._solver.solve import SolverSettings, SolveConfig, solve_traced, solver_settings
 from .._validation import check_choice, check_int
 
@@ -85,6 +87,7 @@ class BifurcationDiagram:
         success: solver success per value.
         mode: ``"independent"`` or ``"continuation-up"`` / ``"continuation-down"``.
         param: parameter name.
+        engine: the engine that computed it (``"affine"`` or ``"diffrax"``; see ``SolverSettings.engine``).
     """
 
     values: np.ndarray
@@ -94,6 +97,7 @@ class BifurcationDiagram:
     success: np.ndarray
     mode: str
     param: str
+    engine: str = "diffrax"
 
 
 def bifurcation_diagram(
@@ -126,7 +130,10 @@ def bifurcation_diagram(
         transient_cycles: mesh cycles discarded per value (default 240 = 20 excitation periods for z1 = 24).
         n_samples: Poincare samples kept per value.
         solver: :class:`rattlejax.SolverSettings` (or a method name); ``rtol``, ``atol``, ``max_steps``, given,
-            override its fields.
+            override its fields. Its ``engine`` (default ``"auto"``) runs the exact affine engine where every value's
+            model is in its scope (Eq. 7 with exact backlash, exact pitch jumps, piecewise-linear stiffness; the
+            samples are its exact states at the cycle starts), else diffrax; ``"affine"`` out of scope raises
+            ``ValueError``. The diagram's ``engine`` field names the engine used.
     """
     check_choice("mode", mode, ("independent", "continuation"))
     transient_cycles = check_int("transient_cycles", transient_cycles, lower=0)
@@ -142,6 +149,11 @@ def bifurcation_diagram(
     y_start = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
     spm = SAMPLES_PER_CYCLE
     f = lambda v: jnp.asarray(v, dtype=float)
+    engine, _ = resolve_engine(settings, models)
+
+    if engine == "affine":
+        return _affine_diagram(models, vals, mode, transient_cycles, n_samples, np.asarray(y_start), name,
+                               period_rtol)
 
     if mode == "independent":
         batch = eqx.filter_vmap(lambda v: setter(model, v))(jnp.asarray(vals))
@@ -158,23 +170,57 @@ def bifurcation_diagram(
                                   detect_period(samples, rtol=period_rtol), np.asarray(res) == 0, mode, name)
 
     @eqx.filter_jit
-    def sweep(batch, y0, rtol, atol):
+    def sweep(batch, cycle0, y0, rtol, atol):
         def step(carry, m):
             cycle, y = carry
             _, ys, res = sample_cycles(m, y, cycle, transient_cycles, n_samples, rtol, atol, solver=settings)
             return (cycle + transient_cycles + n_samples, ys[-1]), (ys[:-1:spm], ys[-1], res)
 
-        return jax.lax.scan(step, (jnp.asarray(0.0), y0), batch)[1]
+        return jax.lax.scan(step, (cycle0, y0), batch)[1]
 
     out = []
+    cycle0 = 0.0
     for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
         b = eqx.filter_vmap(lambda v: setter(model, v))(jnp.asarray(vals[order]))
-        samples, final, res = sweep(b, y_start, f(rtol), f(atol))
+        # the down sweep goes on in time too (the forcing phase at its start is the up sweep's end)
+        samples, final, res = sweep(b, f(cycle0), y_start, f(rtol), f(atol))
+        cycle0 += vals.size * (transient_cycles + n_samples)
         samples = np.asarray(samples)
         out.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
                                       np.asarray(res) == 0, f"continuation-{direction}", name))
         y_start = jnp.asarray(final[-1])  # the down sweep starts where the up sweep ended
     return tuple(out)
+
+
+def _stack(models):
+    # every array leaf gets the member axis (a vmapped setter leaves the leaves it does not touch unbatched)
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+
+
+def _affine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol):
+    """:func:`bifurcation_diagram` on the affine engine (the samples: its exact states at the cycle starts)."""
+    spm = SAMPLES_PER_CYCLE
+    if mode == "independent":
+        batch = _stack(models)
+        out = affine_sample_cycles(batch, y_start, 0, transient_cycles, n_samples, samples_per_cycle=spm)
+        samples = out["ys"][:, :-1:spm]
+        return BifurcationDiagram(vals, samples, out["ys"][:, -1], detect_period(samples, rtol=period_rtol),
+                                  out["code"] == 0, mode, name, "affine")
+    res = []
+    y, cycle = y_start, 0
+    for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
+        samples, final, ok = [], [], []
+        for m in models[order]:
+            one = _stack([m])
+            out = affine_sample_cycles(one, y, cycle, transient_cycles, n_samples, samples_per_cycle=spm)
+            samples.append(out["ys"][0, :-1:spm])
+            final.append(out["ys"][0, -1])
+            ok.append(out["code"][0] == 0)
+            y, cycle = final[-1], cycle + transient_cycles + n_samples  # warm start: state and time go on
+        samples = np.asarray(samples)
+        res.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
+                                      np.asarray(ok), f"continuation-{direction}", name, "affine"))
+    return tuple(res)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +233,7 @@ class RegimeMap:
         rms_force: RMS dynamic mesh force (model units).
         impact_rate, back_impact_rate: re-contacts per unit time.
         success: solver success.
+        engine: the engine that computed it (``"affine"`` or ``"diffrax"``; see ``SolverSettings.engine``).
     """
 
     x_param: str
@@ -199,6 +246,7 @@ class RegimeMap:
     impact_rate: np.ndarray
     back_impact_rate: np.ndarray
     success: np.ndarray
+    engine: str = "diffrax"
 
 
 def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles: int = 240, n_cycles: int = 120,
@@ -206,7 +254,9 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
                solver: "SolverSettings | str | None" = None, max_steps: int | None = None) -> RegimeMap:
     """Impact class, period and rattle metrics over a grid of two parameters (e.g. ``"eta"`` x ``"zeta"``), every
     grid point from rest, all in one vmapped solve with 32 samples per mesh period after the transient.
-    ``solver``: :class:`rattlejax.SolverSettings` (or a method name), overridden by ``rtol``, ``atol``, ``max_steps``."""
+    ``solver``: :class:`rattlejax.SolverSettings` (or a method name), overridden by ``rtol``, ``atol``, ``max_steps``;
+    its ``engine`` picks the affine engine where every grid point is in its scope (``"auto"``), as
+    :func:`bifurcation_diagram` does (the same samples, exact); the map's ``engine`` field names it."""
     settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     rtol, atol = settings.rtol, settings.atol
     xs = np.atleast_1d(np.asarray(x_values, dtype=float))
@@ -219,6 +269,26 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     batch = eqx.filter_vmap(lambda a, b: sy(sx(model, a), b))(jnp.asarray(gx.ravel()), jnp.asarray(gy.ravel()))
     y0 = model.rest_state()
     f = lambda v: jnp.asarray(v, dtype=float)
+    grid_models = [sy(sx(model, a), b) for a in xs for b in ys_]
+    engine, _ = resolve_engine(settings, grid_models)
+    shape = (xs.size, ys_.size)
+    r = lambda a: np.asarray(a).reshape(shape)
+    if engine == "affine":
+        batch = _stack(grid_models)
+        out = affine_sample_cycles(batch, np.asarray(y0), 0, transient_cycles, n_cycles,
+                                   samples_per_cycle=SAMPLES_PER_CYCLE)
+        ts, ys, defl = out["ts"], out["ys"], out["deflection"]
+        eta = np.asarray(batch.eta, dtype=float)[:, None]
+        zeta = np.broadcast_to(np.asarray(batch.zeta, dtype=float), eta.shape[:1])[:, None]
+        contact = (defl > 0) | (defl < -eta)
+        chi = contact if batch.damping_mode == "contact" else 1.0
+        force = (out["stiffness"][None, :] * np.where(defl > 0, defl, np.where(defl < -eta, defl + eta, 0.0))
+                 + 2.0 * zeta * ys[..., 1] * chi)
+        stats = impact_statistics(np.broadcast_to(ts, defl.shape), defl, ys[..., 1], eta[:, 0])
+        period = detect_period(ys[:, :-1:SAMPLES_PER_CYCLE], rtol=period_rtol)
+        return RegimeMap(str(x_param), xs, str(y_param), ys_, r(stats.impact_class), r(period),
+                         r(rms_dynamic_force(force)), r(stats.impact_rate), r(stats.back_impact_rate),
+                         r(out["code"] == 0), "affine")
 
     @eqx.filter_jit
     def run(batch, rtol, atol):
@@ -236,7 +306,5 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     gap = np.asarray(batch.backlash_gap)
     stats = impact_statistics(ts, defl, rate, gap)
     period = detect_period(ys[:, :-1:SAMPLES_PER_CYCLE], rtol=period_rtol)
-    shape = (xs.size, ys_.size)
-    r = lambda a: np.asarray(a).reshape(shape)
     return RegimeMap(str(x_param), xs, str(y_param), ys_, r(stats.impact_class), r(period), r(rms_dynamic_force(force)),
                      r(stats.impact_rate), r(stats.back_impact_rate), r(res == 0))

@@ -29,6 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
+from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
+from .._solver.affine_engine import resolve_engine
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_tree, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
@@ -292,6 +294,10 @@ class EnsemblePlan:
     wait_timeout: float
     progress: bool
     batch_width: int = 1
+    #: the engine that computes the members: "affine" (:func:`rattlejax.solve_affine`'s exact maps) or "diffrax"
+    engine: str = "diffrax"
+    #: why "auto" chose diffrax (None when it chose affine or diffrax was asked for)
+    engine_reason: str | None = None
 
     def chunk_range(self, c: int) -> tuple[int, int]:
         return c * self.chunk_size, min((c + 1) * self.chunk_size, self.layout.size)
@@ -342,9 +348,14 @@ def plan_ensemble(
     n_poincare = check_int("n_poincare", n_poincare, lower=0)
     layout = _Layout(tuple(grid), values, realisations)
     # validate every grid value on the host before compiling
+    candidates = [model]
     for name, vals in zip(layout.names, values):
         for v in vals:
-            check_tree(setters[name](model, v))
+            candidates.append(setters[name](model, v))
+            check_tree(candidates[-1])
+    if pitch is not None:
+        candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
+    engine, engine_reason = resolve_engine(settings_, candidates)
     per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
     transient_cycles = int(round(transient * per_exc))
     n_segments = max(1, int(round(duration * per_exc / cycles_per_segment)))
@@ -373,7 +384,7 @@ def plan_ensemble(
         n_segments=n_segments, cycles_per_segment=cycles_per_segment, n_poincare=n_poincare,
         rtol=settings_.rtol, atol=settings_.atol, chunk_size=chunk_size, batch_width=batch_width,
         max_steps=settings_.max_steps,
-        solver=settings_.asdict(),
+        solver=settings_.asdict(), engine=engine,
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
     )
     key = _config_hash(record)
@@ -388,7 +399,7 @@ def plan_ensemble(
         _ChunkStore(store_path, key, record).check_settings()
     return EnsemblePlan(model, setters, layout, pitch, seed, settings_, transient_cycles, n_segments, cycles_per_segment,
                         n_poincare, chunk_size, n_chunks, n_dev, record, key, store_path, p_index, p_count,
-                        float(wait_timeout), bool(progress), batch_width)
+                        float(wait_timeout), bool(progress), batch_width, engine, engine_reason)
 
 
 def _warn(message: str) -> None:
@@ -548,8 +559,47 @@ class _ChunkStore:
             pass
 
 
+def _ticks(k: int, width: int) -> None:
+    """Progress for ``k`` members that finished together, in groups of ``width`` (as the diffrax path reports)."""
+    for lo in range(0, k, width):
+        _group_done(np.zeros(min(width, k - lo)))
+
+
+def _stacked_members(plan: EnsemblePlan, lo: int, hi: int):
+    """Members ``lo .. hi - 1`` as one stacked model, built in one vmapped call (the same values as
+    :func:`_build_member` member by member: the setters are the same, and ``jax.random`` draws the same bits
+    under ``vmap``); per-member Python building costs ~2 ms a member, as much as the affine engine's work."""
+    lay = [plan.layout.member(i) for i in range(lo, hi)]
+    names = plan.layout.names
+    vals = jnp.asarray([[p[n] for n in names] for p, _ in lay], dtype=float).reshape((hi - lo, len(names)))
+    pd = None
+    if plan.pitch is not None:
+        rs = np.asarray([r for _, r in lay])
+        z1 = tooth_counts(plan.model)[0]
+        keys = jax.vmap(lambda r: realisation_key(plan.seed, r))(jnp.asarray(rs // 2 if plan.pitch.antithetic else rs))
+        pd = jax.vmap(lambda k: plan.pitch.draw(k, z1))(keys)
+        if plan.pitch.antithetic:
+            sign = jnp.where(jnp.asarray(rs % 2 == 1), -1.0, 1.0)
+            pd = PitchDeviations(sign[:, None] * pd.pinion, sign[:, None] * pd.wheel, width=pd.width)
+
+    def one(v, p):
+        m = plan.model
+        for j, n in enumerate(names):
+            m = plan.setters[n](m, v[j])
+        return m if p is None else with_pitch(m, p)
+
+    # jax.vmap (not eqx.filter_vmap) broadcasts the leaves that do not depend on the member (eta without an eta
+    # grid, ...) to the member axis, so every array leaf is (B, ...)
+    return jax.vmap(one)(vals, pd)
+
+
 def _compute_chunk(plan: EnsemblePlan, run, place, tol, c: int) -> dict:
     lo, hi = plan.chunk_range(c)
+    if plan.engine == "affine":
+        out = affine_chunk(_stacked_members(plan, lo, hi), plan.transient_cycles, plan.n_segments,
+                           plan.cycles_per_segment, samples_per_cycle=SAMPLES_PER_CYCLE, n_poincare=plan.n_poincare,
+                           width=plan.chunk_size, on_group=lambda k: _ticks(k, plan.batch_width))
+        return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
     members = [_build_member(plan.model, plan.setters, *plan.layout.member(i), pitch=plan.pitch, seed=plan.seed)
                for i in range(lo, hi)]
     members += [members[-1]] * (plan.chunk_size - len(members))  # pad: same shapes, one compilation
@@ -564,8 +614,9 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
-    run, place = _chunk_runner(plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare,
-                               plan.solver.max_steps, plan.n_dev, plan.solver.method, plan.batch_width)
+    run, place = (None, None) if plan.engine == "affine" else _chunk_runner(
+        plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare, plan.solver.max_steps,
+        plan.n_dev, plan.solver.method, plan.batch_width)
     tol = (jnp.asarray(plan.solver.rtol, dtype=float), jnp.asarray(plan.solver.atol, dtype=float))
     results: dict[int, dict] = {}
     computed = 0
@@ -672,8 +723,8 @@ def failure_reasons(ds, n: int = 3) -> list[str]:
 
     codes = np.asarray(ds.result).reshape(-1)
     ok = np.asarray(ds.success).reshape(-1)
-    reasons = [(_result_message(int(code)) if code != 0 else "non-finite values in the solution")
-               for code in codes[~ok]]
+    reasons = [(affine_result_message(int(code)) if code >= AFFINE_RESULT_BASE else _result_message(int(code))
+                if code != 0 else "non-finite values in the solution") for code in codes[~ok]]
     uniq, counts = np.unique(np.asarray(reasons, dtype=str), return_counts=True) if reasons else ([], [])
     order = np.argsort(-np.asarray(counts), kind="stable")
     return [f"{uniq[i]} ({counts[i]})" for i in order[:n]]
@@ -704,6 +755,8 @@ def _assemble(plan: EnsemblePlan, results: dict):
     return xr.Dataset(data, coords=coords, attrs={
         "settings": json.dumps({k: v for k, v in plan.settings.items() if k != "model_leaves"}, default=str),
         "solver": json.dumps(plan.solver.asdict()),
+        "engine": plan.engine,
+        "engine_reason": plan.engine_reason or "",
         "settings_hash": plan.key, "seed": plan.seed if plan.seed < 2**31 else str(plan.seed),
         "failed_members": int((~success).sum()),
         "versions": json.dumps({"jax": jax.__version__, "diffrax": diffrax.__version__, "equinox": eqx.__version__}),
@@ -750,7 +803,15 @@ def run_ensemble(
         n_poincare: keep this many Poincare samples (once per mesh period) per member (0: statistics only).
         solver: :class:`rattlejax.SolverSettings` (or a method name; default ``SolverSettings()``: tsit5,
             rtol = atol = 1e-8, ``max_steps`` per segment solve 1e6); ``rtol``, ``atol`` and ``max_steps``, given,
-            override its fields. The settings used are in the dataset's ``solver`` attribute.
+            override its fields. The settings used are in the dataset's ``solver`` attribute. Its ``engine``
+            (``rattlejax.ENGINES``) picks the engine: ``"auto"`` (default) runs the exact affine engine
+            (:func:`rattlejax.solve_affine`; tolerances unused, every step exact to rounding) when every member is
+            in its scope (:class:`rattlejax.GearRattle1DOF` with exact backlash, exact pitch jumps, a piecewise-linear
+            stiffness) and diffrax otherwise; ``"affine"`` out of scope raises ``ValueError`` naming why. The
+            dataset's ``engine`` attribute names the engine used (``engine_reason``: why auto chose diffrax). Both
+            engines compute the same statistics from the same samples (see
+            :mod:`rattlejax._ensembles.affine_statistics`); members differing in ``zeta``, ``nu`` or the forcing
+            run as separate engine batches.
         chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),
             rounded up to whole groups of ``batch_width`` on every device; the last chunk is padded.
         batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A

@@ -33,6 +33,8 @@ state are per member. Validated in ``tests/test_affine_engine.py``; measured in 
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -80,6 +82,78 @@ class AffineResult(eqx.Module):
         return self.code == 0
 
 
+def affine_unsupported(model) -> str | None:
+    """Why the affine engine cannot run ``model`` (a sentence naming the field and its value), or None when it can.
+
+    Structural checks only (the members' shared coefficients are checked by :func:`engine_setup`): Eq. 7
+    (:class:`rattlejax.GearRattle1DOF`), exact backlash, a piecewise-linear stiffness, exact pitch jumps, lumped
+    pitch sharing (``pitch_sharing = "lumped"``)."""
+    if not isinstance(model, GearRattle1DOF):
+        return f"model = {type(model).__name__}: the affine engine handles GearRattle1DOF (Eq. 7) only"
+    if np.any(np.asarray(model.backlash_width) != 0):
+        return (f"backlash_width = {np.asarray(model.backlash_width).tolist()}: the affine engine needs exact "
+                f"backlash (backlash_width = 0); it locates the kinks itself")
+    stiff = model.stiffness
+    if isinstance(stiff, SatoStiffness):
+        if np.any(np.asarray(stiff.width) != 0):
+            return (f"stiffness width = {np.asarray(stiff.width).tolist()}: the affine engine needs the exact Eq. 8 "
+                    f"stiffness (width = 0), linear between kinks")
+    elif not isinstance(stiff, ConstantStiffness):
+        return f"stiffness {type(stiff).__name__} is not piecewise linear: the affine engine cannot step it exactly"
+    if model.pitch is not None and np.any(np.asarray(model.pitch.width) != 0):
+        return (f"pitch width = {np.asarray(model.pitch.width).tolist()}: the affine engine needs exact pitch jumps "
+                f"(pitch width = 0)")
+    if model.damping_mode not in ("always", "contact"):
+        return f"damping_mode = {model.damping_mode!r} is not handled by the affine engine"
+    if model.pitch_sharing != "lumped":
+        return (f"pitch_sharing = {model.pitch_sharing!r}: the affine engine lumps the pairs of the double-contact "
+                f"zone into one transmission error per cycle (pitch_sharing = 'lumped' only)")
+    return None
+
+
+def resolve_engine(settings, models) -> tuple[str, str | None]:
+    """The engine an ensemble entry point uses for :class:`rattlejax.SolverSettings` ``settings``.
+
+    ``("affine", None)`` when ``settings.engine`` is ``"auto"`` or ``"affine"`` and every model in ``models`` (the
+    base model with each grid value and a pitch realisation applied) is in the affine engine's scope; otherwise
+    ``("diffrax", reason)`` (``reason`` says why not affine; None when diffrax was asked for). ``"auto"`` also keeps
+    diffrax when ``settings`` name a diffrax method other than the default or a step limit other than the default:
+    both only mean something to diffrax, and a user who sets them asks for that solver (``rtol``, ``atol`` do not
+    count: the affine engine is exact to rounding, tighter than any tolerance). ``"affine"`` out of scope raises
+    ``ValueError`` naming why, before anything is compiled."""
+    from .solve import SolverSettings
+
+    requested = settings.engine
+    if requested == "diffrax":
+        return "diffrax", None
+    for m in models:
+        why = affine_unsupported(m)
+        if why is not None:
+            if requested == "affine":
+                raise ValueError(f"solver engine = 'affine' does not apply to this run: {why}; use engine = 'auto' "
+                                 f"or 'diffrax'")
+            return "diffrax", why
+    default = SolverSettings()
+    if requested == "auto" and settings.method != default.method:
+        return "diffrax", f"solver method = {settings.method!r} names a diffrax solver"
+    if requested == "auto" and settings.max_steps != default.max_steps:
+        return "diffrax", f"max_steps = {settings.max_steps} is a diffrax step limit"
+    return "affine", None
+
+
+def shared_groups(models) -> list:
+    """Index arrays of the members of a stacked model (leading axis ``B``) that share the engine's shared
+    coefficients (``zeta``, ``nu``, ``mean_force``, forcing, stiffness): each group is one engine batch."""
+    st = models.stiffness
+    leaves = [models.zeta, models.nu, models.mean_force, models.amplitudes, models.phases,
+              st.eps_alpha if isinstance(st, SatoStiffness) else st.value]
+    b = int(np.shape(models.eta)[0])
+    rows = np.concatenate([np.asarray(x, dtype=np.float64).reshape((b, -1)) for x in leaves], axis=1)
+    _, inverse = np.unique(rows, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return [np.flatnonzero(inverse == g) for g in range(int(inverse.max()) + 1)]
+
+
 def _shared(models, b, name, value):
     a = np.asarray(value)
     if a.ndim and a.shape[0] == b and b > 1 and not np.all(a == a[:1]):
@@ -87,74 +161,175 @@ def _shared(models, b, name, value):
     return a[0] if a.ndim and a.shape[0] == b else a
 
 
+@dataclasses.dataclass(frozen=True)
+class EngineSetup:
+    """Host-side data of a batch of ``b`` members for the affine engine (see :func:`engine_setup`)."""
+
+    b: int
+    single: bool
+    eta: np.ndarray  # (b,)
+    stiffness: object  # shared SatoStiffness(eps) or ConstantStiffness(value), scalar leaves
+    zeta: float
+    nu: float
+    mean: float
+    amps: np.ndarray
+    phases: np.ndarray
+    gap_damping: bool
+    pinion: np.ndarray | None  # (b, z1) pitch deviations, or None
+    wheel: np.ndarray | None  # (b, z2)
+    cylinders: int
+    z1: int
+
+    @property
+    def period(self) -> float:
+        return 2.0 * np.pi / self.nu
+
+    @property
+    def w1(self) -> float:
+        """Angular frequency of the first forcing harmonic (rad per unit t*)."""
+        return 0.5 * self.cylinders * self.nu / self.z1
+
+    @property
+    def omegas(self) -> np.ndarray:
+        return self.w1 * np.arange(1, self.amps.size + 1)
+
+    def key(self) -> tuple:
+        """The shared coefficients as a hashable tuple (tables are a function of it and the grid)."""
+        st = ("sato", float(self.stiffness.eps_alpha)) if isinstance(self.stiffness, SatoStiffness) else (
+            "const", float(self.stiffness.value))
+        return (st, self.zeta, self.nu, self.mean, tuple(self.amps.tolist()), tuple(self.phases.tolist()),
+                self.gap_damping, self.cylinders, self.z1)
+
+    def errors(self, n_cycles: int) -> np.ndarray:
+        """Transmission error ``e_n = x_p[n mod z1] - x_w[n mod z2]`` per cycle and member, ``(n_cycles, b)``."""
+        if self.pinion is None:
+            return np.zeros((n_cycles, self.b))
+        n = np.arange(n_cycles)
+        return (self.pinion[:, n % self.pinion.shape[1]] - self.wheel[:, n % self.wheel.shape[1]]).T
+
+
+def engine_setup(models: GearRattle1DOF) -> EngineSetup:
+    """Validate ``models`` for the affine engine and read its host-side data; raises ``ValueError`` naming why not.
+
+    ``models``: a :class:`rattlejax.GearRattle1DOF` with a leading member axis ``(B, ...)`` on its array leaves, or a
+    single model. ``eta`` and the pitch deviations may differ per member; ``zeta``, ``nu``, stiffness,
+    ``mean_force``, ``amplitudes`` and ``phases`` must be shared."""
+    why = affine_unsupported(models)
+    if why is not None:
+        raise ValueError(f"solve_affine: {why}")
+    eta_all = np.atleast_1d(np.asarray(models.eta, dtype=np.float64))
+    if eta_all.ndim != 1:
+        raise ValueError(f"eta has shape {eta_all.shape}: expected one leading member axis")
+    single = np.ndim(models.eta) == 0
+    b = eta_all.size
+    stiff = models.stiffness
+    if isinstance(stiff, SatoStiffness):
+        stiff = SatoStiffness(float(_shared(models, b, "stiffness", stiff.eps_alpha)))
+    else:
+        stiff = ConstantStiffness(float(_shared(models, b, "stiffness", stiff.value)))
+    xp = xw = None
+    if models.pitch is not None:
+        xp = np.asarray(models.pitch.pinion, dtype=np.float64).reshape((b, -1))
+        xw = np.asarray(models.pitch.wheel, dtype=np.float64).reshape((b, -1))
+    return EngineSetup(
+        b, single, eta_all, stiff, float(_shared(models, b, "zeta", models.zeta)),
+        float(_shared(models, b, "nu", models.nu)), float(_shared(models, b, "mean_force", models.mean_force)),
+        np.atleast_1d(_shared(models, b, "amplitudes", models.amplitudes)).astype(np.float64),
+        np.atleast_1d(_shared(models, b, "phases", models.phases)).astype(np.float64),
+        models.damping_mode == "always", xp, xw, int(models.cylinders), int(models.z1))
+
+
+def init_carry(z0, v0):
+    """The engine's per-run carry: ``(z, v, code, crossings, multi, grazing, buffered, passes_max)``."""
+    zi = jnp.zeros(z0.shape, jnp.int32)
+    return (z0, v0, zi, zi, zi, zi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
+    """One grid step for all ``B`` members (traced): the branch map, the safe test, the buffer passes.
+
+    Args:
+        carry: as :func:`init_carry` (per-member ``(B,)`` arrays and two scalar counters).
+        eta ``(B,)``; e ``(B,)``: the step's transmission error; x: this step's tables (``maps`` ``(2, 6)``,
+            ``detect`` ``(2, 3, K)``, ``rho`` ``(2, 3)``, ``nodes``, ``local``, ``rho_fine``, ``h``).
+
+    Returns:
+        the carry at the step end.
+    """
+    z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
+    B = z.shape[0]
+    u = z + e
+    drive = (u > 0) | ((u == 0) & (v > 0))
+    back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
+    gap = ~drive & ~back
+    c = e + jnp.where(back, eta, 0.0)
+    w = z + c
+    mk, mg = x["maps"][0], x["maps"][1]
+    w1 = jnp.where(gap, w + mg[2] * v + mg[4], mk[0] * w + mk[2] * v + mk[4])
+    v1 = jnp.where(gap, mg[3] * v + mg[5], mk[1] * w + mk[3] * v + mk[5])
+    dk, dg = x["detect"][0], x["detect"][1]  # (3, K)
+    nodes = jnp.where(gap[None, :], w[None, :] + dg[1][:, None] * v[None, :] + dg[2][:, None],
+                      dk[0][:, None] * w[None, :] + dk[1][:, None] * v[None, :] + dk[2][:, None])
+    # the interpolant runs through the start node too: a member that has just entered a branch starts close
+    # to its boundary and may leave again before the first detection node
+    lo = jnp.minimum(jnp.minimum(jnp.min(nodes, axis=0), w1), w)
+    hi = jnp.maximum(jnp.maximum(jnp.max(nodes, axis=0), w1), w)
+    rk, rg = x["rho"][0], x["rho"][1]
+    rho = jnp.where(gap, rg[1] * jnp.abs(v) + rg[2], rk[0] * jnp.abs(w) + rk[1] * jnp.abs(v) + rk[2])
+    safe = jnp.where(drive, lo - rho > 0, jnp.where(back, hi + rho < 0, (hi + rho < 0) & (lo - rho > -eta)))
+    finite = jnp.isfinite(z) & jnp.isfinite(v)
+    need = ~safe & finite
+    z_new, v_new = w1 - c, v1
+
+    def pass_(s):
+        zn, vn, remaining, nc, nm, ng, p = s
+        idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+        take = lambda a: jnp.take(a, idx, mode="fill", fill_value=0.0)  # noqa: E731
+        zb, vb, cb, gb, unres = resolve_step(take(z), take(v), take(e), jnp.take(eta, idx, mode="fill",
+                                             fill_value=1.0), x["nodes"], x["local"], x["rho_fine"], x["h"],
+                                             idx < B, max_iterations=max_iterations)
+        put = lambda a, val: a.at[idx].set(val, mode="drop")  # noqa: E731
+        zn, vn = put(zn, zb), put(vn, vb)
+        nc = nc.at[idx].add(cb, mode="drop")
+        nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
+        ng = ng.at[idx].add(gb, mode="drop")
+        remaining = put(remaining, jnp.zeros(capacity, bool))
+        unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
+        return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
+
+    def cond(s):
+        return jnp.any(s[2]) & (s[6] < max_passes)
+
+    def body(s):
+        *rest, unres_acc = s
+        out = pass_(tuple(rest))
+        return out[:-1] + (unres_acc | out[-1],)
+
+    init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
+    z_new, v_new, left, ncross, nmulti, ngraze, passes, unres = jax.lax.while_loop(cond, body, init)
+    code = (code | jnp.where(left, CODE_OVERFLOW, 0) | jnp.where(unres, CODE_UNRESOLVED, 0)
+            | jnp.where(finite, 0, CODE_NONFINITE))
+    nbuf = nbuf + jnp.sum(need).astype(nbuf.dtype)
+    return (z_new, v_new, code, ncross, nmulti, ngraze, nbuf, jnp.maximum(pmax, passes))
+
+
 @eqx.filter_jit
 def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_mask):
-    B = z0.shape[0]
-
     def step(carry, x):
-        z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
-        e = E[x["cycle"]]
-        u = z + e
-        drive = (u > 0) | ((u == 0) & (v > 0))
-        back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
-        gap = ~drive & ~back
-        c = e + jnp.where(back, eta, 0.0)
-        w = z + c
-        mk, mg = x["maps"][0], x["maps"][1]
-        w1 = jnp.where(gap, w + mg[2] * v + mg[4], mk[0] * w + mk[2] * v + mk[4])
-        v1 = jnp.where(gap, mg[3] * v + mg[5], mk[1] * w + mk[3] * v + mk[5])
-        dk, dg = x["detect"][0], x["detect"][1]  # (3, K)
-        nodes = jnp.where(gap[None, :], w[None, :] + dg[1][:, None] * v[None, :] + dg[2][:, None],
-                          dk[0][:, None] * w[None, :] + dk[1][:, None] * v[None, :] + dk[2][:, None])
-        # the interpolant runs through the start node too: a member that has just entered a branch starts close
-        # to its boundary and may leave again before the first detection node
-        lo = jnp.minimum(jnp.minimum(jnp.min(nodes, axis=0), w1), w)
-        hi = jnp.maximum(jnp.maximum(jnp.max(nodes, axis=0), w1), w)
-        rk, rg = x["rho"][0], x["rho"][1]
-        rho = jnp.where(gap, rg[1] * jnp.abs(v) + rg[2], rk[0] * jnp.abs(w) + rk[1] * jnp.abs(v) + rk[2])
-        safe = jnp.where(drive, lo - rho > 0, jnp.where(back, hi + rho < 0, (hi + rho < 0) & (lo - rho > -eta)))
-        finite = jnp.isfinite(z) & jnp.isfinite(v)
-        need = ~safe & finite
-        z_new, v_new = w1 - c, v1
+        carry = advance(carry, eta, E[x["cycle"]], x, max_passes, max_iterations, capacity=capacity)
+        return carry, (jnp.stack([carry[0], carry[1]], -1) if poincare_mask is not None else None)
 
-        def pass_(s):
-            zn, vn, remaining, nc, nm, ng, p = s
-            idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
-            take = lambda a: jnp.take(a, idx, mode="fill", fill_value=0.0)  # noqa: E731
-            zb, vb, cb, gb, unres = resolve_step(take(z), take(v), take(e), jnp.take(eta, idx, mode="fill",
-                                                 fill_value=1.0), x["nodes"], x["local"], x["rho_fine"], x["h"],
-                                                 idx < B, max_iterations=max_iterations)
-            put = lambda a, val: a.at[idx].set(val, mode="drop")  # noqa: E731
-            zn, vn = put(zn, zb), put(vn, vb)
-            nc = nc.at[idx].add(cb, mode="drop")
-            nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
-            ng = ng.at[idx].add(gb, mode="drop")
-            remaining = put(remaining, jnp.zeros(capacity, bool))
-            unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
-            return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
-
-        def cond(s):
-            return jnp.any(s[2]) & (s[6] < max_passes)
-
-        def body(s):
-            *rest, unres_acc = s
-            out = pass_(tuple(rest))
-            return out[:-1] + (unres_acc | out[-1],)
-
-        init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
-        z_new, v_new, left, ncross, nmulti, ngraze, passes, unres = jax.lax.while_loop(cond, body, init)
-        code = (code | jnp.where(left, CODE_OVERFLOW, 0) | jnp.where(unres, CODE_UNRESOLVED, 0)
-                | jnp.where(finite, 0, CODE_NONFINITE))
-        nbuf = nbuf + jnp.sum(need).astype(nbuf.dtype)
-        carry = (z_new, v_new, code, ncross, nmulti, ngraze, nbuf, jnp.maximum(pmax, passes))
-        return carry, (jnp.stack([z_new, v_new], -1) if poincare_mask is not None else None)
-
-    zi = jnp.zeros(B, jnp.int32)
-    init = (z0, v0, zi, zi, zi, zi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
-    carry, ys = jax.lax.scan(step, init, xs)
+    carry, ys = jax.lax.scan(step, init_carry(z0, v0), xs)
     z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
     pc = None if poincare_mask is None else ys[np.asarray(poincare_mask)]
     return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf, pmax, pc
+
+
+def default_capacity(b: int, capacity: int | None = None) -> int:
+    """Buffer slots per pass: ``capacity`` (default ``max(16, b // 4)``), at most ``b``, rounded up to 8."""
+    if capacity is None:
+        capacity = max(16, b // 4)
+    return int(min(check_int("capacity", capacity, lower=1), b) + 7) // 8 * 8
 
 
 def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 24,
@@ -180,63 +355,28 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     Returns:
         :class:`AffineResult` (final states, result codes, crossing and grazing counters).
     """
-    if not isinstance(models, GearRattle1DOF):
-        raise ValueError(f"models = {type(models).__name__}: solve_affine handles GearRattle1DOF (Eq. 7) only")
     check_choice("unit", unit, ("excitation", "mesh", "time"))
     steps_per_mesh = check_int("steps_per_mesh", steps_per_mesh, lower=2)
     nodes = check_int("nodes", nodes, lower=2)
     detect_nodes = check_int("detect_nodes", detect_nodes, lower=0)
     max_passes = check_int("max_passes", max_passes, lower=1)
     max_iterations = check_int("max_iterations", max_iterations, lower=1)
-    eta_all = np.atleast_1d(np.asarray(models.eta, dtype=np.float64))
-    if eta_all.ndim != 1:
-        raise ValueError(f"eta has shape {eta_all.shape}: expected one leading member axis")
-    single = np.ndim(models.eta) == 0
-    b = eta_all.size
-    if np.any(np.asarray(models.backlash_width) != 0):
-        raise ValueError("solve_affine needs exact backlash (backlash_width = 0): it locates the kinks itself")
-    stiff = models.stiffness
-    if isinstance(stiff, SatoStiffness):
-        if np.any(np.asarray(stiff.width) != 0):
-            raise ValueError("solve_affine needs the exact Eq. 8 stiffness (width = 0): it is linear between kinks")
-        stiff = SatoStiffness(float(_shared(models, b, "stiffness", stiff.eps_alpha)))
-    elif isinstance(stiff, ConstantStiffness):
-        stiff = ConstantStiffness(float(_shared(models, b, "stiffness", stiff.value)))
-    else:
-        raise ValueError(f"stiffness {type(stiff).__name__} is not piecewise linear: use rj.solve")
-    if models.pitch is not None and np.any(np.asarray(models.pitch.width) != 0):
-        raise ValueError("solve_affine needs exact pitch jumps (pitch width = 0)")
-    zeta = float(_shared(models, b, "zeta", models.zeta))
-    nu = float(_shared(models, b, "nu", models.nu))
-    mean = float(_shared(models, b, "mean_force", models.mean_force))
-    amps = np.atleast_1d(_shared(models, b, "amplitudes", models.amplitudes)).astype(np.float64)
-    phases = np.atleast_1d(_shared(models, b, "phases", models.phases)).astype(np.float64)
-    period = 2.0 * np.pi / nu
-    w1 = 0.5 * models.cylinders * nu / models.z1
-    scale = {"time": 1.0, "mesh": period, "excitation": 2.0 * np.pi / w1}[unit]
+    st = engine_setup(models)
+    b, single, period = st.b, st.single, st.period
+    scale = {"time": 1.0, "mesh": period, "excitation": 2.0 * np.pi / st.w1}[unit]
     t_end = finite_float("t1", t1) * scale
     check_positive("t1", t_end)
-    grid = step_grid(stiff, period, t_end, steps_per_mesh)
-    mode = getattr(models, "damping_mode", "always")
-    if mode not in ("always", "contact"):
-        raise ValueError(f"damping_mode = {mode!r} is not handled by solve_affine")
-    tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), phases, nodes=nodes,
-                        detect_nodes=detect_nodes, gap_damping=mode == "always")
-    if models.pitch is None:
-        E = np.zeros((grid.n_cycles, b))
-    else:  # e_n = x_p[n mod z1] - x_w[n mod z2] per member (host side)
-        n = np.arange(grid.n_cycles)
-        xp = np.asarray(models.pitch.pinion, dtype=np.float64).reshape((b, -1))
-        xw = np.asarray(models.pitch.wheel, dtype=np.float64).reshape((b, -1))
-        E = (xp[:, n % xp.shape[1]] - xw[:, n % xw.shape[1]]).T
+    grid = step_grid(st.stiffness, period, t_end, steps_per_mesh)
+    tab = affine_tables(grid, st.zeta, st.mean, st.amps, st.omegas, st.phases, nodes=nodes,
+                        detect_nodes=detect_nodes, gap_damping=st.gap_damping)
+    E = st.errors(grid.n_cycles)
+    eta_all = st.eta
     if y0 is None:
         y0 = np.zeros((b, 2))
     y0 = np.asarray(y0, dtype=np.float64).reshape((b, 2)) if single else np.asarray(y0, dtype=np.float64)
     if y0.shape != (b, 2):
         raise ValueError(f"y0 has shape {y0.shape}; expected ({b}, 2)")
-    if capacity is None:
-        capacity = max(16, b // 4)
-    capacity = int(min(check_int("capacity", capacity, lower=1), b) + 7) // 8 * 8
+    capacity = default_capacity(b, capacity)
     xs = dict(cycle=jnp.asarray(grid.cycle, jnp.int32), h=jnp.asarray(grid.h), maps=jnp.asarray(tab.maps),
               detect=jnp.asarray(tab.detect), rho=jnp.asarray(tab.rho_coarse), nodes=jnp.asarray(tab.nodes),
               local=jnp.asarray(tab.local), rho_fine=jnp.asarray(tab.rho_fine))
@@ -257,4 +397,5 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     return AffineResult(ys, code, nc, nm, ng, nbuf, pmax, pc, ptimes, int(grid.h.size))
 
 
-__all__ = ["AffineResult", "solve_affine"]
+__all__ = ["AffineResult", "EngineSetup", "advance", "affine_unsupported", "engine_setup", "resolve_engine",
+           "shared_groups", "solve_affine"]

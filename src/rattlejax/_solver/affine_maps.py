@@ -63,15 +63,34 @@ class StepGrid:
     t_end: float
 
 
+def kink_phases(stiffness) -> np.ndarray:
+    """The Eq. 8 kinks as fractions of the mesh period (none for a constant stiffness)."""
+    from .._kernels.stiffness import ConstantStiffness
+
+    if isinstance(stiffness, ConstantStiffness):
+        return np.zeros(0)
+    return np.array([0.1, 0.9, 1.0]) * (float(stiffness.eps_alpha) - 1.0)
+
+
+def grid_from_points(stiffness, period: float, points) -> StepGrid:
+    """The step grid through the increasing times ``points`` (kinks among them); the stiffness is read at the
+    quarter points of each step (linear inside)."""
+    grid = np.asarray(points, dtype=np.float64)
+    t0, h = grid[:-1], np.diff(grid)
+    q1 = stiffness_values(stiffness, t0 + 0.25 * h, period)
+    q3 = stiffness_values(stiffness, t0 + 0.75 * h, period)
+    k1 = (q3 - q1) / (0.5 * h)
+    k0 = q1 - 0.25 * h * k1
+    cycle = np.floor((t0 + 0.5 * h) / period).astype(np.int64)
+    return StepGrid(t0, h, k0, k1, cycle, int(cycle.max()) + 1, float(grid[-1]))
+
+
 def step_grid(stiffness, period: float, t_end: float, steps_per_mesh: int) -> StepGrid:
     """Grid over ``[0, t_end]`` landing on every mesh-cycle start ``n T_z`` and Eq. 8 kink, with steps of at most
     ``T_z / steps_per_mesh``; the stiffness is read at the quarter points of each step (linear inside)."""
     n_max = int(math.ceil(t_end / period)) + 1
     starts = np.arange(n_max + 1, dtype=np.float64) * np.float64(period)
-    from .._kernels.stiffness import ConstantStiffness
-
-    kinks = [] if isinstance(stiffness, ConstantStiffness) else [0.1, 0.9, 1.0]
-    phases = np.array([0.0] + [k * (float(getattr(stiffness, "eps_alpha", 1.5)) - 1.0) for k in kinks])
+    phases = np.concatenate([[0.0], kink_phases(stiffness)])
     pts = (starts[:, None] + phases[None, :] * period).reshape(-1)
     pts = np.unique(np.concatenate([pts[(pts > 0) & (pts < t_end)], [0.0, t_end]]))
     dt = period / steps_per_mesh
@@ -79,14 +98,25 @@ def step_grid(stiffness, period: float, t_end: float, steps_per_mesh: int) -> St
     for a, b in zip(pts[:-1], pts[1:]):
         m = max(1, math.ceil((b - a) / dt - 1e-9))
         pieces.append(a + (b - a) * np.arange(m) / m)
-    grid = np.concatenate(pieces + [[t_end]])
-    t0, h = grid[:-1], np.diff(grid)
-    q1 = stiffness_values(stiffness, t0 + 0.25 * h, period)
-    q3 = stiffness_values(stiffness, t0 + 0.75 * h, period)
-    k1 = (q3 - q1) / (0.5 * h)
-    k0 = q1 - 0.25 * h * k1
-    cycle = np.floor((t0 + 0.5 * h) / period).astype(np.int64)
-    return StepGrid(t0, h, k0, k1, cycle, int(cycle.max()) + 1, float(t_end))
+    return grid_from_points(stiffness, period, np.concatenate(pieces + [[t_end]]))
+
+
+def cycle_grid(stiffness, period: float, n_cycles: int, samples_per_cycle: int) -> tuple[StepGrid, np.ndarray]:
+    """Grid over cycles ``0 .. n_cycles - 1`` whose steps end on every sample ``j T_z / samples_per_cycle`` and
+    every Eq. 8 kink; every cycle has the same steps. Returns the grid and, per step of one cycle, the sample
+    ``j`` (``1 .. samples_per_cycle``; ``samples_per_cycle`` is the next cycle's start) at the step end, or 0."""
+    spc = int(samples_per_cycle)
+    frac = np.arange(spc + 1) / spc
+    kinks = kink_phases(stiffness)
+    within = np.unique(np.concatenate([frac, kinks[(kinks > 0) & (kinks < 1)]]))
+    # a kink within 1e-12 of a sample is that sample (no sliver steps)
+    keep = np.concatenate([[True], np.diff(within) > 1e-12])
+    within = within[keep]
+    ends = within[1:]
+    j = np.rint(ends * spc)
+    sample = np.where(np.abs(ends * spc - j) < 1e-9, j, 0).astype(np.int64)
+    pts = (np.arange(n_cycles)[:, None] * np.float64(period) + within[None, :-1] * period).reshape(-1)
+    return grid_from_points(stiffness, period, np.concatenate([pts, [n_cycles * np.float64(period)]])), sample
 
 
 def stiffness_values(stiffness, t, period: float) -> np.ndarray:
@@ -206,4 +236,5 @@ def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases
     return AffineTables(maps, detect, rho_coarse, nodes_arr, local, rho_fine, D)
 
 
-__all__ = ["AffineTables", "StepGrid", "affine_tables", "step_grid", "taylor_degree"]
+__all__ = ["AffineTables", "StepGrid", "affine_tables", "cycle_grid", "grid_from_points", "kink_phases", "step_grid",
+           "taylor_degree"]

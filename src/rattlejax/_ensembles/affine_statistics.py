@@ -1,0 +1,154 @@
+"""The ensemble statistics of :func:`rattlejax.member_statistics`, computed by the affine engine.
+
+Same definitions, same samples: the statistics of ``member_statistics`` are taken over ``SAMPLES_PER_CYCLE``
+states per mesh cycle, from the start of cycle ``transient_cycles + 1`` over ``n_segments * cycles_per_segment``
+cycles (the last sample, the end of the window, excluded); the Poincare samples are the states at the cycle
+starts of that window. The affine engine's grid ends a step on every one of those sample times
+(:func:`rattlejax._solver.affine_maps.cycle_grid`), so its samples are the exact states there, and the
+statistics below are those of the same samples: deflection ``d = z + e_n`` (the cycle starting at a sample's
+time owns it), force ``k(t) F(d) + 2 zeta z' chi`` (``chi = 1``, or the contact indicator for
+``damping_mode = "contact"``), impacts and losses as transitions between consecutive samples (the first sample
+compared with a virtual previous one in drive contact, as ``member_statistics`` does). Differences to the
+diffrax path are the diffrax path's own integration error (and, for chaotic members, its amplification).
+
+Result codes: ``result = AFFINE_RESULT_BASE + code`` for a member the engine flags (``code`` the bit flags of
+:mod:`rattlejax._solver.affine_engine`), 0 otherwise; the diffrax path's codes stay below ``AFFINE_RESULT_BASE``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._solver.affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, engine_setup, shared_groups)
+from .._solver.affine_stream import stream_affine
+
+#: offset of the affine engine's result codes in an ensemble's ``result`` variable
+AFFINE_RESULT_BASE = 64
+
+
+def affine_result_message(result: int) -> str:
+    """The reason of an ensemble ``result`` code at or above ``AFFINE_RESULT_BASE``."""
+    code = int(result) - AFFINE_RESULT_BASE
+    parts = []
+    if code & CODE_OVERFLOW:
+        parts.append("affine engine: crossing buffer full after max_passes (raise capacity)")
+    if code & CODE_UNRESOLVED:
+        parts.append("affine engine: more crossings in one step than max_iterations")
+    if code & CODE_NONFINITE:
+        parts.append("affine engine: non-finite state")
+    return "; ".join(parts) or f"affine engine code {code}"
+
+
+class StatisticsObserver(eqx.Module):
+    """Accumulates the ``member_statistics`` sums over the samples ``start <= index < stop`` and keeps the
+    states at the cycle starts ``start, start + spc, ...`` (the first ``n_poincare``)."""
+
+    eta: jax.Array  # (B,)
+    zeta: jax.Array  # scalar
+    contact_damping: bool = eqx.field(static=True)
+    start: int = eqx.field(static=True)
+    stop: int = eqx.field(static=True)
+    spc: int = eqx.field(static=True)
+    n_poincare: int = eqx.field(static=True)
+
+    def init(self, b: int) -> dict:
+        z = jnp.zeros(b)
+        return dict(dmin=z + jnp.inf, dmax=z - jnp.inf, dsum=z, dsq=z, fmin=z + jnp.inf, fmax=z - jnp.inf, fsum=z,
+                    fsq=z, losses=z, impacts=z, back=z, ngap=z, nback=z, prev_drive=jnp.ones(b, bool),
+                    prev_back=jnp.zeros(b, bool), finite=jnp.ones(b, bool),
+                    poincare=jnp.full((max(self.n_poincare, 1), b, 2), jnp.nan))
+
+    def __call__(self, acc, z, v, e, k, index, is_sample):
+        count = is_sample & (index >= self.start) & (index < self.stop)
+        d = z + e
+        drive = d > 0
+        back = d < -self.eta
+        contact = drive | back
+        elastic = k * jnp.where(drive, d, jnp.where(back, d + self.eta, 0.0))
+        chi = contact.astype(d.dtype) if self.contact_damping else 1.0
+        f = elastic + 2.0 * self.zeta * v * chi
+        w = count.astype(d.dtype)
+        sel = lambda new, old: jnp.where(count, new, old)  # noqa: E731
+        out = dict(
+            dmin=sel(jnp.minimum(acc["dmin"], d), acc["dmin"]), dmax=sel(jnp.maximum(acc["dmax"], d), acc["dmax"]),
+            dsum=acc["dsum"] + w * d, dsq=acc["dsq"] + w * d * d,
+            fmin=sel(jnp.minimum(acc["fmin"], f), acc["fmin"]), fmax=sel(jnp.maximum(acc["fmax"], f), acc["fmax"]),
+            fsum=acc["fsum"] + w * f, fsq=acc["fsq"] + w * f * f,
+            losses=acc["losses"] + w * (acc["prev_drive"] & ~drive), impacts=acc["impacts"] + w * (~acc["prev_drive"] & drive),
+            back=acc["back"] + w * (~acc["prev_back"] & back), ngap=acc["ngap"] + w * (~contact),
+            nback=acc["nback"] + w * back,
+            prev_drive=sel(drive, acc["prev_drive"]), prev_back=sel(back, acc["prev_back"]),
+            finite=acc["finite"] & (~count | (jnp.isfinite(z) & jnp.isfinite(v))),
+            poincare=acc["poincare"],
+        )
+        if self.n_poincare:
+            m = index - self.start
+            slot = jnp.where(count & (m % self.spc == 0), m // self.spc, self.n_poincare)  # out of range: dropped
+            out["poincare"] = acc["poincare"].at[slot].set(jnp.stack([z, v], -1), mode="drop")
+        return out
+
+
+def affine_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
+                             samples_per_cycle: int, n_poincare: int = 0, capacity: int | None = None,
+                             max_passes: int = 8) -> dict:
+    """The outputs of :func:`rattlejax.member_statistics` (``STAT_NAMES``, ``result``, ``finite``, ``poincare``)
+    for a batch of ``B`` members (stacked, sharing the affine engine's shared coefficients), from rest, by the
+    affine engine. Host arrays ``(B,)`` (``poincare`` ``(B, n_poincare, 2)``)."""
+    st = engine_setup(models)
+    b = st.b
+    spc = int(samples_per_cycle)
+    start = (transient_cycles + 1) * spc
+    n_cycles = transient_cycles + 1 + n_segments * cycles_per_segment
+    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping, start,
+                             n_cycles * spc, spc, int(n_poincare))
+    carry, acc = stream_affine(st, np.zeros((b, 2)), n_cycles, obs, obs.init(b), samples_per_cycle=spc,
+                               capacity=capacity, max_passes=max_passes)
+    code = np.asarray(carry[2])
+    n = float(n_segments * cycles_per_segment * spc)
+    a = {k: np.asarray(v) for k, v in acc.items()}
+    out = {
+        "deflection_min": a["dmin"], "deflection_max": a["dmax"], "deflection_mean": a["dsum"] / n,
+        "deflection_rms": np.sqrt(a["dsq"] / n), "force_min": a["fmin"], "force_max": a["fmax"],
+        "force_mean": a["fsum"] / n, "force_rms": np.sqrt(a["fsq"] / n),
+        "drive_losses": a["losses"], "drive_impacts": a["impacts"], "back_impacts": a["back"],
+        "fraction_gap": a["ngap"] / n, "fraction_back": a["nback"] / n,
+        "result": np.where(code != 0, AFFINE_RESULT_BASE + code, 0).astype(np.int32),
+        "finite": a["finite"] & ((code & CODE_NONFINITE) == 0),
+    }
+    if n_poincare:
+        out["poincare"] = np.moveaxis(a["poincare"], 1, 0)
+    return out
+
+
+def _take(models, idx):
+    return jax.tree_util.tree_map(lambda x: x[idx] if eqx.is_array(x) else x, models)
+
+
+def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
+                 samples_per_cycle: int, n_poincare: int, width: int, on_group=None) -> dict:
+    """:func:`affine_member_statistics` for stacked members (leading axis ``B``) that may differ in the engine's
+    shared coefficients (a grid over ``zeta``, ``nu``, forcing): the members are grouped by those coefficients and
+    each group runs in batches padded to ``width`` members (one compiled shape per run). Returns host arrays in
+    the members' order."""
+    b = int(np.shape(models.eta)[0])
+    out: dict = {}
+    for idx in shared_groups(models):
+        for lo in range(0, idx.size, width):
+            part = idx[lo : lo + width]
+            padded = np.concatenate([part, np.full(width - part.size, part[-1])])
+            res = affine_member_statistics(_take(models, jnp.asarray(padded)), transient_cycles, n_segments,
+                                           cycles_per_segment, samples_per_cycle=samples_per_cycle,
+                                           n_poincare=n_poincare)
+            for k, v in res.items():
+                if k not in out:
+                    out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
+                out[k][part] = v[: part.size]
+            if on_group is not None:
+                on_group(int(part.size))
+    return out
+
+
+__all__ = ["affine_chunk", "AFFINE_RESULT_BASE", "StatisticsObserver", "affine_member_statistics", "affine_result_message"]

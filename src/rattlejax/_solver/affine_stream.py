@@ -1,0 +1,134 @@
+"""The affine engine over long horizons with memory independent of the horizon: periodic tables and an observer.
+
+:func:`rattlejax.solve_affine` builds its tables for every step of the run. For ensembles (statistics over
+hundreds of mesh cycles) that is wasteful: the tables depend on time only through the forcing, which repeats
+after ``p`` mesh cycles (the forcing period in mesh cycles, ``p = 2 z1 / gcd(2 z1, N_e)``; 12 for the paper's
+``z1 = 24`` and four cylinders), and on the stiffness, which repeats every cycle. So the tables are built for
+``p`` cycles once per shared-coefficient set (cached) and indexed with ``n mod p``; the transmission error of
+cycle ``n`` is gathered from the members' pitch deviations (``x_p[n mod z1] - x_w[n mod z2]``) in the loop.
+
+Every cycle has the same steps (:func:`rattlejax._solver.affine_maps.cycle_grid`): they end on every sample
+``j T_z / samples_per_cycle`` and every Eq. 8 kink, so the states at the samples are the engine's exact step-end
+states. After each step an *observer* (an ``eqx.Module`` called with the step-end state, the transmission error
+and stiffness at the step end, the global sample index and whether the step ends on a sample) updates its own
+carry: the ensemble statistics (:mod:`rattlejax._ensembles.affine_statistics`), Poincare samples, ...
+
+The step itself is :func:`rattlejax._solver.affine_engine.advance` (the same code as ``solve_affine``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .affine_engine import EngineSetup, advance, default_capacity, init_carry
+from .affine_maps import affine_tables, cycle_grid, stiffness_values
+from .._kernels.stiffness import ConstantStiffness, SatoStiffness
+
+
+def forcing_period_cycles(z1: int, cylinders: int) -> int:
+    """Mesh cycles after which the forcing repeats: the excitation period ``2 z1 / N_e`` mesh periods, made whole."""
+    return 2 * int(z1) // math.gcd(2 * int(z1), int(cylinders))
+
+
+@dataclasses.dataclass(frozen=True)
+class CycleTables:
+    """Device tables for ``p`` cycles of ``S`` steps (flattened, leading axis ``p * S``; see
+    :class:`rattlejax._solver.affine_maps.AffineTables` for the per-step shapes), ``sample`` ``(S,)``: the sample
+    at each step end (0: none), ``k_end`` ``(S,)``: the stiffness at each step end."""
+
+    xs: dict
+    sample: np.ndarray
+    k_end: np.ndarray
+    p: int
+    steps: int
+    samples_per_cycle: int
+
+
+@functools.lru_cache(maxsize=16)
+def _cycle_tables(key: tuple, samples_per_cycle: int, nodes: int, detect_nodes: int) -> CycleTables:
+    (kind, kval), zeta, nu, mean, amps, phases, gap_damping, cylinders, z1 = key
+    stiff = SatoStiffness(kval) if kind == "sato" else ConstantStiffness(kval)
+    period = 2.0 * np.pi / nu
+    p = forcing_period_cycles(z1, cylinders)
+    grid, sample = cycle_grid(stiff, period, p, samples_per_cycle)
+    w1 = 0.5 * cylinders * nu / z1
+    amps = np.asarray(amps, dtype=np.float64)
+    tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), np.asarray(phases, np.float64),
+                        nodes=nodes, detect_nodes=detect_nodes, gap_damping=gap_damping)
+    S = sample.size
+    ends = grid.t0[:S] + grid.h[:S]
+    # the stiffness at a step end, from the left (Eq. 8 is continuous, so either side)
+    k_end = stiffness_values(stiff, ends - 1e-12 * period, period)
+    xs = dict(h=jnp.asarray(grid.h), maps=jnp.asarray(tab.maps), detect=jnp.asarray(tab.detect),
+              rho=jnp.asarray(tab.rho_coarse), nodes=jnp.asarray(tab.nodes), local=jnp.asarray(tab.local),
+              rho_fine=jnp.asarray(tab.rho_fine))
+    return CycleTables(xs, sample, k_end, p, S, int(samples_per_cycle))
+
+
+def cycle_tables(setup: EngineSetup, samples_per_cycle: int, *, nodes: int = 16, detect_nodes: int = 3) -> CycleTables:
+    """The periodic tables of ``setup``'s shared coefficients (cached per coefficient set and sampling)."""
+    return _cycle_tables(setup.key(), int(samples_per_cycle), int(nodes), int(detect_nodes))
+
+
+@eqx.filter_jit
+def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_passes, max_iterations, first, *,
+            n_cycles: int, steps: int, p: int, spc: int, capacity: int):
+    z1, z2 = pinion.shape[1], wheel.shape[1]
+
+    def error(n):
+        return (jax.lax.dynamic_index_in_dim(pinion, n % z1, axis=1, keepdims=False)
+                - jax.lax.dynamic_index_in_dim(wheel, n % z2, axis=1, keepdims=False))
+
+    def step(carry, g):
+        eng, obs = carry
+        n = first + g // steps
+        s = g % steps
+        row = (n % p) * steps + s
+        x = jax.tree_util.tree_map(lambda a: jax.lax.dynamic_index_in_dim(a, row, keepdims=False), xs)
+        e = error(n)
+        eng = advance(eng, eta, e, x, max_passes, max_iterations, capacity=capacity)
+        j = sample[s]
+        e_end = jnp.where(j == spc, error(n + 1), e)  # the end of the cycle is the next cycle's start
+        obs = observer(obs, eng[0], eng[1], e_end, k_end[s], n * spc + j, j > 0)
+        return (eng, obs), None
+
+    (eng, obs), _ = jax.lax.scan(step, (init_carry(z0, v0), obs0), jnp.arange(n_cycles * steps))
+    return eng, obs
+
+
+def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
+                  first_cycle=0, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32,
+                  nodes: int = 16, detect_nodes: int = 3):
+    """Run ``setup``'s ``B`` members from the start of cycle ``first_cycle`` (time ``first_cycle T_z``; traced, so
+    a continuation does not recompile) over ``n_cycles`` mesh cycles, calling ``observer`` after every step.
+
+    Args:
+        setup: from :func:`rattlejax._solver.affine_engine.engine_setup`.
+        y0: initial states ``(B, 2)``.
+        observer: an ``eqx.Module`` ``(obs, z, v, e, k, sample_index, is_sample) -> obs`` (per-member ``(B,)``
+            arrays ``z``, ``v``, ``e``; scalars ``k``, ``sample_index`` = ``n * samples_per_cycle + j`` for the
+            step ending on sample ``j`` of cycle ``n``, ``is_sample``); ``obs0`` its initial carry.
+
+    Returns:
+        ``(carry, obs)``: the engine carry (:func:`rattlejax._solver.affine_engine.init_carry`) and the observer's.
+    """
+    tab = cycle_tables(setup, samples_per_cycle, nodes=nodes, detect_nodes=detect_nodes)
+    b = setup.b
+    pin = np.zeros((b, 1)) if setup.pinion is None else setup.pinion
+    whe = np.zeros((b, 1)) if setup.wheel is None else setup.wheel
+    y0 = jnp.asarray(y0, dtype=jnp.float64)
+    return _stream(y0[:, 0], y0[:, 1], jnp.asarray(setup.eta), jnp.asarray(pin), jnp.asarray(whe), tab.xs,
+                   jnp.asarray(tab.sample, jnp.int32), jnp.asarray(tab.k_end), observer, obs0,
+                   jnp.asarray(max_passes, jnp.int32), jnp.asarray(max_iterations, jnp.int32),
+                   jnp.asarray(first_cycle, jnp.int32), n_cycles=int(n_cycles),
+                   steps=tab.steps, p=tab.p, spc=tab.samples_per_cycle, capacity=default_capacity(b, capacity))
+
+
+__all__ = ["CycleTables", "cycle_tables", "forcing_period_cycles", "stream_affine"]
