@@ -140,7 +140,8 @@ def test_solver_settings_validate_and_replace():
     with pytest.raises(ValueError, match="max_steps = 0"):
         rj.SolverSettings(max_steps=0)
     assert rj.SolverSettings().replace(rtol=1e-6) == rj.SolverSettings(rtol=1e-6)
-    assert rj.SolverSettings().asdict() == {"method": "tsit5", "rtol": 1e-8, "atol": 1e-8, "max_steps": 1_000_000}
+    assert rj.SolverSettings().asdict() == {"method": "tsit5", "rtol": 1e-8, "atol": 1e-8, "max_steps": 1_000_000,
+                                            "engine": "auto"}
 
 
 def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):

@@ -112,12 +112,10 @@ def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_pat
 
 
 def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path):
-    from rattlejax._ensembles.ensemble import plan_ensemble
-
     store = tmp_path / "s"
     run(store, 0)
     with pytest.raises(ValueError, match="holds 4 chunk.* other settings"):
-        plan_ensemble(MODEL, seed=1, store=store, **KW)
+        rj.run_ensemble(MODEL, seed=1, store=store, **KW)  # refused while planning, before any member runs
 
 
 def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monkeypatch):

@@ -43,6 +43,7 @@ from .._solver.solve import (
     solve_traced,
     solver_settings,
 )
+from .._typing import Array, Bool, Float, ScalarLike
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -58,12 +59,12 @@ class LyapunovResult(eqx.Module):
         success: every interval's solve succeeded and every value is finite.
     """
 
-    exponents: jax.Array
-    stderr: jax.Array
-    running: jax.Array
-    times: jax.Array
-    block_exponents: jax.Array
-    success: jax.Array
+    exponents: Float[Array, "*batch k"]
+    stderr: Float[Array, "*batch k"]
+    running: Float[Array, "*batch n_intervals k"]
+    times: Float[Array, "*batch n_intervals"]
+    block_exponents: Float[Array, "*batch n_blocks k"]
+    success: Bool[Array, "*batch"]
 
 
 def _field_of(system):
@@ -82,8 +83,9 @@ def _tangent_field(f):
 
 
 # --- single-member core (traced) ---------------------------------------------------------------------------
-def lyapunov_traced(system, y0, t0, interval, n_intervals: int, k: int, rtol, atol, *, solver="tsit5",
-                    n_cycles: int = 0, max_steps: int = 100_000, n_blocks: int = 10, args=None):
+def lyapunov_traced(system, y0: Float[Array, " n"], t0: ScalarLike, interval: ScalarLike, n_intervals: int, k: int,
+                    rtol: ScalarLike, atol: ScalarLike, *, solver: str = "tsit5", n_cycles: int = 0,
+                    max_steps: int = 100_000, n_blocks: int = 10, args=None) -> LyapunovResult:
     """Pure, jit/vmap-able core of :func:`lyapunov_spectrum` (no transient, no validation): one member.
 
     Each interval is one solve of the state and its ``k`` tangents with the library's step-size controller
@@ -113,7 +115,8 @@ def lyapunov_traced(system, y0, t0, interval, n_intervals: int, k: int, rtol, at
     return _estimates(logs, interval, n_blocks, ok)
 
 
-def _estimates(logs, interval, n_blocks: int, ok) -> LyapunovResult:
+def _estimates(logs: Float[Array, "n_intervals k"], interval: ScalarLike, n_blocks: int, ok: Bool[Array, ""]
+               ) -> LyapunovResult:
     """Running, final and block exponents from the per-interval ``log|R_ii|`` (shape ``(n_intervals, k)``)."""
     n_intervals, k = logs.shape
     times = (jnp.arange(n_intervals, dtype=logs.dtype) + 1.0) * interval

@@ -12,7 +12,6 @@ from .ensemble import PitchSampler, run_ensemble
 from .._analysis.plots import plot_distributions
 from .estimators import exceedance, mean_ci, quantile_ci, wilson_ci
 from .._kernels.iso1328 import DEFAULT_SIGMAS_PER_TOLERANCE, ISO1328_EDITION, pitch_sigma
-from .._paths import tooth_counts
 from .._validation import check_int, check_positive
 
 QUANTILES = (0.05, 0.5, 0.95, 0.99)
@@ -168,7 +167,7 @@ def monte_carlo(model, sampler: PitchSampler, n: int, *, seed: int = 0, level: f
     n = check_int("n", n, lower=1)
     if not (0.0 < level < 1.0):
         raise ValueError(f"level = {level!r} is out of range: allowed 0 < level < 1")
-    z2 = tooth_counts(model)[1]  # None for Eq. 7, which does not carry the wheel
+    z2 = model.tooth_counts[1]  # None for Eq. 6 / Eq. 7, which do not carry the wheel
     if z2 is not None and sampler.z2 != z2:
         raise ValueError(f"sampler.z2 = {sampler.z2} but the model's wheel has {z2} teeth")
     if sampler.antithetic and n % 2:

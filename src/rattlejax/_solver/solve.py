@@ -20,6 +20,7 @@ import numpy as np
 
 from .._models.model_base import AbstractRattleModel
 from .solution import Solution
+from .._typing import Array, Float, ScalarLike
 from .._validation import check_choice, check_int, check_positive, finite_float, is_concrete
 
 EXPLICIT_SOLVERS = {
@@ -161,7 +162,8 @@ def end_of_span(model: AbstractRattleModel, t1):
     return jnp.where(on_boundary, t1 - 1e-13 * jnp.maximum(jnp.abs(t1), 1.0), t1)
 
 
-def step_size_controller(model: AbstractRattleModel | None, t0, rtol, atol, n_cycles: int, grid=None):
+def step_size_controller(model: AbstractRattleModel | None, t0: ScalarLike, rtol: ScalarLike, atol: ScalarLike,
+                         n_cycles: int, grid: Float[Array, " n_grid"] | None = None):
     """The one step-size controller of every diffrax solve in rattlejax (traced arguments but ``n_cycles``).
 
     ``grid`` given: fixed steps on it (``diffrax.StepTo``). Otherwise a PID controller with ``rtol``/``atol``,
@@ -190,8 +192,8 @@ def _controller(model: AbstractRattleModel, t0, rtol, atol, grid, config: SolveC
     return step_size_controller(model, t0, rtol, atol, config.n_cycles, grid if config.fixed_grid else None)
 
 
-def integrate_field(field, y0, t0, t1, rtol, atol, config: SolveConfig, *, model: AbstractRattleModel | None = None,
-                    args=None, controller_t0=None):
+def integrate_field(field, y0, t0: ScalarLike, t1: ScalarLike, rtol: ScalarLike, atol: ScalarLike, config: SolveConfig,
+                    *, model: AbstractRattleModel | None = None, args=None, controller_t0: ScalarLike | None = None):
     """Traced: the state at ``t1`` of ``dy/dt = field(t, y, args)`` from ``y0`` at ``t0`` (any pytree state) and
     the diffrax result code (0 = success; failures are returned, not raised). Steps from
     :func:`step_size_controller` with ``model``'s breakpoints (``model = None``: PID alone); method and step
@@ -211,7 +213,8 @@ def _adjoint(config: SolveConfig):
     return diffrax.ForwardMode() if config.adjoint == "forward" else diffrax.RecursiveCheckpointAdjoint()
 
 
-def integrate_quadrature(model: AbstractRattleModel, y0, t0, t1, rtol, atol, integrand, config: SolveConfig):
+def integrate_quadrature(model: AbstractRattleModel, y0: Float[Array, " n_state"], t0: ScalarLike, t1: ScalarLike,
+                         rtol: ScalarLike, atol: ScalarLike, integrand, config: SolveConfig):
     """Traced: ``(y(t1), Q)`` with ``Q = int_t0^t1 integrand(t, y(t)) dt`` integrated with the state (so the
     step-size control covers it; no sampling). ``integrand`` returns an array of shape ``(n_q,)``. The span's
     ends may carry gradients (restored as ``y' dt`` and ``integrand dt``, as in :func:`solve_traced`)."""
@@ -236,15 +239,15 @@ def integrate_quadrature(model: AbstractRattleModel, y0, t0, t1, rtol, atol, int
 
 def solve_traced(
     model: AbstractRattleModel,
-    y0,
-    t0,
-    t1,
-    rtol,
-    atol,
-    save_ts,
-    grid,
+    y0: Float[Array, " n_state"],
+    t0: ScalarLike,
+    t1: ScalarLike,
+    rtol: ScalarLike,
+    atol: ScalarLike,
+    save_ts: Float[Array, " n_save"] | None,
+    grid: Float[Array, " n_grid"] | None,
     config: SolveConfig,
-):
+) -> Solution:
     """Solve one model; every argument but ``config`` may be traced. Returns a :class:`Solution`.
 
     Args:
