@@ -99,6 +99,7 @@ nav:
       - Monte Carlo over an ISO 1328 class: notebooks/02_montecarlo_iso.ipynb
       - Clutch sensitivity and design: notebooks/03_clutch_sensitivity.ipynb
       - Performance: notebooks/04_performance.ipynb
+      - The zeta = 1e-2 story: notebooks/05_zeta_1e-2_story.ipynb
   - The paper and our reading: paper.md
   - Benchmarks: benchmarks/index.md
   - API reference:

@@ -144,9 +144,13 @@ differences), not curve for curve. Fig. 4: the strongest line is at f* = 0.00155
 exponents: this run gives 0.00965 +- 0.00046 at zeta = 1e-3 (paper 0.00973) and -0.0008 +- 0.0004 at zeta = 1e-2
 (paper: negative, near zero); `benchmarks/results/lyapunov_paper.json`, the same settings run with an earlier
 build whose arithmetic differs in the last bits, gave 0.01044 +- 0.00019 and +0.0058 +- 0.0004. The block
-standard errors understate the spread between runs: at zeta = 1e-2 an ulp-level change of the trajectory moves
-it between a weakly chaotic and a non-chaotic response (coexisting attractors, long transients), so quote
-these exponents with the spread of several runs, not one run's standard error."""),
+standard errors understate the spread between runs. At zeta = 1e-2 the sign is resolved by what the attractors
+are (notebook 05): a stable double-sided orbit of one excitation period (Floquet multipliers -0.468 and -5.3e-6,
+largest exponent -0.00118 per t*, the paper's "negative, practically near zero") coexists with chaotic
+transients so long that almost every run from a grid of initial states is still on one after 100 excitation
+periods, with positive finite-time exponents; a single run reports which of the two it is on. Quote the exponent
+per attractor with its spread over initial conditions and tolerance (`rj.basins(...).lyapunov(...)`), not one
+run's standard error."""),
     ],
     "02_montecarlo_iso": [
         ("md", """# Monte Carlo over Gaussian pitch deviations for an ISO 1328 class
@@ -281,6 +285,121 @@ if scal.exists():
         rows = np.array([[r["n"], r["member_periods_per_s"]] for r in rows])
         plt.loglog(rows[:, 0], rows[:, 1], "o-", label=f"{dev} device(s)")
     plt.xlabel("members N"); plt.ylabel("member-periods per second"); plt.legend(); plt.show()"""),
+    ],
+    "05_zeta_1e-2_story": [
+        ("md", """# The zeta = 1e-2 case: a stable orbit hidden among chaotic transients
+
+*Paper:* for the Fig. 4 data without pitch deviations at zeta = 1e-2 the largest Lyapunov exponent is "negative,
+practically near zero". Single trajectories gave us anything from -0.0012 to +0.0065 depending on the transient
+and the tolerance. This notebook resolves the sign by what the attractors are: the periodic orbit and its Floquet
+multipliers (shooting), the basins over initial states and phases, the branch through zeta (continuation), the
+largest exponent per attractor with its spread over initial conditions and tolerance, and the paper's kind of
+estimate (from a time history) beside the tangent method."""),
+        ("code", SETUP),
+        ("md", """## The periodic orbit and its Floquet multipliers
+
+Newton shooting on the one-period (one excitation period = 12 mesh periods) stroboscopic map, the monodromy from
+the variational equation. The guess is a state on the orbit at t = 0 (found by `rj.basins`, below). For Eq. 7
+with damping acting always, Liouville's formula gives prod(mu) = exp(-2 zeta T) exactly: a check on the orbit."""),
+        ("code", """m = rj.GearRattle1DOF.paper_fig4(zeta=1e-2, pitch_errors=False)
+guess = [-16.72817494, 0.05576209]
+o = rj.periodic_orbit(m, 1.0, y0=guess, rtol=1e-10, atol=1e-10)
+T = float(o.period)
+print("converged:", bool(o.converged), "| multipliers:", o.multipliers.real, "| stable:", bool(o.stable))
+print(f"largest Floquet exponent {o.floquet_exponents.real.max():.6f} per t*;"
+      f" prod(mu) = {np.prod(o.multipliers).real:.6e} vs exp(-2 zeta T) = {np.exp(-2e-2 * T):.6e}")
+ts = np.linspace(0.0, T, 4001)
+sol = rj.solve(m, T, unit="time", y0=o.y0, save=ts, solver="dopri8", rtol=1e-12, atol=1e-12)
+d = np.asarray(sol.mesh_deflection())
+fig, ax = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
+ax[0].plot(ts, d); ax[0].axhline(0, color="k", lw=0.8); ax[0].axhline(-float(m.eta), color="k", lw=0.8)
+ax[0].set(xlabel="t* over one period", ylabel="mesh deflection z", title="the orbit touches both flanks")
+ax[1].plot(np.asarray(sol.ys[:, 0]), np.asarray(sol.ys[:, 1]), lw=0.8)
+ax[1].set(xlabel="z", ylabel="z'", title="phase portrait")
+plt.show()
+# the orbit is stable, but its Newton (and attraction) neighbourhood is small: the map from 2e-3 away
+y = np.array(guess) + [-2e-3, 0.0]
+for k in range(4):
+    y = np.asarray(rj.solve(m, T, unit="time", y0=y, save="final", rtol=1e-10, atol=1e-10).ys[-1])
+    print(f"period {k + 1}: distance from the orbit {np.abs(y - o.y0).max():.3g}")"""),
+        ("md", """A multiplier of -0.47 makes the orbit attracting, and its largest Floquet exponent log|mu_1| / T is the
+orbit's largest Lyapunov exponent: negative and close to zero, the paper's statement. Yet a state 2e-3 away
+(in units of the static deflection) leaves it: within one period the tangent is stretched by the impacts
+(monodromy entries ~7 whose product has eigenvalues -0.47 and 5e-6) and the map is strongly nonlinear close to
+the orbit. A run from rest does not find this orbit in any reasonable time."""),
+        ("md", """## Basins over initial states and initial phases
+
+A grid of initial (z, z') at two phases of the excitation (start times 0 and T/2), each member integrated and
+classified by period and impact class after the transient (`rj.basins`)."""),
+        ("code", """b = rj.basins(m, np.linspace(-19.0, 2.0, size(10, 2)), np.linspace(-2.0, 2.0, size(10, 2)), phases=[0.0, 0.5],
+             transient=size(100, 2), window=6)
+print(b.summary())
+print("fractions per initial phase (rows: phase 0, 1/2):", np.round(b.phase_fractions(), 3).tolist())
+fig, ax = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+for k in range(2):
+    b.plot(ax=ax[k], phase=k)
+plt.show()"""),
+        ("md", """"Aperiodic" is what has not settled within the transient: at zeta = 1e-2 almost every initial
+condition is still on a long chaotic transient after 100 excitation periods, and the stable orbit's basin is a
+few isolated grid points (or none on a coarse grid). The grid counts the transient as a second attractor, so
+the map says "multistable" (`rj.multistability` does this per parameter value)."""),
+        ("md", """## The largest exponent per attractor, with its spread
+
+Up to four members per attractor continued with the tangent method at two tolerances (`BasinMap.lyapunov`). The
+spread over initial conditions and tolerance is the uncertainty that a single run's block standard error
+does not show."""),
+        ("code", """r = b.lyapunov(m, members=size(4, 1), duration=size(100, 2), rtols=(1e-8, 1e-10), n_blocks=size(10, 4))
+print(r.summary())
+print("the period-1 orbit by shooting: largest Floquet exponent", round(float(o.floquet_exponents.real.max()), 6))"""),
+        ("md", """## The branch through zeta
+
+Natural-parameter continuation of the orbit by multiple shooting (one segment per mesh period, `rj.continue_orbit`).
+The orbit moves fast with zeta (steps of 1e-6 in zeta), so the branch is drawn over a narrow window; the
+brute-force diagram over the same window (from rest) does not see the orbit at all. Measured at full size: going
+up, the branch ends at a fold at zeta = 0.0100011 (the multiplier runs from -0.47 to +0.96 within 1e-7 in zeta,
+where the contact pattern changes, then Newton fails with a multiplier near +1); going down, a multiplier passes
+-1 at zeta = 0.0099996 (period doubling; the period-24 attractor the basins found is the doubled orbit). The
+stable period-1 orbit exists only in a window about 1.5e-6 wide around the paper's zeta = 1e-2."""),
+        ("code", """up = rj.continue_orbit(m, "zeta", 0.01, size(0.01001, 0.0100002), o.y0, step=size(1e-6, 1e-7), rtol=1e-10, atol=1e-10)
+down = rj.continue_orbit(m, "zeta", 0.01, size(0.00999, 0.0099998), o.y0, step=size(1e-6, 1e-7), rtol=1e-10, atol=1e-10)
+print(up.summary()); print(down.summary())
+zs = np.concatenate([down.values[::-1], up.values[1:]])
+rad = np.concatenate([down.spectral_radius[::-1], up.spectral_radius[1:]])
+lio = np.concatenate([down.liouville[::-1], up.liouville[1:]]) + 2 * zs
+print("Liouville along the branch, max |sum log|mu| / T + 2 zeta| =", float(np.abs(lio).max()))
+diag = rj.bifurcation_diagram(m, "zeta", np.linspace(zs.min(), zs.max(), size(9, 2)), transient_cycles=size(240, 24),
+                              n_samples=size(96, 12))
+fig, ax = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+up.plot(ax=ax[0], diagram=diag); down.plot(ax=ax[0])
+ax[1].plot(zs, rad, "o-"); ax[1].axhline(1, color="k", lw=0.8)
+ax[1].set(xlabel="zeta", ylabel="max |mu|", title="spectral radius along the branch")
+plt.show()"""),
+        ("md", """## The paper's kind of estimate: from a time history
+
+The paper estimated its exponent "on the basis of a time history". The delay-embedding (Rosenstein) estimate of
+a run from rest, beside the tangent method on the same run and on the orbit. The divergence curve shows the fit
+range; on a chaotic transient the time-series estimate depends on the embedding (see the README)."""),
+        ("code", """dt = 2.0
+n = size(20000, 1500)
+tsr = np.arange(0.0, n * dt, dt)
+run = rj.solve(m, float(tsr[-1]), unit="time", save=tsr)
+est = rj.largest_lyapunov_timeseries(np.asarray(run.ys[:, 0]), dt, dimension=8, delay=5)
+tan = rj.lyapunov_spectrum(m, duration=n * dt / float(m.excitation_period), transient=0.5, unit="excitation", k=1)
+print(f"from rest: time-series {est.exponent:.5f} (fit range {est.fit_range}), tangent {float(tan.exponents[0]):.5f}"
+      f" +- {float(tan.stderr[0]):.5f}; on the orbit: {float(o.floquet_exponents.real.max()):.5f}")
+ax = rj.plot_divergence(est); plt.show()"""),
+        ("md", """**What the zeta = 1e-2 sign is.** The paper's case has a stable double-sided orbit of one excitation
+period whose largest exponent, -0.00118 per t* (multipliers -0.468 and -5.3e-6), is the paper's "negative,
+practically near zero". It lives in a narrow periodic window (a period doubling at zeta = 0.0099996 below, a fold
+at zeta = 0.0100011 above) and coexists with chaotic transients so long that they behave like an attractor for
+any run of practical length: at full size 95 % of the 10 x 10 x 2 grid is still aperiodic after 100 excitation
+periods, with finite-time exponents +0.0035 (spread 0.003 over initial conditions, 0.0035 over tolerance; one
+run's block error 0.0005 hides both), while the 4.5 % on the orbit give -0.00113 (spread 2e-6; the Floquet value
+-0.00118 is its limit for long averaging). A single-trajectory exponent therefore reports which of the two the
+run is on, not an uncertainty around one value; quote the exponent per attractor, with its spread over initial
+conditions and tolerance (`python benchmarks/lyapunov_paper.py --part attractors`). The time-series estimate of a
+run from rest (0.0051) agrees with the tangent method on the same run (0.0051 +- 0.0004): both measure the
+transient, not the orbit."""),
     ],
 }
 
