@@ -35,7 +35,7 @@ def run(model, n, engine, transient, duration, chunk_size=None):
     gear = rj.default_gear_pair()
     sampler = rj.PitchSampler("uniform", 0.5, 0.6, gear.z2)
     kw = dict(realisations=n, pitch=sampler, transient=transient, duration=duration, progress=False,
-              solver=rj.SolverSettings(engine=engine), chunk_size=chunk_size or n)
+              solver=rj.SolverSettings(engine=engine), chunk_size=chunk_size)
     t0 = time.perf_counter()
     rj.run_ensemble(model, **kw)
     first = time.perf_counter() - t0
@@ -47,16 +47,16 @@ def run(model, n, engine, transient, duration, chunk_size=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n-affine", type=int, default=512)
+    ap.add_argument("--n-affine", type=int, default=1024)
     ap.add_argument("--n-diffrax", type=int, default=32)
-    ap.add_argument("--chunk", type=int, default=None, help="affine chunk size (default: all members in one chunk)")
+    ap.add_argument("--chunk", type=int, default=256, help="affine chunk size (the run of the JSON: 256)")
     ap.add_argument("--transient", type=float, default=10)
     ap.add_argument("--duration", type=float, default=10)
     ap.add_argument("--tag", default="")
     args = ap.parse_args(argv)
     model = rj.GearRattle1DOF.paper_fig4()
     periods = args.transient + args.duration
-    out = dict(machine=machine(), problem="run_ensemble, GearRattle1DOF.paper_fig4() (zeta = 1e-3, eta = 16.6666), "
+    out = dict(affine_chunk_size=args.chunk, machine=machine(), problem="run_ensemble, GearRattle1DOF.paper_fig4() (zeta = 1e-3, eta = 16.6666), "
                "uniform pitch 0.5/0.6, statistics only", transient=args.transient, duration=args.duration,
                xla_flags=os.environ.get("XLA_FLAGS", ""))
     res = {}

@@ -257,6 +257,7 @@ def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, 
 
 #: A default run is split into about this many chunks (so the progress bar moves, and an interruption keeps work).
 TARGET_CHUNKS = 16
+
 #: Bytes the host may spend on one run's chunk and dataset (refused beyond, before anything is compiled).
 def _host_memory_bytes() -> float:
     try:
@@ -811,7 +812,11 @@ def run_ensemble(
             dataset's ``engine`` attribute names the engine used (``engine_reason``: why auto chose diffrax). Both
             engines compute the same statistics from the same samples (see
             :mod:`rattlejax._ensembles.affine_statistics`); members differing in ``zeta``, ``nu`` or the forcing
-            run as separate engine batches.
+            run as separate engine batches. The affine engine runs each chunk as one batch on the default device
+            (``devices`` and ``batch_width`` apply to the diffrax path; one engine step serves the whole chunk,
+            so large chunks amortise its per-step cost: give large studies ``chunk_size >= 256``); its per-member
+            arithmetic is element-wise, and members of the chaotic
+            paper case came out bit-identical for chunk sizes 32 and 64 (measured, not a guarantee of XLA).
         chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),
             rounded up to whole groups of ``batch_width`` on every device; the last chunk is padded.
         batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A
