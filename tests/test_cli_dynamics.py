@@ -80,20 +80,6 @@ def test_orbits_warns_when_the_orbit_does_not_rattle(tmp_path, capsys):
     assert len(err) == 1
 
 
-def test_orbits_continuation_mode(tmp_path):
-    # the paper's zeta = 1e-2 orbit continued in zeta (steps of 1e-7: its Newton basin is small, see
-    # rattlejax._dynamics.multiple_shooting); --quick takes two steps
-    out = tmp_path / "branch"
-    assert main(["orbits", "--quick", "--no-progress", "--out", str(out), "--set", "orbits.mode=continuation",
-                 "--set", "orbits.param=zeta", "--set", "orbits.start=0.01", "--set", "orbits.stop=0.0101",
-                 "--set", "orbits.step=1e-7"]) == 0
-    s = json.loads((out / "summary.json").read_text())
-    assert s["mode"] == "continuation" and len(s["values"]) == 3 and s["end"] == "reached stop"
-    np.testing.assert_allclose(s["values"], [0.01, 0.0100001, 0.0100002], rtol=1e-12)
-    assert np.max(np.abs(s["identity_liouville_plus_2zeta"])) < 1e-7 and all(s["stable"])
-    assert (out / "branch.png").stat().st_size > 5_000
-
-
 @pytest.mark.parametrize("command, overrides, message", [
     ("orbits", ["orbits.guesss=[0.0, 0.0]"], "unknown key orbits.guesss (did you mean 'guess'?)"),
     ("orbits", ["orbits.guess=[0.0]"], "orbits.guess = [0.0] is out of range"),

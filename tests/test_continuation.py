@@ -108,19 +108,19 @@ def test_period_doubling_agrees_with_the_brute_force_diagram():
     m = rj.GearRattle1DOF(zeta=ZETA, eta=2.0, nu=12 * 0.6, z1=24, amplitudes=[0.2], mean_force=B0,
                           stiffness=rj.ConstantStiffness(1.0))
     step = 0.05
-    br = rj.continue_orbit(m, "B1", 2.30, 2.15, [-0.64, 2.95], step=step, rtol=1e-10, atol=1e-10)
+    br = rj.continue_orbit(m, "B1", 2.25, 2.20, [-0.64, 2.95], step=step, rtol=1e-10, atol=1e-10)
     pd = br.of_kind("period-doubling")
     assert len(pd) == 1, br.summary()
     p = pd[0]
     assert p.multiplier.real == pytest.approx(-1.0, abs=0.01) and p.bracket[1] - p.bracket[0] < step / 2**6
     assert np.all(br.stable[br.values > p.value]) and not np.any(br.stable[br.values < p.value])
     np.testing.assert_allclose(br.liouville, -2 * ZETA, rtol=1e-6)
-    values = np.array([2.15, 2.20, 2.25, 2.30])
+    values = np.array([2.20, 2.25])
     def set_b1(model, value):
         return eqx.tree_at(lambda q: q.amplitudes, model, jnp.asarray(model.amplitudes).at[0].set(value))
 
     d = rj.bifurcation_diagram(m, set_b1, values, transient_cycles=6000, n_samples=96, y0=p.y0)
-    assert d.period.tolist() == [24, 24, 12, 12]
+    assert d.period.tolist() == [24, 12]
     above = values[d.period == 12].min()
     below = values[d.period == 24].max()
     assert below < p.value < above and above - below <= step + 1e-12

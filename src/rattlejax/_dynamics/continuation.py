@@ -35,6 +35,7 @@ detected.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 
@@ -56,8 +57,17 @@ KINDS = ("period-doubling", "fold", "neimark-sacker", "grazing-drive", "grazing-
 
 def parameter_setter(param):
     """``(model, value) -> model`` for a parameter path (``"eta"``, ``"zeta"``, ``"clutch.k1"``), ``"B1"``, ``"B2"``,
-    ... (the ``l``-th harmonic amplitude of Eq. 7, ``model.amplitudes[l - 1]``), or a callable passed through."""
-    if isinstance(param, str) and re.fullmatch(r"B[1-9]\d*", param):
+    ... (the ``l``-th harmonic amplitude of Eq. 7, ``model.amplitudes[l - 1]``), or a callable passed through.
+    The setter of a name is made once (the same function object each call), so that the compiled steps, which
+    take it as a static argument, are reused by later branches in the same parameter."""
+    if isinstance(param, str):
+        return _named_setter(param)
+    return _path_setter(param)
+
+
+@functools.lru_cache(maxsize=None)
+def _named_setter(param: str):
+    if re.fullmatch(r"B[1-9]\d*", param):
         index = int(param[1:]) - 1
 
         def set_amplitude(model, value):
