@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rattlejax._cli.cli import main
-from rattlejax._cli.study import builtin_studies, load
+from rattlejax._cli.study import StudyError, builtin_studies, load
 
 COMMANDS = ("simulate", "sweep", "bifurcation", "lyapunov", "montecarlo", "sensitivity", "reproduce")
 
@@ -47,6 +47,11 @@ def test_set_overrides_reach_the_model():
     assert float(model.params.clutch.k1) == 7.5 and type(model).__name__ == "Driveline4DOF"
     data, _, _ = load(None, "backlash_damping_sweep", ["sweep.grid.eta=[3, 4]"])
     assert data["sweep"]["grid"]["eta"] == [3, 4]
+    _, model, _ = load(None, "paper_fig4", ["model.pitch_sharing=\"per_pair\""])
+    assert model.pitch_sharing == "per_pair"
+    assert load(None, "paper_fig4", [])[1].pitch_sharing == "lumped"
+    with pytest.raises(StudyError, match="model.pitch_sharing = 'per_pair' is not read by model.type = 'driveline3dof'"):
+        load(None, "driveline_default", ["model.pitch_sharing=\"per_pair\""])
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -56,6 +61,7 @@ def test_set_overrides_reach_the_model():
     (["parameters.zeta=-1"], "zeta = -1"),
     (["parameters.zetta=0.1"], "did you mean 'zeta'?"),
     (["model.type=gear2dof"], "model.type = 'gear2dof' is not allowed"),
+    (["model.pitch_sharing=\"shared\""], "model.pitch_sharing = 'shared' is not allowed; allowed: lumped, per_pair"),
     (["pitch.kind=iso"], None),  # valid: reaches the model builder
 ])
 def test_bad_configuration_exits_2_with_one_line(overrides, message, tmp_path, capsys):

@@ -45,7 +45,7 @@ _ANY_NUM_OR_RANGE = (list, dict, int, float)
 #: key -> allowed python types, per table; ``None`` marks a free-form table (checked where it is used)
 SCHEMA: dict[str, dict[str, tuple] | None] = {
     "study": {"name": (str,), "description": (str,), "command": (str,)},
-    "model": {"type": (str,), "preset": (str,), "seed": (int,), "pitch_errors": (bool,)},
+    "model": {"type": (str,), "preset": (str,), "seed": (int,), "pitch_errors": (bool,), "pitch_sharing": (str,)},
     "parameters": None,
     "pitch": {"kind": (str,), "pinion": _NUM, "wheel": _NUM, "grade": (int,), "length_unit": _NUM,
               "sigmas_per_tolerance": _NUM, "remove_mean": (bool,), "antithetic": (bool,), "seed": (int,)},
@@ -114,10 +114,11 @@ COMMAND_KEYS = {
     "basins": {**_COMMON, "basins": None},
 }
 #: keys that only one model type reads
-MODEL_KEYS = {("model", "seed"): ("gear1dof",)}
+MODEL_KEYS = {("model", "seed"): ("gear1dof",), ("model", "pitch_sharing"): ("gear1dof",)}
 CHOICES = {
     ("model", "type"): ("gear1dof", "driveline3dof", "driveline4dof"),
     ("model", "preset"): ("paper_fig4", "default"),
+    ("model", "pitch_sharing"): ("lumped", "per_pair"),
     ("pitch", "kind"): ("none", "uniform", "gaussian", "iso"),
     ("time", "unit"): ("excitation", "mesh"),
     ("bifurcation", "mode"): ("independent", "continuation"),
@@ -317,7 +318,8 @@ def build_model(data: dict):
     if kind == "gear1dof":
         if preset != "paper_fig4":
             raise StudyError(f"model.preset = {preset!r} is not a gear1dof preset; allowed: paper_fig4")
-        model = GearRattle1DOF.paper_fig4(seed=m.get("seed", 0), pitch_errors=m.get("pitch_errors", True))
+        model = GearRattle1DOF.paper_fig4(seed=m.get("seed", 0), pitch_errors=m.get("pitch_errors", True),
+                                          pitch_sharing=m.get("pitch_sharing", "lumped"))
     else:
         if preset != "default":
             raise StudyError(f"model.preset = {preset!r} is not a driveline preset; allowed: default")
