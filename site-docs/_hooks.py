@@ -1,6 +1,6 @@
 """mkdocs hook: add the repository's figures and executed notebooks to the site at build time.
 
-The figures live in ``docs/`` and ``benchmarks/results/`` (the README links them there) and the executed
+The figures live in ``docs/`` and ``benchmarks/results/`` (the README and the pages link them there) and the executed
 notebooks in ``notebooks/``. Nothing is copied into ``site-docs/`` or committed twice: ``on_files`` adds each file
 to mkdocs' file collection under a virtual path, so pages link them relatively and ``mkdocs build --strict``
 checks those links like any other.

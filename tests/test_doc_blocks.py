@@ -108,7 +108,7 @@ def _python_blocks() -> dict[str, list[Path]]:
 def _commands(body: str) -> list[str]:
     """The commands of a shell block: comments dropped, ``&&`` chains split."""
     out = []
-    for line in body.splitlines():
+    for line in body.replace("\\\n", " ").splitlines():  # a trailing backslash continues the command
         part: list[str] = []
         for word in shlex.split(line, comments=True) + ["&&"]:
             if word == "&&":

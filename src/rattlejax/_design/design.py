@@ -73,8 +73,8 @@ def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjectiv
         max_iterations: L-BFGS-B iterations; tolerance: its relative decrease tolerance (``ftol``).
         settings: :class:`rattlejax.SolverSettings` of the solves (given, it replaces ``objective``'s).
 
-    A gradient optimiser finds a local minimum; compare with :func:`grid_search` (the README and the
-    sensitivity notebook do).
+    A gradient optimiser finds a local minimum; compare with :func:`grid_search` (the gear/NVH tutorial
+    and the sensitivity notebook do).
     """
     from scipy.optimize import minimize
 

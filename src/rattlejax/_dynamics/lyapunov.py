@@ -12,7 +12,8 @@ contact changes; the pitch-deviation jumps are jumps in time, not on a state-dep
 tangent map is the identity across them. The clutch friction ``sgn(psi')`` of Eq. 2 jumps on a state surface,
 where a plain jvp (the derivative of ``sign`` is zero) silently drops the saltation term: rattlejax uses the
 smoothed sign (``DualStageClutch.rate_width > 0``, the default driveline's 1e-3 rad/s) and
-:func:`lyapunov_spectrum` refuses a driveline with the exact sign. See the README for the convergence study.
+:func:`lyapunov_spectrum` refuses a driveline with the exact sign. The convergence study of the smoothing
+is ``benchmarks/clutch_smoothing.py`` (on the benchmarks page).
 
 References: ChaosTools.jl ``lyapunovspectrum``; Sprott, *Chaos and Time-Series Analysis* (2003) for the
 reference exponents used in the tests.

@@ -48,7 +48,7 @@ SOLVER_ORDER = {
     "tsit5": 5, "dopri5": 5, "dopri8": 8, "bosh3": 3, "heun": 2, "ralston": 2, "midpoint": 2, "euler": 1,
     "kvaerno3": 3, "kvaerno4": 4, "kvaerno5": 5,
 }
-#: The default solver; see the README section "Choosing a solver" for the measurement behind it.
+#: The default solver; see the docs page "Choosing an engine and a solver" for the measurement behind it.
 DEFAULT_SOLVER = "tsit5"
 UNITS = ("time", "mesh", "excitation")
 #: Engines of the ensemble entry points: ``"auto"`` uses the fast engine (:func:`rattlejax.solve_affine`) where it
@@ -375,8 +375,8 @@ def solve(
             or ``"excitation"`` (periods of the first excitation harmonic).
         y0: initial state, default :meth:`rest_state` (rest, in contact position).
         solver: a :class:`SolverSettings` (method, tolerances, step limit in one value) or one of ``rattlejax.SOLVERS``: explicit ``tsit5`` (default), ``dopri5``, ``dopri8``, ``bosh3``,
-            ``heun``, ``ralston``, ``midpoint``, ``euler``; implicit ``kvaerno3/4/5``. See the README for the
-            measurement behind the default (and why KenCarp is not offered).
+            ``heun``, ``ralston``, ``midpoint``, ``euler``; implicit ``kvaerno3/4/5``. See the docs page "Choosing an engine and a solver" for
+            the measurement behind the default (and why KenCarp is not offered).
         rtol, atol: tolerances of the adaptive controller (default 1e-8; given, they override ``solver``'s).
         dt: fixed step (in the model's time unit) for the fixed-step path; ``None`` for adaptive steps.
         save: ``"final"`` (only ``t1``), ``"poincare"`` (once per mesh period, at cycle starts ``n T_z``),
