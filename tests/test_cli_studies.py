@@ -24,6 +24,12 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         assert summary["solver"]["method"] == "tsit5" and summary["solver"]["max_steps"] >= 1
     pngs = list(out.glob("*.png"))
     assert pngs and all(p.stat().st_size > 5_000 for p in pngs)
+    if command in ("sweep", "montecarlo", "bifurcation"):  # the engine that ran it, as the dataset records it
+        import xarray as xr
+
+        nc = next(name for name in summary["files"] if name.endswith(".nc"))
+        with xr.open_dataset(out / nc) as ds:
+            assert summary["engine"] == ds.attrs["engine"] and summary["engine"] in ("affine", "diffrax")
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
     if command == "sensitivity":  # plumbing only: one period from rest is a start-up transient, not periodic
@@ -38,6 +44,19 @@ def test_zarr_output_reloads_with_labels(tmp_path):
     assert main(["sweep", "--quick", "--no-progress", "--out", str(out), "--set", "output.format=zarr"]) == 0
     ds = xr.open_zarr(out / "results.zarr", consolidated=False)
     assert set(ds.force_rms.dims) == {"eta", "zeta", "realisation"}
+
+
+def test_sweep_summary_names_the_engine_it_was_told(tmp_path):
+    """``solver.engine = "diffrax"`` reaches the ensemble: the summary and the dataset name diffrax, with no
+    fallback reason (auto's default run is checked against its dataset in the end-to-end test)."""
+    import xarray as xr
+
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--quick", "--no-progress", "--out", str(out), "--set", 'solver.engine="diffrax"']) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["engine"] == "diffrax" and summary["engine_reason"] == ""
+    with xr.open_dataset(out / "results.nc") as ds:
+        assert ds.attrs["engine"] == "diffrax"
 
 
 def test_set_overrides_reach_the_model():

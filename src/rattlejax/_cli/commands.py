@@ -56,6 +56,17 @@ def _setup(out) -> Path:
     return out
 
 
+def _liouville_zeta(model) -> float | None:
+    """``zeta`` where the Jacobian's trace is ``-2 zeta`` everywhere (Eq. 7 with damping acting always, one
+    scalar ``zeta``), so exponent sums and ``det M`` have a closed form; else None. The dimensional models carry
+    a ``zeta`` too, but integrate in seconds (trace ``-2 zeta omega_n``), hence the type test."""
+    from .._models.gear_model import GearRattle1DOF
+
+    if isinstance(model, GearRattle1DOF) and model.damping_mode == "always" and np.ndim(model.zeta) == 0:
+        return float(model.zeta)
+    return None
+
+
 def _check_memory(what: str, n_bytes: float) -> None:
     from .._ensembles.ensemble import _host_memory_bytes
 
@@ -242,6 +253,11 @@ def _check_value(model, path: str, value, key: str) -> None:
         raise StudyError(f"{key}: {exc}") from None
 
 
+def _engine(ds) -> dict:
+    """The ensemble engine that ran ``ds`` and, where auto fell back to diffrax, why (issue 16)."""
+    return {"engine": ds.attrs["engine"], "engine_reason": ds.attrs.get("engine_reason", "")}
+
+
 def _ensemble_failures(ds) -> dict | None:
     from .._ensembles.ensemble import failure_reasons
 
@@ -310,7 +326,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     summary = {"command": "sweep", "members": int(ds.success.size), "failed_members": int(ds.attrs["failed_members"]),
                "dims": {k: int(v) for k, v in ds.sizes.items()}, "files": files,
                "force_rms_range": [float(valid.min()), float(valid.max())] if valid.size else None,
-               "failures": _ensemble_failures(ds)}
+               **_engine(ds), "failures": _ensemble_failures(ds)}
     _warn_if_no_rattle(summary, _members_without_impacts(ds), int(ds.success.size))
     return _finish(out, summary, data, label, started, settings)
 
@@ -350,7 +366,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     fig.savefig(out / "bifurcation.png", dpi=100)
     plt.close(fig)
     p = b["param"]
-    attrs = {"solver": json.dumps(settings.asdict()), "bifurcation_mode": mode}  # not "mode": scipy's netCDF writer keeps attributes on the file object
+    attrs = {"solver": json.dumps(settings.asdict()), "bifurcation_mode": mode, "engine": diagrams[0].engine}  # not "mode": scipy's netCDF writer keeps attributes on the file object
     if len(diagrams) == 1:
         d0 = diagrams[0]
         ds = xr.Dataset({"poincare": ((p, "sample", "state_name"), d0.samples), "period": (p, d0.period),
@@ -367,7 +383,8 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     files = [_save_dataset(ds, out, data), "bifurcation.png"]
     success = np.concatenate([np.asarray(d.success) for d in diagrams])
     d0 = diagrams[0]
-    summary = {"command": "bifurcation", "param": p, "mode": mode, "values": d0.values, "period": d0.period,
+    summary = {"command": "bifurcation", "param": p, "mode": mode, "engine": d0.engine, "values": d0.values,
+               "period": d0.period,
                "success": bool(np.all(success)), "files": files,
                "failures": _failures(int((~success).sum()), success.size, ["solver failed (step limit or non-finite)"])}
     if len(diagrams) == 2:
@@ -421,14 +438,15 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
                      "block_exponents": (("block", "exponent"), np.asarray(res.block_exponents))},
                     coords={"exponent": np.arange(1, k + 1), "time": times},
                     attrs={"solver": json.dumps(settings.asdict()), "success": int(bool(res.success)),
-                           "time_unit_of_model": "t*" if hasattr(model, "nu") else "s"})
+                           "time_unit_of_model": model.time_unit})
     files = [_save_dataset(ds, out, data), "lyapunov.png"]
     ok = bool(res.success)
     summary = {"command": "lyapunov", "exponents": exps, "stderr": np.asarray(res.stderr), "sum": float(exps.sum()),
                "success": ok, "files": files,
                "failures": _failures(0 if ok else 1, 1, ["an interval's solve failed or gave non-finite values"])}
-    if hasattr(model, "zeta") and exps.size == 2:
-        summary["identity_sum_minus_2zeta"] = float(exps.sum() + 2 * float(model.zeta))
+    zeta = _liouville_zeta(model)
+    if zeta is not None and exps.size == 2:
+        summary["identity_sum_minus_2zeta"] = float(exps.sum() + 2 * zeta)
     return _finish(out, summary, data, label, started, settings)
 
 
@@ -468,7 +486,7 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     plt.close(fig)
     files.append("montecarlo.png")
     print(report)
-    summary = {"command": "montecarlo", **report.summary(), "files": files,
+    summary = {"command": "montecarlo", **report.summary(), **_engine(report.dataset), "files": files,
                "failures": _ensemble_failures(report.dataset)}
     _warn_if_no_rattle(summary, _members_without_impacts(report.dataset), int(report.dataset.success.size))
     return _finish(out, summary, data, label, started, settings)

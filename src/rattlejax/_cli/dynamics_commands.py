@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from .commands import (_check_memory, _check_value, _config, _failures, _finish, _save_dataset, _setup, _solver,
-                       _warn_if_no_rattle)
+from .commands import (_check_memory, _check_value, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
+                       _solver, _warn_if_no_rattle)
 from .study import StudyError, check_command_keys, values_of
 
 
@@ -34,9 +34,8 @@ def _no_rattle_count(impact_class, ok) -> int:
 
 def _liouville_identity(model, liouville):
     """``liouville + 2 zeta`` for Eq. 7 with damping acting always (zero by Liouville's formula), else None."""
-    if hasattr(model, "zeta") and getattr(model, "damping_mode", "always") == "always":
-        return np.asarray(liouville) + 2 * float(model.zeta) if np.ndim(model.zeta) == 0 else None
-    return None
+    zeta = _liouville_zeta(model)
+    return None if zeta is None else np.asarray(liouville) + 2 * zeta
 
 
 def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:

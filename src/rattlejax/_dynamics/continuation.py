@@ -43,6 +43,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .._models.gear_model import GearRattle1DOF
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_tree, setter as _path_setter
 from .._solver.solve import SOLVERS, SolveConfig, solve_traced
@@ -71,9 +72,11 @@ def _named_setter(param: str):
         index = int(param[1:]) - 1
 
         def set_amplitude(model, value):
-            if not hasattr(model, "amplitudes") or index >= np.shape(model.amplitudes)[0]:
+            # Only Eq. 7 carries the harmonic amplitudes B_l as such (the dimensional models carry torques).
+            n_amps = np.shape(model.amplitudes)[0] if isinstance(model, GearRattle1DOF) else 0
+            if index >= n_amps:
                 raise ValueError(f"param = {param!r}: the model has no harmonic amplitude B{index + 1} (allowed: "
-                                 f"B1..B{np.shape(getattr(model, 'amplitudes', ()))[0]})")
+                                 f"B1..B{n_amps})")
             amps = jnp.asarray(model.amplitudes, dtype=float).at[index].set(value)
             return eqx.tree_at(lambda m: m.amplitudes, model, amps)
 

@@ -218,7 +218,7 @@ def _check_periodic(model, period: float, unit_name: str, count) -> None:
     at a few pseudo-random points (host side, before compiling)."""
     rng = np.random.default_rng(12345)
     n = len(model.state_names)
-    scale = float(np.max(np.asarray(model.backlash_gap))) if hasattr(model, "backlash_gap") else 1.0
+    scale = float(np.max(np.asarray(model.backlash_gap)))
     for _ in range(4):
         t = float(rng.uniform(0.0, period))
         y = jnp.asarray(rng.normal(0.0, scale, n))
