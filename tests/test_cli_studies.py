@@ -37,6 +37,22 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         assert set(summary["design"]) >= {"optimiser", "grid"}
 
 
+def test_cli_leaves_the_matplotlib_backend_alone(tmp_path):
+    """The commands draw on bare Figures: the caller's backend stays what it was and no pyplot figure is left
+    open (the library once forced "Agg")."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    before = matplotlib.get_backend()
+    plt.close("all")
+    matplotlib.use("svg")
+    try:
+        assert main(["simulate", "--quick", "--no-progress", "--out", str(tmp_path / "sim")]) == 0
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == []
+    finally:
+        matplotlib.use(before)
+
+
 def test_zarr_output_reloads_with_labels(tmp_path):
     import xarray as xr
 

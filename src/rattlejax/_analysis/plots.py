@@ -5,15 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 
+def _figure(*grid, figsize, **kwargs):
+    """``(fig, axes)`` on a bare ``matplotlib.figure.Figure`` (``grid`` and ``kwargs`` as for
+    ``Figure.subplots``): for figures that only go to a file (no pyplot state; the backend is never switched)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, constrained_layout=True)
+    return fig, fig.subplots(*grid, **kwargs)
+
+
 def _axes(ax, figsize=(8, 4), path=None):
     """``ax``, or new axes: on a pyplot figure, or, when the figure only goes to ``path``, on a bare
     ``matplotlib.figure.Figure`` (no pyplot state, and the library never switches the user's backend)."""
     if ax is not None:
         return ax
     if path is not None:
-        from matplotlib.figure import Figure
-
-        return Figure(figsize=figsize, constrained_layout=True).subplots()
+        return _figure(figsize=figsize)[1]
     import matplotlib.pyplot as plt
 
     _, ax = plt.subplots(figsize=figsize, constrained_layout=True)
@@ -220,3 +227,40 @@ def plot_distributions(samples: dict, exceedance_curves: dict, sizes, convergenc
     if path is not None:
         fig.savefig(path, dpi=120)
     return fig
+
+
+def plot_basin_map(x_values, y_values, label, names, fractions, xlabel: str, ylabel: str, title: str,
+                   path=None, ax=None):
+    """A basin picture: the grid ``label`` (shape ``(len(x_values), len(y_values))``, attractor index or -1
+    for a failed member, grey) coloured by attractor, with a legend of ``names`` and basin ``fractions`` (the
+    drawing of :meth:`rattlejax.BasinMap.plot`). Returns the axes (saved to ``path`` without pyplot)."""
+    import matplotlib
+    from matplotlib.colors import ListedColormap
+
+    ax = _axes(ax, (7, 5), path)
+    n = max(len(names), 1)
+    colours = matplotlib.colormaps["tab10"](np.arange(n) % 10)
+    cmap = ListedColormap(np.vstack([[0.6, 0.6, 0.6, 1.0], colours]))
+    ax.pcolormesh(x_values, y_values, np.asarray(label).T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5, shading="nearest")
+    for name, fraction, c in zip(names, fractions, colours):
+        ax.plot([], [], "s", color=c, label=f"{name} ({100 * fraction:.1f} %)")
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.legend(loc="upper right", fontsize=8)
+    if path is not None:
+        ax.figure.savefig(path, dpi=110)
+    return ax
+
+
+def plot_divergence_curve(times, divergence, fit_times, fit_line, exponent: float, stderr: float, title: str,
+                          ax=None, path=None, time_label: str = "t"):
+    """A mean log divergence ``S(t)`` with its fitted line over the fit range (shaded): the drawing of
+    :func:`rattlejax.plot_divergence`. ``fit_times = (t0, t1)``, ``fit_line`` its two values. Returns the axes."""
+    ax = _axes(ax, (7, 4), path)
+    ax.plot(times, divergence, lw=1.0, label="<ln d(t)>")
+    ax.axvspan(fit_times[0], fit_times[1], color="C1", alpha=0.15, label="fit range")
+    ax.plot(fit_times, fit_line, "C1--", lw=1.5, label=f"slope {exponent:.4g} +- {stderr:.2g}")
+    ax.set(xlabel=time_label, ylabel="mean log separation", title=title)
+    ax.legend()
+    if path is not None:
+        ax.figure.savefig(path, dpi=110)
+    return ax

@@ -45,9 +45,6 @@ def _check_out(out) -> Path:
 
 
 def _setup(out) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
     out = _check_out(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -230,16 +227,15 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
 
 
 def _plot_simulate(sol, f, a, peaks, model, out) -> str:
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
 
     from .._analysis.plots import plot_spectrum, plot_time_history
 
-    fig, axes = plt.subplots(3, 1, figsize=(10, 9), constrained_layout=True)
+    fig, axes = _figure(3, 1, figsize=(10, 9))
     plot_time_history(sol, ax=axes[0], quantity="deflection")
     plot_time_history(sol, ax=axes[1], quantity="force")
     plot_spectrum(f, a, peaks, ax=axes[2], model=model, fmax=3.0 / float(model.mesh_period))  # up to 3x mesh
     fig.savefig(out / "simulate.png", dpi=100)
-    plt.close(fig)
     return "simulate.png"
 
 
@@ -266,7 +262,7 @@ def _ensemble_failures(ds) -> dict | None:
 
 def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     """An ensemble: the cartesian grid of ``[sweep] grid`` times ``realisations`` pitch realisations."""
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
 
     from .._ensembles.ensemble import execute_ensemble, plan_ensemble
 
@@ -300,7 +296,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     files = [_save_dataset(ds, out, data)]
     names = list(grid)
     stat = ds.force_rms.mean("realisation") if realisations else ds.force_rms
-    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    fig, ax = _figure(figsize=(7, 4.5))
     force_label = "RMS mesh force " + ("[P_N]" if ds.attrs.get("time_unit_of_model") == "t*" else "[N]")
     log_axis = lambda v: len(v) > 2 and np.all(np.asarray(v) > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))  # noqa: E731
     if len(names) == 1:
@@ -320,7 +316,6 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
         if log_axis(np.asarray(grid[names[0]])):
             ax.set_yscale("log")
     fig.savefig(out / "sweep.png", dpi=100)
-    plt.close(fig)
     files.append("sweep.png")
     valid = np.asarray(ds.force_rms)[np.isfinite(np.asarray(ds.force_rms))]
     summary = {"command": "sweep", "members": int(ds.success.size), "failed_members": int(ds.attrs["failed_members"]),
@@ -333,7 +328,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
 
 def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict:
     """A bifurcation diagram (Poincare samples once per mesh period) against one parameter."""
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
     import xarray as xr
 
     from .._analysis.bifurcation import SAMPLES_PER_CYCLE, bifurcation_diagram
@@ -360,11 +355,10 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     res = bifurcation_diagram(model, b["param"], values, mode=mode, transient_cycles=transient_cycles,
                               n_samples=n_samples, solver=settings)
     diagrams = res if isinstance(res, tuple) else (res,)
-    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    fig, ax = _figure(figsize=(8, 5))
     plot_bifurcation(*diagrams, ax=ax)
     ax.set_xlabel(b["param"])
     fig.savefig(out / "bifurcation.png", dpi=100)
-    plt.close(fig)
     p = b["param"]
     attrs = {"solver": json.dumps(settings.asdict()), "bifurcation_mode": mode, "engine": diagrams[0].engine}  # not "mode": scipy's netCDF writer keeps attributes on the file object
     if len(diagrams) == 1:
@@ -395,7 +389,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
 
 def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
     """Lyapunov exponents by tangent-linear propagation (QR), with the running estimate plotted."""
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
     import xarray as xr
 
     from .._dynamics.lyapunov import lyapunov_spectrum
@@ -424,13 +418,12 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
                             k=ly.get("k"), solver=settings,
                             interval=float(ly["interval"]) if "interval" in ly else None)
     running, times = np.asarray(res.running), np.asarray(res.times)
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    fig, ax = _figure(figsize=(7, 4))
     for j in range(running.shape[1]):
         ax.plot(times, running[:, j], label=f"lambda_{j + 1}")
     ax.set(xlabel="time after transient (model units)", ylabel="running exponent", title="Lyapunov exponents")
     ax.legend()
     fig.savefig(out / "lyapunov.png", dpi=100)
-    plt.close(fig)
     exps = np.asarray(res.exponents)
     k = exps.size
     ds = xr.Dataset({"exponents": ("exponent", exps), "stderr": ("exponent", np.asarray(res.stderr)),
@@ -480,10 +473,7 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     report = monte_carlo(model, sampler, n, seed=seed, level=level, transient=tr, duration=du, unit=unit,
                          solver=settings, progress=progress)
     files = [_save_dataset(report.dataset, out, data)]
-    import matplotlib.pyplot as plt
-
-    fig = report.plot(out / "montecarlo.png")
-    plt.close(fig)
+    report.plot(out / "montecarlo.png")  # drawn on a bare Figure (no pyplot)
     files.append("montecarlo.png")
     print(report)
     summary = {"command": "montecarlo", **report.summary(), **_engine(report.dataset), "files": files,
@@ -494,7 +484,7 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
 
 def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict:
     """Gradient with its finite-difference check; optional sweep (plotted) and design (optimiser vs grid)."""
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
 
     from .._design.design import grid_search, minimise_rattle
     from .._design.objective import RattleObjective
@@ -549,10 +539,9 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     files = []
     if vals is not None:
         sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)
-        fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+        fig, ax = _figure(figsize=(7, 4.2))
         plot_sensitivity_sweep(sw, ax=ax)
         fig.savefig(out / "sensitivity_sweep.png", dpi=100)
-        plt.close(fig)
         files += [_save_dataset(sw.to_dataset(), out, data, "sensitivity_sweep"), "sensitivity_sweep.png"]
         summary["sweep"] = {"param": sw.param, "values": sw.values, "intensity": sw.intensity, "gradient": sw.gradient}
     if dparams:

@@ -77,12 +77,9 @@ def run_demo(out: str | Path = "rattlejax-demo", *, quick: bool = False, periods
 
 
 def _plot(path, ts, z, force, f, amp, engine_f, eta):
-    import matplotlib
+    from .._analysis.plots import _figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+    fig, axes = _figure(3, 1, figsize=(9, 9))
     axes[0].plot(ts, z, lw=0.6)
     axes[0].axhline(0.0, color="k", lw=0.5)
     axes[0].axhline(-eta, color="r", lw=0.5, ls="--", label="back flank (z = -eta)")
@@ -97,4 +94,3 @@ def _plot(path, ts, z, force, f, amp, engine_f, eta):
     axes[2].set(xlabel="relative frequency f*", ylabel="amplitude of z", title="Spectrum of z (Hann window)")
     axes[2].legend(loc="upper right")
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -141,13 +141,13 @@ def _orbits_dataset(model, orbit, flanks, settings, param):
 
 
 def _plot_orbits(model, orbit, flanks, param, out) -> str:
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
 
     mu = np.atleast_2d(orbit.multipliers)
     ys = np.reshape(flanks.ys, (mu.shape[0],) + flanks.ys.shape[-2:])
     conv = np.atleast_1d(orbit.converged)
     vals = np.atleast_1d(orbit.values) if orbit.values is not None else np.zeros(1)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), constrained_layout=True)
+    fig, axes = _figure(1, 3, figsize=(15, 4.5))
     ax = axes[0]
     th = np.linspace(0, 2 * np.pi, 200)
     ax.plot(np.cos(th), np.sin(th), "k-", lw=0.8)
@@ -178,14 +178,13 @@ def _plot_orbits(model, orbit, flanks, param, out) -> str:
     names = model.state_names
     ax.set(xlabel=names[0], ylabel=names[1], title="Orbits over one period (flanks dotted)")
     fig.savefig(out / "orbits.png", dpi=100)
-    plt.close(fig)
     return "orbits.png"
 
 
 def _run_branch(data, model, label, out, quick) -> dict:
     """``mode = "continuation"``: :func:`rattlejax.continue_orbit` from ``start`` to ``stop``, drawn over a
     brute-force bifurcation diagram (``diagram = true``)."""
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
     import xarray as xr
 
     from .._dynamics.continuation import continue_orbit, parameter_setter
@@ -232,10 +231,9 @@ def _run_branch(data, model, label, out, quick) -> dict:
         grid = np.linspace(min(start, stop), max(start, stop), 3 if quick else 41)
         diagram = bifurcation_diagram(model, setter, grid, transient_cycles=24 if quick else 240,
                                       n_samples=24 if quick else 96, solver=settings)
-    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    fig, ax = _figure(figsize=(8, 5))
     branch.plot(ax=ax, diagram=diagram)
     fig.savefig(out / "branch.png", dpi=100)
-    plt.close(fig)
     mu = branch.multipliers
     ds = xr.Dataset({"y0": ((param, "state_name"), branch.y0), "multipliers_real": ((param, "multiplier"), mu.real),
                      "multipliers_imag": ((param, "multiplier"), mu.imag), "period": (param, branch.period),
@@ -268,7 +266,7 @@ def _run_branch(data, model, label, out, quick) -> dict:
 def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
     """Basins of attraction over a grid of initial states (and initial phases), the attractors' periods, impact
     classes and largest Lyapunov exponents with their spread over members and tolerances."""
-    import matplotlib.pyplot as plt
+    from .._analysis.plots import _figure
     import xarray as xr
 
     from .._analysis.impacts import IMPACT_CLASSES
@@ -331,12 +329,11 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
         lyap = attractor_lyapunov(model, bm, members=n_lyap, duration=l_dur, rtols=rtols,
                                   n_blocks=min(10, max(2, n_intervals // 2)))
     n_att = len(bm.attractors)
-    fig, axes = plt.subplots(1, 1 if phases is None else min(len(phases), 4), squeeze=False,
-                             figsize=(7 * (1 if phases is None else min(len(phases), 4)), 5), constrained_layout=True)
+    fig, axes = _figure(1, 1 if phases is None else min(len(phases), 4), squeeze=False,
+                        figsize=(7 * (1 if phases is None else min(len(phases), 4)), 5))
     for k, ax in enumerate(axes[0]):
         bm.plot(ax=ax, phase=k)
     fig.savefig(out / "basins.png", dpi=100)
-    plt.close(fig)
     label_dims = ("x", "y") if phases is None else ("phase", "x", "y")
     coords = {"x": xs, "y": ys, "state_name": list(names), "attractor": np.arange(n_att)}
     if phases is not None:

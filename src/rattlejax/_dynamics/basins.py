@@ -141,28 +141,14 @@ class BasinMap:
     def plot(self, path=None, ax=None, phase: int = 0):
         """The basin picture: each initial state coloured by its attractor (at initial phase index ``phase``
         for a several-phase map). Returns the axes."""
-        import matplotlib
-        from matplotlib.colors import ListedColormap
+        from .._analysis.plots import plot_basin_map
 
-        from .._analysis.plots import _axes
-
-        ax = _axes(ax, (7, 5), path)
-        n = max(len(self.attractors), 1)
-        colours = matplotlib.colormaps["tab10"](np.arange(n) % 10)
-        cmap = ListedColormap(np.vstack([[0.6, 0.6, 0.6, 1.0], colours]))
-        label = self.label if self.phases is None else self.label[phase]
-        ax.pcolormesh(self.x_values, self.y_values, label.T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
-                      shading="nearest")
-        for a, c in zip(self.attractors, colours):
-            ax.plot([], [], "s", color=c, label=f"{a.name} ({100 * a.fraction:.1f} %)")
         i, j = self.components
         title = "Basins of attraction" if self.phases is None else \
             f"Basins of attraction, initial phase {self.phases[phase]:.3g} T_e"
-        ax.set(xlabel=f"initial {self.state_names[i]}", ylabel=f"initial {self.state_names[j]}", title=title)
-        ax.legend(loc="upper right", fontsize=8)
-        if path is not None:
-            ax.figure.savefig(path, dpi=110)
-        return ax
+        return plot_basin_map(self.x_values, self.y_values, self.label if self.phases is None else self.label[phase],
+                              [a.name for a in self.attractors], self.fractions, f"initial {self.state_names[i]}",
+                              f"initial {self.state_names[j]}", title, path=path, ax=ax)
 
 
 def _same_cycle(a, b, shift: int, tol: float) -> bool:

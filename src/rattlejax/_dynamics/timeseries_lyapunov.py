@@ -293,20 +293,13 @@ def largest_lyapunov_timeseries(
 
 def plot_divergence(result: TimeSeriesLyapunov, ax=None, path=None, time_label: str = "t"):
     """The mean log divergence ``S(t)`` with the fitted line over the fit range (shaded). Returns the axes."""
-    from .._analysis.plots import _axes
+    from .._analysis.plots import plot_divergence_curve
 
-    ax = _axes(ax, (7, 4), path)
-    ax.plot(result.times, result.divergence, lw=1.0, label="<ln d(t)>")
     t, line = result.fitted_line()
-    ax.axvspan(t[0], t[1], color="C1", alpha=0.15, label="fit range")
-    ax.plot(t, line, "C1--", lw=1.5, label=f"slope {result.exponent:.4g} +- {result.stderr:.2g}")
-    ax.set(xlabel=time_label, ylabel="mean log separation",
-           title=f"{result.method.capitalize()} divergence (m = {result.dimension}, delay = {result.delay}, "
-                 f"Theiler = {result.theiler})")
-    ax.legend()
-    if path is not None:
-        ax.figure.savefig(path, dpi=110)
-    return ax
+    title = (f"{result.method.capitalize()} divergence (m = {result.dimension}, delay = {result.delay}, "
+             f"Theiler = {result.theiler})")
+    return plot_divergence_curve(result.times, result.divergence, t, line, result.exponent, result.stderr, title,
+                                 ax=ax, path=path, time_label=time_label)
 
 
 __all__ = ["TimeSeriesLyapunov", "autocorrelation_delay", "delay_embedding", "largest_lyapunov_timeseries",
