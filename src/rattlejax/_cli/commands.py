@@ -239,12 +239,13 @@ def _plot_simulate(sol, f, a, peaks, model, out) -> str:
     return "simulate.png"
 
 
-def _check_value(model, path: str, value, key: str) -> None:
-    """``model`` with ``path = value`` must be valid (raises a :class:`StudyError` naming the study key)."""
-    from .._paths import check_tree, set_path
+def _check_values(model, path: str, values, key: str) -> None:
+    """``model`` with ``path = v`` must be valid for every ``v`` in ``values`` (raises a :class:`StudyError`
+    naming the study key)."""
+    from .._paths import check_points
 
     try:
-        check_tree(set_path(model, path, float(value)))
+        check_points(model, [path], np.reshape(np.asarray(values, dtype=float), (-1, 1)))
     except ValueError as exc:
         raise StudyError(f"{key}: {exc}") from None
 
@@ -347,8 +348,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     transient_cycles = int(b.get("transient_cycles", 48 if quick else 240))
     n_samples = int(b.get("samples", 24 if quick else 96))
     with _config():
-        for v in values:  # every value on the host, before compiling
-            _check_value(model, b["param"], v, "bifurcation.values")
+        _check_values(model, b["param"], values, "bifurcation.values")  # on the host, before compiling
     _check_memory(f"bifurcation with {values.size} values and {n_samples} samples",
                   8.0 * values.size * (n_samples * SAMPLES_PER_CYCLE + 1) * len(model.state_names) * 4)
     out = _setup(out)
@@ -515,8 +515,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         if quick:
             vals = vals[[0, -1]] if len(vals) > 1 else vals
         with _config():
-            for v in vals:
-                _check_value(model, se["sweep_param"], v, "sensitivity.sweep_values")
+            _check_values(model, se["sweep_param"], vals, "sensitivity.sweep_values")
     dparams, bounds = (), []
     if "design_params" in se:
         dparams = tuple(se["design_params"])
@@ -529,8 +528,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         bounds = [tuple(float(x) for x in b) for b in raw]
         with _config():
             for p, (lo, hi) in zip(dparams, bounds):
-                _check_value(model, p, lo, "sensitivity.design_bounds")
-                _check_value(model, p, hi, "sensitivity.design_bounds")
+                _check_values(model, p, [lo, hi], "sensitivity.design_bounds")
     out = _setup(out)
     s = sensitivity(model, params, objective=objective, mode=se.get("mode", "reverse"), fd_step=float(se.get("fd_step", 1e-4)))
     print(s)

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from .commands import (_check_memory, _check_value, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
+from .commands import (_check_memory, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
                        _solver, _warn_if_no_rattle)
 from .study import StudyError, check_command_keys, values_of
 
@@ -64,8 +64,7 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
         if quick:
             values = values[:2]
         with _config():
-            for v in values:
-                _check_value(model, param, v, "orbits.values")
+            _check_values(model, param, values, "orbits.values")
     guess = None
     if "guess" in o:
         guess = _state_guess(o["guess"], model, "orbits.guess", None if values is None else len(values))

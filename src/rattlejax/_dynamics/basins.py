@@ -37,7 +37,8 @@ import numpy as np
 from .._analysis.bifurcation import detect_period
 from .._analysis.impacts import IMPACT_CLASSES, impact_statistics
 from .._models.model_base import AbstractRattleModel
-from .._solver.solve import DEFAULT_SOLVER, SolveConfig, solve_traced
+from .._solver.batching import pad_rows, padded_size
+from .._solver.solve import DEFAULT_SOLVER, SolveConfig, check_model, solve_traced
 from .._validation import check_int, check_positive, finite_float
 
 
@@ -332,8 +333,7 @@ def basins(
     Returns:
         :class:`BasinMap`.
     """
-    if not isinstance(model, AbstractRattleModel):
-        raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
+    check_model(model, "basins")
     xs = np.atleast_1d(np.asarray(x_values, dtype=float))
     ys = np.atleast_1d(np.asarray(y_values, dtype=float))
     if xs.ndim != 1 or ys.ndim != 1 or xs.size == 0 or ys.size == 0 or not (np.all(np.isfinite(xs))
@@ -384,9 +384,8 @@ def basins(
     y0[:, j] = gy.ravel()
     t0 = gp.ravel() * float(model.excitation_period)
     size = min(chunk, n_members)
-    pad = (-n_members) % size
-    y0 = np.concatenate([y0, np.repeat(y0[-1:], pad, axis=0)])
-    t0 = np.concatenate([t0, np.repeat(t0[-1:], pad)])
+    total = padded_size(n_members, size)  # the last chunk padded with copies of the last member
+    y0, t0 = pad_rows(y0, total), pad_rows(t0, total)
 
     f = lambda v: jnp.asarray(v, dtype=float)
     outs = []

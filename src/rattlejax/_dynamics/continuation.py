@@ -337,12 +337,12 @@ def continue_orbit(
     ends = [setter(model, v) for v in (start, stop)]  # the range's ends are checked on the host
     for m in ends:
         check_tree(m)
-        _check_periodic(m, count * float(_unit_period(m, unit)), unit, period)
+        _check_periodic(m, count * m.time_scale(unit), unit, period)
     n_state = len(model.state_names)
     guess = np.asarray(y0, dtype=float)
     if guess.shape != (n_state,) or not np.all(np.isfinite(guess)):
         raise ValueError(f"y0 = {y0!r} must be a finite state of shape ({n_state},) for states {model.state_names}")
-    periods_end = [count * float(_unit_period(m, unit)) for m in ends]
+    periods_end = [count * m.time_scale(unit) for m in ends]
     mesh = min(float(m.mesh_period) for m in ends)
     if segments is None:
         per_mesh = periods_end[0] / float(ends[0].mesh_period)

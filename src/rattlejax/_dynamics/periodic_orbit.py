@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import math
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,7 +49,7 @@ import numpy as np
 
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_tree, setter as _setter
-from .._solver.solve import SOLVERS, SolveConfig, solve_traced
+from .._solver.solve import SOLVERS, SolveConfig, check_model, solve_traced
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -119,6 +118,8 @@ class PeriodicOrbit(eqx.Module):
 
 
 def _unit_period(model, unit: str):
+    """Traced counterpart of :meth:`AbstractRattleModel.time_scale` (which returns a host float): the shooting
+    steps take vmapped models, whose periods are tracers."""
     if unit == "time":
         return jnp.asarray(1.0)
     return model.mesh_period if unit == "mesh" else model.excitation_period
@@ -130,19 +131,14 @@ def variational_flow(model, y, t0, t1, rtol, atol, config: SolveConfig):
     stiffness breakpoints and mesh-cycle jumps as ``step_ts``/``jump_ts``, the end handled as in
     :func:`rattlejax.solve_traced`)."""
     from .lyapunov import _tangent_field
-    from .._solver.solve import _controller, _make_solver, end_of_span
+    from .._solver.solve import end_of_span, integrate_field
 
     rhs = _tangent_field(model.vector_field)
     t_stop = end_of_span(model, t1)
     eye = jnp.eye(y.shape[0], dtype=y.dtype)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(rhs), _make_solver(config.solver, rtol, atol), t0, t_stop, None, (y, eye),
-        saveat=diffrax.SaveAt(t1=True), stepsize_controller=_controller(model, t0, rtol, atol, None, config),
-        max_steps=config.max_steps, throw=False,
-    )
-    y1, m1 = sol.ys[0][-1], sol.ys[1][-1]
+    (y1, m1), code = integrate_field(rhs, (y, eye), t0, t_stop, rtol, atol, config, model=model)
     dy, dm = rhs(t_stop, (y1, m1), None)  # first-order step over the ~1e-13 left before a cycle start
-    return y1 + (t1 - t_stop) * dy, m1 + (t1 - t_stop) * dm, sol.result == diffrax.RESULTS.successful
+    return y1 + (t1 - t_stop) * dy, m1 + (t1 - t_stop) * dm, code == 0
 
 
 def shooting_traced(model, y_guess, t0, period, rtol, atol, tol, max_step, *, max_iter: int, config: SolveConfig,
@@ -295,8 +291,7 @@ def periodic_orbit(
         ValueError: for invalid arguments, a period that is not a period of the vector field, or a driveline
             with the exact clutch friction sign (its saltation term would be dropped).
     """
-    if not isinstance(model, AbstractRattleModel):
-        raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
+    check_model(model, "periodic_orbit")
     check_choice("unit", unit, ("time", "mesh", "excitation"))
     check_choice("solver", solver, SOLVERS)
     check_choice("monodromy", monodromy, ("variational", "jacfwd"))
@@ -335,7 +330,7 @@ def periodic_orbit(
         models = model
 
     n_state = len(model.state_names)
-    periods = [count * float(_unit_period(m, unit)) for m in members]
+    periods = [count * m.time_scale(unit) for m in members]
     for m, p in zip((members[0], members[-1]), (periods[0], periods[-1])):
         _check_periodic(m, p, unit, period)
     mesh = min(float(m.mesh_period) for m in members)

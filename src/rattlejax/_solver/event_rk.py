@@ -147,7 +147,7 @@ def solve_event_rk(models: GearRattle1DOF, t1: float, *, unit: str = "excitation
                          "times ('always') only; use rattlejax.solve")
     b = nus.size
     one = jax.tree_util.tree_map(lambda x: x[0] if eqx.is_array(x) and x.ndim and x.shape[0] == b else x, models)
-    scale = {"time": 1.0, "mesh": float(one.mesh_period), "excitation": float(one.excitation_period)}[unit]
+    scale = one.time_scale(unit)
     t_end = finite_float("t1", t1) * scale
     check_positive("t1", t_end)
     grid = fixed_grid(one, 0.0, t_end, float(one.mesh_period) / steps_per_mesh)
