@@ -11,7 +11,7 @@ import numpy as np
 
 from .impacts import impact_statistics
 from .metrics import rms_dynamic_force
-from .._paths import check_tree, setter as _setter
+from .._paths import check_points, setter as _setter
 from .._models.model_base import AbstractRattleModel
 from .._solver.affine_engine import resolve_engine
 from .._solver.affine_samples import affine_sample_cycles
@@ -142,9 +142,8 @@ def bifurcation_diagram(
     rtol, atol = settings.rtol, settings.atol
     vals = np.atleast_1d(np.asarray(values, dtype=float))
     setter = _setter(param)
-    models = [setter(model, v) for v in vals]  # validates every value on the host
-    for m in models:
-        check_tree(m)
+    check_points(model, [setter], vals[:, None])  # every value on the host, before compiling
+    models = [setter(model, v) for v in vals]
     name = param if isinstance(param, str) else getattr(param, "__name__", "param")
     y_start = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
     spm = SAMPLES_PER_CYCLE
@@ -262,10 +261,8 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     xs = np.atleast_1d(np.asarray(x_values, dtype=float))
     ys_ = np.atleast_1d(np.asarray(y_values, dtype=float))
     sx, sy = _setter(x_param), _setter(y_param)
-    for a in xs:
-        for b in ys_:
-            check_tree(sy(sx(model, a), b))
     gx, gy = np.meshgrid(xs, ys_, indexing="ij")
+    check_points(model, [sx, sy], np.stack([gx.ravel(), gy.ravel()], axis=1))  # every point, before compiling
     batch = eqx.filter_vmap(lambda a, b: sy(sx(model, a), b))(jnp.asarray(gx.ravel()), jnp.asarray(gy.ravel()))
     y0 = model.rest_state()
     f = lambda v: jnp.asarray(v, dtype=float)

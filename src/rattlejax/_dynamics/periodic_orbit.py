@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._models.model_base import AbstractRattleModel
-from .._paths import check_tree, setter as _setter
+from .._paths import check_points, setter as _setter
 from .._solver.solve import SOLVERS, SolveConfig, check_model, solve_traced
 from .._validation import check_choice, check_int, check_positive, finite_float
 
@@ -320,9 +320,8 @@ def periodic_orbit(
         if vals.ndim != 1 or vals.size == 0:
             raise ValueError("values must be a non-empty 1-d sequence of parameter values")
         setter = _setter(param)
-        members = [setter(model, v) for v in vals]  # validates every value on the host
-        for m in members:
-            check_tree(m)
+        check_points(model, [setter], vals[:, None])  # every value on the host, before compiling
+        members = [setter(model, v) for v in vals]
         models = eqx.filter_vmap(lambda v: setter(model, v))(jnp.asarray(vals))
     else:
         vals = None

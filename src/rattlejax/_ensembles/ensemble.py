@@ -32,7 +32,7 @@ from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
 from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
 from .._solver.affine_engine import resolve_engine
 from .._models.model_base import AbstractRattleModel
-from .._paths import check_tree, setter, tooth_counts, with_pitch
+from .._paths import check_points, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
 from .._solver.solve import SolverSettings, solver_settings
 from .._validation import check_choice, check_int, check_nonnegative, check_positive, check_writable_folder
@@ -351,9 +351,8 @@ def plan_ensemble(
     # validate every grid value on the host before compiling
     candidates = [model]
     for name, vals in zip(layout.names, values):
-        for v in vals:
-            candidates.append(setters[name](model, v))
-            check_tree(candidates[-1])
+        check_points(model, [name], vals[:, None])
+        candidates += [setters[name](model, v) for v in vals]  # the engine is chosen for every value
     if pitch is not None:
         candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
     engine, engine_reason = resolve_engine(settings_, candidates)
