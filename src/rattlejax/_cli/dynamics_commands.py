@@ -209,13 +209,12 @@ def _run_branch(data, model, label, out, quick) -> dict:
     guess = _state_guess(o["guess"], model, "orbits.guess")
     with _config():
         setter = parameter_setter(param)
-        for v in (start, stop):
-            from .._paths import check_tree
+        from .._paths import check_points
 
-            try:
-                check_tree(setter(model, v))
-            except ValueError as exc:
-                raise StudyError(f"orbits.start/stop: {exc}") from None
+        try:
+            check_points(model, [setter], [[start], [stop]])
+        except ValueError as exc:
+            raise StudyError(f"orbits.start/stop: {exc}") from None
     diagram_on = bool(o.get("diagram", False))
     out = _setup(out)
     branch = continue_orbit(model, param, start, stop, guess, step=step, period=float(o.get("period", 1)),

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._models.model_base import AbstractRattleModel
-from .._paths import check_tree
+from .._paths import check_points
 from .._validation import check_int, check_positive, finite_float
 from .basins import Attractor, classify_members, sample_from
 from .continuation import parameter_setter
@@ -159,9 +159,8 @@ def multistability(
         raise ValueError("values must be a non-empty 1-d sequence of finite parameter values")
     setter = parameter_setter(param)
     name = param if isinstance(param, str) else getattr(param, "__name__", "param")
+    check_points(model, [setter], vals[:, None])  # every value on the host, before compiling
     members = [setter(model, v) for v in vals]
-    for m in members:
-        check_tree(m)
     xs = np.atleast_1d(np.asarray(x_values, dtype=float))
     ys = np.atleast_1d(np.asarray(y_values, dtype=float))
     if xs.ndim != 1 or ys.ndim != 1 or xs.size == 0 or ys.size == 0:
