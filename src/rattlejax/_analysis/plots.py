@@ -264,3 +264,35 @@ def plot_divergence_curve(times, divergence, fit_times, fit_line, exponent: floa
     if path is not None:
         ax.figure.savefig(path, dpi=110)
     return ax
+
+
+def plot_attractor_counts(values, n_attractors, multistable, fractions, param: str, path=None, axes=None):
+    """Two panels against the parameter ``values`` (shape ``(n,)``): the number of attractors (``multistable``
+    values marked) and the basin fraction of each attractor kind, stacked (``fractions``: one ``{name:
+    fraction}`` per value): the drawing of :meth:`rattlejax.MultistabilityMap.plot`. ``axes``: two existing
+    axes; with ``path`` the figure is drawn without pyplot and saved. Returns the axes."""
+    if axes is None:
+        if path is None:
+            import matplotlib.pyplot as plt
+
+            _, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+        else:
+            axes = _figure(2, 1, figsize=(8, 6), sharex=True)[1]
+    ax0, ax1 = axes
+    x = np.arange(len(values))
+    ax0.bar(x, n_attractors, color=np.where(multistable, "C3", "C0"))
+    for k in np.nonzero(multistable)[0]:
+        ax0.text(x[k], n_attractors[k], "multistable", ha="center", va="bottom", fontsize=7, rotation=90)
+    ax0.set(ylabel="attractors", title=f"Coexisting attractors against {param}")
+    names = sorted({n for d in fractions for n in d})
+    bottom = np.zeros(len(values))
+    for j, name in enumerate(names):
+        h = np.array([d.get(name, 0.0) for d in fractions])
+        ax1.bar(x, h, bottom=bottom, label=name, color=f"C{j % 10}")
+        bottom += h
+    ax1.set(ylabel="basin fraction", xlabel=param)
+    ax1.set_xticks(x, [f"{v:.4g}" for v in values], rotation=45, fontsize=7)
+    ax1.legend(fontsize=7, loc="upper right")
+    if path is not None:
+        ax0.figure.savefig(path, dpi=110)
+    return axes

@@ -74,36 +74,10 @@ class MultistabilityMap:
     def plot(self, path=None, axes=None):
         """Two panels: the number of attractors per value (multistable values marked), and the basin fraction of
         each attractor kind (stacked). Returns the axes."""
-        if axes is None:
-            if path is None:
-                import matplotlib.pyplot as plt
+        from .._analysis.plots import plot_attractor_counts
 
-                fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
-            else:
-                from matplotlib.figure import Figure
-
-                fig = Figure(figsize=(8, 6), constrained_layout=True)
-                axes = fig.subplots(2, 1, sharex=True)
-        ax0, ax1 = axes
-        x = np.arange(len(self.values))
-        colours = np.where(self.multistable, "C3", "C0")
-        ax0.bar(x, self.n_attractors, color=colours)
-        for k in np.nonzero(self.multistable)[0]:
-            ax0.text(x[k], self.n_attractors[k], "multistable", ha="center", va="bottom", fontsize=7, rotation=90)
-        ax0.set(ylabel="attractors", title=f"Coexisting attractors against {self.param}")
-        fr = self.fractions()
-        names = sorted({n for d in fr for n in d})
-        bottom = np.zeros(len(self.values))
-        for j, name in enumerate(names):
-            h = np.array([d.get(name, 0.0) for d in fr])
-            ax1.bar(x, h, bottom=bottom, label=name, color=f"C{j % 10}")
-            bottom += h
-        ax1.set(ylabel="basin fraction", xlabel=self.param)
-        ax1.set_xticks(x, [f"{v:.4g}" for v in self.values], rotation=45, fontsize=7)
-        ax1.legend(fontsize=7, loc="upper right")
-        if path is not None:
-            ax0.figure.savefig(path, dpi=110)
-        return axes
+        return plot_attractor_counts(self.values, self.n_attractors, self.multistable, self.fractions(), self.param,
+                                     path=path, axes=axes)
 
 
 @eqx.filter_jit
