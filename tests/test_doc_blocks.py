@@ -88,6 +88,15 @@ QUICK = {"demo", "simulate", "sweep", "bifurcation", "lyapunov", "montecarlo", "
 _OPERATORS = {">", ">>", "|"}
 
 
+def _quote(word: str) -> str:
+    if word in _OPERATORS:
+        return word
+    if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*=.*", word):  # an environment assignment: quote its value only
+        name, value = word.split("=", 1)
+        return f"{name}={shlex.quote(value)}"
+    return shlex.quote(word)
+
+
 def _blocks(lang: str) -> list[tuple[Path, str]]:
     out = []
     for page in PAGES:
@@ -113,7 +122,7 @@ def _commands(body: str) -> list[str]:
         for word in shlex.split(line, comments=True) + ["&&"]:
             if word == "&&":
                 if part:
-                    out.append(" ".join(w if w in _OPERATORS else shlex.quote(w) for w in part))
+                    out.append(" ".join(_quote(w) for w in part))
                 part = []
             else:
                 part.append(word)

@@ -118,8 +118,7 @@ def multistability(
         model: a rattlejax model.
         param: a parameter path (``"eta"``, ``"zeta"``), ``"B1"``/``"B2"`` or a callable ``(model, value) -> model``.
         values: the parameter values, shape ``(n_values,)``.
-        x_values, y_values, components, phases, transient, window, rtol, atol, period_rtol, samples_per_cycle,
-            max_steps: the grid of initial conditions and the classification, as in :func:`rattlejax.basins`
+        x_values, y_values, components, phases, transient, window, rtol, atol, period_rtol, samples_per_cycle, max_steps: the grid of initial conditions and the classification, as in :func:`rattlejax.basins`
             (the same for every value; the rest state of each value's model supplies the other components).
         batch: members per vmapped solve (values times grid points are batched together; one compilation).
 
