@@ -8,7 +8,9 @@ import pytest
 from rattlejax._cli.cli import main
 from rattlejax._cli.study import StudyError, builtin_studies, load
 
-COMMANDS = ("simulate", "sweep", "bifurcation", "lyapunov", "montecarlo", "sensitivity", "reproduce")
+# ``reproduce --quick`` (40 s) runs in the documentation stage of .ci/run instead (tests/test_doc_blocks.py runs
+# the README's and the reproduce page's command and checks its summary and files the same way)
+COMMANDS = ("simulate", "sweep", "bifurcation", "lyapunov", "montecarlo", "sensitivity")
 
 
 @pytest.mark.parametrize("command", COMMANDS)

@@ -15,6 +15,7 @@ the notebooks: ``.ci/run`` runs it with ``RATTLEJAX_RUN_DOCS=1``; the coverage c
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -196,7 +197,7 @@ def test_python_block_runs(key, reductions, tmp_path):
 def test_shell_blocks_run(tmp_path):
     """Each shell block's rattlejax commands, in order and in one scratch folder (a block may use a file an
     earlier command of the same block wrote, e.g. ``rattlejax studies x > my_study.toml``)."""
-    failures = []
+    failures, done = [], set()
     for page, body in _blocks("bash"):
         folder = tmp_path / f"{page.stem}-{abs(hash(body)) % 10**8}"
         folder.mkdir()
@@ -208,10 +209,36 @@ def test_shell_blocks_run(tmp_path):
             redirect = c.find(" > ")
             line = c[:redirect] + quick + c[redirect:] if redirect >= 0 else c + quick
             line = line.replace("rattlejax ", f"{shlex.quote(sys.executable)} -m rattlejax ", 1)
+            if line in done:  # the same command on another page: it ran (and was checked) once
+                continue
             proc = subprocess.run(line, shell=True, cwd=folder, env=_env(), capture_output=True, text=True)
             if proc.returncode != 0:
                 failures.append(f"{page.name}: {c!r} exited {proc.returncode}:\n{proc.stderr[-2000:]}")
+                continue
+            done.add(line)
+            missing = _missing_outputs(folder, words)
+            if missing:
+                failures.append(f"{page.name}: {c!r}: {missing}")
     assert not failures, "\n\n".join(failures)
+
+
+def _missing_outputs(folder: Path, words: list[str]) -> str | None:
+    """A study command with ``--out`` writes ``summary.json`` naming its command and files, and every file it
+    names exists (the same check as the suite's end-to-end test, tests/test_cli_studies.py)."""
+    if "--out" not in words or words[1] in ("studies", "modes"):
+        return None
+    out = folder / words[words.index("--out") + 1]
+    summary = out / "summary.json"
+    if not summary.exists():
+        return f"no {summary.relative_to(folder)}"
+    data = json.loads(summary.read_text())
+    absent = [name for name in data.get("files", []) if not (out / name).exists()]
+    if data.get("command") not in (words[1], None) or absent:
+        return f"summary.json names command {data.get('command')!r} and files {absent} that do not exist"
+    pngs = list(out.glob("*.png"))
+    if not pngs or any(p.stat().st_size < 5_000 for p in pngs):
+        return f"no figure (or an empty one) in {out.name}: {[p.name for p in pngs]}"
+    return None
 
 
 def _transcripts() -> list[tuple[str, list[str]]]:
