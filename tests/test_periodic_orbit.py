@@ -107,6 +107,29 @@ def test_linear_oscillator_orbit_and_multipliers_in_closed_form():
     assert abs(o.multipliers[0]) == pytest.approx(math.exp(-zeta * T), rel=1e-6)
 
 
+def test_solver_settings_and_loose_keywords_give_the_same_orbit():
+    # one form of the solver choices: a SolverSettings, a method name with loose overrides, and the 1e-10
+    # default that a method name alone keeps (the model structure and method of the closed-form test above,
+    # whose compiled shooting is reused: tolerances are traced)
+    m = rj.GearRattle1DOF(zeta=2e-3, eta=16.6666, nu=2 * math.pi * rj.PAPER_MESH_FREQUENCY, z1=24,
+                          amplitudes=np.array([rj.PAPER_B1, rj.PAPER_B1 / 4]), mean_force=5.0,
+                          stiffness=rj.ConstantStiffness(1.0))
+    run = lambda **kw: periodic_orbit(m, 1.0, y0=[0.0, 0.0], tol=1e-10, **kw)
+    settings = run(solver=rj.SolverSettings(method="dopri8", rtol=1e-7, atol=1e-7))
+    assert bool(settings.converged)
+    for loose in (run(solver="dopri8", rtol=1e-7, atol=1e-7),  # the older loose form
+                  run(solver=rj.SolverSettings(method="dopri8"), rtol=1e-7, atol=1e-7)):  # overrides win
+        np.testing.assert_array_equal(loose.y0, settings.y0)
+        np.testing.assert_array_equal(loose.monodromy, settings.monodromy)
+    # a method name alone keeps the shooting default 1e-10, not SolverSettings()'s 1e-8
+    tight = run(solver="dopri8")
+    np.testing.assert_array_equal(tight.y0, run(solver=rj.SolverSettings(method="dopri8", rtol=1e-10,
+                                                                         atol=1e-10)).y0)
+    assert np.abs(tight.y0 - run(solver=rj.SolverSettings(method="dopri8")).y0).max() > 0
+    with pytest.raises(ValueError, match="max_steps"):
+        run(solver=rj.SolverSettings(method="dopri8"), max_steps=0)
+
+
 def test_vmapped_members_equal_single_orbits(model, orbit):
     values = [ZETA, 0.05]
     batch = periodic_orbit(model, 1.0, y0=[-16.6, 0.0], param="zeta", values=values, **SETTINGS)

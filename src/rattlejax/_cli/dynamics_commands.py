@@ -74,9 +74,8 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
     from .._dynamics.orbit_flanks import orbit_flanks
     from .._dynamics.periodic_orbit import periodic_orbit
 
-    kwargs = dict(unit=unit, t0=float(o.get("t0", 0.0)), transient=transient, solver=settings.method,
-                  rtol=settings.rtol, atol=settings.atol, tol=float(o.get("tol", 1e-8)),
-                  max_iter=int(o.get("max_iter", 20)), max_steps=settings.max_steps,
+    kwargs = dict(unit=unit, t0=float(o.get("t0", 0.0)), transient=transient, solver=settings,
+                  tol=float(o.get("tol", 1e-8)), max_iter=int(o.get("max_iter", 20)),
                   monodromy=o.get("monodromy", "variational"))
     with _config():  # argument checks of periodic_orbit, before anything is compiled: a dry run on the host
         from .._dynamics.lyapunov import _check_smooth_clutch
@@ -86,8 +85,7 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
         _check_periodic(model, period * float(_unit_period(model, unit)), unit, period)
     out = _setup(out)
     orbit = periodic_orbit(model, period, guess, param=param, values=values, **kwargs)
-    flanks = orbit_flanks(model, orbit, solver=settings.method, rtol=settings.rtol, atol=settings.atol,
-                          max_steps=settings.max_steps)
+    flanks = orbit_flanks(model, orbit, solver=settings)
     files = [_save_dataset(_orbits_dataset(model, orbit, flanks, settings, param), out, data)]
     files.append(_plot_orbits(model, orbit, flanks, param, out))
     conv = np.atleast_1d(orbit.converged)
@@ -218,9 +216,8 @@ def _run_branch(data, model, label, out, quick) -> dict:
     diagram_on = bool(o.get("diagram", False))
     out = _setup(out)
     branch = continue_orbit(model, param, start, stop, guess, step=step, period=float(o.get("period", 1)),
-                            unit=o.get("unit", "excitation"), t0=float(o.get("t0", 0.0)), solver=settings.method,
-                            rtol=settings.rtol, atol=settings.atol, tol=float(o.get("tol", 1e-8)),
-                            max_iter=int(o.get("max_iter", 12)), max_steps=settings.max_steps,
+                            unit=o.get("unit", "excitation"), t0=float(o.get("t0", 0.0)), solver=settings,
+                            tol=float(o.get("tol", 1e-8)), max_iter=int(o.get("max_iter", 12)),
                             max_points=8 if quick else 400)
     diagram = None
     if diagram_on:

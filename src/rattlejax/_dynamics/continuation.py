@@ -46,11 +46,11 @@ import numpy as np
 from .._models.gear_model import GearRattle1DOF
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_tree, setter as _path_setter
-from .._solver.solve import SOLVERS, SolveConfig, solve_traced
+from .._solver.solve import SolveConfig, SolverSettings, solve_traced
 from .._validation import check_choice, check_int, check_positive, finite_float
 from .multiple_shooting import multiple_shooting_traced
 from .orbit_flanks import flank_margins_traced, impact_class_of
-from .periodic_orbit import _check_periodic, _unit_period
+from .periodic_orbit import _check_periodic, _unit_period, orbit_settings
 
 #: kinds of :class:`BifurcationPoint`
 KINDS = ("period-doubling", "fold", "neimark-sacker", "grazing-drive", "grazing-back")
@@ -270,12 +270,12 @@ def continue_orbit(
     t0: float = 0.0,
     max_points: int = 200,
     locate_iter: int = 8,
-    solver: str = "tsit5",
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
+    solver: SolverSettings | str | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
     tol: float = 1e-8,
     max_iter: int = 12,
-    max_steps: int = 1_000_000,
+    max_steps: int | None = None,
     samples_per_mesh: int = 64,
     segments: int | None = None,
 ) -> Branch:
@@ -295,7 +295,11 @@ def continue_orbit(
             section time (model time), as in :func:`rattlejax.periodic_orbit`.
         max_points: most branch points.
         locate_iter: bisection halvings per bifurcation point.
-        solver, rtol, atol, tol, max_iter, max_steps: the shooting settings of every point.
+        solver: :class:`rattlejax.SolverSettings` (or a method name) of every solve (shooting, flank margins):
+            method, tolerances, ``max_steps``. ``None`` (default): tsit5 at rtol = atol = 1e-10, as in
+            :func:`rattlejax.periodic_orbit` (a method name alone keeps those tolerances).
+        rtol, atol, max_steps: given, they override the settings' fields (the older loose form).
+        tol, max_iter: Newton's tolerance and most updates at every point.
         samples_per_mesh: samples per mesh period of the flank margins (grazing).
         segments: shooting segments per period (default: the period's whole number of mesh periods at
             ``start``, else 1); with one per mesh period, :attr:`Branch.section` holds the segment starts.
@@ -309,7 +313,8 @@ def continue_orbit(
     if not isinstance(model, AbstractRattleModel):
         raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
     check_choice("unit", unit, ("time", "mesh", "excitation"))
-    check_choice("solver", solver, SOLVERS)
+    settings = orbit_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    rtol, atol, method, max_steps = settings.rtol, settings.atol, settings.method, settings.max_steps
     start, stop = finite_float("start", start), finite_float("stop", stop)
     if start == stop:
         raise ValueError(f"start = stop = {start!r}: allowed start != stop")
@@ -321,8 +326,7 @@ def continue_orbit(
     if min_step > step:
         raise ValueError(f"min_step = {min_step!r} is out of range: allowed 0 < min_step <= step = {step!r}")
     check_positive("period", period)
-    for name, v in (("rtol", rtol), ("atol", atol), ("tol", tol)):
-        check_positive(name, v)
+    check_positive("tol", tol)
     max_points = check_int("max_points", max_points, lower=2)
     locate_iter = check_int("locate_iter", locate_iter, lower=0)
     max_iter = check_int("max_iter", max_iter, lower=1)
@@ -350,7 +354,7 @@ def continue_orbit(
     n_seg = check_int("segments", segments, lower=1)
     # room for a period that grows along the branch
     n_cycles = int(math.ceil(1.5 * max(periods_end) / mesh / n_seg)) + 3
-    config = SolveConfig(solver=solver, n_cycles=n_cycles, save_final=True, max_steps=max_steps)
+    config = SolveConfig(solver=method, n_cycles=n_cycles, save_final=True, max_steps=max_steps)
     f = lambda v: jnp.asarray(v, dtype=float)
 
     def correct(value, ys_guess):
@@ -359,7 +363,7 @@ def continue_orbit(
         ok = bool(ok) and bool(np.all(np.isfinite(np.asarray(mono))))
         return ok, np.asarray(y), np.asarray(mono), float(res), int(it), float(per)
 
-    first_config = SolveConfig(solver=solver, n_cycles=n_cycles * n_seg + 3, save_final=False, max_steps=max_steps)
+    first_config = SolveConfig(solver=method, n_cycles=n_cycles * n_seg + 3, save_final=False, max_steps=max_steps)
     ys_first = np.asarray(_first_segments(model, f(start), f(guess), f(t0), f(count), f(rtol), f(atol), setter=setter,
                                           unit=unit, n_seg=n_seg, config=first_config))
     ok, y, mono, res, it, per = correct(start, ys_first)
@@ -439,7 +443,7 @@ def continue_orbit(
     mus = np.stack([p[2] for p in pts])
     periods = np.array([p[5] for p in pts])
     n_mesh = int(math.ceil(float(periods.max()) / mesh - 1e-9))
-    mconfig = SolveConfig(solver=solver, n_cycles=n_mesh + 3, save_final=False, max_steps=max_steps)
+    mconfig = SolveConfig(solver=method, n_cycles=n_mesh + 3, save_final=False, max_steps=max_steps)
     drive, back, low, _, traj, _ = (np.asarray(a) for a in _margins(
         model, f(values), f(ys), f(t0), f(periods), f(rtol), f(atol), setter=setter, n_samples=n_per * n_mesh,
         config=mconfig))

@@ -26,8 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._paths import setter as _setter
-from .._solver.solve import DEFAULT_SOLVER, SolveConfig, solve_traced
-from .._validation import check_int, check_positive
+from .._solver.solve import SolveConfig, SolverSettings, solve_traced
+from .._validation import check_int
+from .periodic_orbit import orbit_settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +97,9 @@ def _margins_jit(models, y0s, t0s, periods, rtol, atol, *, n_samples, config, ba
     return one(models, y0s, t0s, periods)
 
 
-def orbit_flanks(model, orbit, *, param=None, samples_per_mesh: int = 64, solver: str = DEFAULT_SOLVER,
-                 rtol: float = 1e-10, atol: float = 1e-10, max_steps: int = 1_000_000) -> OrbitFlanks:
+def orbit_flanks(model, orbit, *, param=None, samples_per_mesh: int = 64,
+                 solver: SolverSettings | str | None = None, rtol: float | None = None, atol: float | None = None,
+                 max_steps: int | None = None) -> OrbitFlanks:
     """Flank margins and impact class of the orbits in ``orbit`` (method: module docstring).
 
     Args:
@@ -106,14 +108,15 @@ def orbit_flanks(model, orbit, *, param=None, samples_per_mesh: int = 64, solver
         orbit: a :class:`rattlejax.PeriodicOrbit` (single or vmapped).
         param: the parameter path or setter of a vmapped orbit (default ``orbit.param``, when it is a path).
         samples_per_mesh: samples per mesh period (default 64).
-        solver, rtol, atol, max_steps: the solve over one period from ``orbit.y0``.
+        solver: :class:`rattlejax.SolverSettings` (or a method name) of the solve over one period from
+            ``orbit.y0``; ``None`` (default): tsit5 at 1e-10, as in :func:`rattlejax.periodic_orbit`.
+        rtol, atol, max_steps: given, they override the settings' fields.
 
     Returns:
         :class:`OrbitFlanks`, with the orbit's leading axis.
     """
     n_per = check_int("samples_per_mesh", samples_per_mesh, lower=4)
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
+    settings = orbit_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     batched = orbit.values is not None
     if batched:
         setter = _setter(param if param is not None else orbit.param)
@@ -124,11 +127,12 @@ def orbit_flanks(model, orbit, *, param=None, samples_per_mesh: int = 64, solver
     periods = np.asarray(orbit.period, dtype=float)
     n_mesh = int(math.ceil(float(np.max(periods)) / mesh - 1e-9))
     n_samples = n_per * max(n_mesh, 1)
-    config = SolveConfig(solver=solver, n_cycles=n_mesh + 3, save_final=False, max_steps=max_steps)
+    config = SolveConfig(solver=settings.method, n_cycles=n_mesh + 3, save_final=False,
+                         max_steps=settings.max_steps)
     y0 = np.where(np.isfinite(orbit.y0), orbit.y0, 0.0)
     f = lambda v: jnp.asarray(v, dtype=float)
     drive, back, low, ts, ys, ok = (np.asarray(a) for a in _margins_jit(
-        models, f(y0), f(orbit.t0), f(periods), f(rtol), f(atol), n_samples=n_samples, config=config,
+        models, f(y0), f(orbit.t0), f(periods), f(settings.rtol), f(settings.atol), n_samples=n_samples, config=config,
         batched=batched))
     return OrbitFlanks(drive, back, low, impact_class_of(drive, back, low), ts, ys, ok)
 

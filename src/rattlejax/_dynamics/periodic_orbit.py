@@ -49,8 +49,20 @@ import numpy as np
 
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, setter as _setter
-from .._solver.solve import SOLVERS, SolveConfig, check_model, solve_traced
+from .._solver.solve import SolveConfig, SolverSettings, check_model, solve_traced, solver_settings
 from .._validation import check_choice, check_int, check_positive, finite_float
+
+#: The solver settings of the shooting entry points (:func:`periodic_orbit`, :func:`rattlejax.continue_orbit`)
+#: when the call gives none: tighter than ``SolverSettings()`` (1e-8) because the Newton residual and the
+#: monodromy cannot be more accurate than the integration (tsit5, rtol = atol = 1e-10, 10^6 steps per solve).
+ORBIT_SOLVER = SolverSettings(rtol=1e-10, atol=1e-10)
+
+
+def orbit_settings(solver=None, *, rtol=None, atol=None, max_steps=None) -> SolverSettings:
+    """The :class:`rattlejax.SolverSettings` of a shooting call: :func:`rattlejax.solver_settings` with
+    :data:`ORBIT_SOLVER` as the default (a method name alone keeps the 1e-10 tolerances; a
+    :class:`rattlejax.SolverSettings` is taken as it is; the loose keywords, given, override its fields)."""
+    return solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps, default=ORBIT_SOLVER)
 
 
 class PeriodicOrbit(eqx.Module):
@@ -239,13 +251,13 @@ def periodic_orbit(
     param=None,
     values=None,
     transient: float = 20.0,
-    solver: str = "tsit5",
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
+    solver: SolverSettings | str | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
     tol: float = 1e-8,
     max_iter: int = 20,
     max_step: float | None = None,
-    max_steps: int = 1_000_000,
+    max_steps: int | None = None,
     monodromy: str = "variational",
 ) -> PeriodicOrbit:
     """Find a periodic orbit of ``model`` by shooting and compute its Floquet multipliers.
@@ -272,12 +284,14 @@ def periodic_orbit(
         param, values: a parameter path (``"eta"``, ``"zeta"``, ``"clutch.k1"``) or a callable
             ``(model, value) -> model``, and its values, shape ``(n_values,)``: vmapped over the values.
         transient: periods of the orbit integrated from rest when ``y0`` is ``None`` (default 20).
-        solver, rtol, atol: diffrax solver and tolerances of every solve (default tsit5, 1e-10); the residual
-            cannot go below the integration error.
+        solver: :class:`rattlejax.SolverSettings` (or a method name) of every solve: method, tolerances and
+            ``max_steps`` (the step limit of each solve). ``None`` (default): tsit5 at rtol = atol = 1e-10
+            (``ORBIT_SOLVER``, tighter than ``SolverSettings()``'s 1e-8: the residual cannot go below the
+            integration error); a method name alone keeps those tolerances.
+        rtol, atol, max_steps: given, they override the settings' fields (the older loose form).
         tol: Newton stops when ``max |P(y) - y| <= tol (1 + max |y|)`` (default 1e-8).
         max_iter: most Newton updates (default 20).
         max_step: largest Newton update (max norm, state units); ``None`` (default) leaves the updates alone.
-        max_steps: step limit of each solve.
         monodromy: ``"variational"`` (default: the variational equation integrated with the state, error
             controlled) or ``"jacfwd"`` (``jax.jacfwd`` through :func:`rattlejax.solve_traced`); see the module
             docstring for the measured accuracy of each through impacts.
@@ -293,15 +307,12 @@ def periodic_orbit(
     """
     check_model(model, "periodic_orbit")
     check_choice("unit", unit, ("time", "mesh", "excitation"))
-    check_choice("solver", solver, SOLVERS)
+    settings = orbit_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     check_choice("monodromy", monodromy, ("variational", "jacfwd"))
     check_positive("period", period)
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
     check_positive("tol", tol)
     check_positive("transient", transient)
     max_iter = check_int("max_iter", max_iter, lower=1)
-    max_steps = check_int("max_steps", max_steps, lower=1)
     count = finite_float("period", period)
     t0 = finite_float("t0", t0)
     step_limit = math.inf
@@ -334,13 +345,14 @@ def periodic_orbit(
         _check_periodic(m, p, unit, period)
     mesh = min(float(m.mesh_period) for m in members)
     n_cycles = int(math.ceil(max(periods) / mesh)) + 3
-    config = SolveConfig(solver=solver, n_cycles=n_cycles, save_final=True, max_steps=max_steps,
+    config = SolveConfig(solver=settings.method, n_cycles=n_cycles, save_final=True, max_steps=settings.max_steps,
                          adjoint="forward" if monodromy == "jacfwd" else "recursive")
     guess_config = None
     if y0 is None:
         y_start = model.rest_state()
-        guess_config = SolveConfig(solver=solver, n_cycles=int(math.ceil(transient * max(periods) / mesh)) + 3,
-                                   save_final=True, max_steps=max_steps)
+        guess_config = SolveConfig(solver=settings.method,
+                                   n_cycles=int(math.ceil(transient * max(periods) / mesh)) + 3,
+                                   save_final=True, max_steps=settings.max_steps)
     else:
         y_start = jnp.asarray(y0, dtype=float)
     if batched and y_start.shape == (n_state,):
@@ -354,7 +366,7 @@ def periodic_orbit(
 
     f = lambda v: jnp.asarray(v, dtype=float)
     y, mono, res, conv, it, ok, per = _orbit_jit(
-        models, y_start, f(t0), f(count), f(rtol), f(atol), f(tol), f(step_limit), f(transient),
+        models, y_start, f(t0), f(count), f(settings.rtol), f(settings.atol), f(tol), f(step_limit), f(transient),
         unit=unit, max_iter=max_iter, config=config, guess_config=guess_config, batched=batched, monodromy=monodromy,
     )
     mono = np.asarray(mono)
@@ -368,4 +380,4 @@ def periodic_orbit(
                          (param if isinstance(param, str) else getattr(param, "__name__", "param")))
 
 
-__all__ = ["PeriodicOrbit", "periodic_orbit", "shooting_traced", "variational_flow"]
+__all__ = ["ORBIT_SOLVER", "PeriodicOrbit", "orbit_settings", "periodic_orbit", "shooting_traced", "variational_flow"]
