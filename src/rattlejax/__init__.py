@@ -12,6 +12,10 @@ if _os.environ.get("RATTLEJAX_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
 
 from ._solver.affine_engine import AffineResult as AffineResult, solve_affine as solve_affine
+from ._solver.driveline_engine import (
+    DrivelineResult as DrivelineResult,
+    solve_driveline_ensemble as solve_driveline_ensemble,
+)
 from ._kernels.backlash import (
     DAMPING_MODES as DAMPING_MODES,
     backlash as backlash,

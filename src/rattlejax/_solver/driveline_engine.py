@@ -1,0 +1,301 @@
+"""The driveline ensemble engine for Eq. 3: a fixed-grid Dormand-Prince step for all members, an adaptive redo
+for the few member-steps that need it.
+
+Method (issue 16). All ``B`` members of a stacked :class:`rattlejax.Driveline3DOF` advance together in one
+``lax.scan`` over a common step grid that lands on every Eq. 8 stiffness kink and every mesh-cycle start (where
+the transmission error jumps): ``steps_per_mesh`` steps per mesh period, spread over the kink segments by length.
+Per step:
+
+1. the time-only terms (``k(t)``, the engine harmonics) at the seven Dormand-Prince 5(4) stage times are computed
+   once for all members, before the loop; each member takes one explicit DP5 step (5th-order solution kept) with
+   the model's own clutch (stages, hysteresis, smoothed friction sign) and backlash kernels
+   (:mod:`rattlejax._solver.driveline_members`);
+2. the step is *accepted* for a member when its embedded error estimate is within tolerance
+   (``|err_i| <= atol_i + rtol max(|y_i|, |y_i'|)`` in the RMS norm, Hairer-Norsett-Wanner II.4) **and** the
+   member stays in one smooth piece of the model (backlash contact/gap, clutch stage, friction sign, each with
+   its smoothing band) at both ends of the step;
+3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) are
+   compacted into a fixed-capacity buffer (``jnp.nonzero(size=capacity)``, gather, scatter; further passes while
+   any remain) and redo the step with an adaptive DP5 at ``redo_rtol`` (standard step-size control; kinks inside
+   the step are resolved by it, as diffrax does), at most ``max_redo_steps`` sub-steps.
+
+Result codes (bit flags, per member, sticky): 2 = a redo did not finish in ``max_redo_steps`` sub-steps;
+4 = non-finite state (e.g. a NaN parameter). A failed member is frozen and excluded from the buffer, so it never
+slows or poisons the others; its ``ys`` are NaN. ``success`` is ``code == 0``.
+
+Scope: the Eq. 3 model with a :class:`rattlejax.SatoStiffness` or :class:`rattlejax.ConstantStiffness` and exact
+pitch jumps (pitch width 0); the stiffness, the engine speed and harmonics are shared by all members, everything
+else is per member. Validated against tight diffrax solves in ``tests/test_driveline_engine.py``; measured
+against a numba peer in ``benchmarks/driveline_peers.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .driveline_members import Members, field, members_of, shared_terms, state_scale, zone
+from .._kernels.forcing import harmonic_sum
+from .._models.driveline import Driveline3DOF
+from .._validation import check_int, check_positive
+
+CODE_UNRESOLVED = 2
+CODE_NONFINITE = 4
+
+# Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table II.5.2); E = b5 - b4 (error estimate)
+_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
+_A = ((), (1 / 5,), (3 / 40, 9 / 40), (44 / 45, -56 / 15, 32 / 9),
+      (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+      (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+      (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84))
+_E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+
+
+class DrivelineResult(eqx.Module):
+    """Output of :func:`solve_driveline_ensemble` for ``B`` members.
+
+    Attributes:
+        ys: final states ``(B, 6)`` ``(psi1, psi2, psi3, psi1', psi2', psi3')`` [rad, rad/s] at ``t1`` (NaN for
+            failed members).
+        code: per-member result bit flags ``(B,)`` (0 = success; 2 = redo step limit, 4 = non-finite).
+        redone: grid steps the member redid in the buffer ``(B,)``; redo_steps: adaptive sub-steps it took there.
+        passes_max: most buffer passes in one grid step (scalar).
+        steps: grid steps of the run.
+    """
+
+    ys: jax.Array
+    code: jax.Array
+    redone: jax.Array
+    redo_steps: jax.Array
+    passes_max: jax.Array
+    steps: int = eqx.field(static=True)
+
+    @property
+    def success(self):
+        return self.code == 0
+
+
+def step_grid(t0: float, t1: float, period: float, kink_phases, steps_per_mesh: int):
+    """Host-side grid ``(starts, h, cycle)`` over ``[t0, t1]``: every mesh-cycle start and stiffness kink is a grid
+    point; each piece between them gets ``ceil(length / (period / steps_per_mesh))`` equal steps. ``cycle`` is
+    the mesh-cycle index of each step (its transmission error)."""
+    phases = np.unique(np.concatenate([[0.0], np.asarray(kink_phases, dtype=float) % 1.0]))
+    n0, n1 = math.floor(t0 / period), math.ceil(t1 / period)
+    pts = (np.arange(n0, n1 + 1)[:, None] * period + phases[None, :] * period).reshape(-1)
+    pts = np.unique(np.concatenate([pts[(pts > t0) & (pts < t1)], [t0, t1]]))
+    starts, hs = [], []
+    target = period / steps_per_mesh
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(1, math.ceil((b - a) / target * (1 - 1e-12)))
+        edges = a + (b - a) * np.arange(n + 1) / n
+        edges[-1] = b
+        starts.append(edges[:-1])
+        hs.append(np.diff(edges))
+    starts, hs = np.concatenate(starts), np.concatenate(hs)
+    cycle = np.floor((starts + 0.5 * hs) / period).astype(np.int64)
+    return starts, hs, cycle
+
+
+def _dp5(y, h, k1, rhs_at):
+    """One DP5 step: ``(y_new, err_vector, k7)``; ``rhs_at(i, y)`` evaluates stage ``i`` (1..6) at state ``y``."""
+    ks = [k1]
+    for i in range(1, 7):
+        yi = tuple(y[c] + h * sum(a * ks[j][c] for j, a in enumerate(_A[i]) if a != 0.0) for c in range(6))
+        ks.append(rhs_at(i, yi))
+        if i == 6:
+            y_new = yi
+    err = tuple(h * sum(e * ks[j][c] for j, e in enumerate(_E) if e != 0.0) for c in range(6))
+    return y_new, err, ks[6]
+
+
+def _norm(err, y, y_new, atol, rtol):
+    s = sum((err[c] / (atol[c] + rtol * jnp.maximum(jnp.abs(y[c]), jnp.abs(y_new[c])))) ** 2 for c in range(6))
+    return jnp.sqrt(s / 6.0)
+
+
+_A_MAT = np.zeros((7, 7))
+for _i, _row in enumerate(_A):
+    _A_MAT[_i, : len(_row)] = _row
+
+
+def _dp5_rolled(y, t, h, rhs):
+    """DP5 with the stage loop rolled (``lax.fori_loop``: one right-hand side to compile, for the rarely run
+    buffer). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
+    a, c, e = jnp.asarray(_A_MAT), jnp.asarray(_C), jnp.asarray(_E)
+    ks = jnp.zeros((7,) + y.shape, y.dtype).at[0].set(rhs(t, y))
+
+    def stage(i, ks):
+        yi = y + h * jnp.tensordot(a[i], ks, axes=1)
+        return ks.at[i].set(rhs(t + c[i] * h, yi))
+
+    ks = jax.lax.fori_loop(1, 7, stage, ks)
+    return y + h * jnp.tensordot(a[6], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
+
+
+def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, max_steps):
+    """Adaptive DP5 over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
+    arrays); per-lane time-only terms. Returns ``(y_end, steps, unresolved)``."""
+    cap = e.shape[0]
+    amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
+    t_end = t0 + h
+    atol = jnp.stack(atol)
+
+    def rhs(t, yy):
+        tc = jnp.minimum(t, t_end)  # k(t) and T_e(t) are continuous: either side of a grid point will do
+        k = stiffness(tc, period)
+        te = harmonic_sum(tc[:, None], 0.0, amps, phases, w)
+        return jnp.stack(field(tuple(yy), k, te, e, m, mode))
+
+    def cond(s):
+        t, _, _, n = s
+        return jnp.any(t < t_end) & (jnp.max(n) < max_steps)
+
+    def body(s):
+        t, yy, hh, n = s
+        active = t < t_end
+        hh = jnp.minimum(hh, t_end - t)
+        y_new, err = _dp5_rolled(yy, t, hh, rhs)
+        sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
+        en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
+        ok = (en <= 1.0) & active
+        last = hh >= t_end - t
+        t = jnp.where(ok, jnp.where(last, t_end, t + hh), t)
+        yy = jnp.where(ok, y_new, yy)
+        fac = jnp.where(en == 0.0, 5.0, jnp.clip(0.9 * en ** -0.2, 0.2, 5.0))
+        fac = jnp.where(jnp.isfinite(fac), fac, 0.2)
+        hh = jnp.where(active, hh * fac, hh)
+        return t, yy, hh, n + active.astype(n.dtype)
+
+    s = (jnp.full((cap,), t0), jnp.stack(y), jnp.full((cap,), 0.25 * h), jnp.zeros((cap,), jnp.int32))
+    t, yy, _, n = jax.lax.while_loop(cond, body, s)
+    return tuple(yy), n, t < t_end
+
+
+@eqx.filter_jit
+def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, max_redo_steps, max_passes):
+    stiffness, engine, period, mode = grid["stiffness"], grid["engine"], grid["period"], model.params.damping_mode
+    m = members_of(model)
+    B = y0.shape[0]
+    scale = state_scale(m, engine.fundamental)
+    atol = tuple(atol_rel * rtol * scale[c] for c in range(6))
+    pitch = model.params.pitch
+
+    def error_of(cyc):
+        if pitch is None:
+            return jnp.zeros((B,))
+        return pitch.pinion[:, cyc % pitch.z1] - pitch.wheel[:, cyc % pitch.z2]
+
+    def step(carry, x):
+        y, code, redone, nsub, pmax = carry
+        t0, h, cyc, ks, tes = x["t0"], x["h"], x["cycle"], x["k"], x["te"]
+        e = error_of(cyc)
+        live = code == 0
+        k1 = field(y, ks[0], tes[0], e, m, mode)
+        y_new, err, _ = _dp5(y, h, k1, lambda i, yi: field(yi, ks[i], tes[i], e, m, mode))
+        en = _norm(err, y, y_new, atol, rtol)
+        finite = jnp.isfinite(en) & jnp.all(jnp.stack([jnp.isfinite(c) for c in y_new]), axis=0)
+        need = live & finite & ((en > 1.0) | (zone(y, e, m) != zone(y_new, e, m)))
+        code = code | jnp.where(live & ~finite, CODE_NONFINITE, 0)
+        live = code == 0
+        y_new = tuple(jnp.where(live, a, b) for a, b in zip(y_new, y))
+
+        def pass_(s):
+            yn, remaining, code, redone, nsub, p = s
+            idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+            valid = idx < B
+            mb = m.take(idx)
+            take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
+            yb, nb, unres = _redo(tuple(take(a) for a in y), take(e), t0, h, mb,
+                                  tuple(take(a) * (redo_rtol / rtol) for a in atol), redo_rtol, stiffness, engine,
+                                  period, mode, max_redo_steps)
+            unres = unres & valid
+            put = lambda a, v: a.at[idx].set(jnp.where(valid, v, jnp.take(a, idx, mode="clip")), mode="drop")  # noqa: E731
+            yn = tuple(put(a, b) for a, b in zip(yn, yb))
+            code = code.at[idx].set(jnp.take(code, idx, mode="clip") | jnp.where(unres, CODE_UNRESOLVED, 0),
+                                    mode="drop")
+            redone = redone.at[idx].add(valid.astype(redone.dtype), mode="drop")
+            nsub = nsub.at[idx].add(jnp.where(valid, nb, 0), mode="drop")
+            remaining = remaining.at[idx].set(False, mode="drop")
+            return yn, remaining, code, redone, nsub, p + 1
+
+        def cond(s):
+            return jnp.any(s[1]) & (s[5] < max_passes)
+
+        yn, _, code, redone, nsub, p = jax.lax.while_loop(
+            cond, pass_, (y_new, need, code, redone, nsub, jnp.zeros((), jnp.int32)))
+        return (yn, code, redone, nsub, jnp.maximum(pmax, p)), None
+
+    y = tuple(y0[:, c] for c in range(6))
+    zi = jnp.zeros((B,), jnp.int32)
+    carry = (y, zi, zi, zi, jnp.zeros((), jnp.int32))
+    xs = dict(t0=grid["t0"], h=grid["h"], cycle=grid["cycle"], k=k_tab, te=te_tab)
+    (y, code, redone, nsub, pmax), _ = jax.lax.scan(step, carry, xs)
+    ys = jnp.stack(y, axis=-1)
+    ys = jnp.where((code == 0)[:, None], ys, jnp.nan)
+    return ys, code, redone, nsub, pmax
+
+
+def solve_driveline_ensemble(
+    model: Driveline3DOF,
+    t1: float,
+    *,
+    t0: float = 0.0,
+    y0=None,
+    steps_per_mesh: int = 96,
+    rtol: float = 1e-8,
+    redo_rtol: float | None = None,
+    atol: float = 1.0,
+    capacity: int | None = None,
+    max_redo_steps: int = 4000,
+) -> DrivelineResult:
+    """Integrate ``B`` Eq. 3 driveline members from ``t0`` to ``t1`` [s] on one fixed grid (see the module doc).
+
+    Args:
+        model: a stacked :class:`rattlejax.Driveline3DOF` (:func:`rattlejax.stack_models` of ``B`` members; array
+            leaves ``(B, ...)``); stiffness, engine speed and harmonics equal for all members.
+        t1, t0: span [s], ``t1 > t0``.
+        y0: initial states ``(B, 6)`` or ``(6,)`` (default rest, zeros).
+        steps_per_mesh: grid steps per mesh period (>= 4); the grid also lands on every stiffness kink and
+            mesh-cycle start.
+        rtol: relative tolerance of the acceptance test of the fixed steps (> 0); the absolute tolerance of
+            component ``i`` is ``atol * rtol * s_i`` with the member's state scale ``s_i`` (clutch stage angle,
+            shaft twist at the stage-1 limit torque, backlash angle, and these times the firing angular
+            frequency; see :func:`rattlejax._solver.driveline_members.state_scale`).
+        redo_rtol: tolerance of the adaptive redo (default ``rtol / 10``); atol: see ``rtol`` (> 0, default 1).
+        capacity: buffer size (default ``max(8, B // 16)``); more passes run while members remain.
+        max_redo_steps: adaptive sub-steps per redo before the member is flagged (code 2).
+
+    Returns:
+        :class:`DrivelineResult`.
+    """
+    if not isinstance(model, Driveline3DOF):
+        raise ValueError(f"model = {type(model).__name__} is not supported: allowed a stacked Driveline3DOF")
+    check_int("steps_per_mesh", steps_per_mesh, lower=4)
+    check_positive("rtol", rtol)
+    check_positive("atol", atol)
+    redo_rtol = rtol / 10.0 if redo_rtol is None else redo_rtol
+    check_positive("redo_rtol", redo_rtol)
+    check_int("max_redo_steps", max_redo_steps, lower=1)
+    t0, t1 = float(t0), float(t1)
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise ValueError(f"t1 = {t1} must be finite and > t0 = {t0}")
+    if jnp.ndim(model.params.inertia1) != 1:
+        raise ValueError("model must be stacked: every array leaf with a leading member axis (rj.stack_models)")
+    B = int(model.params.inertia1.shape[0])
+    capacity = max(8, B // 16) if capacity is None else check_int("capacity", capacity, lower=1)
+    capacity = min(capacity, B)
+    y0 = jnp.zeros((B, 6)) if y0 is None else jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
+    stiffness, engine, period = shared_terms(model)
+    starts, hs, cycle = step_grid(t0, t1, period, np.asarray(stiffness.kink_phases()), steps_per_mesh)
+    ts = jnp.asarray(starts)[:, None] + jnp.asarray(hs)[:, None] * jnp.asarray(_C)[None, :]
+    k_tab = stiffness(ts, period)
+    te_tab = harmonic_sum(ts[..., None], 0.0, engine.amplitudes, engine.phases, engine.fundamental)
+    grid = dict(t0=jnp.asarray(starts), h=jnp.asarray(hs), cycle=jnp.asarray(cycle), stiffness=stiffness,
+                engine=engine, period=period)
+    ys, code, redone, nsub, pmax = _run(model, y0, grid, k_tab, te_tab, float(atol), float(rtol), float(redo_rtol),
+                                        capacity, max_redo_steps, max(1, -(-B // capacity)) + 1)
+    return DrivelineResult(ys=ys, code=code, redone=redone, redo_steps=nsub, passes_max=pmax, steps=len(starts))

@@ -1,0 +1,89 @@
+"""The driveline ensemble engine (``rj.solve_driveline_ensemble``, Eq. 3) against tight diffrax solves of the same
+model: a rattling and a non-rattling member in one batch with a member whose NaN parameter must be flagged alone.
+
+One small batch, half an excitation period, one compilation."""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rattlejax as rj
+from rattlejax._solver.driveline_engine import CODE_NONFINITE
+from rattlejax._solver.driveline_members import field, members_of, shared_terms
+
+# a state on the periodic impacting orbit of rj.periodic_rattle_driveline() (20.1 excitation periods from rest,
+# diffrax at rtol 1e-11): the wheel inside the backlash moving to the back flank, the clutch before its rate
+# reversal; the next 0.55 excitation periods have a back-flank and a drive-flank impact and one friction reversal
+Y_ORBIT = np.array([-0.01702879076163853, -4.7423439090340344e-05, -0.0035986637616356675, -2.1254958923572698,
+                    -0.01272528419728565, -0.5503906366165284])
+
+
+def starts(ms):
+    """Member 1 starts on the drive flank (1 um compression, at rest relative to the pinion)."""
+    y1 = Y_ORBIT.copy()
+    y1[2], y1[5] = 1e-6 / float(ms[1].params.base_radius3), 0.0
+    return np.stack([Y_ORBIT, y1, Y_ORBIT])
+
+
+def members():
+    rattling = rj.periodic_rattle_driveline()
+    # a mean drag 4000x the rattling default's (with the engine mean that balances it) holds the flanks together
+    loaded = rj.periodic_rattle_driveline(drag_torque=8.0, backlash=0.8e-4)
+    poisoned = rj.periodic_rattle_driveline(backlash=1.2e-4)
+    return [rattling, loaded, poisoned]
+
+
+def reference(model, y0, t1):
+    ts = np.linspace(0.0, t1, 1101)
+    sol = rj.solve(model, t1, y0=jnp.asarray(y0), rtol=1e-12, atol=1e-15, max_steps=10**6, save=ts)
+    return np.asarray(sol.ys)
+
+
+def test_lean_field_is_the_model_vector_field():
+    ms = members()
+    stacked = rj.stack_models(ms)
+    stiffness, engine, period = shared_terms(stacked)
+    m = members_of(stacked)
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(3, 6)) * np.array([0.02, 1e-4, 3e-3, 4.0, 0.02, 0.5])
+    for t in (0.0031, 0.0177):
+        f = field(tuple(jnp.asarray(y[:, c]) for c in range(6)), stiffness(t, period), engine(t) - engine.mean,
+                  jnp.zeros(3), m, "always")
+        for i, model in enumerate(ms):
+            ref = np.asarray(model.vector_field(t, jnp.asarray(y[i])))
+            np.testing.assert_allclose(np.stack([np.asarray(a[i]) for a in f]), ref, rtol=1e-13)
+
+
+def test_engine_matches_tight_diffrax_and_flags_a_nan_member_alone():
+    ms = members()
+    t1 = 0.55 * float(ms[0].excitation_period)
+    stacked = rj.stack_models(ms)
+    stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked, stacked.params.mesh_damping.at[2].set(jnp.nan))
+    y0 = starts(ms)
+    out = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=96, rtol=1e-9)
+    assert out.code.tolist() == [0, 0, CODE_NONFINITE]
+    assert np.all(np.isnan(np.asarray(out.ys[2])))
+    refs = [reference(m, y, t1) for m, y in zip(ms[:2], y0)]
+    # the regimes are what the names say: member 0 crosses the whole backlash, member 1 stays on the drive flank
+    d = [np.asarray(m.params.base_radius3) * r[:, 2] for m, r in zip(ms, refs)]
+    assert d[0].min() < -float(ms[0].params.backlash) and d[0].max() > 0
+    assert d[1].min() > 0
+    assert np.diff(np.sign(refs[0][:, 3])).any()  # member 0's clutch friction reverses
+    ref = np.stack([r[-1] for r in refs])
+    err = np.abs(np.asarray(out.ys[:2]) - ref) / np.abs(ref).max(axis=0)
+    assert err.max() <= 1e-6, err
+    # the contact changes were redone in the buffer (the fixed step alone would straddle them)
+    assert int(out.redone[0]) > 0
+
+
+def test_bad_input_is_refused_before_compiling():
+    stacked = rj.stack_models(members()[:2])
+    with pytest.raises(ValueError, match="steps_per_mesh"):
+        rj.solve_driveline_ensemble(stacked, 0.01, steps_per_mesh=2)
+    with pytest.raises(ValueError, match="t1"):
+        rj.solve_driveline_ensemble(stacked, -1.0)
+    other = rj.stack_models([rj.periodic_rattle_driveline(),
+                             rj.periodic_rattle_driveline(engine=rj.EngineTorque(speed=2 * np.pi * 14, amplitudes=[90.0, 22.5]))])
+    with pytest.raises(ValueError, match="engine"):
+        rj.solve_driveline_ensemble(other, 0.01)
