@@ -75,6 +75,41 @@ def check_finite(name: str, value) -> None:
     check_range(name, value)
 
 
+#: The bounds of each kind of :func:`check_fields` (keyword arguments of :func:`check_range`).
+FIELD_KINDS = {
+    "positive": {"lower": 0.0, "lower_inclusive": False},
+    "nonnegative": {"lower": 0.0},
+    "finite": {},
+}
+
+
+def check_fields(obj, names, *, kind: str | None = None, unit: str = "") -> None:
+    """Range checks of the fields of ``obj`` (a module's ``__check_init__``), in the order given, each by
+    :func:`check_range` (the message names the parameter, its value and the allowed range; tracers are skipped).
+
+    ``names``: attribute names, all of one ``kind`` (``"positive"``, ``"nonnegative"`` or ``"finite"``) in
+    ``unit``; or, without ``kind``, rows ``(attribute, kind, unit)`` or ``(attribute, kind, unit, label)`` for
+    fields of different kinds (``label``: the parameter's printed name where it differs from the attribute,
+    e.g. ``("k1", "positive", "N m/rad", "k_c1")``).
+    """
+    for row in names:
+        if isinstance(row, str):
+            if kind is None:
+                raise TypeError(f"check_fields: field {row!r} needs a kind (kind=... or a row (name, kind, unit))")
+            row = (row, kind, unit)
+        attr, row_kind, row_unit, *label = row
+        if row_kind not in FIELD_KINDS:
+            raise TypeError(f"check_fields: kind = {row_kind!r} is not one of {sorted(FIELD_KINDS)}")
+        check_range(label[0] if label else attr, getattr(obj, attr), unit=row_unit, **FIELD_KINDS[row_kind])
+
+
+def check_width(name: str, width, gap, unit: str = "") -> None:
+    """A smoothing width may not exceed the smallest gap it smooths: ``0 <= width <= min(gap)`` (skipped for
+    tracers; the width's own sign is checked by :func:`check_fields`)."""
+    if is_concrete((width, gap)):
+        check_range(name, width, upper=float(np.min(np.asarray(gap, dtype=float))), unit=unit)
+
+
 def check_int(name: str, value, *, lower: int | None = None, upper: int | None = None) -> int:
     """Return ``value`` as ``int`` or raise ``ValueError`` naming the parameter."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
@@ -110,6 +145,17 @@ def finite_float(name: str, value) -> float:
     if not math.isfinite(out):
         raise ValueError(f"{name} = {out!r} must be finite")
     return out
+
+
+def host_memory_bytes() -> float:
+    """Physical memory of this host in bytes (8 GiB where the platform does not say): the budget that the memory
+    checks before a run compare against (a run may use half of it)."""
+    import os
+
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8.0 * 2**30
 
 
 def check_writable_folder(name: str, path) -> None:

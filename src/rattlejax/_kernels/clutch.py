@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from .smoothing import smooth_ramp, smooth_sign, smooth_step
 from .._typing import Array, ArrayLike, Float
-from .._validation import check_nonnegative, check_positive
+from .._validation import check_fields
 
 
 class DualStageClutch(eqx.Module):
@@ -52,14 +52,10 @@ class DualStageClutch(eqx.Module):
         self.c1, self.c2, self.angle_width, self.rate_width = f(c1), f(c2), f(angle_width), f(rate_width)
 
     def __check_init__(self):
-        check_positive("k_c1", self.k1, unit="N m/rad")
-        check_positive("k_c2", self.k2, unit="N m/rad")
-        check_nonnegative("psi_lim", self.psi_lim, unit="rad")
-        check_nonnegative("hysteresis (H_c)", self.hysteresis, unit="N m")
-        check_nonnegative("c_c1", self.c1, unit="N m s/rad")
-        check_nonnegative("c_c2", self.c2, unit="N m s/rad")
-        check_nonnegative("angle_width", self.angle_width, unit="rad")
-        check_nonnegative("rate_width", self.rate_width, unit="rad/s")
+        check_fields(self, (("k1", "positive", "N m/rad", "k_c1"), ("k2", "positive", "N m/rad", "k_c2"),
+                            ("psi_lim", "nonnegative", "rad"), ("hysteresis", "nonnegative", "N m", "hysteresis (H_c)"),
+                            ("c1", "nonnegative", "N m s/rad", "c_c1"), ("c2", "nonnegative", "N m s/rad", "c_c2"),
+                            ("angle_width", "nonnegative", "rad"), ("rate_width", "nonnegative", "rad/s")))
 
     def elastic(self, psi: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
         """Piecewise-linear spring torque (continuous)."""

@@ -16,7 +16,7 @@ from .._kernels.pitch import PitchDeviations
 from .._kernels.smoothing import smooth_ramp
 from .._kernels.stiffness import AbstractMeshStiffness
 from .._typing import Array, Float
-from .._validation import check_choice, check_int, check_nonnegative, check_positive, check_range, is_concrete
+from .._validation import check_choice, check_fields, check_int, check_width, is_concrete
 
 
 class DrivelineParameters(eqx.Module):
@@ -83,20 +83,13 @@ class DrivelineParameters(eqx.Module):
         self.damping_mode = damping_mode
 
     def __check_init__(self):
-        for name in ("inertia1", "inertia2", "inertia3", "inertia4"):
-            check_positive(name, getattr(self, name), unit="kg m^2")
-        check_positive("shaft_stiffness", self.shaft_stiffness, unit="N m/rad")
-        check_nonnegative("shaft_damping", self.shaft_damping, unit="N m s/rad")
-        check_positive("pair_stiffness", self.pair_stiffness, unit="N/m")
-        check_nonnegative("mesh_damping", self.mesh_damping, unit="N s/m")
-        check_positive("backlash", self.backlash, unit="m")
-        check_positive("base_radius3", self.base_radius3, unit="m")
-        check_positive("base_radius4", self.base_radius4, unit="m")
-        check_nonnegative("backlash_width", self.backlash_width, unit="m")
-        check_nonnegative("drag_torque", self.drag_torque, unit="N m")
-        check_nonnegative("drag_damping", self.drag_damping, unit="N m s/rad")
-        if is_concrete((self.backlash_width, self.backlash)):
-            check_range("backlash_width", self.backlash_width, upper=float(jnp.min(self.backlash)), unit="m")
+        check_fields(self, ("inertia1", "inertia2", "inertia3", "inertia4"), kind="positive", unit="kg m^2")
+        check_fields(self, (("shaft_stiffness", "positive", "N m/rad"), ("shaft_damping", "nonnegative", "N m s/rad"),
+                            ("pair_stiffness", "positive", "N/m"), ("mesh_damping", "nonnegative", "N s/m"),
+                            ("backlash", "positive", "m"), ("base_radius3", "positive", "m"),
+                            ("base_radius4", "positive", "m"), ("backlash_width", "nonnegative", "m"),
+                            ("drag_torque", "nonnegative", "N m"), ("drag_damping", "nonnegative", "N m s/rad")))
+        check_width("backlash_width", self.backlash_width, self.backlash, unit="m")
         if not isinstance(self.clutch, DualStageClutch):
             raise ValueError(f"clutch = {self.clutch!r} must be a DualStageClutch")
         if not isinstance(self.engine, EngineTorque):
@@ -165,6 +158,8 @@ class _AbstractDriveline(AbstractRattleModel):
         return self.params.backlash
 
     time_unit: ClassVar[str] = "s"
+    #: Eq. 1 / Eq. 3 carry the paper's lumped pitch errors (one stiffness, the incoming pair's error per cycle).
+    pitch_sharing: ClassVar[str] = "lumped"
 
     @property
     def tooth_counts(self):

@@ -10,15 +10,15 @@ import jax.numpy as jnp
 from .._kernels.backlash import DAMPING_MODES, backlash, damping_factor
 from .._kernels.forcing import EngineTorque
 from .._kernels.load_sharing import PITCH_SHARING, pair_mesh_terms, shared_backlash_force, shared_contact_factor
-from .gear_model import GearRattle1DOF, check_pitch_sharing, default_stiffness, pitch_error
-from .model_base import AbstractRattleModel
+from .gear_base import _AbstractGear
+from .gear_model import GearRattle1DOF, default_stiffness
 from .._kernels.pitch import PitchDeviations
 from .._kernels.stiffness import AbstractMeshStiffness
 from .._typing import Array, Float, State1DOF
-from .._validation import check_choice, check_finite, check_int, check_nonnegative, check_positive, check_range, is_concrete
+from .._validation import check_choice, check_fields, check_int, check_width
 
 
-class GearRattle1DOFDimensional(AbstractRattleModel):
+class GearRattle1DOFDimensional(_AbstractGear):
     r"""Eq. 6 in SI units, displacement ``x`` [m] along the line of action, time ``t`` [s]:
 
     ``x'' + (c_g / M_z) x' + (k_gl / M_z) k(t) F(x + e(t), x_eta) = P / M_z + (T_e(t) - T_e0) / (r_1 m_1)``
@@ -108,22 +108,14 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         self.pitch_sharing = pitch_sharing
 
     def __check_init__(self):
-        check_positive("mass", self.mass, unit="kg")
-        check_positive("forcing_mass", self.forcing_mass, unit="kg")
-        check_nonnegative("damping", self.damping, unit="N s/m")
-        check_positive("pair_stiffness", self.pair_stiffness, unit="N/m")
-        check_finite("load", self.load)
-        check_positive("nominal_load", self.nominal_load, unit="N")
-        check_positive("base_radius", self.base_radius, unit="m")
-        check_positive("backlash", self.backlash, unit="m")
-        check_nonnegative("backlash_width", self.backlash_width, unit="m")
-        if is_concrete((self.backlash_width, self.backlash)):
-            check_range("backlash_width", self.backlash_width, upper=float(jnp.min(self.backlash)), unit="m")
+        check_fields(self, (("mass", "positive", "kg"), ("forcing_mass", "positive", "kg"),
+                            ("damping", "nonnegative", "N s/m"), ("pair_stiffness", "positive", "N/m"),
+                            ("load", "finite", ""), ("nominal_load", "positive", "N"), ("base_radius", "positive", "m"),
+                            ("backlash", "positive", "m"), ("backlash_width", "nonnegative", "m")))
+        check_width("backlash_width", self.backlash_width, self.backlash, unit="m")
         if not isinstance(self.torque, EngineTorque):
             raise ValueError(f"torque = {self.torque!r} must be an EngineTorque")
-        if self.pitch is not None and self.pitch.z1 != self.z1:
-            raise ValueError(f"pitch has {self.pitch.z1} pinion teeth but z1 = {self.z1}")
-        check_pitch_sharing(self.pitch_sharing, self.stiffness, self.pitch)
+        # the pitch deviations and pitch_sharing are checked by _AbstractGear.__check_init__, after these
 
     # --- scales --------------------------------------------------------------------------------------------
     @property
@@ -156,36 +148,14 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
     def backlash_gap(self):
         return self.backlash
 
-    @property
-    def has_jumps(self) -> bool:
-        # per_pair: a pair enters and leaves mesh with zero stiffness, so the force is continuous in time
-        return self.pitch is not None and self.pitch_sharing == "lumped"
-
     # --- the declared interface (AbstractRattleModel) ------------------------------------------------------
     time_unit: ClassVar[str] = "s"
-
-    @property
-    def tooth_counts(self):
-        return self.z1, None
-
-    def with_pitch(self, pitch):
-        return eqx.tree_at(lambda m: m.pitch, self, pitch, is_leaf=lambda x: x is None)
 
     def natural_frequencies(self):
         # undamped linear frequency on the cycle-mean mesh stiffness k_gl <k>
         return {"f_n": float(jnp.sqrt(self.pair_stiffness * self.stiffness.mean() / self.mass)) / (2.0 * jnp.pi)}
 
-    # --- physics -------------------------------------------------------------------------------------------
-    def transmission_error(self, t):
-        """``e(t)`` [m]: the cycle's pair error (``"lumped"``) or the stiffness-weighted error (``"per_pair"``)."""
-        return pitch_error(self.pitch_sharing, self.stiffness, self.pitch, t, self.mesh_period)
-
-    def mesh_deflection(self, t, y):
-        return y[0] + self.transmission_error(t)
-
-    def mesh_rate(self, t, y):
-        return y[1]
-
+    # --- physics (transmission_error [m], mesh_deflection, mesh_force [N]: _AbstractGear) ------------------------
     def elastic_force(self, t, y):
         """``k_gl k(t) F(x + e, x_eta)`` [N]."""
         if self.pitch_sharing == "per_pair":
@@ -202,10 +172,6 @@ class GearRattle1DOFDimensional(AbstractRattleModel):
         else:
             factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.backlash, self.backlash_width)
         return self.damping * y[1] * factor
-
-    def mesh_force(self, t, y):
-        """Dynamic mesh force [N]."""
-        return self.elastic_force(t, y) + self.damping_force(t, y)
 
     def vector_field(self, t, y: State1DOF, args=None) -> State1DOF:
         alternating = self.torque(t) - self.torque.mean

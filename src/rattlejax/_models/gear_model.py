@@ -11,12 +11,12 @@ import jax.numpy as jnp
 
 from .._kernels.backlash import DAMPING_MODES, backlash, damping_factor
 from .._kernels.forcing import harmonic_sum
-from .._kernels.load_sharing import PITCH_SHARING, pair_mesh_terms, shared_backlash_force, shared_contact_factor, shared_error
-from .model_base import AbstractRattleModel
+from .._kernels.load_sharing import PITCH_SHARING, pair_mesh_terms, shared_backlash_force, shared_contact_factor
+from .gear_base import _AbstractGear
 from .._kernels.pitch import PitchDeviations
 from .._kernels.stiffness import AbstractMeshStiffness, ConstantStiffness, SatoStiffness
 from .._typing import Array, Float, Harmonics, State1DOF
-from .._validation import check_choice, check_finite, check_int, check_nonnegative, check_positive, check_range, is_concrete
+from .._validation import check_choice, check_fields, check_int, check_width
 
 #: Relative mesh frequency ``f*`` of the paper's Fig. 4 spectrum (cycles per unit ``t*``).
 PAPER_MESH_FREQUENCY = 0.01859245
@@ -26,7 +26,7 @@ PAPER_B1 = 0.25932
 PAPER_ETA = 16.6666
 
 
-class GearRattle1DOF(AbstractRattleModel):
+class GearRattle1DOF(_AbstractGear):
     r"""Eq. 7: ``z'' + 2 zeta z' + k(t*) F(z + e(t*), eta) = B0 + sum_l B_l sin(l (N_e/2) nu t* / z1 + phi_l)``.
 
     Dimensionless: time ``t* = omega_n t``, displacement ``z = x / x_st`` (static deflection under the nominal
@@ -114,27 +114,18 @@ class GearRattle1DOF(AbstractRattleModel):
         self.pitch_sharing = pitch_sharing
 
     def __check_init__(self):
-        check_nonnegative("zeta", self.zeta)
-        check_positive("eta", self.eta, unit="x_st")
-        check_positive("nu", self.nu)
-        check_finite("mean_force (B0)", self.mean_force)
-        check_finite("amplitudes", self.amplitudes)
-        check_finite("phases", self.phases)
+        check_fields(self, (("zeta", "nonnegative", ""), ("eta", "positive", "x_st"), ("nu", "positive", ""),
+                            ("mean_force", "finite", "", "mean_force (B0)"), ("amplitudes", "finite", ""),
+                            ("phases", "finite", "")))
         if jnp.shape(self.phases)[-1:] != jnp.shape(self.amplitudes)[-1:]:
             raise ValueError(
                 f"phases has shape {jnp.shape(self.phases)}; it needs one phase per amplitude {jnp.shape(self.amplitudes)}"
             )
-        check_nonnegative("backlash_width", self.backlash_width, unit="x_st")
-        if is_concrete((self.backlash_width, self.eta)):
-            check_range("backlash_width", self.backlash_width, upper=float(jnp.min(self.eta)), unit="x_st")
+        check_fields(self, ("backlash_width",), kind="nonnegative", unit="x_st")
+        check_width("backlash_width", self.backlash_width, self.eta, unit="x_st")
         if not isinstance(self.stiffness, AbstractMeshStiffness):
             raise ValueError(f"stiffness = {self.stiffness!r} must be a SatoStiffness or ConstantStiffness")
-        if self.pitch is not None:
-            if not isinstance(self.pitch, PitchDeviations):
-                raise ValueError(f"pitch = {self.pitch!r} must be a PitchDeviations or None")
-            if self.pitch.z1 != self.z1:
-                raise ValueError(f"pitch has {self.pitch.z1} pinion teeth but z1 = {self.z1}")
-        check_pitch_sharing(self.pitch_sharing, self.stiffness, self.pitch)
+        # the pitch deviations and pitch_sharing are checked by _AbstractGear.__check_init__, after these
 
     # --- timing --------------------------------------------------------------------------------------------
     @property
@@ -158,40 +149,17 @@ class GearRattle1DOF(AbstractRattleModel):
     def backlash_gap(self):
         return self.eta
 
-    @property
-    def has_jumps(self) -> bool:
-        # per_pair: a pair enters and leaves mesh with zero stiffness, so the force is continuous in time
-        return self.pitch is not None and self.pitch_sharing == "lumped"
-
     # --- the declared interface (AbstractRattleModel) ------------------------------------------------------
     time_unit: ClassVar[str] = "t*"
-
-    @property
-    def tooth_counts(self):
-        return self.z1, None
-
-    def with_pitch(self, pitch):
-        return eqx.tree_at(lambda m: m.pitch, self, pitch, is_leaf=lambda x: x is None)
 
     def natural_frequencies(self):
         # omega_n = 1 in t*: the undamped linear frequency on the cycle-mean stiffness
         return {"f_n": float(jnp.sqrt(self.stiffness.mean())) / (2.0 * math.pi)}
 
-    # --- physics -------------------------------------------------------------------------------------------
-    def transmission_error(self, t) -> Float[Array, ""]:
-        """``e(t*)`` in ``x_st``: the cycle's pair error (``"lumped"``) or the stiffness-weighted error of the
-        pairs in contact (``"per_pair"``, :func:`rattlejax._kernels.load_sharing.shared_error`)."""
-        return pitch_error(self.pitch_sharing, self.stiffness, self.pitch, t, self.mesh_period)
-
+    # --- physics (transmission_error, mesh_deflection, mesh_force: _AbstractGear) -------------------------------
     def forcing(self, t) -> Float[Array, ""]:
         """Right-hand side ``B0 + sum_l B_l sin(...)`` of Eq. 7."""
         return harmonic_sum(t, self.mean_force, self.amplitudes, self.phases, self.excitation_frequency)
-
-    def mesh_deflection(self, t, y):
-        return y[0] + self.transmission_error(t)
-
-    def mesh_rate(self, t, y):
-        return y[1]
 
     def elastic_force(self, t, y) -> Float[Array, ""]:
         """``k(t*) F(z + e, eta)`` (``"lumped"``) or ``k_out F(z + e_{n-1}, eta) + k_in F(z + e_n, eta)``
@@ -211,9 +179,6 @@ class GearRattle1DOF(AbstractRattleModel):
         else:
             factor = damping_factor(self.damping_mode, self.mesh_deflection(t, y), self.eta, self.backlash_width)
         return 2.0 * self.zeta * y[1] * factor
-
-    def mesh_force(self, t, y):
-        return self.elastic_force(t, y) + self.damping_force(t, y)
 
     def vector_field(self, t, y: State1DOF, args=None) -> State1DOF:
         dz = y[1]
@@ -254,33 +219,6 @@ class GearRattle1DOF(AbstractRattleModel):
             pitch=pitch,
             pitch_sharing=pitch_sharing,
         )
-
-
-def check_pitch_sharing(sharing: str, stiffness, pitch) -> None:
-    """``"per_pair"`` needs the double-contact zone of Eq. 8 and exact pitch errors (nothing to smooth)."""
-    if sharing != "per_pair":
-        return
-    if not isinstance(stiffness, SatoStiffness):
-        raise ValueError(
-            f"pitch_sharing = 'per_pair' splits the double-contact zone of the Eq. 8 stiffness: stiffness must be a "
-            f"SatoStiffness, got {type(stiffness).__name__} (use pitch_sharing = 'lumped')"
-        )
-    if pitch is not None and is_concrete(pitch.width) and float(jnp.max(pitch.width)) != 0.0:
-        raise ValueError(
-            f"pitch width = {float(jnp.max(pitch.width))!r} is not allowed with pitch_sharing = 'per_pair': allowed "
-            "0 (each pair keeps its error while in mesh, the force has no jump to smooth; smooth the stiffness "
-            "and the backlash instead)"
-        )
-
-
-def pitch_error(sharing: str, stiffness, pitch, t, period):
-    """Transmission error of either sharing (0 for ``pitch = None``): the lumped cycle error ``pitch(t)`` or
-    the stiffness-weighted error of the two pairs (:func:`rattlejax._kernels.load_sharing.shared_error`)."""
-    if pitch is None:
-        return jnp.zeros_like(jnp.asarray(t, dtype=float))
-    if sharing == "per_pair":
-        return shared_error(*pair_mesh_terms(stiffness, pitch, t, period))
-    return pitch(t, period)
 
 
 def default_gear_pair():

@@ -10,6 +10,7 @@ import math
 import equinox as eqx
 import jax.numpy as jnp
 
+from .._kernels.load_sharing import pair_mesh_terms, shared_error
 from .._kernels.pitch import PitchDeviations
 from .._kernels.stiffness import AbstractMeshStiffness
 from .._typing import Array, ArrayLike, Float, State
@@ -20,11 +21,18 @@ TIME_UNITS = ("t*", "s")
 SPAN_UNITS = ("time", "mesh", "excitation")
 
 
-def transmission_error(pitch: PitchDeviations | None, t: Float[ArrayLike, "*t"], period) -> Float[Array, "*t"]:
+def transmission_error(pitch: PitchDeviations | None, t: Float[ArrayLike, "*t"], period, sharing: str = "lumped",
+                       stiffness: AbstractMeshStiffness | None = None) -> Float[Array, "*t"]:
     """The transmission error ``e(t)`` of ``pitch`` over mesh cycles of ``period`` (0 for error-free gears):
-    the one definition that every model's mesh deflection uses."""
+    the one definition that every model's mesh deflection uses.
+
+    ``sharing = "lumped"`` (default, the paper): the cycle's pair error ``pitch(t)``, jumping at cycle starts;
+    ``"per_pair"``: the stiffness-weighted error of the two pairs in contact
+    (:func:`rattlejax._kernels.load_sharing.shared_error`; needs the Eq. 8 ``stiffness``)."""
     if pitch is None:
         return jnp.zeros_like(jnp.asarray(t, dtype=float))
+    if sharing == "per_pair":
+        return shared_error(*pair_mesh_terms(stiffness, pitch, t, period))
     return pitch(t, period)
 
 
@@ -44,6 +52,9 @@ class AbstractRattleModel(eqx.Module):
     pitch: eqx.AbstractVar[PitchDeviations | None]
     #: ``"t*"`` (dimensionless Eq. 7: lengths in ``x_st``, forces in ``P_N``) or ``"s"`` (SI: m, N, rad).
     time_unit: eqx.AbstractClassVar[str]
+    #: How the pitch errors load the double-contact zone (one of ``rattlejax.PITCH_SHARING``): ``"lumped"`` (the
+    #: paper; the drivelines) or ``"per_pair"``; it decides :meth:`transmission_error` and :attr:`has_jumps`.
+    pitch_sharing: eqx.AbstractVar[str]
 
     @abc.abstractmethod
     def vector_field(self, t: Float[ArrayLike, ""], y: State, args=None) -> State:
@@ -113,8 +124,10 @@ class AbstractRattleModel(eqx.Module):
         return self.time_unit == "t*"
 
     def transmission_error(self, t: Float[ArrayLike, "*t"]) -> Float[Array, "*t"]:
-        """Transmission error ``e(t)`` of the pitch deviations, in the unit of :meth:`mesh_deflection`."""
-        return transmission_error(self.pitch, t, self.mesh_period)
+        """Transmission error ``e(t)`` of the pitch deviations, in the unit of :meth:`mesh_deflection`: the cycle's
+        pair error (``pitch_sharing = "lumped"``) or the stiffness-weighted error of the pairs in contact
+        (``"per_pair"``, :func:`rattlejax._kernels.load_sharing.shared_error`)."""
+        return transmission_error(self.pitch, t, self.mesh_period, self.pitch_sharing, self.stiffness)
 
     def time_scale(self, unit: str) -> float:
         """Model time units per ``unit``: 1 for ``"time"``, the mesh period for ``"mesh"``, the excitation
@@ -137,8 +150,9 @@ class AbstractRattleModel(eqx.Module):
 
     @property
     def has_jumps(self) -> bool:
-        """Whether the vector field jumps at mesh-cycle boundaries (exact pitch deviations)."""
-        return self.pitch is not None
+        """Whether the vector field jumps at mesh-cycle boundaries: exact pitch deviations, lumped (with
+        ``"per_pair"`` a pair enters and leaves mesh with zero stiffness, so the force is continuous in time)."""
+        return self.pitch is not None and self.pitch_sharing == "lumped"
 
     def breakpoint_times(self, first_cycle, n_cycles: int):
         """Kink and jump times of cycles ``first_cycle .. first_cycle + n_cycles - 1`` (traced, static count).
