@@ -65,9 +65,9 @@ def _liouville_zeta(model) -> float | None:
 
 
 def _check_memory(what: str, n_bytes: float) -> None:
-    from .._ensembles.ensemble import _host_memory_bytes
+    from .._validation import host_memory_bytes
 
-    limit = 0.5 * _host_memory_bytes()
+    limit = 0.5 * host_memory_bytes()
     if n_bytes > limit:
         raise StudyError(f"{what} needs about {n_bytes / 2**30:.3g} GiB; allowed at most {limit / 2**30:.3g} GiB "
                          f"(half this host's memory)")
