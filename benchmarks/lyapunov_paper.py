@@ -9,12 +9,16 @@ the exponent per attractor: basins over a grid of initial states and two initial
 attractor's members continued with the tangent method at two tolerances (rj.attractor_lyapunov), reported as the
 mean with its spread over initial conditions and over tolerance; at zeta = 1e-2 also the stable period-1 orbit's
 largest Floquet exponent (rj.periodic_orbit, the exact value on that attractor).
-Usage: ``python benchmarks/lyapunov_paper.py [--quick] [--part all|cases|attractors|map]``.
+The engines section times ``rj.lyapunov_map`` with the diffrax tangent flow against the exact affine tangent
+engine (``rj.lyapunov_affine``) on the map's grid in one run (two calls each: the first includes compilation),
+and reports the exponents' agreement against the block spread; written to results/lyapunov_engines*.json.
+Usage: ``python benchmarks/lyapunov_paper.py [--quick] [--part all|cases|attractors|map|engines]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -59,7 +63,7 @@ def per_attractor(zeta: float, quick: bool) -> dict:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--part", choices=("all", "cases", "attractors", "map"), default="all")
+    ap.add_argument("--part", choices=("all", "cases", "attractors", "map", "engines"), default="all")
     args = ap.parse_args()
     duration, transient = (20, 10) if args.quick else (200, 20)
     name = "lyapunov_paper" + ("_quick" if args.quick else "") + ("" if args.part == "all" else f"_{args.part}")
@@ -70,7 +74,10 @@ def main():
         report["cases"] = single_runs(duration, transient)
     if args.part in ("all", "map"):
         report["map"] = lyapunov_map_section(args.quick)
-    save(name, report)
+    if args.part in ("all", "engines"):
+        save("lyapunov_engines" + ("_quick" if args.quick else ""), engines_section(args.quick))
+    if args.part != "engines":
+        save(name, report)
 
 
 def single_runs(duration, transient) -> dict:
@@ -98,12 +105,56 @@ def single_runs(duration, transient) -> dict:
     return cases
 
 
-def lyapunov_map_section(quick: bool) -> dict:
-    """The largest exponent over eta x zeta (one vmapped call)."""
+def _map_grid(quick: bool):
     etas = np.array([2.0, 4.0, 8.0, 12.0, 16.6666, 24.0]) if not quick else np.array([4.0, 16.6666])
     zetas = np.array([1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2]) if not quick else np.array([1e-3, 1e-2])
-    base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     d_map, tr_map = (20, 10) if not quick else (10, 5)
+    return etas, zetas, d_map, tr_map
+
+
+def engines_section(quick: bool) -> dict:
+    """lyapunov_map by the diffrax tangent flow (default tolerances, and 1e-12) and by the affine tangent engine,
+    same grid, same run: wall time of two calls each and the largest exponent's agreement."""
+    etas, zetas, d_map, tr_map = _map_grid(quick)
+    base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    out = {"eta": etas.tolist(), "zeta": zetas.tolist(), "members": int(etas.size * zetas.size),
+           "duration_excitation_periods": d_map, "transient_excitation_periods": tr_map, "k": 2,
+           "load_before": os.getloadavg()[0], "engines": {}}
+    runs = {"affine": rj.SolverSettings(engine="affine"), "diffrax": rj.SolverSettings(engine="diffrax"),
+            "diffrax_1e-12": rj.SolverSettings(engine="diffrax", rtol=1e-12, atol=1e-12)}
+    res = {}
+    for name, settings in runs.items():
+        walls = []
+        for _ in range(2):
+            t = time.perf_counter()
+            res[name] = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=d_map, transient=tr_map, k=2,
+                                        solver=settings)
+            walls.append(time.perf_counter() - t)
+        r = res[name]
+        out["engines"][name] = {"engine": r.engine, "rtol": settings.rtol, "wall_first_s": walls[0],
+                                "wall_second_s": walls[1], "success": int(np.sum(r.success)),
+                                "largest": np.asarray(r.exponents[..., 0]).tolist(),
+                                "stderr": np.asarray(r.stderr[..., 0]).tolist(),
+                                "max_abs_sum_plus_2zeta": float(np.max(np.abs(r.exponents.sum(-1) + 2 * zetas)))}
+        print(name, {k: v for k, v in out["engines"][name].items() if k not in ("largest", "stderr")})
+    a = np.asarray(res["affine"].exponents[..., 0])
+    for name in ("diffrax", "diffrax_1e-12"):
+        d = np.abs(a - np.asarray(res[name].exponents[..., 0]))
+        out[f"affine_vs_{name}"] = {"max_abs_diff": float(d.max()), "median_abs_diff": float(np.median(d)),
+                                    "max_diff_over_stderr": float(np.max(d / np.asarray(res[name].stderr[..., 0])))}
+    e = out["engines"]
+    out["speedup_second_call"] = {n: e[n]["wall_second_s"] / e["affine"]["wall_second_s"] for n in e}
+    out["speedup_first_call"] = {n: e[n]["wall_first_s"] / e["affine"]["wall_first_s"] for n in e}
+    out["load_after"] = os.getloadavg()[0]
+    print({k: out[k] for k in ("affine_vs_diffrax", "affine_vs_diffrax_1e-12", "speedup_second_call",
+                               "speedup_first_call")})
+    return out
+
+
+def lyapunov_map_section(quick: bool) -> dict:
+    """The largest exponent over eta x zeta (one lyapunov_map call, the default engine)."""
+    etas, zetas, d_map, tr_map = _map_grid(quick)
+    base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     t = time.perf_counter()
     res = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=d_map, transient=tr_map)
     wall = time.perf_counter() - t

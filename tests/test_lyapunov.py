@@ -107,9 +107,18 @@ def test_bad_lyapunov_arguments(kwargs, match):
 def test_map_members_equal_single_calls_and_keep_their_shape():
     base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     etas, zetas = [4.0, 16.6666], [1e-3, 5e-2]
-    r = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=20, unit="mesh", rtol=1e-10, atol=1e-10)
+    diffrax = rj.SolverSettings(rtol=1e-10, atol=1e-10, engine="diffrax")
+    r = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=20, unit="mesh", solver=diffrax)
     assert r.exponents.shape == (2, 2, 1) and r.running.shape == (2, 2, 20, 1)
-    assert bool(r.success.all())
+    assert bool(r.success.all()) and r.engine == "diffrax"
+    # the default engine is the exact affine one ("auto"); its largest exponent is diffrax's up to diffrax's
+    # integration error, far inside the block spread of the run (periodic members at zeta = 5e-2; rattling ones
+    # at zeta = 1e-3, where diffrax at 1e-10 is 4e-5 off and at 1e-12 4e-8: the chaotic member amplifies its
+    # error); k = 2 also gives Liouville's sum (the same compilation as tests/test_lyapunov_affine.py)
+    a = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=20, unit="mesh", k=2)
+    assert a.engine == "affine" and a.engine_reason is None and bool(a.success.all())
+    assert np.all(np.abs(a.exponents[..., 0] - r.exponents[..., 0]) <= 0.05 * r.stderr[..., 0] + 1e-8)
+    np.testing.assert_allclose(a.exponents.sum(-1), np.broadcast_to(-2 * np.asarray(zetas), (2, 2)), rtol=1e-10)
     for i, e in enumerate(etas):
         for j, z in enumerate(zetas):
             m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False, eta=e, zeta=z)

@@ -90,6 +90,7 @@ from ._dynamics.lyapunov import (
     plot_lyapunov_map as plot_lyapunov_map,
     lyapunov_traced as lyapunov_traced,
 )
+from ._dynamics.lyapunov_affine import lyapunov_affine as lyapunov_affine
 from ._analysis.metrics import (
     NoRattleWarning as NoRattleWarning,
     dynamic_load_factor as dynamic_load_factor,

@@ -34,6 +34,7 @@ from .._ensembles.ensemble import _sharded  # the ensemble engine's sharding ove
 from .._kernels.clutch import DualStageClutch
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, set_path
+from .._solver.affine_engine import resolve_engine
 from .._solver.batching import pad_rows, padded_size
 from .._solver.solve import (
     SolveConfig,
@@ -44,28 +45,10 @@ from .._solver.solve import (
     solve_traced,
     solver_settings,
 )
-from .._typing import Array, Bool, Float, ScalarLike
+from .._typing import Array, Float, ScalarLike
 from .._validation import check_choice, check_int, check_positive, finite_float
-
-
-class LyapunovResult(eqx.Module):
-    """Exponents and their convergence diagnostics (leading batch axes when vmapped).
-
-    Attributes:
-        exponents: the first ``k`` exponents, descending, per time unit of the model, shape ``(k,)``.
-        stderr: standard error of each exponent from ``n_blocks`` block averages, shape ``(k,)``.
-        running: running estimate after each re-orthonormalisation, shape ``(n_intervals, k)``.
-        times: elapsed time (after the transient) at each running estimate, shape ``(n_intervals,)``.
-        block_exponents: the exponents of each block, shape ``(n_blocks, k)``.
-        success: every interval's solve succeeded and every value is finite.
-    """
-
-    exponents: Float[Array, "*batch k"]
-    stderr: Float[Array, "*batch k"]
-    running: Float[Array, "*batch n_intervals k"]
-    times: Float[Array, "*batch n_intervals"]
-    block_exponents: Float[Array, "*batch n_blocks k"]
-    success: Bool[Array, "*batch"]
+from .lyapunov_affine import lyapunov_affine
+from .lyapunov_result import LyapunovResult, estimates
 
 
 def _field_of(system):
@@ -113,19 +96,7 @@ def lyapunov_traced(system, y0: Float[Array, " n"], t0: ScalarLike, interval: Sc
 
     idx = jnp.arange(n_intervals, dtype=jnp.result_type(interval))
     (_, _, ok), logs = jax.lax.scan(one, (y0, q0, jnp.asarray(True)), idx)
-    return _estimates(logs, interval, n_blocks, ok)
-
-
-def _estimates(logs: Float[Array, "n_intervals k"], interval: ScalarLike, n_blocks: int, ok: Bool[Array, ""]
-               ) -> LyapunovResult:
-    """Running, final and block exponents from the per-interval ``log|R_ii|`` (shape ``(n_intervals, k)``)."""
-    n_intervals, k = logs.shape
-    times = (jnp.arange(n_intervals, dtype=logs.dtype) + 1.0) * interval
-    running = jnp.cumsum(logs, axis=0) / times[:, None]
-    per_block = n_intervals // n_blocks
-    blocks = logs[: per_block * n_blocks].reshape(n_blocks, per_block, k).sum(axis=1) / (per_block * interval)
-    stderr = jnp.std(blocks, axis=0, ddof=1) / math.sqrt(n_blocks)
-    return LyapunovResult(running[-1], stderr, running, times, blocks, ok)
+    return estimates(logs, interval, n_blocks, ok)
 
 
 @eqx.filter_jit
@@ -337,14 +308,43 @@ def lyapunov_map(
     max_steps_per_interval: int | None = None,
     solver: "SolverSettings | str | None" = None,
 ):
-    """Lyapunov exponents of a single-DOF model over an ``eta x zeta`` grid, in one vmapped call.
+    """Lyapunov exponents of a single-DOF model over an ``eta x zeta`` grid, in one batched call.
 
     Every grid member starts from rest, integrates ``transient`` (state only), then ``duration`` with ``k``
-    tangent vectors re-orthonormalised once per mesh period. The members are vmapped and sharded over the local
-    devices (``jax.shard_map``, as in :func:`rattlejax.run_ensemble`). Returns a :class:`LyapunovResult` of numpy
-    arrays with the leading shape ``(len(eta), len(zeta))``; ``success`` flags each member on its own.
-    ``solver``: :class:`rattlejax.SolverSettings` (or a method name), as in :func:`lyapunov_spectrum`.
-    ``model`` needs the scalar parameters ``eta`` and ``zeta`` (:class:`rattlejax.GearRattle1DOF`).
+    tangent vectors re-orthonormalised once per mesh period (QR, ``log|R_ii|``; Benettin et al. 1980).
+
+    Engines (``solver.engine``, as in :func:`rattlejax.run_ensemble`; chosen by
+    :func:`rattlejax._solver.affine_engine.resolve_engine`):
+
+    - ``"affine"``: the exact affine engine of Eq. 7 (:func:`rattlejax.lyapunov_affine`): the tangents are the
+      jvp of the exact step maps (the branch maps' linear parts, across a crossing their product), no tolerance;
+      one engine batch per ``zeta``. The transient is rounded to whole mesh periods (the averaging starts at a
+      mesh-cycle start).
+    - ``"diffrax"``: the tangent ODE (``jax.linearize`` of the vector field) integrated with the model's
+      breakpoints by diffrax at ``rtol``/``atol`` (:func:`lyapunov_traced`), the members vmapped and sharded over
+      the local devices (``jax.shard_map``).
+    - ``"auto"`` (default): affine where the model is in its scope (:class:`rattlejax.GearRattle1DOF` with exact
+      backlash and pitch jumps, a piecewise-linear stiffness, lumped pitch sharing) and the settings name no diffrax
+      method or step limit (``max_steps_per_interval`` given counts as one), diffrax otherwise.
+
+    Args:
+        model: a single-DOF model with the scalar parameters ``eta`` and ``zeta`` (:class:`rattlejax.GearRattle1DOF`).
+        eta, zeta: 1-d sequences of grid values (validated on the host, before compiling).
+        duration, transient: averaging time and the state-only time before it, in ``unit`` (``"excitation"``,
+            ``"mesh"`` or ``"time"``).
+        k: number of exponents (1 or 2).
+        rtol, atol, max_steps_per_interval, solver: :class:`rattlejax.SolverSettings` (or a method name) and
+            overrides, as in :func:`lyapunov_spectrum` (tolerances and step limits apply to the diffrax engine).
+        n_blocks: blocks for the standard error (default 10).
+
+    Returns:
+        a :class:`LyapunovResult` of numpy arrays with the leading shape ``(len(eta), len(zeta))``; ``success``
+        flags each member on its own; ``engine`` names the engine used and ``engine_reason`` why ``"auto"`` chose
+        diffrax.
+
+    Raises:
+        ValueError: invalid arguments, or ``engine = "affine"`` for a model out of its scope (naming why), before
+            anything is compiled.
     """
     settings = solver_settings(solver, rtol=rtol, atol=atol)
     max_steps = _step_limit(settings, max_steps_per_interval)
@@ -356,14 +356,27 @@ def lyapunov_map(
     ee, zz = np.meshgrid(etas, zetas, indexing="ij")
     check_points(model, ("eta", "zeta"), np.stack([ee.ravel(), zz.ravel()], axis=1))
     check_choice("unit", unit, ("time", "mesh", "excitation"))
+    k = check_int("k", k, lower=1, upper=len(model.state_names))
     scale = model.time_scale(unit)
     duration = finite_float("duration", duration) * scale
     transient = finite_float("transient", transient) * scale
+    check_positive("duration", duration)
+    if transient < 0:
+        raise ValueError(f"transient = {transient!r} is out of range: allowed transient >= 0")
     interval = float(model.mesh_period)
     n_intervals = int(round(duration / interval))
     if n_intervals < n_blocks:
         raise ValueError(f"duration covers {n_intervals} mesh periods, fewer than n_blocks = {n_blocks}")
+    candidates = [model] + [set_path(model, "eta", e) for e in etas] + [set_path(model, "zeta", z) for z in zetas]
+    engine, reason = resolve_engine(settings, candidates)
+    if engine == "affine" and settings.engine == "auto" and max_steps_per_interval is not None:
+        engine, reason = "diffrax", f"max_steps_per_interval = {max_steps_per_interval} is a diffrax step limit"
     n_members = etas.size * zetas.size
+    shape = (etas.size, zetas.size)
+    if engine == "affine":
+        res = lyapunov_affine(_grid_members(model, etas, zetas, 1), duration=duration, transient=transient,
+                              unit="time", k=k, n_blocks=n_blocks)
+        return jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(shape + a.shape[1:]), res)
     n_dev = len(jax.local_devices())
     batch = _grid_members(model, etas, zetas, n_dev)
     n_cycles = model.cycles_spanned(0.0, transient + duration, spare=3)
@@ -383,8 +396,8 @@ def lyapunov_map(
 
     mapped, place = _sharded(run, n_dev)
     res = mapped(place(batch), f(settings.rtol), f(settings.atol))
-    shape = (etas.size, zetas.size)
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res)
+    res = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res)
+    return dataclasses.replace(res, engine="diffrax", engine_reason=reason)
 
 
 def plot_lyapunov_map(result: LyapunovResult, eta, zeta, path=None, ax=None):

@@ -1,0 +1,79 @@
+"""The affine tangent engine (rj.lyapunov_affine, lyapunov_map's "affine" engine): the tangent of one mesh period
+against central finite differences of the exact flow (rj.solve_affine) on crossing and non-crossing members and in
+both damping modes, Liouville's identity, a failed member reported alone, the engine choice.
+
+Every lyapunov_affine call here has 2 members, k = 2 and 20 mesh periods: one compilation of the tangent engine
+(shared with test_lyapunov.py's map test)."""
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rattlejax as rj
+
+N_MESH = 20
+#: a loaded pair (B0 = 1): member 0 starts in the gap moving to the drive flank (crosses), member 1 at rest on the
+#: drive flank near its static deflection (stays in contact)
+ETAS = [4.0, 16.6666]
+Y0 = np.array([[-2.0, 0.5], [1.0, 0.0]])
+
+
+def _pair(damping_mode: str):
+    b = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    m = rj.GearRattle1DOF(zeta=0.02, eta=4.0, nu=b.nu, amplitudes=b.amplitudes, z1=b.z1, mean_force=1.0,
+                          stiffness=b.stiffness, damping_mode=damping_mode)
+    return m, eqx.filter_vmap(lambda e: rj.set_path(m, "eta", e))(jnp.asarray(ETAS))
+
+
+def _fd_monodromy(m, h=1e-6):
+    """Central differences of the exact one-mesh-period flow (rj.solve_affine), both members: ``(2, 2, 2)``."""
+    signs = [(j, s) for j in range(2) for s in (1.0, -1.0)]
+    etas = np.repeat(ETAS, len(signs))
+    y0 = np.concatenate([[y + s * h * np.eye(2)[j] for j, s in signs] for y in Y0])
+    models = eqx.filter_vmap(lambda e: rj.set_path(m, "eta", e))(jnp.asarray(etas))
+    out = rj.solve_affine(models, 1.0, unit="mesh", y0=y0)
+    assert bool(np.all(out.success))
+    ys = np.asarray(out.ys).reshape(2, 2, 2, 2)  # member, column j, sign, state
+    return np.moveaxis((ys[:, :, 0] - ys[:, :, 1]) / (2 * h), 1, 2), np.asarray(out.crossings).reshape(2, 4)
+
+
+@pytest.mark.parametrize("damping_mode", ["always", "contact"])
+def test_tangent_of_a_mesh_period_matches_finite_differences(damping_mode):
+    m, pair = _pair(damping_mode)
+    r = rj.lyapunov_affine(pair, duration=N_MESH, unit="mesh", k=2, y0=Y0)
+    assert r.engine == "affine" and bool(np.all(r.success))
+    period = float(m.mesh_period)
+    fd, crossings = _fd_monodromy(m)
+    assert np.all(crossings[0] >= 1) and np.all(crossings[1] == 0)  # one crossing member, one that stays in contact
+    # the first interval starts from Q = I: R's diagonal is |M e1| and det M / |M e1|
+    logs = np.asarray(r.running[:, 0]) * period
+    np.testing.assert_allclose(np.exp(logs[:, 0]), np.linalg.norm(fd[:, :, 0], axis=1), rtol=1e-6)
+    np.testing.assert_allclose(np.exp(logs.sum(axis=1)), np.abs(np.linalg.det(fd)), rtol=1e-6)
+    if damping_mode == "always":
+        # Liouville: every branch map has det exp(-2 zeta h) and the saltation at a crossing is the identity
+        np.testing.assert_allclose(np.linalg.det(fd), math.exp(-2 * 0.02 * period), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(r.exponents).sum(axis=1), -2 * 0.02, rtol=1e-10)
+    else:
+        # the gap has no damping: the crossing member's volume contracts less than exp(-2 zeta T)
+        assert np.linalg.det(fd[0]) > math.exp(-2 * 0.02 * period) * (1 + 1e-3)
+
+
+def test_a_failed_member_is_reported_alone():
+    _, pair = _pair("always")
+    good = rj.lyapunov_affine(pair, duration=N_MESH, unit="mesh", k=2, y0=Y0)
+    bad = rj.lyapunov_affine(pair, duration=N_MESH, unit="mesh", k=2, y0=[[np.nan, 0.0], Y0[1]])
+    assert np.asarray(bad.success).tolist() == [False, True]
+    np.testing.assert_allclose(np.asarray(bad.exponents[1]), np.asarray(good.exponents[1]), rtol=1e-12, atol=1e-15)
+
+
+def test_affine_out_of_scope_raises_before_compiling():
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    smooth = rj.GearRattle1DOF(zeta=m.zeta, eta=m.eta, nu=m.nu, amplitudes=m.amplitudes, z1=m.z1, backlash_width=0.1)
+    with pytest.raises(ValueError, match="backlash_width"):
+        rj.lyapunov_map(smooth, eta=[4.0], zeta=[1e-2], duration=20, unit="mesh",
+                        solver=rj.SolverSettings(engine="affine"))
+    with pytest.raises(ValueError, match="k"):
+        rj.lyapunov_affine(m, duration=20, unit="mesh", k=3)
