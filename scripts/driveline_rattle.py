@@ -68,15 +68,10 @@ def regimes(out: Path, quick: bool) -> dict:
                         "impact_class": rm.impact_class.tolist(), "period": rm.period.tolist(),
                         "impact_rate": rm.impact_rate.tolist(), "success": rm.success.tolist(),
                         "wall_s": time.perf_counter() - t}
-            ax = axes[row, col]
-            im = ax.pcolormesh(np.arange(n + 1), np.arange(n + 1), rm.impact_class.T, vmin=-0.5, vmax=2.5,
-                               cmap=plt.get_cmap("viridis", 3))
-            ax.set_xticks(np.arange(n) + 0.5, [f"{v:.3g}" for v in xs], fontsize=7)
-            ax.set_yticks(np.arange(n) + 0.5, [f"{v:.3g}" for v in ys], fontsize=7)
-            ax.set(xlabel=xl, ylabel=yl + " (log-spaced)",
-                   title=f"{'Eq. 7 (Fig. 4 data, no pitch errors)' if row == 0 else 'Eq. 3 default'}: damping {mode!r}")
-            cb = fig.colorbar(im, ax=ax, ticks=[0, 1, 2])
-            cb.ax.set_yticklabels(rj.IMPACT_CLASSES)
+            # the damping (log-spaced) across, the load or drag up, as every regime map is drawn
+            rj.plot_impact_class(rm, ax=axes[row, col], xlabel=yl, ylabel=xl,
+                                 title=f"{'Eq. 7 (Fig. 4 data, no pitch errors)' if row == 0 else 'Eq. 3 default'}: "
+                                       f"damping {mode!r}")
     fig.savefig(out / "driveline_regimes.png", dpi=100)
     plt.close(fig)
     return res

@@ -119,6 +119,7 @@ from ._analysis.plots import (
     plot_bifurcation as plot_bifurcation,
     plot_distributions as plot_distributions,
     plot_exponent_map as plot_exponent_map,
+    plot_impact_class as plot_impact_class,
     plot_regime_map as plot_regime_map,
     plot_sensitivity_curve as plot_sensitivity_curve,
     plot_spectrum as plot_spectrum,

@@ -105,8 +105,50 @@ def _log_spaced(values) -> bool:
     return bool(np.allclose(r, r[0], rtol=1e-6) and abs(r[0] - 1) > 1e-6 and not np.allclose(np.diff(v), v[1] - v[0]))
 
 
+def _grid_axes(ax, rm) -> None:
+    """Log axes for the log-spaced parameters of a regime map (horizontal ``y_param``, vertical ``x_param``)."""
+    if _log_spaced(rm.y_values):
+        ax.set_xscale("log")
+    if _log_spaced(rm.x_values):
+        ax.set_yscale("log")
+
+
+def plot_impact_class(rm, ax=None, *, path=None, title: str = "impact class", xlabel: str | None = None,
+                      ylabel: str | None = None):
+    """The impact class of a :class:`rattlejax.RegimeMap` over its grid: one colour per class of
+    ``rattlejax.IMPACT_CLASSES`` (none, single-sided, double-sided; the colour bar names them), failed members
+    blank. Horizontal ``rm.y_values``, vertical ``rm.x_values`` (as :func:`plot_regime_map`), each cell centred
+    on its grid value (uneven spacing allowed), log axes for log-spaced values.
+
+    Args:
+        rm: a :class:`rattlejax.RegimeMap`, arrays of shape ``(len(x_values), len(y_values))``.
+        ax: existing axes (default: new axes; with ``path`` on a figure without pyplot, saved there).
+        title, xlabel, ylabel: labels (default: the parameters' names).
+
+    Returns:
+        The axes.
+    """
+    import matplotlib
+
+    from .impacts import IMPACT_CLASSES
+
+    ax = _axes(ax, (6, 4.5), path)
+    n = len(IMPACT_CLASSES)
+    cmap = matplotlib.colormaps["viridis"].resampled(n)
+    data = np.where(rm.success, np.asarray(rm.impact_class, dtype=float), np.nan)
+    m = ax.pcolormesh(rm.y_values, rm.x_values, data, shading="nearest", cmap=cmap, vmin=-0.5, vmax=n - 0.5)
+    _grid_axes(ax, rm)
+    ax.set(xlabel=rm.y_param if xlabel is None else xlabel, ylabel=rm.x_param if ylabel is None else ylabel,
+           title=title)
+    bar = ax.figure.colorbar(m, ax=ax, ticks=np.arange(n))
+    bar.ax.set_yticklabels(IMPACT_CLASSES)
+    if path is not None:
+        ax.figure.savefig(path, dpi=110)
+    return ax
+
+
 def plot_regime_map(rm, path=None, axes=None):
-    """Three panels over the grid: impact class, period (mesh periods; 0 = aperiodic), RMS dynamic force
+    """Three panels over the grid: impact class (:func:`plot_impact_class`), period (mesh periods; 0 = aperiodic), RMS dynamic force
     (model units: ``P_N`` for Eq. 7, N for the drivelines). Log-spaced parameters get log axes. With ``path``
     the figure is drawn without pyplot (no backend is switched) and saved; ``axes``: three existing axes.
     Returns the figure."""
@@ -122,16 +164,13 @@ def plot_regime_map(rm, path=None, axes=None):
 
         fig = Figure(figsize=(15, 4.2), constrained_layout=True)
         axes = fig.subplots(1, 3)
+    plot_impact_class(rm, ax=axes[0])
     for ax, data, title, cmap in (
-        (axes[0], rm.impact_class, "impact class (0 none, 1 single, 2 double)", "viridis"),
         (axes[1], rm.period, "period [mesh periods] (0 = aperiodic)", "tab20"),
         (axes[2], rm.rms_force, "RMS dynamic force", "magma"),
     ):
         m = ax.pcolormesh(rm.y_values, rm.x_values, np.where(rm.success, data, np.nan), shading="nearest", cmap=cmap)
-        if _log_spaced(rm.y_values):
-            ax.set_xscale("log")
-        if _log_spaced(rm.x_values):
-            ax.set_yscale("log")
+        _grid_axes(ax, rm)
         ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title=title)
         fig.colorbar(m, ax=ax)
     if path is not None:

@@ -1,0 +1,46 @@
+"""The regime-map figures: the impact-class panel shows each member's class on its grid cell, failed members blank,
+and names the classes on its colour bar (the one drawing that plot_regime_map and the scripts share)."""
+
+import numpy as np
+
+import rattlejax as rj
+
+
+def _regime_map():
+    eta = np.array([2.0, 8.0, 16.0])
+    zeta = np.array([1e-3, 1e-2, 1e-1, 1.0])  # log-spaced: a log axis
+    classes = np.array([[0, 1, 2, 1], [2, 2, 0, 1], [1, 0, 0, 2]])
+    success = np.ones(classes.shape, bool)
+    success[1, 2] = False
+    ones = np.ones(classes.shape)
+    return rj.RegimeMap("eta", eta, "zeta", zeta, classes, ones, ones, ones, ones, success)
+
+
+def test_impact_class_panel_shows_every_member_on_its_cell(tmp_path):
+    rm = _regime_map()
+    ax = rj.plot_impact_class(rm, path=tmp_path / "classes.png")
+    assert (tmp_path / "classes.png").stat().st_size > 2_000
+    mesh = ax.collections[0]
+    shown = np.ma.masked_invalid(np.asarray(mesh.get_array(), dtype=float)).reshape(rm.impact_class.shape)
+    # rows along eta (vertical), columns along zeta (horizontal): the member's own class, the failed one blank
+    np.testing.assert_array_equal(shown.mask, ~rm.success)
+    np.testing.assert_array_equal(shown[rm.success], rm.impact_class[rm.success])
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "linear"
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("zeta", "eta")
+    bar = ax.figure.axes[-1]
+    assert [t.get_text() for t in bar.get_yticklabels()] == list(rj.IMPACT_CLASSES)
+    # the three classes get three distinct colours
+    rgba = mesh.cmap(mesh.norm(np.arange(len(rj.IMPACT_CLASSES))))
+    assert len({tuple(c) for c in np.round(rgba, 6)}) == len(rj.IMPACT_CLASSES)
+
+
+def test_regime_map_figure_draws_the_impact_class_panel():
+    from matplotlib.figure import Figure
+
+    rm = _regime_map()
+    axes = Figure(figsize=(15, 4)).subplots(1, 3)
+    rj.plot_regime_map(rm, axes=axes)
+    assert [ax.get_title() for ax in axes] == ["impact class", "period [mesh periods] (0 = aperiodic)",
+                                               "RMS dynamic force"]
+    shown = np.asarray(axes[0].collections[0].get_array(), dtype=float).reshape(rm.impact_class.shape)
+    np.testing.assert_array_equal(shown[rm.success], rm.impact_class[rm.success])
