@@ -12,6 +12,7 @@ if _os.environ.get("RATTLEJAX_FLOAT32", "0") != "1":
     _jax.config.update("jax_enable_x64", True)
 
 from ._solver.affine_engine import AffineResult as AffineResult, solve_affine as solve_affine
+from ._solver.member_engine import solve_affine_members as solve_affine_members
 from ._solver.driveline_engine import (
     DrivelineResult as DrivelineResult,
     solve_driveline_ensemble as solve_driveline_ensemble,

@@ -1,0 +1,322 @@
+"""The per-member affine engine for Eq. 7: every member with its own ``zeta``, ``nu``, forcing, ``eta`` and pitch.
+
+Method (issue 16). Measured in its own mesh cycles every member runs on one common step grid
+(:mod:`rattlejax._solver.member_tables`): the steps of one cycle repeat in every cycle, so each member's exact
+step maps are a small table over the ``J`` steps of one cycle, built once per run from the member's ``(zeta, nu)``;
+its forcing offsets are those tables' forced responses weighted by ``B_l cos``/``sin`` of the harmonic phase at the
+cycle start (periodic over the forcing period, ``p`` cycles). All members advance together in one ``lax.scan``:
+
+1. the branch from ``u = z + e_n``; the member's map of that flow applied to the branch coordinate
+   ``w = z + c`` (12 flops and a table read);
+2. the *safe* test of :mod:`rattlejax._solver.affine_engine` with the member's own detection nodes and
+   interpolation bounds: inside its branch by more than the bound at every node, so the map's result is exact;
+3. members that are not safe are compacted into a fixed-capacity buffer (``jnp.nonzero(size=capacity)``, gather,
+   scatter, more passes while any remain), their local Taylor series are generated on the fly from the member's
+   node table and forcing (the recurrence of :func:`rattlejax._solver.member_tables.taylor_series`), and the step
+   is resolved by :func:`rattlejax._solver.affine_crossing.resolve_step`, one member per slot (``vmap``): every
+   crossing located on the exact local series, double crossings and grazing excursions found and counted.
+
+Exact to rounding per step, so ``steps_per_mesh`` trades speed only. Result codes as
+:class:`rattlejax.AffineResult` (1 buffer overflow, 2 unresolved, 4 non-finite; a failed member never touches
+another: every operation is per member, the buffer skips non-finite members).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .affine_crossing import resolve_step
+from .affine_engine import CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, default_capacity
+from .affine_maps import stiffness_values
+from .member_setup import MemberSetup, member_setup
+from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables, taylor_series
+from .._validation import check_choice, check_int, check_positive, finite_float
+
+
+class MemberArrays(eqx.Module):
+    """Device arrays of a run (``J`` steps per cycle, ``p`` cycles of forcing, ``N`` members, ``K`` detection nodes,
+    ``M`` node intervals, ``Sq = 1 + 2 L`` forced series):
+
+    ``ab`` ``(J, N, 2, 2, 2 + K)`` (flow, series A/B, [end value, end derivative, detection values]),
+    ``pm`` ``(p J, N, 2, 2 + K)`` the forced offset of each step of the forcing period, ``rho_ab`` ``(J, N, 2, 2)``,
+    ``rho_p`` ``(p J, N, 2)``; for the buffer: ``nodes_ab`` ``(J, N, 2, 2, M + 1, 2)``, ``nodes_q`` ``(J, N, 2, Sq,
+    M + 1, 2)``, ``fine_ab`` ``(J, N, 2, 2)``, ``fine_q`` ``(J, N, 2, Sq)``, ``weights`` ``(p, N, Sq)``; per member
+    ``eta``, ``zeta``, ``zeta_gap``, ``period``, ``mean`` ``(N,)``, ``amps``, ``phases`` ``(N, L)``; shared ``s0``,
+    ``sigma``, ``k0``, ``k1`` ``(J,)`` and ``omega_cycle`` ``(L,)``."""
+
+    ab: jax.Array
+    pm: jax.Array
+    rho_ab: jax.Array
+    rho_p: jax.Array
+    nodes_ab: jax.Array
+    nodes_q: jax.Array
+    fine_ab: jax.Array
+    fine_q: jax.Array
+    weights: jax.Array
+    eta: jax.Array
+    zeta: jax.Array
+    zeta_gap: jax.Array
+    period: jax.Array
+    mean: jax.Array
+    amps: jax.Array
+    phases: jax.Array
+    s0: jax.Array
+    sigma: jax.Array
+    k0: jax.Array
+    k1: jax.Array
+    omega_cycle: jax.Array
+    degree: int = eqx.field(static=True)
+
+
+def member_arrays(st: MemberSetup, pattern: CyclePattern, *, nodes: int = 8, detect_nodes: int = 3) -> MemberArrays:
+    """Build the per-member tables of ``st`` on ``pattern`` and combine the forced responses per cycle."""
+    zgap = st.zeta if st.gap_damping else np.zeros_like(st.zeta)
+    tab = member_tables(pattern, st.zeta, zgap, st.nu, st.omega_cycle, nodes=nodes, detect_nodes=detect_nodes)
+    return _combine(tab.nodes, tab.rho_coarse, tab.rho_fine, jnp.asarray(st.weights()), M=tab.M, K=tab.K,
+                    extra=(st, pattern, zgap, tab.degree))
+
+
+def _combine(nodes, rho_coarse, rho_fine, W, *, M, K, extra):
+    st, pattern, zgap, degree = extra
+    stride = M // (K + 1)
+    main = jnp.concatenate([nodes[..., M, :], nodes[..., stride:M:stride, 0]], -1)  # (J, N, 2, S, 2 + K)
+    ab, q = main[:, :, :, :2], main[:, :, :, 2:]
+    J, N = ab.shape[:2]
+    pm = jnp.einsum("pns,jnfsx->pjnfx", W, q).reshape((-1, N, 2, 2 + K))
+    rho_p = jnp.einsum("pns,jnfs->pjnf", jnp.abs(W), rho_coarse[..., 2:]).reshape((-1, N, 2))
+    f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
+    return MemberArrays(ab, pm, rho_coarse[..., :2], rho_p, nodes[:, :, :, :2], nodes[:, :, :, 2:], rho_fine[..., :2],
+                        rho_fine[..., 2:], W, f64(st.eta), f64(st.zeta), f64(zgap), f64(st.period), f64(st.mean),
+                        f64(st.amps), f64(st.phases), f64(pattern.s0), f64(pattern.sigma), f64(pattern.k0),
+                        f64(pattern.k1), f64(st.omega_cycle), int(degree))
+
+
+def _buffer_tables(arr: MemberArrays, idx, j, cyc):
+    """``resolve_step``'s tables for the members ``idx`` ``(C,)`` at step ``j`` of a cycle with forcing residue
+    ``cyc``: ``nodes`` ``(C, 2, 6, M + 1)``, ``local`` ``(C, 2, M, 3, D + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)``."""
+    take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+    nab = take(arr.nodes_ab[j])  # (C, 2, 2, M+1, 2)
+    nq = take(arr.nodes_q[j])  # (C, 2, Sq, M+1, 2)
+    w = take(arr.weights[cyc])  # (C, Sq)
+    npf = jnp.einsum("cs,cfsmx->cfmx", w, nq)  # (C, 2, M+1, 2)
+    allv = jnp.concatenate([nab, npf[:, :, None]], 2)  # (C, 2, 3, M+1, 2): A, B, P
+    M = allv.shape[3] - 1
+    nodes = jnp.moveaxis(allv, -1, 3).reshape((allv.shape[0], 2, 6, M + 1))  # A, A_t, B, B_t, P, P_t
+    fine = jnp.concatenate([take(arr.fine_ab[j]), jnp.einsum("cs,cfs->cf", jnp.abs(w), take(arr.fine_q[j]))[..., None]],
+                           -1)
+    # local Taylor series on every node interval, from the node values (forcing only in the P series)
+    T = take(arr.period)
+    h = arr.sigma[j] * T
+    H = (h / M)[:, None, None, None]  # (C, 1, 1, 1)
+    zeta, zgap = take(arr.zeta), take(arr.zeta_gap)
+    zf = jnp.stack([zeta, zgap], -1)[:, :, None, None]  # (C, 2, 1, 1)
+    contact = jnp.array([1.0, 0.0])[None, :, None, None]
+    m = jnp.arange(M)
+    frac = m / M * arr.sigma[j]  # (M,)
+    k0n = (arr.k0[j] + arr.k1[j] * frac)[None, None, :, None] * contact
+    k1t = (arr.k1[j] / T)[:, None, None, None] * contact
+    tau = (arr.s0[j] + frac)[None, :] * T[:, None]  # (C, M)
+    om = arr.omega_cycle[None, :] / T[:, None]  # (C, L)
+    psi = arr.omega_cycle[None, :] * cyc + take(arr.phases)  # (C, L)
+    alpha = psi[:, None, :] + om[:, None, :] * tau[:, :, None]  # (C, M, L)
+    D = arr.degree
+    amps = take(arr.amps)[:, None, :] + jnp.zeros_like(alpha)
+    Fh = forcing_taylor(amps, alpha, om[:, None, :], (h / M)[:, None, None] + jnp.zeros_like(alpha), D).sum(2)
+    Fh = Fh.at[..., 0].add(take(arr.mean)[:, None])  # (C, M, D+1)
+    F = jnp.stack([jnp.zeros_like(Fh), jnp.zeros_like(Fh), Fh], 2)[:, None]  # (C, 1, M, 3, D+1)
+    v0 = allv[:, :, :, :M, 0]  # (C, 2, 3, M)
+    d0 = allv[:, :, :, :M, 1]
+    v0, d0 = jnp.swapaxes(v0, 2, 3), jnp.swapaxes(d0, 2, 3)  # (C, 2, M, 3)
+    local = taylor_series(v0, H * d0, zf, H, k0n, k1t, F, D)
+    return nodes, local, fine, h
+
+
+def _resolve_one(z, v, e, eta, nodes, local, fine, h, active, max_iterations):
+    out = resolve_step(z[None], v[None], e[None], eta[None], nodes, local, fine, h, active[None],
+                       max_iterations=max_iterations)
+    return tuple(o[0] for o in out)
+
+
+def init_carry(z0, v0):
+    """Per-run carry ``(z, v, code, crossings, multi, grazing, buffered, passes_max)``."""
+    zi = jnp.zeros(z0.shape, jnp.int32)
+    return (z0, v0, zi, zi, zi, zi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iterations, *, capacity: int):
+    """One grid step (step ``j`` of a cycle; ``r = (n mod p) J + j``; ``cyc = n mod p``) for all members."""
+    z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
+    B = z.shape[0]
+    eta = arr.eta
+    u = z + e
+    drive = (u > 0) | ((u == 0) & (v > 0))
+    back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
+    gap = ~drive & ~back
+    c = e + jnp.where(back, eta, 0.0)
+    w = z + c
+    ab = jax.lax.dynamic_index_in_dim(arr.ab, j, keepdims=False)  # (N, 2, 2, 2+K)
+    pm = jax.lax.dynamic_index_in_dim(arr.pm, r, keepdims=False)  # (N, 2, 2+K)
+    rab = jax.lax.dynamic_index_in_dim(arr.rho_ab, j, keepdims=False)  # (N, 2, 2)
+    rp = jax.lax.dynamic_index_in_dim(arr.rho_p, r, keepdims=False)  # (N, 2)
+    out_k = ab[:, 0, 0] * w[:, None] + ab[:, 0, 1] * v[:, None] + pm[:, 0]
+    out_g = ab[:, 1, 0] * w[:, None] + ab[:, 1, 1] * v[:, None] + pm[:, 1]
+    out = jnp.where(gap[:, None], out_g, out_k)  # (N, 2 + K)
+    w1, v1, nodes = out[:, 0], out[:, 1], out[:, 2:]
+    lo = jnp.minimum(jnp.minimum(jnp.min(nodes, axis=1), w1), w)
+    hi = jnp.maximum(jnp.maximum(jnp.max(nodes, axis=1), w1), w)
+    rho = jnp.where(gap, rab[:, 1, 0] * jnp.abs(w) + rab[:, 1, 1] * jnp.abs(v) + rp[:, 1],
+                    rab[:, 0, 0] * jnp.abs(w) + rab[:, 0, 1] * jnp.abs(v) + rp[:, 0])
+    safe = jnp.where(drive, lo - rho > 0, jnp.where(back, hi + rho < 0, (hi + rho < 0) & (lo - rho > -eta)))
+    finite = jnp.isfinite(z) & jnp.isfinite(v)
+    need = ~safe & finite
+    z_new, v_new = w1 - c, v1
+    solve = jax.vmap(_resolve_one, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, None))
+
+    def body(s):
+        zn, vn, remaining, nc, nm, ng, p, unres_acc = s
+        idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+        slot = idx < B
+        takef = lambda a, fill: jnp.take(a, idx, mode="fill", fill_value=fill)  # noqa: E731
+        nodes_b, local_b, fine_b, h_b = _buffer_tables(arr, idx, j, cyc)
+        zb, vb, cb, gb, unres = solve(takef(z, 0.0), takef(v, 0.0), takef(e, 0.0), takef(eta, 1.0), nodes_b, local_b,
+                                      fine_b, h_b, slot, max_iterations)
+        put = lambda a, val: a.at[idx].set(val, mode="drop")  # noqa: E731
+        zn, vn = put(zn, zb), put(vn, vb)
+        nc = nc.at[idx].add(cb, mode="drop")
+        nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
+        ng = ng.at[idx].add(gb, mode="drop")
+        remaining = put(remaining, jnp.zeros(capacity, bool))
+        unres_acc = unres_acc | jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
+        return zn, vn, remaining, nc, nm, ng, p + 1, unres_acc
+
+    init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
+    z_new, v_new, left, ncross, nmulti, ngraze, passes, unres = jax.lax.while_loop(
+        lambda s: jnp.any(s[2]) & (s[6] < max_passes), body, init)
+    code = (code | jnp.where(left, CODE_OVERFLOW, 0) | jnp.where(unres, CODE_UNRESOLVED, 0)
+            | jnp.where(finite, 0, CODE_NONFINITE))
+    nbuf = nbuf + jnp.sum(need).astype(nbuf.dtype)
+    return (z_new, v_new, code, ncross, nmulti, ngraze, nbuf, jnp.maximum(pmax, passes))
+
+
+@eqx.filter_jit
+def stream_members(z0, v0, arr: MemberArrays, pinion, wheel, observer, obs0, sample, k_end, max_passes,
+                   max_iterations, first, *, n_steps: int, steps: int, p: int, spc: int, capacity: int):
+    """Run ``n_steps`` grid steps from the start of cycle ``first``, calling ``observer`` after every step as
+    :func:`rattlejax._solver.affine_stream.stream_affine` does (``observer`` may be None)."""
+    z1, z2 = pinion.shape[1], wheel.shape[1]
+
+    def error(n):
+        return (jax.lax.dynamic_index_in_dim(pinion, n % z1, axis=1, keepdims=False)
+                - jax.lax.dynamic_index_in_dim(wheel, n % z2, axis=1, keepdims=False))
+
+    def step(carry, g):
+        eng, obs = carry
+        n = first + g // steps
+        s = g % steps
+        cyc = n % p
+        e = error(n)
+        eng = advance_members(eng, arr, e, s, cyc * steps + s, cyc, max_passes, max_iterations, capacity=capacity)
+        if observer is not None:
+            js = sample[s]
+            e_end = jnp.where(js == spc, error(n + 1), e)  # the end of the cycle is the next cycle's start
+            obs = observer(obs, eng[0], eng[1], e_end, k_end[s], n * spc + js, js > 0)
+        return (eng, obs), None
+
+    (eng, obs), _ = jax.lax.scan(step, (init_carry(z0, v0), obs0), jnp.arange(n_steps))
+    return eng, obs
+
+
+def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samples_per_cycle: int = 0,
+                observer=None, obs0=None, first_cycle: int = 0, end_fraction: float = 0.0, nodes: int = 8,
+                detect_nodes: int = 3, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32):
+    """Run ``st``'s members from the start of cycle ``first_cycle`` over ``n_cycles`` whole mesh cycles (each
+    member's own) and then ``end_fraction`` of one more; ``observer`` as in ``stream_members`` (its sample index
+    counts ``samples_per_cycle`` samples per cycle, which are step ends). Returns ``(carry, obs)``."""
+    spc = int(samples_per_cycle)
+    extra = list(np.arange(1, spc) / spc) if spc else []
+    if end_fraction > 0:
+        extra.append(float(end_fraction))
+    pattern = cycle_pattern(st.stiffness, steps_per_mesh, extra)
+    arr = member_arrays(st, pattern, nodes=nodes, detect_nodes=detect_nodes)
+    J = pattern.steps
+    ends = pattern.ends
+    sample = np.zeros(J, np.int64)
+    if spc:
+        jj = np.rint(ends * spc)
+        sample = np.where(np.abs(ends * spc - jj) < 1e-9, jj, 0).astype(np.int64)
+    k_end = stiffness_values(st.stiffness, ends - 1e-12, 1.0)
+    n_steps = int(n_cycles) * J
+    if end_fraction > 0:
+        n_steps += int(np.sum(ends <= end_fraction + 1e-12))
+    b = st.b
+    pin = np.zeros((b, 1)) if st.pinion is None else st.pinion
+    whe = np.zeros((b, 1)) if st.wheel is None else st.wheel
+    y0 = jnp.asarray(y0, dtype=jnp.float64)
+    return stream_members(y0[:, 0], y0[:, 1], arr, jnp.asarray(pin), jnp.asarray(whe), observer, obs0,
+                          jnp.asarray(sample, jnp.int32), jnp.asarray(k_end), jnp.asarray(max_passes, jnp.int32),
+                          jnp.asarray(max_iterations, jnp.int32), jnp.asarray(first_cycle, jnp.int32),
+                          n_steps=n_steps, steps=J, p=st.p, spc=max(spc, 1), capacity=default_capacity(b, capacity))
+
+
+def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 16, y0=None,
+                         nodes: int = 8, detect_nodes: int = 3, capacity: int | None = None, max_passes: int = 8,
+                         max_iterations: int = 32) -> AffineResult:
+    """Final states of a batch of Eq. 7 members after ``t1`` from rest (or ``y0``), each with its own coefficients.
+
+    Args:
+        models: a :class:`rattlejax.GearRattle1DOF` with a leading member axis ``(B, ...)`` (e.g.
+            :func:`rattlejax.stack_models`), or a single model. ``zeta``, ``nu``, ``eta``, ``mean_force``,
+            ``amplitudes``, ``phases``, the pitch deviations and ``y0`` may differ per member; the stiffness (contact
+            ratio), ``z1``, ``cylinders`` and ``damping_mode`` are shared. Same scope otherwise as
+            :func:`rattlejax.solve_affine` (exact backlash and pitch jumps, piecewise-linear stiffness).
+        t1: end time in ``unit``: ``"excitation"`` or ``"mesh"`` periods, each member's own (so every member ends
+            at the same point of its own cycle); ``"time"`` (model time ``t*``) only when all members share ``nu``.
+        steps_per_mesh: grid steps per mesh period (Eq. 8 kinks added); speed only, every step is exact.
+        nodes (``M``), detect_nodes (``K``): node intervals per step for the crossing search and interior nodes of
+            the safe test (``M`` a multiple of ``K + 1``); capacity, max_passes, max_iterations: the crossing
+            buffer as in :func:`rattlejax.solve_affine`.
+
+    Returns:
+        :class:`rattlejax.AffineResult` (``ys`` ``(B, 2)``, per-member ``code``, ``crossings``,
+        ``multi_crossing_steps``, ``grazing``; ``poincare`` None).
+    """
+    check_choice("unit", unit, ("excitation", "mesh", "time"))
+    steps_per_mesh = check_int("steps_per_mesh", steps_per_mesh, lower=2)
+    nodes = check_int("nodes", nodes, lower=2)
+    detect_nodes = check_int("detect_nodes", detect_nodes, lower=0)
+    max_passes = check_int("max_passes", max_passes, lower=1)
+    max_iterations = check_int("max_iterations", max_iterations, lower=1)
+    if nodes % (detect_nodes + 1):
+        raise ValueError(f"nodes = {nodes} must be a multiple of detect_nodes + 1 = {detect_nodes + 1}")
+    st = member_setup(models)
+    t1 = finite_float("t1", t1)
+    check_positive("t1", t1)
+    if unit == "time":
+        if not np.all(st.nu == st.nu[0]):
+            raise ValueError(f"unit = 'time' needs one nu for all members (got nu from {st.nu.min()} to "
+                             f"{st.nu.max()}): use unit = 'mesh' or 'excitation' (each member's own periods)")
+        cycles = t1 / float(st.period[0])
+    else:
+        cycles = t1 * (2.0 * st.z1 / st.cylinders if unit == "excitation" else 1.0)
+    whole = int(np.floor(cycles + 1e-12))
+    frac = cycles - whole
+    if frac < 1e-12:
+        frac = 0.0
+    b, single = st.b, st.single
+    y0 = np.zeros((b, 2)) if y0 is None else np.asarray(y0, dtype=np.float64).reshape((b, 2))
+    eng, _ = run_members(st, y0, whole, steps_per_mesh=steps_per_mesh, end_fraction=frac, nodes=nodes,
+                         detect_nodes=detect_nodes, capacity=capacity, max_passes=max_passes,
+                         max_iterations=max_iterations)
+    z, v, code, nc, nm, ng, nbuf, pmax = eng
+    ys = jnp.stack([z, v], -1)
+    if single:
+        ys, code, nc, nm, ng = ys[0], code[0], nc[0], nm[0], ng[0]
+    steps = whole * cycle_pattern(st.stiffness, steps_per_mesh, [frac] if frac else []).steps
+    return AffineResult(ys, code, nc, nm, ng, nbuf, pmax, None, None, int(steps))
+
+
+__all__ = ["MemberArrays", "advance_members", "member_arrays", "run_members", "solve_affine_members",
+           "stream_members"]

@@ -1,0 +1,207 @@
+"""Per-member exact step maps of Eq. 7 on a common mesh-cycle grid: each member with its own ``zeta`` and ``nu``.
+
+Why one grid serves every member: measured in its own mesh cycles (``s = t / T_z``, ``T_z = 2 pi / nu``) every
+member with the same contact ratio (Eq. 8 kinks at the same phases) and tooth count has its kinks and cycle starts
+at the same ``s``, and its forcing harmonics at the same frequencies ``l Omega`` per cycle (``Omega = pi N_e / z1``,
+:attr:`rattlejax.GearRattle1DOF.excitation_period`). So one cycle's steps (fractions ``s0_j``, lengths
+``sigma_j``) are the same for all members and all cycles; a member's step ``j`` spans ``sigma_j T_z`` of its own
+time ``t*``.
+
+Inside a step, in a fixed backlash flow (contact: ``w'' + 2 zeta w' + k(t) w = f``; gap: ``w'' + 2 zeta_g w' =
+f``, ``zeta_g = zeta`` or 0 for ``damping_mode = "contact"``), the trajectory is
+
+    w(theta) = A(theta) w0 + B(theta) w0' + Q_0(theta) B0 + sum_l B_l [cos(psi_ln) Q_sl(theta) + sin(psi_ln) Q_cl(theta)]
+
+where ``A``, ``B`` are the fundamental solutions, ``Q_0`` the zero-state response to a unit load and ``Q_sl``,
+``Q_cl`` those to ``sin(w_l tau)``, ``cos(w_l tau)`` (``tau`` the time since the cycle start, ``w_l = l Omega / T_z``)
+and ``psi_ln = l Omega n + phi_l`` the phase of harmonic ``l`` at the start of cycle ``n``. The series ``A, B, Q``
+depend on the member only through ``(zeta, nu)`` and on the step only through its position ``j`` in the cycle:
+they are a per-member table of ``J`` steps, built once per run. The cycle dependence is the weights
+``B_l cos(psi_ln)``, ``B_l sin(psi_ln)`` (periodic in ``n`` with the forcing period ``p`` in cycles).
+
+Built in JAX (vectorised over steps and members): each step is cut into ``M`` node intervals; on each the series
+are Taylor polynomials in the local variable, from the recurrence of the linear ODE (the method of
+:mod:`rattlejax._solver.affine_maps`, per member), chained interval by interval; the degree ``D`` makes the
+truncation < 1e-18 relative. Also the interpolation bounds: how far each series departs from its piecewise-linear
+interpolant through the ``K`` detection nodes (``rho_coarse``) and through the ``M`` nodes (``rho_fine``), sampled
+on every interval, times :data:`RHO_SAFETY`.
+
+Shapes (``J`` steps per cycle, ``N`` members, flow 0 = contact, 1 = gap, ``S = 3 + 2 L`` series
+``A, B, Q_0, Q_s1, Q_c1, ...``): ``nodes`` ``(J, N, 2, S, M + 1, 2)`` (value, ``t*``-derivative at ``theta = m /
+M``), ``rho_coarse``, ``rho_fine`` ``(J, N, 2, S)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .affine_maps import grid_from_points, kink_phases, taylor_degree
+
+#: safety factor on the sampled interpolation-residual bounds
+RHO_SAFETY = 1.5
+#: samples per node interval when bounding the residuals
+RHO_SAMPLES = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class CyclePattern:
+    """One mesh cycle's steps in cycle units: ``s0``, ``sigma`` ``(J,)`` (start, length), ``k0``, ``k1`` ``(J,)`` (the
+    stiffness ``k0 + k1 (s - s0)``, per cycle unit), ``ends`` ``(J,)`` the step-end fractions."""
+
+    s0: np.ndarray
+    sigma: np.ndarray
+    k0: np.ndarray
+    k1: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        return int(self.s0.size)
+
+    @property
+    def ends(self) -> np.ndarray:
+        return self.s0 + self.sigma
+
+
+def cycle_pattern(stiffness, steps_per_mesh: int, extra=()) -> CyclePattern:
+    """The steps of one cycle: ``steps_per_mesh`` equal steps, cut at every Eq. 8 kink and at the fractions ``extra``
+    (in ``(0, 1)``); a kink within 1e-12 of another cut is that cut (no sliver steps)."""
+    cuts = np.concatenate([np.arange(steps_per_mesh + 1) / steps_per_mesh, kink_phases(stiffness),
+                           np.asarray(extra, dtype=np.float64)])
+    cuts = np.unique(cuts[(cuts >= 0) & (cuts <= 1)])
+    keep = np.concatenate([[True], np.diff(cuts) > 1e-12])
+    cuts = cuts[keep]
+    cuts[-1] = 1.0
+    g = grid_from_points(stiffness, 1.0, cuts)
+    return CyclePattern(g.t0, g.h, g.k0, g.k1)
+
+
+def series_degree(pattern: CyclePattern, zeta, nu, omega_cycle, nodes: int) -> int:
+    """Taylor degree for the node intervals of every member (the fastest rate over members and steps)."""
+    period = 2.0 * np.pi / np.asarray(nu, dtype=np.float64)
+    kmax = float(np.max(np.abs(pattern.k0) + np.abs(pattern.k1) * pattern.sigma))
+    wmax = float(np.max(np.abs(omega_cycle), initial=0.0)) / float(np.min(period))
+    rate = math.sqrt(kmax) + 2.0 * float(np.max(zeta)) + wmax
+    return taylor_degree(rate, float(np.max(pattern.sigma)) * float(np.max(period)) / nodes)
+
+
+def forcing_taylor(amp, alpha, om, H, degree):
+    """Taylor coefficients in ``phi`` of ``amp sin(alpha + om H phi)``: ``amp (om H)^n / n! sin(alpha + n pi / 2)``;
+    broadcasting arrays, the coefficient index last."""
+    n = np.arange(degree + 1)
+    fact = np.array([math.factorial(int(i)) for i in n], dtype=np.float64)
+    x = (om * H)[..., None]
+    return amp[..., None] * x**n / fact * jnp.sin(alpha[..., None] + 0.5 * np.pi * n)
+
+
+def taylor_series(c0, c1, zf, H, k0, k1, F, degree):
+    """Taylor coefficients of ``w'' + 2 zf w' + (k0 + k1 t) w = F`` in ``phi`` (``t = H phi``) with ``w(0) = c0``,
+    ``H w'(0) = c1``; ``F`` has the coefficient index last. Returns ``c0.shape + (degree + 1,)``.
+
+    A ``lax.scan`` over the order (the recurrence needs the last three coefficients): compiles in a fixed time
+    whatever the degree."""
+    shape = jnp.broadcast_shapes(jnp.shape(c0), jnp.shape(c1), jnp.shape(zf), jnp.shape(H), jnp.shape(k0),
+                                 jnp.shape(k1), jnp.shape(F)[:-1])
+    c0, c1 = jnp.broadcast_to(c0, shape), jnp.broadcast_to(c1, shape)
+    Fn = jnp.moveaxis(jnp.broadcast_to(F, shape + (F.shape[-1],)), -1, 0)[: degree - 1]
+
+    def step(carry, x):
+        cm1, cn, cn1 = carry
+        n, f = x
+        rhs = -2.0 * zf * H * (n + 1) * cn1 - H * H * k0 * cn - H**3 * k1 * cm1 + H * H * f
+        c2 = rhs / ((n + 2) * (n + 1))
+        return (cn, cn1, c2), c2
+
+    ns = jnp.arange(degree - 1, dtype=c0.dtype)
+    _, rest = jax.lax.scan(step, (jnp.zeros(shape, c0.dtype), c0, c1), (ns, Fn))
+    return jnp.moveaxis(jnp.concatenate([c0[None], c1[None], rest], 0), 0, -1)
+
+
+@functools.partial(jax.jit, static_argnames=("nodes", "detect_nodes", "degree"))
+def _build(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
+    M, K, D = nodes, detect_nodes, degree
+    L = omega_cycle.shape[0]
+    S = 3 + 2 * L
+    J, N = s0.shape[0], zeta.shape[0]
+    T = period[None, :]  # (1, N)
+    H = (sigma[:, None] * T / M)[:, :, None, None]  # (J, N, 1, 1)
+    zf = jnp.stack([zeta, zgap], -1)[None, :, :, None]  # (1, N, 2, 1)
+    contact = jnp.array([1.0, 0.0])[None, None, :, None]
+    k1t = (k1[:, None] / T)[:, :, None, None] * contact  # per t*
+    om = omega_cycle[None, :] / T.T  # (N, L) per t*
+    phi = np.arange(RHO_SAMPLES) / RHO_SAMPLES  # phi = 0: the node (exact on the fine interpolant)
+    powers = jnp.asarray(phi[:, None] ** np.arange(D + 1))  # (RS, D+1)
+    orders = jnp.arange(D + 1, dtype=jnp.float64)
+    amp1 = jnp.ones((J, N, L))
+
+    def interval(carry, m):
+        val, der = carry
+        tau = (s0 + m * sigma / M)[:, None] * T  # (J, N), time since the cycle start
+        k0n = (k0 + k1 * m * sigma / M)[:, None, None, None] * contact
+        alpha = om[None] * tau[..., None]  # (J, N, L)
+        Hs = H[..., 0, 0][..., None]
+        Fs = forcing_taylor(amp1, alpha, om[None], Hs, D)  # (J, N, L, D+1): sin(w_l tau)
+        Fc = forcing_taylor(amp1, alpha + 0.5 * np.pi, om[None], Hs, D)  # cos(w_l tau)
+        F0 = jnp.zeros((J, N, 1, D + 1)).at[..., 0, 0].set(1.0)
+        Fq = jnp.stack([Fs, Fc], 3).reshape((J, N, 2 * L, D + 1))
+        F = jnp.concatenate([jnp.zeros((J, N, 2, D + 1)), F0, Fq], 2)[:, :, None]  # (J, N, 1, S, D+1)
+        c = taylor_series(val, H * der, zf, H, k0n, k1t, F, D)  # (J, N, 2, S, D+1)
+        v1 = c.sum(-1)
+        d1 = (c * orders).sum(-1) / H
+        samp = jnp.einsum("jnfsd,rd->jnfsr", c, powers)
+        return (v1, d1), (v1, d1, samp)
+
+    val = jnp.zeros((J, N, 2, S)).at[..., 0].set(1.0)
+    der = jnp.zeros((J, N, 2, S)).at[..., 1].set(1.0)
+    _, (vs, ds, sm) = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
+    nv = jnp.moveaxis(jnp.concatenate([val[None], vs], 0), 0, -1)  # (J, N, 2, S, M+1)
+    nd = jnp.moveaxis(jnp.concatenate([der[None], ds], 0), 0, -1)
+    sm = jnp.moveaxis(sm, 0, -2)  # (J, N, 2, S, M, RS)
+    left, right = nv[..., :-1, None], nv[..., 1:, None]
+    fine = sm - ((1 - phi) * left + phi * right)
+    rho_fine = RHO_SAFETY * jnp.max(jnp.abs(fine), axis=(-1, -2)) + 1e-15
+    stride = M // (K + 1)
+    theta = (np.arange(M)[:, None] + phi[None, :]) / M  # (M, RS)
+    cq = np.minimum((theta * (K + 1)).astype(int), K)
+    psi = theta * (K + 1) - cq
+    coarse = nv[..., ::stride]  # (..., K+2)
+    lin = (1 - psi) * coarse[..., cq] + psi * coarse[..., cq + 1]
+    rho_coarse = RHO_SAFETY * jnp.max(jnp.abs(sm - lin), axis=(-1, -2)) + 1e-15
+    return jnp.stack([nv, nd], -1), rho_coarse, rho_fine
+
+
+@dataclasses.dataclass(frozen=True)
+class MemberTables:
+    """Device tables of :func:`member_tables` (shapes in the module docstring) and their sizes."""
+
+    nodes: jax.Array
+    rho_coarse: jax.Array
+    rho_fine: jax.Array
+    M: int
+    K: int
+    degree: int
+
+
+def member_tables(pattern: CyclePattern, zeta, zeta_gap, nu, omega_cycle, *, nodes: int = 8,
+                  detect_nodes: int = 3) -> MemberTables:
+    """Build the per-member tables for members ``(N,)`` with damping ``zeta`` (contact), ``zeta_gap`` (gap), mesh
+    frequency ``nu`` and harmonic frequencies ``omega_cycle`` ``(L,)`` in rad per mesh cycle (shared)."""
+    M, K = int(nodes), int(detect_nodes)
+    if M % (K + 1):
+        raise ValueError(f"nodes = {M} must be a multiple of detect_nodes + 1 = {K + 1}")
+    zeta = np.asarray(zeta, dtype=np.float64)
+    D = series_degree(pattern, zeta, nu, omega_cycle, M)
+    nv, rc, rf = _build(jnp.asarray(zeta), jnp.asarray(zeta_gap, dtype=jnp.float64),
+                        jnp.asarray(2.0 * np.pi / np.asarray(nu, dtype=np.float64)), jnp.asarray(pattern.s0),
+                        jnp.asarray(pattern.sigma), jnp.asarray(pattern.k0), jnp.asarray(pattern.k1),
+                        jnp.asarray(omega_cycle, dtype=jnp.float64), nodes=M, detect_nodes=K, degree=D)
+    return MemberTables(nv, rc, rf, M, K, D)
+
+
+__all__ = ["CyclePattern", "MemberTables", "cycle_pattern", "forcing_taylor", "member_tables", "series_degree",
+           "taylor_series"]

@@ -1,0 +1,88 @@
+"""The per-member affine engine (``rj.solve_affine_members``): members with their own ``zeta``, ``nu``, forcing and
+pitch in one batch against the independent event-located scipy reference, and against ``rj.solve_affine`` where
+the coefficients are shared. Small batches, short horizons, one compilation per test module and shape."""
+
+import numpy as np
+import pytest
+
+import rattlejax as rj
+from rattlejax._solver.affine_engine import CODE_NONFINITE
+
+from reference import reference_solution
+
+GEAR = rj.default_gear_pair()
+BASE = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+SPAN = 0.25  # excitation periods: 3 of each member's own mesh periods
+
+
+def member(eta, seed, bound, zeta, nu_scale, amp_scale, mean_force=0.0, phase=0.0):
+    pitch = rj.PitchDeviations.uniform(rj.realisation_key(seed, 0), GEAR.z1, GEAR.z2, bound, bound)
+    amps = np.asarray(BASE.amplitudes) * np.asarray(amp_scale)
+    return rj.GearRattle1DOF(zeta=zeta, eta=eta, nu=float(BASE.nu) * nu_scale, amplitudes=amps, z1=BASE.z1,
+                             phases=[phase, -phase], mean_force=mean_force, stiffness=BASE.stiffness, pitch=pitch)
+
+
+# no impact (large mean load), single-sided, double-sided, pitch jumps: each its own zeta, nu, amplitudes, phases
+MEMBERS = [member(16.6666, 1, 0.5, 0.07, 0.95, [1.2, 0.8], mean_force=2.0),
+           member(16.6666, 3, 0.5, 0.03, 1.05, [0.8, 1.1], phase=0.4),
+           member(1.0, 2, 0.5, 0.05, 1.02, [1.1, 1.2]),
+           member(3.0, 4, 2.0, 0.06, 0.97, [0.9, 0.85], phase=-1.0)]
+
+
+def reference(m, t_end):
+    y, crossings = reference_solution(
+        zeta=float(m.zeta), eta=float(m.eta), nu=float(m.nu), z1=m.z1, amplitudes=np.asarray(m.amplitudes),
+        phases=np.asarray(m.phases), mean_force=float(m.mean_force), eps=float(m.stiffness.eps_alpha),
+        pinion=np.asarray(m.pitch.pinion), wheel=np.asarray(m.pitch.wheel), t_end=t_end, t_eval=np.array([t_end]))
+    return y[-1], crossings
+
+
+@pytest.fixture(scope="module")
+def solved():
+    refs = [reference(m, SPAN * float(m.excitation_period)) for m in MEMBERS]
+    r = rj.solve_affine_members(rj.stack_models(MEMBERS), SPAN, steps_per_mesh=8)
+    return r, np.array([x[0] for x in refs]), [x[1] for x in refs]
+
+
+def test_per_member_coefficients_match_the_event_located_reference(solved):
+    r, ref, crossings = solved
+    sides = [{c[1] for c in cr} for cr in crossings]
+    assert crossings[0] == [] and "back" not in sides[1] and "back" in sides[2]  # the regimes are what they say
+    assert np.all(np.asarray(r.code) == 0)
+    np.testing.assert_array_equal(np.asarray(r.crossings), [len(c) for c in crossings])
+    # every step is exact to rounding: the error is the reference's own (1e-12 tolerance)
+    err = np.max(np.abs(np.asarray(r.ys) - ref) / np.maximum(np.abs(ref), 1.0))
+    assert err < 1e-9, err
+    assert int(np.sum(r.multi_crossing_steps)) > 0  # double crossings in one step occur and are counted
+
+
+def test_shared_coefficients_give_solve_affine_to_rounding():
+    # the same four members (same shapes: no new compilation of the member engine) with the coefficients shared
+    ms = [rj.GearRattle1DOF(zeta=0.05, eta=m.eta, nu=BASE.nu, amplitudes=BASE.amplitudes, z1=BASE.z1,
+                            phases=[0.0, 0.0], stiffness=BASE.stiffness, pitch=m.pitch) for m in MEMBERS]
+    shared = rj.solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8)
+    per = rj.solve_affine_members(rj.stack_models(ms), SPAN, steps_per_mesh=8)
+    np.testing.assert_allclose(np.asarray(per.ys), np.asarray(shared.ys), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(per.crossings), np.asarray(shared.crossings))
+
+
+def test_a_nan_member_is_flagged_and_does_not_poison_the_others(solved):
+    r, ref, _ = solved
+    y0 = np.zeros((len(MEMBERS), 2))
+    y0[1] = np.nan
+    bad = rj.solve_affine_members(rj.stack_models(MEMBERS), SPAN, steps_per_mesh=8, y0=y0)
+    code = np.asarray(bad.code)
+    assert code[1] & CODE_NONFINITE and not bool(bad.success[1])
+    keep = np.arange(len(MEMBERS)) != 1
+    assert np.all(code[keep] == 0)
+    np.testing.assert_allclose(np.asarray(bad.ys)[keep], np.asarray(r.ys)[keep], rtol=0, atol=1e-13)
+
+
+def test_engine_rejects_what_it_does_not_handle():
+    other = rj.set_path(MEMBERS[2], "stiffness.eps_alpha", 1.4)
+    with pytest.raises(ValueError, match="share stiffness"):
+        rj.solve_affine_members(rj.stack_models([MEMBERS[2], other]), 0.1)
+    with pytest.raises(ValueError, match="unit = 'time'"):
+        rj.solve_affine_members(rj.stack_models(MEMBERS), 10.0, unit="time")
+    with pytest.raises(ValueError, match="backlash_width"):
+        rj.solve_affine_members(rj.set_path(MEMBERS[0], "backlash_width", 0.1), 0.1)
