@@ -55,11 +55,11 @@ def main():
                 batch = with_pitch(model, rj.PitchDeviations(pitches.pinion, pitches.wheel, width=0.0))
                 batch = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x, (n,) + x.shape)
                                                if eqx.is_array(x) and x.shape[:1] != (n,) else x, batch)
-                r = solve_affine(batch, 1.0, steps_per_mesh=16)
+                r = solve_affine(batch, 1.0)
                 jax.block_until_ready(r.ys)
                 first_s = time.perf_counter() - t
                 t = time.perf_counter()
-                r = solve_affine(batch, 1.0, steps_per_mesh=16)
+                r = solve_affine(batch, 1.0)
                 jax.block_until_ready(r.ys)
                 rows.append(dict(path=path, n=n, wall_s_including_compile=first_s, wall_s=time.perf_counter() - t,
                                  member_periods_per_s=n / (time.perf_counter() - t),

@@ -19,7 +19,8 @@ amplifies any error ~1e3-fold within one period), each member with its own unifo
 Writes ``results/peers.json`` (with ``speedup_vs_numba`` and ``speedup_vs_scipy_lsoda``: time at matched
 error 1e-6, interpolated in log-log between measured points) and ``results/work_precision.png``.
 Usage: ``python benchmarks/peers.py [--quick] [--n 1000] [--methods affine,numba] [--all-members] [--repeats 5]
-[--tag NAME]``; XLA settings are read from ``XLA_FLAGS`` and recorded in the JSON.
+[--horizon 1] [--affine-settings 24,48] [--numba-tolerances 1e-10,1e-11] [--tag NAME]``; XLA settings are read
+from ``XLA_FLAGS`` and recorded in the JSON, with the load average.
 """
 
 from __future__ import annotations
@@ -48,6 +49,11 @@ from rattlejax import solve_affine  # noqa: E402
 from rattlejax import SolveConfig, solve_traced  # noqa: E402
 
 TARGET = 1e-6
+#: the numba peer's tolerances (rtol = atol): wide enough that its worst error over all members brackets TARGET
+NUMBA_TOLERANCES = [1e-8, 1e-9, 1e-10, 1e-11, 1e-12]
+#: the affine engine's steps per mesh period (exact at each: the setting only moves work between the main path
+#: and the crossing buffer)
+AFFINE_SETTINGS = [24, 32, 48, 64]
 
 
 def members(n: int, zeta: float):
@@ -123,23 +129,23 @@ def error_of(ys, ref):
     return float(np.max(np.abs(ys[ok] - ref[ok]) / np.maximum(np.abs(ref[ok]), 1.0)))
 
 
-def run_event_rk(batch, n_sub, settings):
+def run_event_rk(batch, n_sub, settings, horizon=1.0):
     rows = []
     for spm in settings:
-        fn = lambda: jax.block_until_ready(solve_event_rk(batch, 1.0, steps_per_mesh=spm)[0])  # noqa: E731
+        fn = lambda: jax.block_until_ready(solve_event_rk(batch, horizon, steps_per_mesh=spm)[0])  # noqa: E731
         first, best, ys = timed(fn, repeats=2)
         rows.append(dict(setting=spm, wall_s=best, compile_s=first - best, ys=np.asarray(ys)[:n_sub]))
     return rows
 
 
-def run_affine(batch, settings, repeats):
+def run_affine(batch, settings, repeats, horizon=1.0):
     """``rj.solve_affine`` (exact branch maps, compacted exact crossings) at several steps per mesh period; all
     members' final states kept (its error is checked over every member). Wall time: best and median of
     ``repeats`` calls after the first (which includes compilation and building the tables)."""
     rows = []
     for spm in settings:
         def fn():
-            r = solve_affine(batch, 1.0, steps_per_mesh=spm)
+            r = solve_affine(batch, horizon, steps_per_mesh=spm)
             jax.block_until_ready(r.ys)
             return r
 
@@ -232,7 +238,7 @@ def run_scipy(ms, n_sub, settings, method, t_end, n_total):
     return rows
 
 
-def interleaved_ratio(batch, ms, wp, t_end, repeats):
+def interleaved_ratio(batch, ms, wp, t_end, repeats, horizon=1.0):
     """The headline ratio measured robustly on a shared, noisy machine: the fastest affine setting and the two
     numba tolerances that bracket the target error, called alternately ``repeats`` times; numba's time at the
     target is interpolated (log-log) between the medians. Returns the medians and the ratio."""
@@ -254,7 +260,7 @@ def interleaved_ratio(batch, ms, wp, t_end, repeats):
     t_aff, t_num = [], [[] for _ in pair]
     for _ in range(repeats):
         t = time.perf_counter()
-        jax.block_until_ready(solve_affine(batch, 1.0, steps_per_mesh=spm).ys)
+        jax.block_until_ready(solve_affine(batch, horizon, steps_per_mesh=spm).ys)
         t_aff.append(time.perf_counter() - t)
         for k, r in enumerate(pair):
             t = time.perf_counter()
@@ -291,6 +297,9 @@ def main(argv=None):
                     help="reference for every member (cached in ~/.cache/rattlejax; ~10 CPU minutes for 1000)")
     ap.add_argument("--ref-members", type=int, default=None, help="with --all-members: only the first N members")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the affine engine and numba")
+    ap.add_argument("--horizon", type=float, default=1.0, help="excitation periods from rest (default 1)")
+    ap.add_argument("--affine-settings", default=None, help="comma-separated steps per mesh period of the affine engine")
+    ap.add_argument("--numba-tolerances", default=None, help="comma-separated tolerances of the numba peer")
     ap.add_argument("--tag", default=None, help="results file peers_<tag>.json (default: peers / peers_quick)")
     args = ap.parse_args(argv)
     chosen = set(args.methods.split(","))
@@ -300,7 +309,7 @@ def main(argv=None):
     n_sub = 4 if args.quick else 16
     zeta = 0.05
     base, ms = members(n, zeta)
-    t_end = float(base.excitation_period)
+    t_end = float(base.excitation_period) * args.horizon
     n_cycles = int(math.ceil(t_end / float(base.mesh_period))) + 2
     batch = stack_models(ms)
     t = time.perf_counter()
@@ -312,12 +321,19 @@ def main(argv=None):
     methods = {}
     # the affine engine and numba first and interleaved with nothing else: the ratio of these two is the headline
     if "affine" in chosen:
-        methods["rattlejax affine"] = run_affine(batch, [12, 16] if q else [12, 16, 24, 32], args.repeats)
+        spms = [int(x) for x in args.affine_settings.split(",")] if args.affine_settings else (
+            [24, 48] if q else AFFINE_SETTINGS)
+        methods["rattlejax affine"] = run_affine(batch, spms, args.repeats, args.horizon)
     if "numba" in chosen:
-        methods["numba dopri5 prange"] = run_numba(ms, n_sub, [1e-8] if q else [1e-7, 1e-8, 1e-9, 1e-10], t_end,
+        tols = [float(x) for x in args.numba_tolerances.split(",")] if args.numba_tolerances else (
+            [1e-8] if q else NUMBA_TOLERANCES)
+        # down to 1e-12: over all members numba's worst error first drops below the 1e-6 target between 1e-10
+        # (1.5e-6) and 1e-11 (1.6e-7), so the matched time is an interpolation, not an extrapolation
+        methods["numba dopri5 prange"] = run_numba(ms, n_sub, tols, t_end,
                                                    repeats=args.repeats)
     if "event-rk" in chosen:
-        methods["rattlejax event-rk"] = run_event_rk(batch, n_sub, [96, 160] if q else [128, 192, 256, 384, 512])
+        methods["rattlejax event-rk"] = run_event_rk(batch, n_sub, [96, 160] if q else [128, 192, 256, 384, 512],
+                                                     args.horizon)
     if "tsit5" in chosen:
         methods["rattlejax diffrax tsit5 (vmap)"] = run_diffrax(batch, n_sub, [1e-8] if q else [1e-7, 1e-8, 1e-9, 1e-10],
                                                                 "tsit5", t_end, n_cycles)
@@ -352,10 +368,11 @@ def main(argv=None):
     numba_t = matched.get("numba dopri5 prange")
     interleaved = None
     if affine is not None and numba_t is not None:
-        interleaved = interleaved_ratio(batch, ms, wp, t_end, args.repeats)
+        interleaved = interleaved_ratio(batch, ms, wp, t_end, args.repeats, args.horizon)
         print("interleaved:", interleaved)
     payload = {
-        "problem": f"Eq. 7 paper data, zeta = {zeta}, uniform pitch deviations, one excitation period from rest",
+        "problem": f"Eq. 7 paper data, zeta = {zeta}, uniform pitch deviations, {args.horizon:g} excitation "
+                   f"period(s) from rest", "horizon_excitation_periods": args.horizon, "load_average": os.getloadavg(),
         "n_members": n, "error_subset": n_sub, "reference": "scipy DOP853 1e-12 event-located (tests/reference.py)",
         "reference_s": ref_s, "target_error": TARGET, "work_precision": wp, "time_at_target_s": matched,
         "event_rk_steps": {str(r["setting"]): steps_for(base, 1.0, r["setting"]) for r in wp.get("rattlejax event-rk", [])},

@@ -92,7 +92,8 @@ def test_damping_in_contact_only_matches_diffrax():
 
 def test_grazing_excursion_inside_one_node_interval_is_found_and_counted():
     # contact oscillation about the static deflection u = B0 = 1 whose first minimum dips 1e-3 below the drive
-    # flank: the member is in the gap for 0.12 t*, less than one node interval (0.42 t* at 8 steps per mesh)
+    # flank: the member is in the gap for 0.12 t*, less than one node interval (0.84 t* at 8 steps per mesh and
+    # the default 8 nodes per step)
     nu = 2 * math.pi * 0.01859245
     m = rj.GearRattle1DOF(zeta=0.05, eta=5.0, nu=nu, amplitudes=[0.0], z1=24, mean_force=1.0,
                           stiffness=rj.ConstantStiffness(1.0))

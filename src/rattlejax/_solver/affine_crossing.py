@@ -10,7 +10,8 @@ Each iteration of a ``while_loop`` (all buffer members together, masked):
    flank; ``-w`` and ``w + eta`` in the gap) at the ``M + 1`` nodes;
 2. takes the first node interval after ``theta_s`` whose right end is outside (``g < 0``: a crossing) or which
    comes closer to a boundary than the interpolation bound ``rho_fine`` allows to exclude (a possible grazing
-   excursion);
+   excursion), unless ``w`` is provably monotone on it (the linear interpolant of ``w_t`` through the nodes
+   clears zero by its own bound: then the distance has its minimum at an end);
 3. on that interval, in the local Taylor series (exact to ~1e-16): a crossing is located by a safeguarded
    Newton-bisection; a possible grazing excursion is resolved by locating the minimum of ``g`` (Newton on
    ``g'``) and, if it lies outside, the first root before it (a double crossing inside one node interval: it is
@@ -68,7 +69,9 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     Args:
         z, v: states at the step start, ``(C,)``.
         e: transmission error of the step's mesh cycle, ``(C,)``; eta: backlash ``(C,)``.
-        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)``, rho_fine ``(2, 3)``: this step's tables.
+        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)``, rho_fine ``(2, 3)`` or ``(2, 6)`` (with the bounds
+            of the time derivatives: then node intervals on which ``w`` is provably monotone are not searched):
+            this step's tables.
         h: step length (scalar, model time).
         active: ``(C,)`` bool, the buffer slots holding a member (the others are padding and stay idle).
 
@@ -91,6 +94,9 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
                  cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     jj = jnp.arange(M)
     nodes_w = nodes[:, 0::2]
+    nodes_d = nodes[:, 1::2]
+    # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
+    monotone = rho_fine.shape[-1] == 6
 
     def body(s):
         b, yw, yv, ths, active = s["b"], s["yw"], s["yv"], s["ths"], s["active"]
@@ -112,7 +118,20 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         # in the interval where the member has just crossed into the branch (g = 0 at theta_s, moving inward)
         # only a sign change counts: a dip needs a maximum and a minimum inside one node interval
         entered = first & (gs == 0)[:, None]
-        flag = valid & ((right < 0) | ((jnp.minimum(left, right) < rho[:, None]) & ~entered))
+        near = jnp.minimum(left, right) < rho[:, None]
+        if monotone:
+            # an interval on which the distance to each boundary is provably monotone (its derivative's linear
+            # interpolant clears zero by the derivative bound) holds no crossing when both ends are inside:
+            # this clears the intervals right after a crossing, where the member starts on the boundary
+            nd = _select(nodes_d, f)
+            wd = yw[:, None] * nd[:, 0] + yv[:, None] * nd[:, 1] + nd[:, 2]  # w_t at the nodes
+            rho_d = (jnp.abs(yw) * rf[:, 3] + jnp.abs(yv) * rf[:, 4] + rf[:, 5])[:, None]
+            lo_d = jnp.minimum(wd[:, :-1], wd[:, 1:]) - rho_d
+            hi_d = jnp.maximum(wd[:, :-1], wd[:, 1:]) + rho_d
+            # w monotone on the interval: then each boundary distance is monotone too, and its minimum is at an end
+            mono = (lo_d > 0) | (hi_d < 0)
+            near = near & ~(mono & (left >= 0) & (right >= 0))
+        flag = valid & ((right < 0) | (near & ~entered))
         has = jnp.any(flag, axis=1) & active
         q = jnp.argmax(flag, axis=1).astype(jnp.int32)
         w_r = jnp.take_along_axis(wn, q[:, None] + 1, 1)[:, 0]
@@ -145,43 +164,51 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
                                              lambda _: (jnp.ones_like(g_b), g_b, jnp.ones_like(g_b)), None)
         dip = has_min & (g_m < 0)
         event = has & (exit_ | dip)
-        lo = phi_a
-        hi = jnp.where(exit_, 1.0, phi_m)
-        g_hi = jnp.where(exit_, g_b, g_m)
-        ga = jnp.maximum(g_a, 0.0)
-        phi = lo + (hi - lo) * ga / jnp.where(ga - g_hi > 0, ga - g_hi, 1.0)
-        # right after a crossing g(phi_a) = 0 is the old root: search the next one from the right end
-        just_crossed = (q == qs) & (jnp.where(use2, s["gs2"], s["gs1"]) == 0)
-        # (start there from the parabola with the slope at theta_s through the right end)
-        span = jnp.maximum(1.0 - phi_a, 1e-300)
-        curv = (g_b - gp_a * span) / (span * span)
-        back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
-        phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
-        for _ in range(NEWTON_ITERATIONS):
-            gv, gd = _poly(gc, phi)
-            lo = jnp.where(gv > 0, phi, lo)
-            hi = jnp.where(gv <= 0, phi, hi)
-            nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
-            phi = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
-        # crossing state and the new branch
-        _, wd = _poly(wc, phi)
-        vc = wd / hl
-        up = ~use2  # crossed the boundary g1 (drive/back contact boundary or the gap's drive side)
-        b_new = jnp.where(b == 1, jnp.where(up, 0, 2), 1)
-        w_new = jnp.where((b == 2) & (b_new == 1), -eta, 0.0)
-        f_new = (b_new == 1).astype(jnp.int32)
-        Ln = _interval(local, f_new, q)
-        A, Ad = _poly(Ln[:, 0], phi)
-        B, Bd = _poly(Ln[:, 1], phi)
-        P, Pd = _poly(Ln[:, 2], phi)
-        Ad, Bd, Pd = Ad / hl, Bd / hl, Pd / hl
-        det = A * Bd - B * Ad
-        rw, rv = w_new - P, vc - Pd
-        yw_new = (rw * Bd - B * rv) / det
-        yv_new = (A * rv - Ad * rw) / det
-        th_c = (q + phi) / M
-        gs1_new = jnp.where(b_new == 1, jnp.where(b == 2, eta, 0.0), 0.0)
-        gs2_new = jnp.where(b_new == 1, jnp.where(b == 2, 0.0, eta), jnp.inf)
+        # the root and the new flow only when some member has an event (often none: a pass's last iteration
+        # only confirms that nothing is left, and grazing checks mostly advance)
+
+        def locate(_):
+            lo = phi_a
+            hi = jnp.where(exit_, 1.0, phi_m)
+            g_hi = jnp.where(exit_, g_b, g_m)
+            ga = jnp.maximum(g_a, 0.0)
+            phi = lo + (hi - lo) * ga / jnp.where(ga - g_hi > 0, ga - g_hi, 1.0)
+            # right after a crossing g(phi_a) = 0 is the old root: search the next one from the right end
+            just_crossed = (q == qs) & (jnp.where(use2, s["gs2"], s["gs1"]) == 0)
+            # (start there from the parabola with the slope at theta_s through the right end)
+            span = jnp.maximum(1.0 - phi_a, 1e-300)
+            curv = (g_b - gp_a * span) / (span * span)
+            back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
+            phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
+            for _ in range(NEWTON_ITERATIONS):
+                gv, gd = _poly(gc, phi)
+                lo = jnp.where(gv > 0, phi, lo)
+                hi = jnp.where(gv <= 0, phi, hi)
+                nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
+                phi = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
+            # crossing state and the new branch
+            _, wd = _poly(wc, phi)
+            vc = wd / hl
+            up = ~use2  # crossed the boundary g1 (drive/back contact boundary or the gap's drive side)
+            b_new = jnp.where(b == 1, jnp.where(up, 0, 2), 1)
+            w_new = jnp.where((b == 2) & (b_new == 1), -eta, 0.0)
+            f_new = (b_new == 1).astype(jnp.int32)
+            Ln = _interval(local, f_new, q)
+            A, Ad = _poly(Ln[:, 0], phi)
+            B, Bd = _poly(Ln[:, 1], phi)
+            P, Pd = _poly(Ln[:, 2], phi)
+            Ad, Bd, Pd = Ad / hl, Bd / hl, Pd / hl
+            det = A * Bd - B * Ad
+            rw, rv = w_new - P, vc - Pd
+            yw_new = (rw * Bd - B * rv) / det
+            yv_new = (A * rv - Ad * rw) / det
+            th_c = (q + phi) / M
+            gs1_new = jnp.where(b_new == 1, jnp.where(b == 2, eta, 0.0), 0.0)
+            gs2_new = jnp.where(b_new == 1, jnp.where(b == 2, 0.0, eta), jnp.inf)
+            return b_new, yw_new, yv_new, th_c, gs1_new, gs2_new
+
+        b_new, yw_new, yv_new, th_c, gs1_new, gs2_new = jax.lax.cond(
+            jnp.any(event), locate, lambda _: (b, yw, yv, ths, s["gs1"], s["gs2"]), None)
         # no event: advance to the right node of interval q
         th_r = (q + 1.0) / M
         gr1 = s1 * w_r

@@ -281,9 +281,9 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
     need = ~safe & finite
     z_new, v_new = w1 - c, v1
 
-    def pass_(s):
+    def pass_(s, size):
         zn, vn, remaining, nc, nm, ng, p = s
-        idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+        idx = jnp.nonzero(remaining, size=size, fill_value=B)[0]
         take = lambda a: jnp.take(a, idx, mode="fill", fill_value=0.0)  # noqa: E731
         zb, vb, cb, gb, unres = resolve_step(take(z), take(v), take(e), jnp.take(eta, idx, mode="fill",
                                              fill_value=1.0), x["nodes"], x["local"], x["rho_fine"], x["h"],
@@ -293,16 +293,23 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
         nc = nc.at[idx].add(cb, mode="drop")
         nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
         ng = ng.at[idx].add(gb, mode="drop")
-        remaining = put(remaining, jnp.zeros(capacity, bool))
+        remaining = put(remaining, jnp.zeros(size, bool))
         unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
         return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
+
+    # the resolve costs in proportion to its slots, used or not, and the number of members that need it varies
+    # from step to step (they cross near the same phases): each pass takes the smallest buffer that holds all
+    # the remaining members, the full ``capacity`` only when none does
+    sizes = pass_sizes(capacity)
 
     def cond(s):
         return jnp.any(s[2]) & (s[6] < max_passes)
 
     def body(s):
         *rest, unres_acc = s
-        out = pass_(tuple(rest))
+        count = jnp.sum(s[2])
+        which = sum((count > n).astype(jnp.int32) for n in sizes[:-1])
+        out = jax.lax.switch(which, [lambda r, n=n: pass_(r, n) for n in sizes], tuple(rest))
         return out[:-1] + (unres_acc | out[-1],)
 
     init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
@@ -325,6 +332,11 @@ def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_m
     return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf, pmax, pc
 
 
+def pass_sizes(capacity: int) -> tuple:
+    """Buffer sizes of a pass: ``capacity / 16``, ``capacity / 4`` and ``capacity``, multiples of 8, at least 8."""
+    return tuple(sorted({max(8, -(-(capacity // k) // 8) * 8) for k in (16, 4)} | {capacity}))
+
+
 def default_capacity(b: int, capacity: int | None = None) -> int:
     """Buffer slots per pass: ``capacity`` (default ``max(16, b // 4)``), at most ``b``, rounded up to 8."""
     if capacity is None:
@@ -332,8 +344,8 @@ def default_capacity(b: int, capacity: int | None = None) -> int:
     return int(min(check_int("capacity", capacity, lower=1), b) + 7) // 8 * 8
 
 
-def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 24,
-                 y0=None, nodes: int = 16, detect_nodes: int = 3, capacity: int | None = None,
+def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 48,
+                 y0=None, nodes: int = 8, detect_nodes: int = 3, capacity: int | None = None,
                  max_passes: int = 8, max_iterations: int = 32, poincare: bool = False) -> AffineResult:
     """Final states of a batch of Eq. 7 members after ``t1`` from rest (or ``y0``), by exact affine maps.
 
@@ -343,10 +355,13 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
             per member; ``zeta``, ``nu``, stiffness, ``mean_force``, ``amplitudes`` and ``phases`` must be shared.
         t1: end time in ``unit`` (``"excitation"`` or ``"mesh"`` periods, or ``"time"``, model time ``t*``).
         steps_per_mesh: grid steps per mesh period (kinks and cycle starts are added); accuracy does not depend
-            on it (every step is exact), speed does (default 24).
+            on it (every step is exact), speed does (default 48: fastest of 24-64 with 8 nodes in
+            ``benchmarks/peers.py``).
         y0: initial states ``(B, 2)`` (default rest).
-        nodes: node intervals per step for the crossing search (``M``); ``detect_nodes``: interior detection
-            nodes of the safe test (``K``); ``M`` must be a multiple of ``K + 1``.
+        nodes: node intervals per step for the crossing search (``M``, default 8: measured faster than 4 and 16
+            in ``benchmarks/peers.py``; a resolve iteration costs in proportion to ``M``, a coarser mesh flags
+            more intervals); ``detect_nodes``: interior detection nodes of the safe test (``K``); ``M`` must be a
+            multiple of ``K + 1``.
         capacity: buffer size for crossing members per pass (default ``max(16, B // 4)``, a multiple of 8);
             ``max_passes``: passes per step before the remaining members are flagged (code 1);
             ``max_iterations``: crossing/grazing iterations per member and step before code 2.

@@ -22,7 +22,8 @@ interval. The node values at ``theta = 1`` are the step's affine maps (about 1e-
 - the values of ``A, B, P`` at ``K`` equally spaced interior *detection nodes*, and ``rho_coarse``: bounds on how
   far each of ``A, B, P`` departs from its piecewise-linear interpolant through those nodes (sampled densely, times
   a safety factor), so that ``|w - L[w]| <= |w0| rho_A + |w0'| rho_B + rho_P`` for any member;
-- the same bound ``rho_fine`` for the ``M`` node intervals, used when a crossing is searched for.
+- the same bound ``rho_fine`` for the ``M`` node intervals, and for the time derivatives on them, used when a
+  crossing is searched for.
 
 Shapes (``T`` steps, flow 0 = contact, 1 = gap, series 0, 1, 2 = ``A, B, P``):
 
@@ -30,7 +31,8 @@ Shapes (``T`` steps, flow 0 = contact, 1 = gap, series 0, 1, 2 = ``A, B, P``):
 - ``detect`` ``(T, 2, 3, K)``, ``rho_coarse`` ``(T, 2, 3)``;
 - ``nodes`` ``(T, 2, 6, M + 1)``: ``A, A_t, B, B_t, P, P_t`` at ``theta = j / M``;
 - ``local`` ``(T, 2, M, 3, D + 1)``: Taylor coefficients in ``phi`` of ``A, B, P`` on each node interval;
-- ``rho_fine`` ``(T, 2, 3)``.
+- ``rho_fine`` ``(T, 2, 6)``: the bounds for ``A, B, P`` on the node intervals, then the same for their time
+  derivatives ``A_t, B_t, P_t`` (per unit ``t*``).
 
 Reference: the recurrence is the classical power-series solution of a linear ODE with polynomial coefficients
 (e.g. Hairer, Norsett, Wanner, Solving ODEs I, I.8); the branch split is the paper's Eq. 5.
@@ -227,6 +229,15 @@ def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases
     left, right = node_val[..., :-1, None], node_val[..., 1:, None]
     fine = samp - ((1 - phi) * left + phi * right)
     rho_fine = RHO_SAFETY * np.abs(fine).max(axis=(-1, -2)) + 1e-15
+    # the same bound for the time derivatives A_t, B_t, P_t: an interval on which the distance to a boundary is
+    # provably monotone cannot hide a crossing, whatever its nodes' distance (fewer grazing checks after a
+    # crossing, where the member starts on the boundary)
+    dpowers = np.zeros_like(powers)
+    dpowers[:, 1:] = np.arange(1, D + 1) * phi[:, None] ** np.arange(D)
+    dsamp = np.einsum("tfjsd,pd->tfsjp", local, dpowers) / hl[:, None, None, None, None]
+    dleft, dright = node_der[..., :-1, None], node_der[..., 1:, None]
+    dfine = dsamp - ((1 - phi) * dleft + phi * dright)
+    rho_fine = np.concatenate([rho_fine, RHO_SAFETY * np.abs(dfine).max(axis=(-1, -2)) + 1e-15], axis=-1)
     theta = (np.arange(M)[:, None] + phi[None, :]) / M  # (M, S)
     cq = np.minimum((theta * (K + 1)).astype(int), K)
     psi = theta * (K + 1) - cq

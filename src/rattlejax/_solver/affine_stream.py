@@ -72,7 +72,7 @@ def _cycle_tables(key: tuple, samples_per_cycle: int, nodes: int, detect_nodes: 
     return CycleTables(xs, sample, k_end, p, S, int(samples_per_cycle))
 
 
-def cycle_tables(setup: EngineSetup, samples_per_cycle: int, *, nodes: int = 16, detect_nodes: int = 3) -> CycleTables:
+def cycle_tables(setup: EngineSetup, samples_per_cycle: int, *, nodes: int = 8, detect_nodes: int = 3) -> CycleTables:
     """The periodic tables of ``setup``'s shared coefficients (cached per coefficient set and sampling)."""
     return _cycle_tables(setup.key(), int(samples_per_cycle), int(nodes), int(detect_nodes))
 
@@ -105,7 +105,7 @@ def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_p
 
 def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
                   first_cycle=0, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32,
-                  nodes: int = 16, detect_nodes: int = 3):
+                  nodes: int = 8, detect_nodes: int = 3):
     """Run ``setup``'s ``B`` members from the start of cycle ``first_cycle`` (time ``first_cycle T_z``; traced, so
     a continuation does not recompile) over ``n_cycles`` mesh cycles, calling ``observer`` after every step.
 
