@@ -1,5 +1,8 @@
 """Continuation of periodic branches: the linear (contact-free) branch against its closed form, a grazing point
-against the closed-form amplitude, Liouville's identity along the branch, the multiple-shooting system."""
+against the closed-form amplitude, Liouville's identity along the branch, the multiple-shooting system.
+
+Both branches continue the same model structure in ``B1`` at one excitation period (12 mesh periods, 12
+segments), so the compiled shooting, first-guess and flank-margin functions are shared by the two tests."""
 
 import math
 
@@ -12,42 +15,43 @@ from scipy.optimize import brentq
 import rattlejax as rj
 from rattlejax._dynamics.multiple_shooting import cyclic_jacobian, monodromy_product
 
-ZETA, B0, B1 = 0.02, 1.0, 0.2
+ZETA, B0, B1, W = 0.02, 1.0, 0.2, 0.8
+STEP = 0.04
 
 
-def oscillator(w=0.8):
+def oscillator(w=W, b1=B1):
     # constant mesh stiffness 1 (natural frequency 1), mean load B0, one harmonic B1 sin(w t), backlash 2
-    return rj.GearRattle1DOF(zeta=ZETA, eta=2.0, nu=12 * w, z1=24, amplitudes=[B1], mean_force=B0,
+    return rj.GearRattle1DOF(zeta=ZETA, eta=2.0, nu=12 * w, z1=24, amplitudes=[b1], mean_force=B0,
                              stiffness=rj.ConstantStiffness(1.0))
 
 
-def linear_orbit(w):
-    """The contact-free steady state z = B0 + Im(H B1 exp(i w t)), H = 1 / (1 - w^2 + 2 i zeta w), at t = 0."""
-    h = B1 / (1 - w**2 + 2j * ZETA * w)
+def linear_orbit(b1, w=W):
+    """The contact-free steady state z = B0 + Im(H B1 exp(i w t)), H = 1 / (1 - w^2 + 2 i zeta w), at t = 0, and
+    its amplitude |H| B1."""
+    h = b1 / (1 - w**2 + 2j * ZETA * w)
     return np.array([B0 + h.imag, (1j * w * h).imag]), abs(h)
 
 
 @pytest.fixture(scope="module")
 def branch():
-    w0 = 8.0 / 12
-    return rj.continue_orbit(oscillator(), "nu", 8.0, 11.0, linear_orbit(w0)[0], step=0.4, rtol=1e-10,
+    # in contact with the drive flank (a linear oscillator) until the amplitude |H| B1 reaches B0 at B1 = 0.361
+    return rj.continue_orbit(oscillator(), "B1", 0.12, 0.48, linear_orbit(0.12)[0], step=STEP, rtol=1e-10,
                              atol=1e-10)
 
 
 def test_linear_branch_is_the_closed_form_forced_response(branch):
     quiet = branch.impact_class == 0
     assert quiet.sum() >= 5 and quiet[0]
-    w = branch.values[quiet] / 12
-    expected = np.stack([linear_orbit(x)[0] for x in w])
+    expected = np.stack([linear_orbit(b)[0] for b in branch.values[quiet]])
     np.testing.assert_allclose(branch.y0[quiet], expected, atol=1e-7)
     # the multipliers of a linear oscillator over one period T = 2 pi / w: exp((-zeta +- i sqrt(1 - zeta^2)) T)
-    T = 2 * np.pi / w
+    T = 2 * np.pi / W
     lam = -ZETA + 1j * math.sqrt(1 - ZETA**2)
     mu = np.sort_complex(branch.multipliers[quiet])
-    np.testing.assert_allclose(mu, np.sort_complex(np.stack([np.exp(lam * T), np.exp(np.conj(lam) * T)], 1)),
-                               atol=1e-7)
+    np.testing.assert_allclose(mu, np.sort_complex(np.broadcast_to([np.exp(lam * T), np.exp(np.conj(lam) * T)],
+                                                                   mu.shape)), atol=1e-7)
     assert np.all(branch.stable[quiet])
-    np.testing.assert_allclose(branch.period, 2 * np.pi / (branch.values / 12), rtol=1e-12)
+    np.testing.assert_allclose(branch.period, T, rtol=1e-12)
 
 
 def test_liouville_along_the_branch(branch):
@@ -57,22 +61,22 @@ def test_liouville_along_the_branch(branch):
 
 def test_grazing_where_the_closed_form_amplitude_reaches_the_mean_load(branch):
     # the contact-free orbit leaves the drive flank when its amplitude |H(w)| B1 reaches B0: min d = 0
-    w_graze = brentq(lambda w: linear_orbit(w)[1] - B0, 0.7, 0.99)
+    b_graze = brentq(lambda b: linear_orbit(b)[1] - B0, 0.12, 0.48)
     graze = branch.of_kind("grazing-drive")
     assert len(graze) >= 1, branch.summary()
     g = graze[0]
     lo, hi = g.bracket
     # the margins are sampled extremes (64 per mesh period, parabola-refined), so the bracket may miss the
-    # exact value by their error: ~1e-7 in d, ~1e-6 in nu here
-    assert lo - 1e-6 <= 12 * w_graze <= hi + 1e-6
-    # bisection (8 halvings of the 0.4 step, fewer if the step was halved), then interpolation in the last bracket
-    assert hi - lo < 0.4 / 2**7 and g.value == pytest.approx(12 * w_graze, abs=0.1 * (hi - lo) + 1e-6)
+    # exact value by their error: ~1e-7 in d, ~1e-7 / |H| in B1 here
+    assert lo - 1e-6 <= b_graze <= hi + 1e-6
+    # bisection (8 halvings of the step, fewer if the step was halved), then interpolation in the last bracket
+    assert hi - lo < STEP / 2**7 and g.value == pytest.approx(b_graze, abs=0.1 * (hi - lo) + 1e-6)
     assert not branch.of_kind("period-doubling") and not branch.of_kind("neimark-sacker")
 
 
 def test_branch_plot(branch, tmp_path):
     ax = branch.plot(path=tmp_path / "branch.png")
-    assert (tmp_path / "branch.png").stat().st_size > 5_000 and ax.get_xlabel() == "nu"
+    assert (tmp_path / "branch.png").stat().st_size > 5_000 and ax.get_xlabel() == "B1"
     assert "grazing-drive" in branch.summary()
 
 
@@ -105,8 +109,7 @@ def test_period_doubling_agrees_with_the_brute_force_diagram():
     # below resonance (w = 0.6) a double-sided rattle orbit of one forcing period loses stability as B1 falls: a
     # real multiplier passes -1. Brute force from the orbit's state at the located point, 500 forcing periods per
     # value (|mu|^500 < 1e-5 one step above the point): period 12 above, 24 below, the change within one step.
-    m = rj.GearRattle1DOF(zeta=ZETA, eta=2.0, nu=12 * 0.6, z1=24, amplitudes=[0.2], mean_force=B0,
-                          stiffness=rj.ConstantStiffness(1.0))
+    m = oscillator(w=0.6)  # the structure of the linear branch's model: its compiled steps are reused
     step = 0.05
     br = rj.continue_orbit(m, "B1", 2.25, 2.20, [-0.64, 2.95], step=step, rtol=1e-10, atol=1e-10)
     pd = br.of_kind("period-doubling")

@@ -232,6 +232,27 @@ def _margins(model, values, y0s, t0, periods, rtol, atol, *, setter, n_samples, 
     return eqx.filter_vmap(one)(values, y0s, periods)
 
 
+#: Branch points per call of the compiled flank-margin solve: the whole branch and every grazing bisection step go
+#: through batches of this one shape (the last padded by repetition), so the solve compiles once per branch
+#: structure, not once per branch length and again for the single points of the bisection.
+MARGIN_BATCH = 8
+
+
+def _margins_batched(model, values, y0s, t0, periods, rtol, atol, *, setter, n_samples, config):
+    """:func:`_margins` over any number of points (host arrays of leading axis ``n``), in :data:`MARGIN_BATCH`
+    chunks; returns numpy arrays of leading axis ``n``."""
+    f = lambda v: jnp.asarray(v, dtype=float)
+    values, y0s, periods = np.asarray(values, dtype=float), np.asarray(y0s, dtype=float), np.asarray(periods, dtype=float)
+    n = values.shape[0]
+    parts = []
+    for start in range(0, n, MARGIN_BATCH):
+        idx = np.minimum(np.arange(start, start + MARGIN_BATCH), n - 1)
+        out = _margins(model, f(values[idx]), f(y0s[idx]), t0, f(periods[idx]), rtol, atol, setter=setter,
+                       n_samples=n_samples, config=config)
+        parts.append([np.asarray(a)[: min(MARGIN_BATCH, n - start)] for a in out])
+    return tuple(np.concatenate(chunks) for chunks in zip(*parts))
+
+
 def _multipliers(mono) -> np.ndarray:
     mu = np.linalg.eigvals(np.asarray(mono))
     return mu[np.argsort(-np.abs(mu), kind="stable")]
@@ -444,9 +465,8 @@ def continue_orbit(
     periods = np.array([p[5] for p in pts])
     n_mesh = int(math.ceil(float(periods.max()) / mesh - 1e-9))
     mconfig = SolveConfig(solver=method, n_cycles=n_mesh + 3, save_final=False, max_steps=max_steps)
-    drive, back, low, _, traj, _ = (np.asarray(a) for a in _margins(
-        model, f(values), f(ys), f(t0), f(periods), f(rtol), f(atol), setter=setter, n_samples=n_per * n_mesh,
-        config=mconfig))
+    drive, back, low, _, traj, _ = _margins_batched(model, values, ys, f(t0), periods, f(rtol), f(atol), setter=setter,
+                                                    n_samples=n_per * n_mesh, config=mconfig)
     section = traj[:, :-1:n_per]  # the orbit at every mesh-cycle start (the segment starts when one per mesh period)
 
     def crossing_margins(drive, back, low):
@@ -462,9 +482,9 @@ def continue_orbit(
         ok_m, y_m, _, _, _, per_m = correct(value, ys_guess)
         if not ok_m:
             return None
-        out = _margins(model, f([value]), f(y_m[None, 0]), f(t0), f([per_m]), f(rtol), f(atol), setter=setter,
-                       n_samples=n_per * n_mesh, config=mconfig)
-        d_hi, b_m, d_lo = (float(np.asarray(a)[0]) for a in out[:3])
+        out = _margins_batched(model, [value], y_m[None, 0], f(t0), [per_m], f(rtol), f(atol), setter=setter,
+                               n_samples=n_per * n_mesh, config=mconfig)
+        d_hi, b_m, d_lo = (float(a[0]) for a in out[:3])
         return y_m, crossing_margins(d_hi, b_m, d_lo)
 
     for j, kind in enumerate(kinds):
