@@ -116,38 +116,46 @@ def engines_section(quick: bool) -> dict:
     """lyapunov_map by the diffrax tangent flow (default tolerances, and 1e-12) and by the affine tangent engine,
     same grid, same run: wall time of two calls each and the largest exponent's agreement."""
     etas, zetas, d_map, tr_map = _map_grid(quick)
+    if not quick:  # the map's grid over a shorter horizon: diffrax alone takes minutes per call at full length
+        d_map, tr_map = 5, 5
     base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     out = {"eta": etas.tolist(), "zeta": zetas.tolist(), "members": int(etas.size * zetas.size),
            "duration_excitation_periods": d_map, "transient_excitation_periods": tr_map, "k": 2,
            "load_before": os.getloadavg()[0], "engines": {}}
-    runs = {"affine": rj.SolverSettings(engine="affine"), "diffrax": rj.SolverSettings(engine="diffrax"),
-            "diffrax_1e-12": rj.SolverSettings(engine="diffrax", rtol=1e-12, atol=1e-12)}
+    runs = {"affine": rj.SolverSettings(engine="affine"), "diffrax": rj.SolverSettings(engine="diffrax")}
+    if quick:
+        runs["diffrax_1e-12"] = rj.SolverSettings(engine="diffrax", rtol=1e-12, atol=1e-12)
     res = {}
     for name, settings in runs.items():
         walls = []
-        for _ in range(2):
+        # two calls each (the first includes compilation); diffrax once in the full run (its compilation is a
+        # small part of its first call, and a second call takes minutes)
+        for _ in range(2 if (quick or name == "affine") else 1):
             t = time.perf_counter()
             res[name] = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=d_map, transient=tr_map, k=2,
                                         solver=settings)
             walls.append(time.perf_counter() - t)
         r = res[name]
         out["engines"][name] = {"engine": r.engine, "rtol": settings.rtol, "wall_first_s": walls[0],
-                                "wall_second_s": walls[1], "success": int(np.sum(r.success)),
+                                "wall_second_s": walls[-1] if len(walls) > 1 else None,
+                                "success": int(np.sum(r.success)),
                                 "largest": np.asarray(r.exponents[..., 0]).tolist(),
                                 "stderr": np.asarray(r.stderr[..., 0]).tolist(),
                                 "max_abs_sum_plus_2zeta": float(np.max(np.abs(r.exponents.sum(-1) + 2 * zetas)))}
         print(name, {k: v for k, v in out["engines"][name].items() if k not in ("largest", "stderr")})
     a = np.asarray(res["affine"].exponents[..., 0])
-    for name in ("diffrax", "diffrax_1e-12"):
+    for name in [n for n in runs if n != "affine"]:
         d = np.abs(a - np.asarray(res[name].exponents[..., 0]))
         out[f"affine_vs_{name}"] = {"max_abs_diff": float(d.max()), "median_abs_diff": float(np.median(d)),
                                     "max_diff_over_stderr": float(np.max(d / np.asarray(res[name].stderr[..., 0])))}
     e = out["engines"]
-    out["speedup_second_call"] = {n: e[n]["wall_second_s"] / e["affine"]["wall_second_s"] for n in e}
-    out["speedup_first_call"] = {n: e[n]["wall_first_s"] / e["affine"]["wall_first_s"] for n in e}
+    # diffrax's run without compilation: its second call (quick) or its first call (full, compilation included:
+    # a lower bound of the ratio)
+    out["speedup_vs_affine_second_call"] = {n: (e[n]["wall_second_s"] or e[n]["wall_first_s"])
+                                            / e["affine"]["wall_second_s"] for n in e}
+    out["speedup_vs_affine_first_call"] = {n: e[n]["wall_first_s"] / e["affine"]["wall_first_s"] for n in e}
     out["load_after"] = os.getloadavg()[0]
-    print({k: out[k] for k in ("affine_vs_diffrax", "affine_vs_diffrax_1e-12", "speedup_second_call",
-                               "speedup_first_call")})
+    print({k: v for k, v in out.items() if k.startswith(("affine_vs", "speedup"))})
     return out
 
 

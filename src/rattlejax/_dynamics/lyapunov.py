@@ -15,6 +15,10 @@ smoothed sign (``DualStageClutch.rate_width > 0``, the default driveline's 1e-3 
 :func:`lyapunov_spectrum` refuses a driveline with the exact sign. The convergence study of the smoothing
 is ``benchmarks/clutch_smoothing.py`` (on the benchmarks page).
 
+Engines: :func:`lyapunov_map` runs Eq. 7 grids on the exact affine engine where it applies
+(:mod:`rattlejax._dynamics.lyapunov_affine`: the same QR scheme, the tangent of each exact step map by ``jax.jvp``)
+and on the diffrax tangent flow otherwise; :func:`lyapunov_spectrum` is always the diffrax path.
+
 References: ChaosTools.jl ``lyapunovspectrum``; Sprott, *Chaos and Time-Series Analysis* (2003) for the
 reference exponents used in the tests.
 """
@@ -191,7 +195,10 @@ def lyapunov_spectrum(
 ) -> LyapunovResult:
     """The first ``k`` Lyapunov exponents of a rattlejax model or of any vector field ``f(t, y, args)``.
 
-    Method: tangent-linear propagation with ``jax.jvp`` and QR re-orthonormalisation (module docstring).
+    Method: tangent-linear propagation with ``jax.jvp`` and QR re-orthonormalisation (module docstring), always
+    by diffrax: this is the general and reference path (any model or vector field, any ``y0``, ``interval`` and
+    transient). For Eq. 7 members in the affine engine's scope, :func:`rattlejax.lyapunov_affine` (exact step
+    maps, no tolerance) is the fast path; :func:`lyapunov_map` uses it by default.
     Layers: this function validates and converts on the host, integrates the transient, and calls a jitted
     single-member core (:func:`lyapunov_traced`); :func:`lyapunov_map` is the vectorised layer over a grid.
 
