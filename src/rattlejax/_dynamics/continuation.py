@@ -318,7 +318,7 @@ def continue_orbit(
         locate_iter: bisection halvings per bifurcation point.
         solver: :class:`rattlejax.SolverSettings` (or a method name) of every solve (shooting, flank margins):
             method, tolerances, ``max_steps``. ``None`` (default): tsit5 at rtol = atol = 1e-10, as in
-            :func:`rattlejax.periodic_orbit` (a method name alone keeps those tolerances).
+            :func:`rattlejax.periodic_orbit` (a method name alone keeps those tolerances; ``engine`` is not read).
         rtol, atol, max_steps: given, they override the settings' fields (the older loose form).
         tol, max_iter: Newton's tolerance and most updates at every point.
         samples_per_mesh: samples per mesh period of the flank margins (grazing).

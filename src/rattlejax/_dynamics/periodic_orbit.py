@@ -287,7 +287,8 @@ def periodic_orbit(
         solver: :class:`rattlejax.SolverSettings` (or a method name) of every solve: method, tolerances and
             ``max_steps`` (the step limit of each solve). ``None`` (default): tsit5 at rtol = atol = 1e-10
             (``ORBIT_SOLVER``, tighter than ``SolverSettings()``'s 1e-8: the residual cannot go below the
-            integration error); a method name alone keeps those tolerances.
+            integration error); a method name alone keeps those tolerances. Its ``engine`` is not read: the
+            shooting integrates the variational equation with diffrax.
         rtol, atol, max_steps: given, they override the settings' fields (the older loose form).
         tol: Newton stops when ``max |P(y) - y| <= tol (1 + max |y|)`` (default 1e-8).
         max_iter: most Newton updates (default 20).
