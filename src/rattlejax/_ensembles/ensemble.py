@@ -35,7 +35,8 @@ from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
 from .._solver.solve import SolverSettings, solver_settings
-from .._validation import check_choice, check_int, check_nonnegative, check_positive, check_writable_folder
+from .._validation import (check_choice, check_int, check_nonnegative, check_positive, check_writable_folder,
+                           host_memory_bytes)
 
 STAT_NAMES = (
     "deflection_min", "deflection_max", "deflection_mean", "deflection_rms",
@@ -258,14 +259,6 @@ def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, 
 #: A default run is split into about this many chunks (so the progress bar moves, and an interruption keeps work).
 TARGET_CHUNKS = 16
 
-#: Bytes the host may spend on one run's chunk and dataset (refused beyond, before anything is compiled).
-def _host_memory_bytes() -> float:
-    try:
-        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return 8.0 * 2**30
-
-
 class EnsembleInterrupted(KeyboardInterrupt):
     """Ctrl-C during :func:`run_ensemble`: every finished chunk is kept in the store (the message says where)."""
 
@@ -374,7 +367,7 @@ def plan_ensemble(
     chunk_size = int(math.ceil(chunk_size / step) * step)  # whole groups on every device
     n_chunks = int(math.ceil(layout.size / chunk_size))
     need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
-    limit = 0.5 * _host_memory_bytes()
+    limit = 0.5 * host_memory_bytes()  # a run may use half the host
     if need > limit:
         raise ValueError(f"the run needs about {need / 2**30:.3g} GiB (chunk_size = {chunk_size}, {layout.size} members, "
                          f"n_poincare = {n_poincare}); allowed at most {limit / 2**30:.3g} GiB (half this host's memory)")
