@@ -92,11 +92,17 @@ def series_degree(pattern: CyclePattern, zeta, nu, omega_cycle, nodes: int) -> i
 
 def forcing_taylor(amp, alpha, om, H, degree):
     """Taylor coefficients in ``phi`` of ``amp sin(alpha + om H phi)``: ``amp (om H)^n / n! sin(alpha + n pi / 2)``;
-    broadcasting arrays, the coefficient index last."""
-    n = np.arange(degree + 1)
-    fact = np.array([math.factorial(int(i)) for i in n], dtype=np.float64)
-    x = (om * H)[..., None]
-    return amp[..., None] * x**n / fact * jnp.sin(alpha[..., None] + 0.5 * np.pi * n)
+    broadcasting arrays, the coefficient index last. One ``sin`` and one ``cos`` per entry (``sin(alpha + n pi /
+    2)`` cycles through ``s, c, -s, -c``)."""
+    fact = np.array([math.factorial(int(i)) for i in range(degree + 1)], dtype=np.float64)
+    x = om * H
+    s, c = amp * jnp.sin(alpha), amp * jnp.cos(alpha)
+    cyc = [s, c, -s, -c]
+    terms, p = [], jnp.ones_like(x)
+    for n in range(degree + 1):
+        terms.append(p * cyc[n % 4] / fact[n])
+        p = p * x
+    return jnp.stack(terms, -1)
 
 
 def taylor_series(c0, c1, zf, H, k0, k1, F, degree):
