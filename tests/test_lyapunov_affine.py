@@ -3,7 +3,7 @@ against central finite differences of the exact flow (rj.solve_affine) on crossi
 both damping modes, Liouville's identity, a failed member reported alone, the engine choice.
 
 Every lyapunov_affine call here has 2 members, k = 2 and 20 mesh periods: one compilation of the tangent engine
-(shared with test_lyapunov.py's map test)."""
+(shared with test_lyapunov.py's map test: same members per group, k, periods and table shapes)."""
 
 import math
 
@@ -15,6 +15,9 @@ import pytest
 import rattlejax as rj
 
 N_MESH = 20
+#: zeta = 5e-2 gives the tables the Taylor degree of test_lyapunov.py's map (whose zeta = 1e-3 group is padded
+#: to its zeta = 5e-2 group's): every tangent run of the two files is one compilation
+ZETA = 0.05
 #: a loaded pair (B0 = 1): member 0 starts in the gap moving to the drive flank (crosses), member 1 at rest on the
 #: drive flank near its static deflection (stays in contact)
 ETAS = [4.0, 16.6666]
@@ -23,7 +26,7 @@ Y0 = np.array([[-2.0, 0.5], [1.0, 0.0]])
 
 def _pair(damping_mode: str):
     b = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
-    m = rj.GearRattle1DOF(zeta=0.02, eta=4.0, nu=b.nu, amplitudes=b.amplitudes, z1=b.z1, mean_force=1.0,
+    m = rj.GearRattle1DOF(zeta=ZETA, eta=4.0, nu=b.nu, amplitudes=b.amplitudes, z1=b.z1, mean_force=1.0,
                           stiffness=b.stiffness, damping_mode=damping_mode)
     return m, eqx.filter_vmap(lambda e: rj.set_path(m, "eta", e))(jnp.asarray(ETAS))
 
@@ -54,11 +57,11 @@ def test_tangent_of_a_mesh_period_matches_finite_differences(damping_mode):
     np.testing.assert_allclose(np.exp(logs.sum(axis=1)), np.abs(np.linalg.det(fd)), rtol=1e-6)
     if damping_mode == "always":
         # Liouville: every branch map has det exp(-2 zeta h) and the saltation at a crossing is the identity
-        np.testing.assert_allclose(np.linalg.det(fd), math.exp(-2 * 0.02 * period), rtol=1e-6)
-        np.testing.assert_allclose(np.asarray(r.exponents).sum(axis=1), -2 * 0.02, rtol=1e-10)
+        np.testing.assert_allclose(np.linalg.det(fd), math.exp(-2 * ZETA * period), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(r.exponents).sum(axis=1), -2 * ZETA, rtol=1e-10)
     else:
         # the gap has no damping: the crossing member's volume contracts less than exp(-2 zeta T)
-        assert np.linalg.det(fd[0]) > math.exp(-2 * 0.02 * period) * (1 + 1e-3)
+        assert np.linalg.det(fd[0]) > math.exp(-2 * ZETA * period) * (1 + 1e-3)
 
 
 def test_a_failed_member_is_reported_alone():

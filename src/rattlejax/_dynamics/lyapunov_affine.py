@@ -24,8 +24,10 @@ exactly as the diffrax path of :func:`rattlejax.lyapunov_map` does; the result i
 from the diffrax path's only by that path's integration error (and, on a chaotic attractor, by the finite-time
 spread that the block estimates measure).
 
-The transient is integrated state-only by :func:`rattlejax._solver.affine_stream.stream_affine`; the averaging
-starts at a mesh-cycle start (transient rounded to whole mesh cycles).
+The transient is integrated state-only by the same engine steps on the same tables (the periodic tables of
+:func:`rattlejax._solver.affine_stream.cycle_tables`, their Taylor coefficients zero-padded to one degree for all
+groups, so that a whole map compiles once); the averaging starts at a mesh-cycle start (transient rounded to
+whole mesh cycles).
 
 Scope: that of the affine engine (:func:`rattlejax._solver.affine_engine.affine_unsupported`); members may differ in
 ``eta`` and the pitch deviations; members that differ in the engine's shared coefficients (``zeta``, forcing) run
@@ -35,25 +37,20 @@ Validated in ``tests/test_lyapunov_affine.py``; measured in ``benchmarks/lyapuno
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._solver.affine_engine import advance, default_capacity, engine_setup, init_carry, shared_groups
-from .._solver.affine_stream import cycle_tables, stream_affine
+from .._solver.affine_stream import cycle_tables
 from .._validation import check_choice, check_int, finite_float
 from .lyapunov_result import LyapunovResult, estimates
 
 #: engine steps per mesh period (the Eq. 8 kinks are added); accuracy does not depend on it, speed does
 STEPS_PER_MESH = 16
-
-
-class _StateOnly(eqx.Module):
-    """Observer of the transient: keeps nothing."""
-
-    def __call__(self, obs, z, v, e, k, index, is_sample):
-        return obs
 
 
 def _tangent_step(eng, q, eta, e, x, max_passes, max_iterations, capacity):
@@ -71,16 +68,40 @@ def _tangent_step(eng, q, eta, e, x, max_passes, max_iterations, capacity):
     return (z, v) + rest, jnp.stack([dz, dv], axis=1)
 
 
+def _errors_at(pinion, wheel):
+    n1, n2 = pinion.shape[1], wheel.shape[1]
+    return lambda n: (jax.lax.dynamic_index_in_dim(pinion, n % n1, axis=1, keepdims=False)
+                      - jax.lax.dynamic_index_in_dim(wheel, n % n2, axis=1, keepdims=False))
+
+
+def _row(xs, row):
+    return jax.tree_util.tree_map(lambda a: jax.lax.dynamic_index_in_dim(a, row, keepdims=False), xs)
+
+
+@eqx.filter_jit
+def _state_run(z0, v0, eta, pinion, wheel, xs, max_passes, max_iterations, *, n_cycles: int, steps: int, p: int,
+               capacity: int):
+    """The transient: ``n_cycles`` mesh cycles from ``t* = 0``, state only; returns the engine carry."""
+    error = _errors_at(pinion, wheel)
+
+    def cycle(carry, n):
+        e = error(n)
+
+        def step(c, s):
+            return advance(c, eta, e, _row(xs, (n % p) * steps + s), max_passes, max_iterations,
+                           capacity=capacity), None
+
+        return jax.lax.scan(step, carry, jnp.arange(steps))[0], None
+
+    return jax.lax.scan(cycle, init_carry(z0, v0), jnp.arange(n_cycles))[0]
+
+
 @eqx.filter_jit
 def _tangent_run(z0, v0, q0, eta, pinion, wheel, xs, max_passes, max_iterations, first, *, n_intervals: int,
                  steps: int, p: int, capacity: int):
     """``n_intervals`` mesh cycles from the start of cycle ``first``; returns the final engine carry and the
     per-cycle ``log|R_ii|`` ``(n_intervals, B, k)``."""
-    n1, n2 = pinion.shape[1], wheel.shape[1]
-
-    def error(n):
-        return (jax.lax.dynamic_index_in_dim(pinion, n % n1, axis=1, keepdims=False)
-                - jax.lax.dynamic_index_in_dim(wheel, n % n2, axis=1, keepdims=False))
+    error = _errors_at(pinion, wheel)
 
     def cycle(carry, i):
         n = first + i
@@ -88,8 +109,7 @@ def _tangent_run(z0, v0, q0, eta, pinion, wheel, xs, max_passes, max_iterations,
 
         def step(c, s):
             eng, q = c
-            x = jax.tree_util.tree_map(lambda a: jax.lax.dynamic_index_in_dim(a, (n % p) * steps + s, keepdims=False),
-                                       xs)
+            x = _row(xs, (n % p) * steps + s)
             return _tangent_step(eng, q, eta, e, x, max_passes, max_iterations, capacity), None
 
         (eng, q), _ = jax.lax.scan(step, carry, jnp.arange(steps))
@@ -129,6 +149,29 @@ def _off_grazing_start(y, setup, first_cycle: int):
     out = np.array(y, dtype=np.float64)
     out[on, 0] += np.sign(a0) * GRAZING_START_SHIFT * np.maximum(1.0, setup.eta[on])
     return out
+
+
+def _common_tables(setups, spc: int) -> list:
+    """The periodic tables of every group with the Taylor coefficients ``local`` zero-padded to the largest
+    degree among them: the degree grows with ``zeta`` (:func:`rattlejax._solver.affine_maps.taylor_degree`), and
+    one shape for all groups means one compilation for a whole ``eta x zeta`` map (zero coefficients leave the
+    series unchanged)."""
+    tabs = [cycle_tables(st, spc) for st in setups]
+    d = max(t.xs["local"].shape[-1] for t in tabs)
+    out = []
+    for t in tabs:
+        xs = dict(t.xs)
+        extra = d - xs["local"].shape[-1]
+        if extra:
+            xs["local"] = jnp.pad(xs["local"], [(0, 0)] * (xs["local"].ndim - 1) + [(0, extra)])
+        out.append((t, xs))
+    return out
+
+
+@functools.partial(jax.jit, static_argnames="n_blocks")
+def _estimates_batch(logs, interval, ok, *, n_blocks: int):
+    """:func:`estimates` per member (compiled: eager vmap would compile every small op on its own)."""
+    return jax.vmap(lambda lg, good: estimates(lg, interval, n_blocks, good))(logs, ok)
 
 
 def _take(models, idx):
@@ -205,8 +248,7 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
     logs = np.full((b, n_intervals, k), np.nan)
     code = np.zeros(b, np.int64)
     q0 = np.broadcast_to(np.eye(2, k), (b, 2, k))
-    for idx, st in groups:
-        tab = cycle_tables(st, spc)
+    for (idx, st), (tab, xs) in zip(groups, _common_tables([st for _, st in groups], spc)):
         nb = idx.size
         cap = default_capacity(nb, capacity)
         pin = np.zeros((nb, 1)) if st.pinion is None else st.pinion
@@ -215,19 +257,19 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
         passes, iters = jnp.asarray(max_passes, jnp.int32), jnp.asarray(max_iterations, jnp.int32)
         code_g = np.zeros(nb, np.int64)
         if transient_cycles:
-            carry, _ = stream_affine(st, y, transient_cycles, _StateOnly(), jnp.zeros(()), samples_per_cycle=spc,
-                                     capacity=cap, max_passes=max_passes, max_iterations=max_iterations)
+            carry = _state_run(y[:, 0], y[:, 1], jnp.asarray(st.eta), jnp.asarray(pin), jnp.asarray(whe), xs, passes,
+                               iters, n_cycles=transient_cycles, steps=tab.steps, p=tab.p, capacity=cap)
             y = jnp.stack([carry[0], carry[1]], -1)
             code_g |= np.asarray(carry[2])
         y = jnp.asarray(_off_grazing_start(np.asarray(y), st, transient_cycles))
         eng, lg = _tangent_run(y[:, 0], y[:, 1], jnp.asarray(q0[idx]), jnp.asarray(st.eta), jnp.asarray(pin),
-                               jnp.asarray(whe), tab.xs, passes, iters, jnp.asarray(transient_cycles, jnp.int32),
+                               jnp.asarray(whe), xs, passes, iters, jnp.asarray(transient_cycles, jnp.int32),
                                n_intervals=n_intervals, steps=tab.steps, p=tab.p, capacity=cap)
         code[idx] = code_g | np.asarray(eng[2])
         logs[idx] = np.moveaxis(np.asarray(lg), 0, 1)
     ok = (code == 0) & np.all(np.isfinite(logs), axis=(1, 2))
     # per member (vmap): a failed member's NaN stays in its own estimates
-    res = jax.vmap(lambda lg, good: estimates(lg, st0.period, n_blocks, good))(jnp.asarray(logs), jnp.asarray(ok))
+    res = _estimates_batch(jnp.asarray(logs), st0.period, jnp.asarray(ok), n_blocks=n_blocks)
     res = jax.tree_util.tree_map(np.asarray, res)
     return LyapunovResult(res.exponents, res.stderr, res.running, res.times, res.block_exponents, res.success,
                           engine="affine")
