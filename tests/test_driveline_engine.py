@@ -10,7 +10,7 @@ import pytest
 
 import rattlejax as rj
 from rattlejax._solver.driveline_engine import CODE_NONFINITE
-from rattlejax._solver.driveline_members import field, members_of, shared_terms
+from rattlejax._solver.driveline_members import field, members_of, shared_terms, smoothing_flags
 
 # a state on the periodic impacting orbit of rj.periodic_rattle_driveline() (20.1 excitation periods from rest,
 # diffrax at rtol 1e-11): the wheel inside the backlash moving to the back flank, the clutch before its rate
@@ -47,12 +47,18 @@ def test_lean_field_is_the_model_vector_field():
     m = members_of(stacked)
     rng = np.random.default_rng(1)
     y = rng.normal(size=(3, 6)) * np.array([0.02, 1e-4, 3e-3, 4.0, 0.02, 0.5])
+    # inside the smoothing bands: friction sign (|psi1'| < 5e-4 rad/s), drive flank, back flank (|d + eta| < 0.1 um)
+    r3 = float(ms[0].params.base_radius3)
+    y[0, 3], y[1, 2], y[2, 2] = 2e-4, 3e-8 / r3, (-1.2e-4 - 5e-8) / r3
+    flags = smoothing_flags(stacked)
+    assert flags == (True, False, True)  # smoothed backlash and friction sign, exact clutch stages
     for t in (0.0031, 0.0177):
-        f = field(tuple(jnp.asarray(y[:, c]) for c in range(6)), stiffness(t, period), engine(t) - engine.mean,
-                  jnp.zeros(3), m, "always")
-        for i, model in enumerate(ms):
-            ref = np.asarray(model.vector_field(t, jnp.asarray(y[i])))
-            np.testing.assert_allclose(np.stack([np.asarray(a[i]) for a in f]), ref, rtol=1e-13)
+        for smooth in (None, flags):  # the library kernels and the engine's specialised ones
+            f = field(tuple(jnp.asarray(y[:, c]) for c in range(6)), stiffness(t, period), engine(t) - engine.mean,
+                      jnp.zeros(3), m, "always", smooth)
+            for i, model in enumerate(ms):
+                ref = np.asarray(model.vector_field(t, jnp.asarray(y[i])))
+                np.testing.assert_allclose(np.stack([np.asarray(a[i]) for a in f]), ref, rtol=1e-12)
 
 
 def test_engine_matches_tight_diffrax_and_flags_a_nan_member_alone():

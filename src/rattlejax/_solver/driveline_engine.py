@@ -1,23 +1,28 @@
-"""The driveline ensemble engine for Eq. 3: a fixed-grid Dormand-Prince step for all members, an adaptive redo
-for the few member-steps that need it.
+"""The driveline ensemble engine for Eq. 3: a fixed-grid embedded Runge-Kutta step for all members, an adaptive
+redo for the few member-steps that need it.
 
 Method (issue 16). All ``B`` members of a stacked :class:`rattlejax.Driveline3DOF` advance together in one
 ``lax.scan`` over a common step grid that lands on every Eq. 8 stiffness kink and every mesh-cycle start (where
 the transmission error jumps): ``steps_per_mesh`` steps per mesh period, spread over the kink segments by length.
 Per step:
 
-1. the time-only terms (``k(t)``, the engine harmonics) at the seven Dormand-Prince 5(4) stage times are computed
-   once for all members, before the loop; each member takes one explicit DP5 step (5th-order solution kept) with
-   the model's own clutch (stages, hysteresis, smoothed friction sign) and backlash kernels
-   (:mod:`rattlejax._solver.driveline_members`);
+1. the time-only terms (``k(t)``, the engine harmonics) at the stage times are computed once for all members,
+   before the loop; each member takes one explicit step of the embedded pair (default Prince-Dormand 8(7),
+   ``method="dopri8"``; or Dormand-Prince 5(4)), higher-order solution kept, with the model's clutch (stages,
+   hysteresis, smoothed friction sign) and backlash laws (:mod:`rattlejax._solver.driveline_members`);
 2. the step is *accepted* for a member when its embedded error estimate is within tolerance
    (``|err_i| <= atol_i + rtol max(|y_i|, |y_i'|)`` in the RMS norm, Hairer-Norsett-Wanner II.4) **and** the
    member stays in one smooth piece of the model (backlash contact/gap, clutch stage, friction sign, each with
    its smoothing band) at both ends of the step;
 3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) are
    compacted into a fixed-capacity buffer (``jnp.nonzero(size=capacity)``, gather, scatter; further passes while
-   any remain) and redo the step with an adaptive DP5 at ``redo_rtol`` (standard step-size control; kinks inside
-   the step are resolved by it, as diffrax does), at most ``max_redo_steps`` sub-steps.
+   any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (standard step-size control;
+   kinks inside the step are resolved by the controller, as diffrax's adaptive path does, not located), at most
+   ``max_redo_steps`` sub-steps.
+
+Accuracy is "handled to a measured accuracy": the kinks are not located, the tolerance is what controls the
+error (``tests/test_driveline_engine.py``; ``benchmarks/driveline_peers.py`` measures the worst error over 1000
+members against tight diffrax).
 
 Result codes (bit flags, per member, sticky): 2 = a redo did not finish in ``max_redo_steps`` sub-steps;
 4 = non-finite state (e.g. a NaN parameter). A failed member is frozen and excluded from the buffer, so it never
@@ -25,8 +30,7 @@ slows or poisons the others; its ``ys`` are NaN. ``success`` is ``code == 0``.
 
 Scope: the Eq. 3 model with a :class:`rattlejax.SatoStiffness` or :class:`rattlejax.ConstantStiffness` and exact
 pitch jumps (pitch width 0); the stiffness, the engine speed and harmonics are shared by all members, everything
-else is per member. Validated against tight diffrax solves in ``tests/test_driveline_engine.py``; measured
-against a numba peer in ``benchmarks/driveline_peers.py``.
+else is per member. Final states only (no Poincare samples or streamed statistics yet).
 """
 
 from __future__ import annotations
@@ -38,12 +42,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .driveline_members import Members, field, members_of, shared_terms, state_scale, zone
+from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .._kernels.forcing import harmonic_sum
 from .._models.driveline import Driveline3DOF
-from .._validation import check_int, check_positive
+from .._validation import check_choice, check_int, check_positive
 
 CODE_UNRESOLVED = 2
+#: the redo's stage loop rolled (smaller program, slower per sub-step) or unrolled
+ROLLED_REDO = True
 CODE_NONFINITE = 4
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table II.5.2); E = b5 - b4 (error estimate)
@@ -100,16 +106,29 @@ def step_grid(t0: float, t1: float, period: float, kink_phases, steps_per_mesh: 
     return starts, hs, cycle
 
 
-def _dp5(y, h, k1, rhs_at):
-    """One DP5 step: ``(y_new, err_vector, k7)``; ``rhs_at(i, y)`` evaluates stage ``i`` (1..6) at state ``y``."""
+def _tableau(method: str):
+    """``(c, a, e)`` of the main step: ``a[i]`` the coefficients of stage ``i`` (``a[0]`` empty; the last row is the
+    solution weights, FSAL), ``e`` the error weights. ``"dopri8"``: Prince-Dormand 8(7), 13 stages + FSAL
+    (Prince and Dormand, J. Comp. Appl. Math. 7 (1981) 67-75; the coefficients of ``diffrax.Dopri8``)."""
+    if method == "dopri5":
+        return _C, _A, _E
+    from diffrax._solver.dopri8 import _dopri8_tableau as t
+
+    c = (0.0,) + tuple(float(v) for v in t.c)
+    a = ((),) + tuple(tuple(float(v) for v in row) for row in t.a_lower)
+    return c, a, tuple(float(v) for v in t.b_error)
+
+
+def _rk(y, h, k1, rhs_at, tab=(_C, _A, _E)):
+    """One explicit embedded Runge-Kutta step with tableau ``tab`` (see :func:`_tableau`): ``(y_new, err_vector)``;
+    ``rhs_at(i, y)`` evaluates stage ``i`` at state ``y``."""
+    _, a_rows, e_row = tab
     ks = [k1]
-    for i in range(1, 7):
-        yi = tuple(y[c] + h * sum(a * ks[j][c] for j, a in enumerate(_A[i]) if a != 0.0) for c in range(6))
+    for i in range(1, len(a_rows)):
+        yi = tuple(y[c] + h * sum(a * ks[j][c] for j, a in enumerate(a_rows[i]) if a != 0.0) for c in range(6))
         ks.append(rhs_at(i, yi))
-        if i == 6:
-            y_new = yi
-    err = tuple(h * sum(e * ks[j][c] for j, e in enumerate(_E) if e != 0.0) for c in range(6))
-    return y_new, err, ks[6]
+    err = tuple(h * sum(e * ks[j][c] for j, e in enumerate(e_row) if e != 0.0) for c in range(6))
+    return yi, err
 
 
 def _norm(err, y, y_new, atol, rtol):
@@ -117,38 +136,43 @@ def _norm(err, y, y_new, atol, rtol):
     return jnp.sqrt(s / 6.0)
 
 
-_A_MAT = np.zeros((7, 7))
-for _i, _row in enumerate(_A):
-    _A_MAT[_i, : len(_row)] = _row
+def _tableau_arrays(tab):
+    c, a_rows, e = tab
+    a = np.zeros((len(a_rows), len(a_rows)))
+    for i, row in enumerate(a_rows):
+        a[i, : len(row)] = row
+    return np.asarray(c), a, np.asarray(e)
 
 
-def _dp5_rolled(y, t, h, rhs):
-    """DP5 with the stage loop rolled (``lax.fori_loop``: one right-hand side to compile, for the rarely run
-    buffer). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
-    a, c, e = jnp.asarray(_A_MAT), jnp.asarray(_C), jnp.asarray(_E)
-    ks = jnp.zeros((7,) + y.shape, y.dtype).at[0].set(rhs(t, y))
+def _rk_rolled(y, t, h, rhs, tab):
+    """:func:`_rk` with the stage loop rolled (``lax.fori_loop``: one right-hand side to compile, for the rarely
+    run buffer). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
+    c, a, e = (jnp.asarray(v) for v in _tableau_arrays(tab))
+    n = a.shape[0]
+    ks = jnp.zeros((n,) + y.shape, y.dtype).at[0].set(rhs(t, y))
 
     def stage(i, ks):
         yi = y + h * jnp.tensordot(a[i], ks, axes=1)
         return ks.at[i].set(rhs(t + c[i] * h, yi))
 
-    ks = jax.lax.fori_loop(1, 7, stage, ks)
-    return y + h * jnp.tensordot(a[6], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
+    ks = jax.lax.fori_loop(1, n, stage, ks)
+    return y + h * jnp.tensordot(a[n - 1], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
 
 
-def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, max_steps):
-    """Adaptive DP5 over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
+def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab):
+    """Adaptive steps of the pair ``tab`` over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
     arrays); per-lane time-only terms. Returns ``(y_end, steps, unresolved)``."""
     cap = e.shape[0]
     amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
     t_end = t0 + h
     atol = jnp.stack(atol)
+    expo = 1.0 / (5.0 if len(tab[0]) == len(_C) else 8.0)  # 1 / (order of the error estimate + 1)
 
     def rhs(t, yy):
         tc = jnp.minimum(t, t_end)  # k(t) and T_e(t) are continuous: either side of a grid point will do
         k = stiffness(tc, period)
         te = harmonic_sum(tc[:, None], 0.0, amps, phases, w)
-        return jnp.stack(field(tuple(yy), k, te, e, m, mode))
+        return jnp.stack(field(tuple(yy), k, te, e, m, mode, smooth))
 
     def cond(s):
         t, _, _, n = s
@@ -158,25 +182,31 @@ def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, 
         t, yy, hh, n = s
         active = t < t_end
         hh = jnp.minimum(hh, t_end - t)
-        y_new, err = _dp5_rolled(yy, t, hh, rhs)
+        if ROLLED_REDO:
+            y_new, err = _rk_rolled(yy, t, hh, rhs, tab)
+        else:
+            y_new, err = _rk(tuple(yy), hh, rhs(t, yy), lambda i, yi: rhs(t + tab[0][i] * hh, jnp.stack(yi)), tab)
+            y_new, err = jnp.stack(y_new), jnp.stack(err)
         sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
         en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
         ok = (en <= 1.0) & active
         last = hh >= t_end - t
         t = jnp.where(ok, jnp.where(last, t_end, t + hh), t)
         yy = jnp.where(ok, y_new, yy)
-        fac = jnp.where(en == 0.0, 5.0, jnp.clip(0.9 * en ** -0.2, 0.2, 5.0))
+        fac = jnp.where(en == 0.0, 5.0, jnp.clip(0.9 * en ** -expo, 0.2, 5.0))
         fac = jnp.where(jnp.isfinite(fac), fac, 0.2)
         hh = jnp.where(active, hh * fac, hh)
         return t, yy, hh, n + active.astype(n.dtype)
 
-    s = (jnp.full((cap,), t0), jnp.stack(y), jnp.full((cap,), 0.25 * h), jnp.zeros((cap,), jnp.int32))
+    s = (jnp.full((cap,), t0), jnp.stack(y), jnp.full((cap,), 0.5 * h), jnp.zeros((cap,), jnp.int32))
     t, yy, _, n = jax.lax.while_loop(cond, body, s)
     return tuple(yy), n, t < t_end
 
 
 @eqx.filter_jit
-def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, max_redo_steps, max_passes):
+def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, max_redo_steps, max_passes, smooth,
+         method):
+    tab = _tableau(method)
     stiffness, engine, period, mode = grid["stiffness"], grid["engine"], grid["period"], model.params.damping_mode
     m = members_of(model)
     B = y0.shape[0]
@@ -194,8 +224,8 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
         t0, h, cyc, ks, tes = x["t0"], x["h"], x["cycle"], x["k"], x["te"]
         e = error_of(cyc)
         live = code == 0
-        k1 = field(y, ks[0], tes[0], e, m, mode)
-        y_new, err, _ = _dp5(y, h, k1, lambda i, yi: field(yi, ks[i], tes[i], e, m, mode))
+        k1 = field(y, ks[0], tes[0], e, m, mode, smooth)
+        y_new, err = _rk(y, h, k1, lambda i, yi: field(yi, ks[i], tes[i], e, m, mode, smooth), tab)
         en = _norm(err, y, y_new, atol, rtol)
         finite = jnp.isfinite(en) & jnp.all(jnp.stack([jnp.isfinite(c) for c in y_new]), axis=0)
         need = live & finite & ((en > 1.0) | (zone(y, e, m) != zone(y_new, e, m)))
@@ -211,7 +241,7 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
             take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
             yb, nb, unres = _redo(tuple(take(a) for a in y), take(e), t0, h, mb,
                                   tuple(take(a) * (redo_rtol / rtol) for a in atol), redo_rtol, stiffness, engine,
-                                  period, mode, max_redo_steps)
+                                  period, mode, smooth, max_redo_steps, tab)
             unres = unres & valid
             put = lambda a, v: a.at[idx].set(jnp.where(valid, v, jnp.take(a, idx, mode="clip")), mode="drop")  # noqa: E731
             yn = tuple(put(a, b) for a, b in zip(yn, yb))
@@ -251,8 +281,11 @@ def solve_driveline_ensemble(
     atol: float = 1.0,
     capacity: int | None = None,
     max_redo_steps: int = 4000,
+    method: str = "dopri8",
 ) -> DrivelineResult:
-    """Integrate ``B`` Eq. 3 driveline members from ``t0`` to ``t1`` [s] on one fixed grid (see the module doc).
+    """Integrate ``B`` Eq. 3 driveline members from ``t0`` to ``t1`` [s] on one fixed grid, redoing the member-steps
+    that change a smooth piece of the model or fail the error test adaptively in a compacted buffer (see
+    :mod:`rattlejax._solver.driveline_engine`).
 
     Args:
         model: a stacked :class:`rattlejax.Driveline3DOF` (:func:`rattlejax.stack_models` of ``B`` members; array
@@ -265,9 +298,11 @@ def solve_driveline_ensemble(
             component ``i`` is ``atol * rtol * s_i`` with the member's state scale ``s_i`` (clutch stage angle,
             shaft twist at the stage-1 limit torque, backlash angle, and these times the firing angular
             frequency; see :func:`rattlejax._solver.driveline_members.state_scale`).
-        redo_rtol: tolerance of the adaptive redo (default ``rtol / 10``); atol: see ``rtol`` (> 0, default 1).
+        redo_rtol: tolerance of the adaptive redo (default ``rtol``); atol: see ``rtol`` (> 0, default 1).
         capacity: buffer size (default ``max(8, B // 16)``); more passes run while members remain.
         max_redo_steps: adaptive sub-steps per redo before the member is flagged (code 2).
+        method: the fixed grid step, ``"dopri8"`` (Prince-Dormand 8(7), 14 stages; default) or ``"dopri5"``
+            (Dormand-Prince 5(4), 7 stages); the redo is the same pair, adaptive.
 
     Returns:
         :class:`DrivelineResult`.
@@ -277,9 +312,10 @@ def solve_driveline_ensemble(
     check_int("steps_per_mesh", steps_per_mesh, lower=4)
     check_positive("rtol", rtol)
     check_positive("atol", atol)
-    redo_rtol = rtol / 10.0 if redo_rtol is None else redo_rtol
+    redo_rtol = rtol if redo_rtol is None else redo_rtol
     check_positive("redo_rtol", redo_rtol)
     check_int("max_redo_steps", max_redo_steps, lower=1)
+    check_choice("method", method, ("dopri8", "dopri5"))
     t0, t1 = float(t0), float(t1)
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
         raise ValueError(f"t1 = {t1} must be finite and > t0 = {t0}")
@@ -291,11 +327,14 @@ def solve_driveline_ensemble(
     y0 = jnp.zeros((B, 6)) if y0 is None else jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
     stiffness, engine, period = shared_terms(model)
     starts, hs, cycle = step_grid(t0, t1, period, np.asarray(stiffness.kink_phases()), steps_per_mesh)
-    ts = jnp.asarray(starts)[:, None] + jnp.asarray(hs)[:, None] * jnp.asarray(_C)[None, :]
+    ts = jnp.asarray(starts)[:, None] + jnp.asarray(hs)[:, None] * jnp.asarray(_tableau(method)[0])[None, :]
     k_tab = stiffness(ts, period)
     te_tab = harmonic_sum(ts[..., None], 0.0, engine.amplitudes, engine.phases, engine.fundamental)
     grid = dict(t0=jnp.asarray(starts), h=jnp.asarray(hs), cycle=jnp.asarray(cycle), stiffness=stiffness,
                 engine=engine, period=period)
-    ys, code, redone, nsub, pmax = _run(model, y0, grid, k_tab, te_tab, float(atol), float(rtol), float(redo_rtol),
-                                        capacity, max_redo_steps, max(1, -(-B // capacity)) + 1)
+    # tolerances traced (a new tolerance does not recompile); buffer sizes static
+    tol = lambda v: jnp.asarray(float(v))  # noqa: E731
+    ys, code, redone, nsub, pmax = _run(model, y0, grid, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol),
+                                        capacity, max_redo_steps, max(1, -(-B // capacity)) + 1, smoothing_flags(model),
+                                        method)
     return DrivelineResult(ys=ys, code=code, redone=redone, redo_steps=nsub, passes_max=pmax, steps=len(starts))

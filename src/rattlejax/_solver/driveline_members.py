@@ -72,7 +72,33 @@ def members_of(model: Driveline3DOF) -> Members:
     )
 
 
-def field(y, k, te, e, m: Members, damping_mode: str):
+def _ramp(x, w, smooth: bool):
+    """:func:`rattlejax.smooth_ramp` for members that all have ``w > 0`` (``smooth``) or all ``w = 0``: the
+    same formula without the branch the members do not use (the library form computes both for every call)."""
+    if not smooth:
+        return jnp.maximum(x, 0.0)
+    s = jnp.clip((x + 0.5 * w) / w, 0.0, 1.0)
+    return jnp.where(x >= 0.5 * w, x, w * s**3 * (1.0 - 0.5 * s))
+
+
+def _step(x, w, smooth: bool):
+    """:func:`rattlejax.smooth_step`, specialised as :func:`_ramp`."""
+    if not smooth:
+        return jnp.where(x > 0, 1.0, jnp.where(x < 0, 0.0, 0.5))
+    s = jnp.clip((x + 0.5 * w) / w, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _clutch_torque(c: DualStageClutch, psi, rate, smooth):
+    """:meth:`rattlejax.DualStageClutch.torque` with the stage indicator computed once."""
+    sa, sr = smooth[1], smooth[2]
+    chi = _step(psi + c.psi_lim, c.angle_width, sa) - _step(psi - c.psi_lim, c.angle_width, sa)
+    extra = _ramp(psi - c.psi_lim, c.angle_width, sa) - _ramp(-psi - c.psi_lim, c.angle_width, sa)
+    sign = 2.0 * _step(rate, c.rate_width, sr) - 1.0
+    return c.k1 * psi + (c.k2 - c.k1) * extra + chi * (0.5 * c.hysteresis * sign + (c.c1 - c.c2) * rate) + c.c2 * rate
+
+
+def field(y, k, te, e, m: Members, damping_mode: str, smooth=None):
     """Eq. 3 right-hand side for a batch of members.
 
     Args:
@@ -80,21 +106,45 @@ def field(y, k, te, e, m: Members, damping_mode: str):
         k: dimensionless mesh stiffness ``k(t)`` (scalar or ``(B,)``); te: engine torque less its mean,
             ``T_e(t) - T_e0`` [N m] (scalar or ``(B,)``); e: transmission error ``(B,)`` [m].
         m: the members' coefficients; damping_mode: ``"always"`` or ``"contact"`` (static).
+        smooth: static ``(backlash, clutch angle, clutch rate)`` flags, each True when every member's width is
+            positive, False when every one is 0 (see :func:`smoothing_flags`); None: the library kernels (any mix).
 
     Returns:
         the six derivatives, a tuple of ``(B,)`` arrays.
     """
     psi1, psi2, psi3, w1, w2, w3 = y
-    t_cl = m.clutch.torque(psi1, w1)
     s = m.cs * w2 + m.ks * psi2
     d = m.r3 * psi3 + e
-    elastic = m.kgl * k * backlash(d, m.eta, m.width)
-    damping = m.cg * m.r3 * w3 * damping_factor(damping_mode, d, m.eta, m.width)
-    rp = m.r3 * (elastic + damping)
+    if smooth is None:
+        t_cl = m.clutch.torque(psi1, w1)
+        elastic = m.kgl * k * backlash(d, m.eta, m.width)
+        factor = damping_factor(damping_mode, d, m.eta, m.width)
+    else:
+        t_cl = _clutch_torque(m.clutch, psi1, w1, smooth)
+        sb = smooth[0]
+        elastic = m.kgl * k * (_ramp(d, m.width, sb) - _ramp(-d - m.eta, m.width, sb))
+        factor = 1.0 if damping_mode == "always" else _step(d, m.width, sb) + _step(-d - m.eta, m.width, sb)
+    rp = m.r3 * (elastic + m.cg * m.r3 * w3 * factor)
     a1 = m.c_te1 * (te + m.te0) - m.c_cl1 * t_cl + m.c_s1 * s
     a2 = -m.c_s2 * s + m.c_cl2 * t_cl + m.c_rp2 * rp
     a3 = m.c_s3 * s - m.c_rp3 * rp + m.drag3
     return (w1, w2, w3, a1, a2, a3)
+
+
+def smoothing_flags(model: Driveline3DOF):
+    """Host side: ``(backlash, clutch angle, clutch rate)`` smoothing flags for :func:`field` (True: every
+    member's width > 0, False: every width 0), or None when the members mix smoothed and exact kernels."""
+    p = model.params
+    flags = []
+    for w in (p.backlash_width, p.clutch.angle_width, p.clutch.rate_width):
+        w = np.asarray(w, dtype=float)
+        if np.all(w > 0):
+            flags.append(True)
+        elif np.all(w == 0):
+            flags.append(False)
+        else:
+            return None
+    return tuple(flags)
 
 
 def zone(y, e, m: Members):
