@@ -86,3 +86,20 @@ def test_engine_rejects_what_it_does_not_handle():
         rj.solve_affine_members(rj.stack_models(MEMBERS), 10.0, unit="time")
     with pytest.raises(ValueError, match="backlash_width"):
         rj.solve_affine_members(rj.set_path(MEMBERS[0], "backlash_width", 0.1), 0.1)
+
+
+def test_ensemble_chunk_over_a_zeta_nu_grid_gives_the_shared_engines_statistics():
+    from rattlejax._ensembles.affine_statistics import affine_chunk
+
+    # a 2 x 2 grid over zeta and nu (four coefficient groups of one member each): the per-member engine in one
+    # batch against the shared engine group by group; both are exact, so the statistics agree to rounding
+    ms = [rj.GearRattle1DOF(zeta=z, eta=1.0, nu=float(BASE.nu) * f, amplitudes=BASE.amplitudes, z1=BASE.z1,
+                            stiffness=BASE.stiffness, pitch=MEMBERS[2].pitch) for z in (0.04, 0.06) for f in (0.97, 1.03)]
+    stacked = rj.stack_models(ms)
+    kw = dict(samples_per_cycle=16, n_poincare=2, width=4)
+    per = affine_chunk(stacked, 1, 1, 2, per_member=True, **kw)
+    shared = affine_chunk(stacked, 1, 1, 2, per_member=False, **kw)
+    assert np.all(per["result"] == 0) and np.all(shared["result"] == 0)
+    assert np.all(per["drive_impacts"] > 0)  # rattling members: the statistics see impacts
+    for k in shared:
+        np.testing.assert_allclose(per[k], shared[k], rtol=1e-9, atol=1e-10, err_msg=k)

@@ -24,6 +24,12 @@ import numpy as np
 
 from .._solver.affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, engine_setup, shared_groups)
 from .._solver.affine_stream import stream_affine
+from .._solver.member_engine import run_members
+from .._solver.member_setup import member_setup
+from .._kernels.stiffness import SatoStiffness
+
+#: padding factor of the shared engine's groups above which :func:`affine_chunk` uses the per-member engine
+PER_MEMBER_PADDING = 4
 
 #: offset of the affine engine's result codes in an ensemble's ``result`` variable
 AFFINE_RESULT_BASE = 64
@@ -106,8 +112,13 @@ def affine_member_statistics(models, transient_cycles: int, n_segments: int, cyc
                              n_cycles * spc, spc, int(n_poincare))
     carry, acc = stream_affine(st, np.zeros((b, 2)), n_cycles, obs, obs.init(b), samples_per_cycle=spc,
                                capacity=capacity, max_passes=max_passes)
+    return _outputs(carry, acc, n_segments * cycles_per_segment * spc, n_poincare)
+
+
+def _outputs(carry, acc, n_samples: int, n_poincare: int) -> dict:
+    """The statistics dictionary from the engine carry and the observer's sums."""
     code = np.asarray(carry[2])
-    n = float(n_segments * cycles_per_segment * spc)
+    n = float(n_samples)
     a = {k: np.asarray(v) for k, v in acc.items()}
     out = {
         "deflection_min": a["dmin"], "deflection_max": a["dmax"], "deflection_mean": a["dsum"] / n,
@@ -123,32 +134,76 @@ def affine_member_statistics(models, transient_cycles: int, n_segments: int, cyc
     return out
 
 
+def member_engine_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
+                             samples_per_cycle: int, n_poincare: int = 0, capacity: int | None = None,
+                             max_passes: int = 8) -> dict:
+    """:func:`affine_member_statistics` for members that may each have their own ``zeta``, ``nu``, ``mean_force``
+    and forcing (sharing the stiffness), in one batch of the per-member engine
+    (:mod:`rattlejax._solver.member_engine`): the same samples (each member's own mesh cycles, ``samples_per_cycle``
+    per cycle, every one a step end), the same statistics and result codes."""
+    st = member_setup(models)
+    b = st.b
+    spc = int(samples_per_cycle)
+    start = (transient_cycles + 1) * spc
+    n_cycles = transient_cycles + 1 + n_segments * cycles_per_segment
+    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping, start,
+                             n_cycles * spc, spc, int(n_poincare))
+    carry, acc = run_members(st, np.zeros((b, 2)), n_cycles, steps_per_mesh=spc, samples_per_cycle=spc,
+                             observer=obs, obs0=obs.init(b), capacity=capacity, max_passes=max_passes)
+    return _outputs(carry, acc, n_segments * cycles_per_segment * spc, n_poincare)
+
+
+def _stiffness_groups(models) -> list:
+    """Index arrays of the members that share the stiffness (the per-member engine's one shared coefficient)."""
+    st = models.stiffness
+    leaf = st.eps_alpha if isinstance(st, SatoStiffness) else st.value
+    b = int(np.shape(models.eta)[0])
+    vals = np.broadcast_to(np.asarray(leaf, dtype=np.float64).reshape(-1), (b,))
+    _, inverse = np.unique(vals, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return [np.flatnonzero(inverse == g) for g in range(int(inverse.max()) + 1)]
+
+
 def _take(models, idx):
     return jax.tree_util.tree_map(lambda x: x[idx] if eqx.is_array(x) else x, models)
 
 
 def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
-                 samples_per_cycle: int, n_poincare: int, width: int, on_group=None) -> dict:
+                 samples_per_cycle: int, n_poincare: int, width: int, on_group=None,
+                 per_member: bool | None = None) -> dict:
     """:func:`affine_member_statistics` for stacked members (leading axis ``B``) that may differ in the engine's
-    shared coefficients (a grid over ``zeta``, ``nu``, forcing): the members are grouped by those coefficients and
-    each group runs in batches padded to ``width`` members (one compiled shape per run). Returns host arrays in
-    the members' order."""
+    shared coefficients (a grid over ``zeta``, ``nu``, forcing). Members sharing every coefficient run in the shared
+    engine, in batches padded to ``width`` members (one compiled shape per run). When the coefficients split the
+    members into groups smaller than ``width`` (a Monte Carlo or a grid over ``zeta``, ``nu``, forcing: each group
+    would be a padded batch of its own), the members sharing the stiffness run instead in batches of ``width`` of
+    the per-member engine (:func:`member_engine_statistics`), when the padded groups would cost more than
+    ``PER_MEMBER_PADDING`` times the members. ``per_member`` forces the choice (None: as described). Returns host arrays in the members' order."""
     b = int(np.shape(models.eta)[0])
     out: dict = {}
-    for idx in shared_groups(models):
+
+    def run(idx, fn):
         for lo in range(0, idx.size, width):
             part = idx[lo : lo + width]
             padded = np.concatenate([part, np.full(width - part.size, part[-1])])
-            res = affine_member_statistics(_take(models, jnp.asarray(padded)), transient_cycles, n_segments,
-                                           cycles_per_segment, samples_per_cycle=samples_per_cycle,
-                                           n_poincare=n_poincare)
+            res = fn(_take(models, jnp.asarray(padded)), transient_cycles, n_segments, cycles_per_segment,
+                     samples_per_cycle=samples_per_cycle, n_poincare=n_poincare)
             for k, v in res.items():
                 if k not in out:
                     out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
                 out[k][part] = v[: part.size]
             if on_group is not None:
                 on_group(int(part.size))
+
+    groups = shared_groups(models)
+    # the shared engine's work with the padding of every group, against one padded set of batches: the per-member
+    # engine costs a few times the shared engine per member-step (its tables are per member, measured in
+    # benchmarks/peers_members.py), so it takes over only where the padding wastes more than that
+    padded = sum(-(-g.size // width) * width for g in groups)
+    use_members = per_member if per_member is not None else padded > PER_MEMBER_PADDING * max(b, width)
+    for idx in (_stiffness_groups(models) if use_members else groups):
+        run(idx, member_engine_statistics if use_members else affine_member_statistics)
     return out
 
 
-__all__ = ["affine_chunk", "AFFINE_RESULT_BASE", "StatisticsObserver", "affine_member_statistics", "affine_result_message"]
+__all__ = ["affine_chunk", "AFFINE_RESULT_BASE", "StatisticsObserver", "affine_member_statistics", "affine_result_message",
+           "member_engine_statistics"]
