@@ -5,8 +5,7 @@ Method (issue 16; Benettin et al. 1980 for the QR scheme). The affine engine
 Eq. 7 in its backlash branch; members that cross a branch boundary inside a step are resolved exactly in a
 compacted buffer (the crossing time by converged Newton iterations on the local Taylor series). The tangent map
 of a step is the Jacobian of that step map, obtained by ``jax.jvp`` of
-:func:`rattlejax._solver.affine_engine.advance` with ``k`` tangent vectors (``vmap`` over the tangents; the primal
-step, its branch tests and its buffer passes are computed once):
+:func:`rattlejax._solver.affine_engine.advance` (each member runs as ``k`` replicas with one tangent each):
 
 - on the main path (no crossing) the Jacobian is the linear part ``[[A, B], [A_t, B_t]]`` of the branch map, whose
   determinant is ``exp(-2 zeta h)`` (Liouville);
@@ -53,19 +52,15 @@ from .lyapunov_result import LyapunovResult, estimates
 STEPS_PER_MESH = 16
 
 
-def _tangent_step(eng, q, eta, e, x, max_passes, max_iterations, capacity):
-    """One engine step of the state carry ``eng`` and the tangents ``q`` ``(B, 2, k)`` (jvp of ``advance``)."""
+def _tangent_step(eng, dz, dv, eta, e, x, max_passes, max_iterations, capacity):
+    """One engine step of the state carry ``eng`` and one tangent ``(dz, dv)`` per member (jvp of ``advance``)."""
 
     def step_map(z, v):
         out = advance((z, v) + tuple(eng[2:]), eta, e, x, max_passes, max_iterations, capacity=capacity)
         return (out[0], out[1]), tuple(out[2:])
 
-    def one_tangent(dz, dv):
-        return jax.jvp(step_map, (eng[0], eng[1]), (dz, dv), has_aux=True)
-
-    # the primal step (branch tests, buffer passes) does not depend on the tangent: computed once, unbatched
-    (z, v), (dz, dv), rest = jax.vmap(one_tangent, in_axes=(1, 1), out_axes=(None, 1, None))(q[:, 0], q[:, 1])
-    return (z, v) + rest, jnp.stack([dz, dv], axis=1)
+    (z, v), (dz, dv), rest = jax.jvp(step_map, (eng[0], eng[1]), (dz, dv), has_aux=True)
+    return (z, v) + rest, dz, dv
 
 
 def _errors_at(pinion, wheel):
@@ -99,26 +94,36 @@ def _state_run(z0, v0, eta, pinion, wheel, xs, max_passes, max_iterations, *, n_
 @eqx.filter_jit
 def _tangent_run(z0, v0, q0, eta, pinion, wheel, xs, max_passes, max_iterations, first, *, n_intervals: int,
                  steps: int, p: int, capacity: int):
-    """``n_intervals`` mesh cycles from the start of cycle ``first``; returns the final engine carry and the
-    per-cycle ``log|R_ii|`` ``(n_intervals, B, k)``."""
+    """``n_intervals`` mesh cycles from the start of cycle ``first`` for ``B`` members and their tangents ``q0``
+    ``(B, 2, k)``; returns the final engine carry (of the ``k B`` replicas) and the per-cycle ``log|R_ii|``
+    ``(n_intervals, B, k)``.
+
+    Each member runs as ``k`` identical replicas, each with one tangent (a plain jvp of the step): this compiles
+    about twice as fast as a ``vmap`` of the jvp over the tangents (measured: 47 s against 106 s on a loaded
+    2-core machine) for ``k - 1`` extra primal copies of the cheap branch maps."""
+    b, _, k = q0.shape
     error = _errors_at(pinion, wheel)
+    tile = lambda a: jnp.tile(a, k)  # noqa: E731  replica j of member i at j * B + i
+    eta_r = tile(eta)
 
     def cycle(carry, i):
         n = first + i
-        e = error(n)
+        e = tile(error(n))
 
         def step(c, s):
-            eng, q = c
-            x = _row(xs, (n % p) * steps + s)
-            return _tangent_step(eng, q, eta, e, x, max_passes, max_iterations, capacity), None
+            eng, dz, dv = c
+            return _tangent_step(eng, dz, dv, eta_r, e, _row(xs, (n % p) * steps + s), max_passes,
+                                 max_iterations, capacity), None
 
-        (eng, q), _ = jax.lax.scan(step, carry, jnp.arange(steps))
+        eng, q = carry
+        (eng, dz, dv), _ = jax.lax.scan(step, (eng, q[:, 0].T.reshape(-1), q[:, 1].T.reshape(-1)), jnp.arange(steps))
+        q = jnp.stack([dz.reshape(k, b).T, dv.reshape(k, b).T], axis=1)  # (B, 2, k)
         qn, r = jnp.linalg.qr(q)  # (B, 2, k), (B, k, k)
         d = jnp.diagonal(r, axis1=-2, axis2=-1)
         # a sign-fixed Q keeps the tangents continuous from one interval to the next
         return (eng, qn * jnp.sign(d)[:, None, :]), jnp.log(jnp.abs(d))
 
-    (eng, _), logs = jax.lax.scan(cycle, (init_carry(z0, v0), q0), jnp.arange(n_intervals))
+    (eng, _), logs = jax.lax.scan(cycle, (init_carry(tile(z0), tile(v0)), q0), jnp.arange(n_intervals))
     return eng, logs
 
 
@@ -264,8 +269,10 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
         y = jnp.asarray(_off_grazing_start(np.asarray(y), st, transient_cycles))
         eng, lg = _tangent_run(y[:, 0], y[:, 1], jnp.asarray(q0[idx]), jnp.asarray(st.eta), jnp.asarray(pin),
                                jnp.asarray(whe), xs, passes, iters, jnp.asarray(transient_cycles, jnp.int32),
-                               n_intervals=n_intervals, steps=tab.steps, p=tab.p, capacity=cap)
-        code[idx] = code_g | np.asarray(eng[2])
+                               n_intervals=n_intervals, steps=tab.steps, p=tab.p,
+                               capacity=default_capacity(k * nb, capacity))
+        # the replicas' primal steps are identical; a flag on any of them (e.g. a full buffer) fails the member
+        code[idx] = code_g | np.bitwise_or.reduce(np.asarray(eng[2]).reshape(k, nb), axis=0)
         logs[idx] = np.moveaxis(np.asarray(lg), 0, 1)
     ok = (code == 0) & np.all(np.isfinite(logs), axis=(1, 2))
     # per member (vmap): a failed member's NaN stays in its own estimates
