@@ -300,6 +300,7 @@ def main(argv=None):
     ap.add_argument("--horizon", type=float, default=1.0, help="excitation periods from rest (default 1)")
     ap.add_argument("--affine-settings", default=None, help="comma-separated steps per mesh period of the affine engine")
     ap.add_argument("--numba-tolerances", default=None, help="comma-separated tolerances of the numba peer")
+    ap.add_argument("--no-interleave", action="store_true", help="skip the interleaved ratio (long runs)")
     ap.add_argument("--tag", default=None, help="results file peers_<tag>.json (default: peers / peers_quick)")
     args = ap.parse_args(argv)
     chosen = set(args.methods.split(","))
@@ -367,7 +368,7 @@ def main(argv=None):
     affine = matched.get("rattlejax affine")
     numba_t = matched.get("numba dopri5 prange")
     interleaved = None
-    if affine is not None and numba_t is not None:
+    if affine is not None and numba_t is not None and not args.no_interleave:
         interleaved = interleaved_ratio(batch, ms, wp, t_end, args.repeats, args.horizon)
         print("interleaved:", interleaved)
     payload = {
