@@ -297,19 +297,15 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
         unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
         return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
 
-    # the resolve costs in proportion to its slots, used or not, and the number of members that need it varies
-    # from step to step (they cross near the same phases): each pass takes the smallest buffer that holds all
-    # the remaining members, the full ``capacity`` only when none does
-    sizes = pass_sizes(capacity)
+    # one buffer size: passes sized to the remaining members (capacity/16, /4, full, by lax.switch) measured no
+    # faster at N = 1000 (0.185 s against 0.200 s, within the noise) and tripled the compile time (17 s against 6 s)
 
     def cond(s):
         return jnp.any(s[2]) & (s[6] < max_passes)
 
     def body(s):
         *rest, unres_acc = s
-        count = jnp.sum(s[2])
-        which = sum((count > n).astype(jnp.int32) for n in sizes[:-1])
-        out = jax.lax.switch(which, [lambda r, n=n: pass_(r, n) for n in sizes], tuple(rest))
+        out = pass_(tuple(rest), capacity)
         return out[:-1] + (unres_acc | out[-1],)
 
     init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
@@ -330,11 +326,6 @@ def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_m
     z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
     pc = None if poincare_mask is None else ys[np.asarray(poincare_mask)]
     return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf, pmax, pc
-
-
-def pass_sizes(capacity: int) -> tuple:
-    """Buffer sizes of a pass: ``capacity / 16``, ``capacity / 4`` and ``capacity``, multiples of 8, at least 8."""
-    return tuple(sorted({max(8, -(-(capacity // k) // 8) * 8) for k in (16, 4)} | {capacity}))
 
 
 def default_capacity(b: int, capacity: int | None = None) -> int:
