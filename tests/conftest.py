@@ -11,3 +11,7 @@ if os.environ.get("RATTLEJAX_TYPECHECK", "0") == "1":
     install_import_hook("rattlejax", "beartype.beartype")
 
 import rattlejax  # noqa: E402,F401  (switches float64 on before any test builds arrays)
+
+# compiled programs kept on disk and shared by the workers and by .ci/run's later stages (RATTLEJAX_COMPILATION_CACHE
+# names the folder; "off" keeps it off): most of the suite's time is compiling
+rattlejax.enable_compilation_cache()

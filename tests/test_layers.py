@@ -6,7 +6,7 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "rattlejax"
 LAYERS = ["_kernels", "_models", "_solver", "_analysis", "_ensembles", "_dynamics", "_design", "_cli"]
-SHARED = {"_typing", "_validation", "_paths"}
+SHARED = {"_typing", "_validation", "_paths", "_compile_cache"}
 
 
 def _imports(path: Path):

@@ -34,12 +34,14 @@ def _order_problem():
 @pytest.mark.parametrize("solver,order", [("heun", 2), ("bosh3", 3), ("dopri5", 5), ("tsit5", 5)])
 def test_fixed_step_convergence_order(solver, order):
     m, t1, y0, ref = _order_problem()
-    dts = np.array([0.4, 0.2, 0.1]) if order < 5 else np.array([0.8, 0.4, 0.2])
+    # two steps in each method's asymptotic range (each step size is a compile; a halving gives the order):
+    # measured slopes heun 2.03, bosh3 2.96, dopri5 4.91, tsit5 5.67
+    dts = np.array([0.2, 0.1]) if order < 5 else np.array([0.4, 0.2])
     errs = []
     for dt in dts:
         sol = rj.solve(m, t1, y0=y0, dt=float(dt), solver=solver)
         errs.append(float(jnp.max(jnp.abs(sol.ys[-1] - ref.ys[-1]))))
-    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    slope = np.log(errs[0] / errs[1]) / np.log(dts[0] / dts[1])
     if solver == "tsit5":
         # Tsit5's leading error coefficients are tuned small, so at these steps the next term still shows:
         # the observed slope sits between 5 and 6; an O(h) defect at the jumps would give 1

@@ -107,6 +107,7 @@ from ._ensembles.montecarlo import (
     monte_carlo as monte_carlo,
 )
 from ._design.objective import RattleObjective as RattleObjective
+from ._compile_cache import enable_compilation_cache as enable_compilation_cache
 from ._paths import get_path as get_path, scalar_paths as scalar_paths, set_path as set_path, with_pitch as with_pitch
 from ._kernels.pitch import PitchDeviations as PitchDeviations
 from ._kernels.load_sharing import (

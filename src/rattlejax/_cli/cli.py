@@ -158,7 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "periods", None) is not None and args.periods < 2:
         parser.error(f"--periods = {args.periods} is out of range: allowed --periods >= 2")
     from .study import StudyError
+    from .._compile_cache import enable_compilation_cache
 
+    enable_compilation_cache()  # a second run of a study skips compiling (RATTLEJAX_COMPILATION_CACHE=off: not)
     try:
         return args.func(args)
     except StudyError as exc:  # bad configuration, found before anything is compiled or written
