@@ -8,9 +8,11 @@ import pytest
 from rattlejax._cli.cli import main
 from rattlejax._cli.study import StudyError, builtin_studies, load
 
-# ``reproduce --quick`` (40 s) runs in the documentation stage of .ci/run instead (tests/test_doc_blocks.py runs
-# the README's and the reproduce page's command and checks its summary and files the same way)
-COMMANDS = ("simulate", "sweep", "bifurcation", "lyapunov", "montecarlo", "sensitivity")
+# ``reproduce --quick`` (40 s) and ``sensitivity --quick`` (45 s, compiling a reverse-mode gradient through a
+# driveline solve) run in the documentation stage of .ci/run instead: tests/test_doc_blocks.py runs the reproduce
+# page's and the NVH tutorial's commands and checks their summary, files, figures and (sensitivity) ``ok`` the same
+# way; tests/test_sensitivity.py checks the gradients themselves
+COMMANDS = ("simulate", "sweep", "bifurcation", "lyapunov", "montecarlo")
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -34,9 +36,6 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
             assert summary["engine"] == ds.attrs["engine"] and summary["engine"] in ("affine", "diffrax")
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
-    if command == "sensitivity":  # plumbing only: one period from rest is a start-up transient, not periodic
-        assert summary["ok"] and np.all(np.isfinite(summary["gradient"]))
-        assert set(summary["design"]) >= {"optimiser", "grid"}
 
 
 def test_cli_leaves_the_matplotlib_backend_alone(tmp_path):

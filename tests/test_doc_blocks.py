@@ -235,6 +235,8 @@ def _missing_outputs(folder: Path, words: list[str]) -> str | None:
     absent = [name for name in data.get("files", []) if not (out / name).exists()]
     if data.get("command") not in (words[1], None) or absent:
         return f"summary.json names command {data.get('command')!r} and files {absent} that do not exist"
+    if data.get("ok") is False:  # a command that checks itself (sensitivity: the gradient against differences)
+        return f"summary.json says ok = false: {data}"
     pngs = list(out.glob("*.png"))
     if not pngs or any(p.stat().st_size < 5_000 for p in pngs):
         return f"no figure (or an empty one) in {out.name}: {[p.name for p in pngs]}"

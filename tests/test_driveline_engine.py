@@ -67,7 +67,9 @@ def test_engine_matches_tight_diffrax_and_flags_a_nan_member_alone():
     stacked = rj.stack_models(ms)
     stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked, stacked.params.mesh_damping.at[2].set(jnp.nan))
     y0 = starts(ms)
-    out = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=96, rtol=1e-9)
+    # the Dormand-Prince 5 main step: the same engine (grid, buffer, codes) as the default Prince-Dormand 8, whose
+    # compile takes twice as long (measured error 1.2e-7 here)
+    out = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=96, rtol=1e-10, method="dopri5")
     assert out.code.tolist() == [0, 0, CODE_NONFINITE]
     assert np.all(np.isnan(np.asarray(out.ys[2])))
     refs = [reference(m, y, t1) for m, y in zip(ms[:2], y0)]
