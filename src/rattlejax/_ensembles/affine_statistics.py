@@ -104,15 +104,20 @@ def affine_member_statistics(models, transient_cycles: int, n_segments: int, cyc
     for a batch of ``B`` members (stacked, sharing the affine engine's shared coefficients), from rest, by the
     affine engine. Host arrays ``(B,)`` (``poincare`` ``(B, n_poincare, 2)``)."""
     st = engine_setup(models)
-    b = st.b
-    spc = int(samples_per_cycle)
-    start = (transient_cycles + 1) * spc
-    n_cycles = transient_cycles + 1 + n_segments * cycles_per_segment
-    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping, start,
-                             n_cycles * spc, spc, int(n_poincare))
+    b, spc = st.b, int(samples_per_cycle)
+    obs, n_cycles = _observer(st, transient_cycles, n_segments * cycles_per_segment, spc, n_poincare)
     carry, acc = stream_affine(st, np.zeros((b, 2)), n_cycles, obs, obs.init(b), samples_per_cycle=spc,
                                capacity=capacity, max_passes=max_passes)
     return _outputs(carry, acc, n_segments * cycles_per_segment * spc, n_poincare)
+
+
+def _observer(st, transient_cycles: int, window_cycles: int, spc: int, n_poincare: int):
+    """The statistics observer of a run from rest (the transient, one spare cycle, then ``window_cycles`` averaged)
+    for either engine's setup (``eta``, ``zeta`` per member or shared, ``gap_damping``), and the run's cycles."""
+    n_cycles = transient_cycles + 1 + window_cycles
+    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping,
+                             (transient_cycles + 1) * spc, n_cycles * spc, spc, int(n_poincare))
+    return obs, n_cycles
 
 
 def _outputs(carry, acc, n_samples: int, n_poincare: int) -> dict:
@@ -142,12 +147,8 @@ def member_engine_statistics(models, transient_cycles: int, n_segments: int, cyc
     (:mod:`rattlejax._solver.member_engine`): the same samples (each member's own mesh cycles, ``samples_per_cycle``
     per cycle, every one a step end), the same statistics and result codes."""
     st = member_setup(models)
-    b = st.b
-    spc = int(samples_per_cycle)
-    start = (transient_cycles + 1) * spc
-    n_cycles = transient_cycles + 1 + n_segments * cycles_per_segment
-    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping, start,
-                             n_cycles * spc, spc, int(n_poincare))
+    b, spc = st.b, int(samples_per_cycle)
+    obs, n_cycles = _observer(st, transient_cycles, n_segments * cycles_per_segment, spc, n_poincare)
     carry, acc = run_members(st, np.zeros((b, 2)), n_cycles, steps_per_mesh=spc, samples_per_cycle=spc,
                              observer=obs, obs0=obs.init(b), capacity=capacity, max_passes=max_passes)
     return _outputs(carry, acc, n_segments * cycles_per_segment * spc, n_poincare)

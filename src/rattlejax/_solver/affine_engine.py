@@ -208,20 +208,26 @@ class EngineSetup:
         return (self.pinion[:, n % self.pinion.shape[1]] - self.wheel[:, n % self.wheel.shape[1]]).T
 
 
+def batch_members(models, caller: str) -> tuple[np.ndarray, bool, int]:
+    """The checks every affine engine makes first: ``models`` in scope (:func:`affine_unsupported`, raised as
+    ``ValueError`` prefixed by ``caller``) and ``eta`` with at most one leading member axis. Returns ``(eta (B,),
+    single, B)``; ``single``: ``models`` is one model without a member axis."""
+    why = affine_unsupported(models)
+    if why is not None:
+        raise ValueError(f"{caller}: {why}")
+    eta = np.atleast_1d(np.asarray(models.eta, dtype=np.float64))
+    if eta.ndim != 1:
+        raise ValueError(f"eta has shape {eta.shape}: expected one leading member axis")
+    return eta, np.ndim(models.eta) == 0, eta.size
+
+
 def engine_setup(models: GearRattle1DOF) -> EngineSetup:
     """Validate ``models`` for the affine engine and read its host-side data; raises ``ValueError`` naming why not.
 
     ``models``: a :class:`rattlejax.GearRattle1DOF` with a leading member axis ``(B, ...)`` on its array leaves, or a
     single model. ``eta`` and the pitch deviations may differ per member; ``zeta``, ``nu``, stiffness,
     ``mean_force``, ``amplitudes`` and ``phases`` must be shared."""
-    why = affine_unsupported(models)
-    if why is not None:
-        raise ValueError(f"solve_affine: {why}")
-    eta_all = np.atleast_1d(np.asarray(models.eta, dtype=np.float64))
-    if eta_all.ndim != 1:
-        raise ValueError(f"eta has shape {eta_all.shape}: expected one leading member axis")
-    single = np.ndim(models.eta) == 0
-    b = eta_all.size
+    eta_all, single, b = batch_members(models, "solve_affine")
     stiff = models.stiffness
     if isinstance(stiff, SatoStiffness):
         stiff = SatoStiffness(float(_shared(models, b, "stiffness", stiff.eps_alpha)))
@@ -245,6 +251,20 @@ def init_carry(z0, v0):
     return (z0, v0, zi, zi, zi, zi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
+def branch_coordinates(z, v, e, eta):
+    """Each member's backlash branch at the step start and its branch coordinate (traced, ``(B,)`` arrays).
+
+    ``u = z + e``: drive flank ``u > 0``, back flank ``u < -eta``, gap between (on a boundary the velocity says
+    which side the member enters). Returns ``(drive, back, gap, c, w)`` with ``w = z + c`` the deflection from the
+    branch's own zero (``c = e``, plus ``eta`` on the back flank)."""
+    u = z + e
+    drive = (u > 0) | ((u == 0) & (v > 0))
+    back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
+    gap = ~drive & ~back
+    c = e + jnp.where(back, eta, 0.0)
+    return drive, back, gap, c, z + c
+
+
 def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
     """One grid step for all ``B`` members (traced): the branch map, the safe test, the buffer passes.
 
@@ -258,12 +278,7 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
     """
     z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
     B = z.shape[0]
-    u = z + e
-    drive = (u > 0) | ((u == 0) & (v > 0))
-    back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
-    gap = ~drive & ~back
-    c = e + jnp.where(back, eta, 0.0)
-    w = z + c
+    drive, back, gap, c, w = branch_coordinates(z, v, e, eta)
     mk, mg = x["maps"][0], x["maps"][1]
     w1 = jnp.where(gap, w + mg[2] * v + mg[4], mk[0] * w + mk[2] * v + mk[4])
     v1 = jnp.where(gap, mg[3] * v + mg[5], mk[1] * w + mk[3] * v + mk[5])

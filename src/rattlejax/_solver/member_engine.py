@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .affine_crossing import resolve_step
-from .affine_engine import CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, default_capacity
+from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, branch_coordinates,
+                            default_capacity)
 from .affine_maps import stiffness_values
 from .member_setup import MemberSetup, member_setup
 from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables, taylor_series
@@ -151,12 +152,7 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
     z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
     B = z.shape[0]
     eta = arr.eta
-    u = z + e
-    drive = (u > 0) | ((u == 0) & (v > 0))
-    back = ~drive & ((u < -eta) | ((u == -eta) & (v < 0)))
-    gap = ~drive & ~back
-    c = e + jnp.where(back, eta, 0.0)
-    w = z + c
+    drive, back, gap, c, w = branch_coordinates(z, v, e, eta)
     ab = jax.lax.dynamic_index_in_dim(arr.ab, j, keepdims=False)  # (N, 2, 2, 2+K)
     pm = jax.lax.dynamic_index_in_dim(arr.pm, r, keepdims=False)  # (N, 2, 2+K)
     rab = jax.lax.dynamic_index_in_dim(arr.rho_ab, j, keepdims=False)  # (N, 2, 2)

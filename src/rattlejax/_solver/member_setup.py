@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .affine_engine import affine_unsupported
+from .affine_engine import batch_members
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 
 
@@ -93,14 +93,7 @@ def _shared(name, value, b):
 def member_setup(models) -> MemberSetup:
     """Validate ``models`` (a stacked or single :class:`rattlejax.GearRattle1DOF`) for the per-member engine and
     read its host data; raises ``ValueError`` naming the field when it is out of scope."""
-    why = affine_unsupported(models)
-    if why is not None:
-        raise ValueError(f"solve_affine_members: {why}")
-    eta = np.atleast_1d(np.asarray(models.eta, dtype=np.float64))
-    if eta.ndim != 1:
-        raise ValueError(f"eta has shape {eta.shape}: expected one leading member axis")
-    single = np.ndim(models.eta) == 0
-    b = eta.size
+    eta, single, b = batch_members(models, "solve_affine_members")
     stiff = models.stiffness
     if isinstance(stiff, SatoStiffness):
         stiff = SatoStiffness(_shared("stiffness eps_alpha", stiff.eps_alpha, b))
