@@ -180,12 +180,17 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             curv = (g_b - gp_a * span) / (span * span)
             back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
             phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
-            for _ in range(NEWTON_ITERATIONS):
+            def newton(_, bracket):
+                phi, lo, hi = bracket
                 gv, gd = _poly(gc, phi)
                 lo = jnp.where(gv > 0, phi, lo)
                 hi = jnp.where(gv <= 0, phi, hi)
                 nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
-                phi = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
+                return jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi)), lo, hi
+
+            # a loop, not unrolled: its carry is materialised between iterations, where XLA:CPU fused each
+            # unrolled iteration's bracket into the next ones' (the work grew with the square of the iterations)
+            phi, lo, hi = jax.lax.fori_loop(0, NEWTON_ITERATIONS, newton, (phi, lo, hi))
             # crossing state and the new branch
             _, wd = _poly(wc, phi)
             vc = wd / hl

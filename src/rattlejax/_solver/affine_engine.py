@@ -34,6 +34,7 @@ state are per member. Validated in ``tests/test_affine_engine.py``; measured in 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import equinox as eqx
 import jax
@@ -343,6 +344,39 @@ def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_m
     return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf, pmax, pc
 
 
+#: largest table set kept by :func:`_grid_tables` (bytes): long horizons are built each call, not held
+TABLE_CACHE_BYTES = 64 * 2 ** 20
+
+
+def _build_grid_tables(key: tuple, t_end: float, steps_per_mesh: int, nodes: int, detect_nodes: int):
+    (kind, kval), zeta, nu, mean, amps, phases, gap_damping, cylinders, z1 = key
+    stiff = SatoStiffness(kval) if kind == "sato" else ConstantStiffness(kval)
+    grid = step_grid(stiff, 2.0 * np.pi / nu, t_end, steps_per_mesh)
+    w1 = 0.5 * cylinders * nu / z1
+    amps = np.asarray(amps, dtype=np.float64)
+    tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), np.asarray(phases, np.float64),
+                        nodes=nodes, detect_nodes=detect_nodes, gap_damping=gap_damping)
+    xs = dict(cycle=jnp.asarray(grid.cycle, jnp.int32), h=jnp.asarray(grid.h), maps=jnp.asarray(tab.maps),
+              detect=jnp.asarray(tab.detect), rho=jnp.asarray(tab.rho_coarse), nodes=jnp.asarray(tab.nodes),
+              local=jnp.asarray(tab.local), rho_fine=jnp.asarray(tab.rho_fine))
+    return grid, xs
+
+
+_cached_grid_tables = functools.lru_cache(maxsize=8)(_build_grid_tables)
+
+
+def _grid_tables(key: tuple, t_end: float, steps_per_mesh: int, nodes: int, detect_nodes: int):
+    """The step grid and the device tables of one shared-coefficient set ``key`` (:meth:`EngineSetup.key`) up to
+    ``t_end``: cached (the host build took 15-25 ms of a 150 ms run at N = 1000; a sweep over ``eta`` or pitch
+    realisations reuses them) unless they would exceed ``TABLE_CACHE_BYTES``."""
+    period = 2.0 * np.pi / key[2]
+    steps = (t_end / period + 1.0) * (steps_per_mesh + 4)
+    per_step = 8 * 2 * (nodes * 3 * 24 + 6 * (nodes + 1) + 3 * detect_nodes + 18)
+    if steps * per_step > TABLE_CACHE_BYTES:
+        return _build_grid_tables(key, t_end, steps_per_mesh, nodes, detect_nodes)
+    return _cached_grid_tables(key, t_end, steps_per_mesh, nodes, detect_nodes)
+
+
 def default_capacity(b: int, capacity: int | None = None) -> int:
     """Buffer slots per pass: ``capacity`` (default ``max(16, b // 4)``), at most ``b``, rounded up to 8."""
     if capacity is None:
@@ -387,9 +421,7 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     scale = {"time": 1.0, "mesh": period, "excitation": 2.0 * np.pi / st.w1}[unit]
     t_end = finite_float("t1", t1) * scale
     check_positive("t1", t_end)
-    grid = step_grid(st.stiffness, period, t_end, steps_per_mesh)
-    tab = affine_tables(grid, st.zeta, st.mean, st.amps, st.omegas, st.phases, nodes=nodes,
-                        detect_nodes=detect_nodes, gap_damping=st.gap_damping)
+    grid, xs = _grid_tables(st.key(), float(t_end), steps_per_mesh, nodes, detect_nodes)
     E = st.errors(grid.n_cycles)
     eta_all = st.eta
     if y0 is None:
@@ -398,9 +430,6 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     if y0.shape != (b, 2):
         raise ValueError(f"y0 has shape {y0.shape}; expected ({b}, 2)")
     capacity = default_capacity(b, capacity)
-    xs = dict(cycle=jnp.asarray(grid.cycle, jnp.int32), h=jnp.asarray(grid.h), maps=jnp.asarray(tab.maps),
-              detect=jnp.asarray(tab.detect), rho=jnp.asarray(tab.rho_coarse), nodes=jnp.asarray(tab.nodes),
-              local=jnp.asarray(tab.local), rho_fine=jnp.asarray(tab.rho_fine))
     ends = grid.t0 + grid.h
     mask = None
     ptimes = None
