@@ -152,7 +152,35 @@ def build_parser() -> argparse.ArgumentParser:
 EXIT_CODES = {0: "success", 1: "run failed", 2: "bad configuration", 3: "members failed", 130: "interrupted"}
 
 
+def host_devices() -> None:
+    """One XLA host device per core for this process, unless ``XLA_FLAGS`` already sets a count or
+    ``RATTLEJAX_HOST_DEVICES`` says otherwise (a number, or ``off``). Must run before jax starts its CPU backend
+    (importing jax does not). The ensemble engines split each batch across the devices: XLA:CPU runs one device's
+    program on one thread, so this is how a run uses the cores (measured 1.9-2.3x on 2 cores,
+    ``benchmarks/peers.py``)."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    want = os.environ.get("RATTLEJAX_HOST_DEVICES", "auto").strip().lower()
+    if "xla_force_host_platform_device_count" in flags or want in ("off", "0", "1"):
+        return
+    try:
+        n = int(want) if want != "auto" else len(os.sched_getaffinity(0))
+    except (ValueError, AttributeError):
+        n = os.cpu_count() or 1
+    try:  # too late once a backend runs (main() called inside a process that has computed): leave it be
+        from jax._src import xla_bridge
+
+        if xla_bridge._backends:
+            return
+    except (ImportError, AttributeError):
+        pass
+    if n > 1:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+
+
 def main(argv: list[str] | None = None) -> int:
+    host_devices()
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "periods", None) is not None and args.periods < 2:

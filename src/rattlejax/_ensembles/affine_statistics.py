@@ -67,6 +67,12 @@ class StatisticsObserver(eqx.Module):
                     prev_back=jnp.zeros(b, bool), finite=jnp.ones(b, bool),
                     poincare=jnp.full((max(self.n_poincare, 1), b, 2), jnp.nan))
 
+    def member_axes(self, acc: dict):
+        """The member axis of this observer's array leaves (``eta``; ``zeta`` when per member) and of ``acc``'s,
+        for splitting a run across devices (:mod:`rattlejax._solver.member_devices`)."""
+        mine = jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self)
+        return mine, {k: (1 if k == "poincare" else 0) for k in acc}
+
     def __call__(self, acc, z, v, e, k, index, is_sample):
         count = is_sample & (index >= self.start) & (index < self.stop)
         d = z + e
@@ -99,15 +105,16 @@ class StatisticsObserver(eqx.Module):
 
 def affine_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
                              samples_per_cycle: int, n_poincare: int = 0, capacity: int | None = None,
-                             max_passes: int = 8) -> dict:
+                             max_passes: int = 8, devices: int | None = None) -> dict:
     """The outputs of :func:`rattlejax.member_statistics` (``STAT_NAMES``, ``result``, ``finite``, ``poincare``)
     for a batch of ``B`` members (stacked, sharing the affine engine's shared coefficients), from rest, by the
-    affine engine. Host arrays ``(B,)`` (``poincare`` ``(B, n_poincare, 2)``)."""
+    affine engine, split across ``devices`` local devices (default all; :mod:`rattlejax._solver.member_devices`).
+    Host arrays ``(B,)`` (``poincare`` ``(B, n_poincare, 2)``)."""
     st = engine_setup(models)
     b, spc = st.b, int(samples_per_cycle)
     obs, n_cycles = _observer(st, transient_cycles, n_segments * cycles_per_segment, spc, n_poincare)
     carry, acc = stream_affine(st, np.zeros((b, 2)), n_cycles, obs, obs.init(b), samples_per_cycle=spc,
-                               capacity=capacity, max_passes=max_passes)
+                               capacity=capacity, max_passes=max_passes, devices=devices)
     return _outputs(carry, acc, n_segments * cycles_per_segment * spc, n_poincare)
 
 
@@ -171,23 +178,25 @@ def _take(models, idx):
 
 def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
                  samples_per_cycle: int, n_poincare: int, width: int, on_group=None,
-                 per_member: bool | None = None) -> dict:
+                 per_member: bool | None = None, devices: int | None = None) -> dict:
     """:func:`affine_member_statistics` for stacked members (leading axis ``B``) that may differ in the engine's
     shared coefficients (a grid over ``zeta``, ``nu``, forcing). Members sharing every coefficient run in the shared
     engine, in batches padded to ``width`` members (one compiled shape per run). When the coefficients split the
     members into groups smaller than ``width`` (a Monte Carlo or a grid over ``zeta``, ``nu``, forcing: each group
     would be a padded batch of its own), the members sharing the stiffness run instead in batches of ``width`` of
     the per-member engine (:func:`member_engine_statistics`), when the padded groups would cost more than
-    ``PER_MEMBER_PADDING`` times the members. ``per_member`` forces the choice (None: as described). Returns host arrays in the members' order."""
+    ``PER_MEMBER_PADDING`` times the members. ``per_member`` forces the choice (None: as described). ``devices``:
+    local devices the shared engine splits each batch across (default all; the per-member engine runs on one).
+    Returns host arrays in the members' order."""
     b = int(np.shape(models.eta)[0])
     out: dict = {}
 
-    def run(idx, fn):
+    def run(idx, fn, **kw):
         for lo in range(0, idx.size, width):
             part = idx[lo : lo + width]
             padded = np.concatenate([part, np.full(width - part.size, part[-1])])
             res = fn(_take(models, jnp.asarray(padded)), transient_cycles, n_segments, cycles_per_segment,
-                     samples_per_cycle=samples_per_cycle, n_poincare=n_poincare)
+                     samples_per_cycle=samples_per_cycle, n_poincare=n_poincare, **kw)
             for k, v in res.items():
                 if k not in out:
                     out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
@@ -202,7 +211,10 @@ def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segm
     padded = sum(-(-g.size // width) * width for g in groups)
     use_members = per_member if per_member is not None else padded > PER_MEMBER_PADDING * max(b, width)
     for idx in (_stiffness_groups(models) if use_members else groups):
-        run(idx, member_engine_statistics if use_members else affine_member_statistics)
+        if use_members:
+            run(idx, member_engine_statistics)
+        else:
+            run(idx, affine_member_statistics, devices=devices)
     return out
 
 

@@ -591,7 +591,8 @@ def _compute_chunk(plan: EnsemblePlan, run, place, tol, c: int) -> dict:
     if plan.engine == "affine":
         out = affine_chunk(_stacked_members(plan, lo, hi), plan.transient_cycles, plan.n_segments,
                            plan.cycles_per_segment, samples_per_cycle=SAMPLES_PER_CYCLE, n_poincare=plan.n_poincare,
-                           width=plan.chunk_size, on_group=lambda k: _ticks(k, plan.batch_width))
+                           width=plan.chunk_size, on_group=lambda k: _ticks(k, plan.batch_width),
+                           devices=plan.n_dev)
         return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
     members = [_build_member(plan.model, plan.setters, *plan.layout.member(i), pitch=plan.pitch, seed=plan.seed)
                for i in range(lo, hi)]
@@ -804,9 +805,11 @@ def run_ensemble(
             dataset's ``engine`` attribute names the engine used (``engine_reason``: why auto chose diffrax). Both
             engines compute the same statistics from the same samples (see
             :mod:`rattlejax._ensembles.affine_statistics`); members differing in ``zeta``, ``nu`` or the forcing
-            run as separate engine batches. The affine engine runs each chunk as one batch on the default device
-            (``devices`` and ``batch_width`` apply to the diffrax path; one engine step serves the whole chunk,
-            so large chunks amortise its per-step cost: give large studies ``chunk_size >= 256``); its per-member
+            run as separate engine batches. The affine engine runs each chunk as one batch split across the
+            ``devices`` (on a CPU: one host device per core, ``XLA_FLAGS=--xla_force_host_platform_device_count``,
+            which the ``rattlejax`` command sets; ``batch_width`` applies to the diffrax path; one engine step
+            serves the whole chunk, so large chunks amortise its per-step cost: give large studies
+            ``chunk_size >= 256``); its per-member
             arithmetic is element-wise, and members of the chaotic
             paper case came out bit-identical for chunk sizes 32 and 64 (measured, not a guarantee of XLA).
         chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),

@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 
 NEWTON_ITERATIONS = 6
+#: a Newton update below this (in units of the node interval) ends the root search: the next is below rounding
+NEWTON_TOLERANCE = 1e-9
 MIN_ITERATIONS = 4
 
 
@@ -180,17 +182,23 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             curv = (g_b - gp_a * span) / (span * span)
             back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
             phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
-            def newton(_, bracket):
-                phi, lo, hi = bracket
+            def newton(bracket):
+                phi, lo, hi, _, it = bracket
                 gv, gd = _poly(gc, phi)
                 lo = jnp.where(gv > 0, phi, lo)
                 hi = jnp.where(gv <= 0, phi, hi)
                 nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
-                return jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi)), lo, hi
+                new = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
+                moved = jnp.max(jnp.where(event, jnp.abs(new - phi), 0.0))
+                return new, lo, hi, moved, it + 1
 
             # a loop, not unrolled: its carry is materialised between iterations, where XLA:CPU fused each
-            # unrolled iteration's bracket into the next ones' (the work grew with the square of the iterations)
-            phi, lo, hi = jax.lax.fori_loop(0, NEWTON_ITERATIONS, newton, (phi, lo, hi))
+            # unrolled iteration's bracket into the next ones' (the work grew with the square of the iterations);
+            # it stops once no member's root moves by more than NEWTON_TOLERANCE (of the node interval) or after
+            # NEWTON_ITERATIONS: Newton converges quadratically, so the step after that one is below rounding
+            phi, lo, hi, _, _ = jax.lax.while_loop(
+                lambda b: (b[3] > NEWTON_TOLERANCE) & (b[4] < NEWTON_ITERATIONS), newton,
+                (phi, lo, hi, jnp.asarray(jnp.inf, phi.dtype), jnp.zeros((), jnp.int32)))
             # crossing state and the new branch
             _, wd = _poly(wc, phi)
             vc = wd / hl

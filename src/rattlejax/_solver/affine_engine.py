@@ -43,6 +43,7 @@ import numpy as np
 
 from .affine_crossing import resolve_step
 from .affine_maps import affine_tables, step_grid
+from .member_devices import member_devices, pad_members, sharded
 from .._models.gear_model import GearRattle1DOF
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 from .._validation import check_choice, check_int, check_positive, finite_float
@@ -332,8 +333,9 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
     return (z_new, v_new, code, ncross, nmulti, ngraze, nbuf, jnp.maximum(pmax, passes))
 
 
-@eqx.filter_jit
 def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_mask):
+    """The step loop for one share of members (see :mod:`rattlejax._solver.member_devices`); the two scalar
+    counters come back with a leading axis of size 1 (one per share)."""
     def step(carry, x):
         carry = advance(carry, eta, E[x["cycle"]], x, max_passes, max_iterations, capacity=capacity)
         return carry, (jnp.stack([carry[0], carry[1]], -1) if poincare_mask is not None else None)
@@ -341,7 +343,14 @@ def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_m
     carry, ys = jax.lax.scan(step, init_carry(z0, v0), xs)
     z, v, code, ncross, nmulti, ngraze, nbuf, pmax = carry
     pc = None if poincare_mask is None else ys[np.asarray(poincare_mask)]
-    return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf, pmax, pc
+    return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf[None], pmax[None], pc
+
+
+@functools.lru_cache(maxsize=32)
+def _runner(n_dev: int, capacity: int, poincare_mask):
+    fn = functools.partial(_run, capacity=capacity, poincare_mask=poincare_mask)
+    return sharded(fn, n_dev, (0, 0, 0, 1, None, None, None),
+                   (0, 0, 0, 0, 0, "sum", "max", None if poincare_mask is None else 1))
 
 
 #: largest table set kept by :func:`_grid_tables` (bytes): long horizons are built each call, not held
@@ -386,7 +395,8 @@ def default_capacity(b: int, capacity: int | None = None) -> int:
 
 def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 48,
                  y0=None, nodes: int = 8, detect_nodes: int = 3, capacity: int | None = None,
-                 max_passes: int = 8, max_iterations: int = 32, poincare: bool = False) -> AffineResult:
+                 max_passes: int = 8, max_iterations: int = 32, poincare: bool = False,
+                 devices: int | None = None) -> AffineResult:
     """Final states of a batch of Eq. 7 members after ``t1`` from rest (or ``y0``), by exact affine maps.
 
     Args:
@@ -406,6 +416,11 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
             ``max_passes``: passes per step before the remaining members are flagged (code 1);
             ``max_iterations``: crossing/grazing iterations per member and step before code 2.
         poincare: also return the states at every mesh-cycle start ``n T_z`` in ``(0, t1]`` (and at ``t1``).
+        devices: local devices to split the members across (default: all of them, while each keeps at least 64
+            members; see :mod:`rattlejax._solver.member_devices`). On a CPU, one host device per core
+            (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on two cores, set before jax is imported) ran
+            the ``benchmarks/peers.py`` problem 2.3x faster than one device. ``buffered`` and the counters are
+            summed over the shares (with any padding copies).
 
     Returns:
         :class:`AffineResult` (final states, result codes, crossing and grazing counters).
@@ -429,7 +444,9 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     y0 = np.asarray(y0, dtype=np.float64).reshape((b, 2)) if single else np.asarray(y0, dtype=np.float64)
     if y0.shape != (b, 2):
         raise ValueError(f"y0 has shape {y0.shape}; expected ({b}, 2)")
-    capacity = default_capacity(b, capacity)
+    n_dev = member_devices(b, devices)
+    b_pad = -(-b // n_dev) * n_dev
+    capacity = default_capacity(b_pad // n_dev, capacity)
     ends = grid.t0 + grid.h
     mask = None
     ptimes = None
@@ -437,10 +454,18 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
         k = np.round(ends / period)
         on = np.isclose(ends, k * period, rtol=0, atol=1e-9 * period) | (np.arange(ends.size) == ends.size - 1)
         mask, ptimes = tuple(np.flatnonzero(on).tolist()), tuple(ends[on].tolist())
-    ys, code, nc, nm, ng, nbuf, pmax, pc = _run(
-        jnp.asarray(y0[:, 0]), jnp.asarray(y0[:, 1]), jnp.asarray(eta_all), jnp.asarray(E), xs,
-        jnp.asarray(max_passes, jnp.int32), jnp.asarray(max_iterations, jnp.int32), capacity=capacity,
-        poincare_mask=mask)
+    run, place = _runner(n_dev, capacity, mask)
+    args = place((pad_members(y0[:, 0], b_pad), pad_members(y0[:, 1], b_pad), pad_members(eta_all, b_pad),
+                  pad_members(E, b_pad, axis=1), xs, np.int32(max_passes), np.int32(max_iterations)))
+    ys, code, nc, nm, ng, nbuf, pmax, pc = run(*(jnp.asarray(a) if isinstance(a, np.ndarray) else a
+                                                 for a in args))
+    if n_dev > 1:  # back on one device as ordinary arrays (an explicitly sharded one cannot be sliced to b)
+        ys, code, nc, nm, ng, nbuf, pmax, pc = jax.tree_util.tree_map(
+            lambda a: jnp.asarray(np.asarray(a)), (ys, code, nc, nm, ng, nbuf, pmax, pc))
+    if b_pad != b:
+        ys, code, nc, nm, ng = ys[:b], code[:b], nc[:b], nm[:b], ng[:b]
+        pc = None if pc is None else pc[:, :b]
+    nbuf, pmax = nbuf.reshape(()), pmax.reshape(())
     if single:
         ys, code, nc, nm, ng = ys[0], code[0], nc[0], nm[0], ng[0]
         pc = None if pc is None else pc[:, 0]

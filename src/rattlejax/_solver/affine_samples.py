@@ -29,6 +29,10 @@ class SampleObserver(eqx.Module):
         nan = jnp.full((self.n, b), jnp.nan)
         return dict(z=nan, v=nan, e=nan, k=jnp.full((self.n,), jnp.nan))
 
+    def member_axes(self, acc: dict):
+        """Member axes for a run split across devices: the samples ``(n, B)``; ``k`` and ``start`` are shared."""
+        return jax.tree_util.tree_map(lambda x: None, self), dict(z=1, v=1, e=1, k=None)
+
     def __call__(self, acc, z, v, e, k, index, is_sample):
         m = index - self.start
         slot = jnp.where(is_sample & (m >= 0) & (m < self.n), m, self.n)  # out of range: dropped

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .affine_engine import EngineSetup, advance, default_capacity, init_carry
+from .member_devices import member_devices, sharded
 from .affine_maps import affine_tables, cycle_grid, stiffness_values
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 
@@ -77,7 +78,6 @@ def cycle_tables(setup: EngineSetup, samples_per_cycle: int, *, nodes: int = 8, 
     return _cycle_tables(setup.key(), int(samples_per_cycle), int(nodes), int(detect_nodes))
 
 
-@eqx.filter_jit
 def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_passes, max_iterations, first, *,
             n_cycles: int, steps: int, p: int, spc: int, capacity: int):
     z1, z2 = pinion.shape[1], wheel.shape[1]
@@ -100,12 +100,32 @@ def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_p
         return (eng, obs), None
 
     (eng, obs), _ = jax.lax.scan(step, (init_carry(z0, v0), obs0), jnp.arange(n_cycles * steps))
-    return eng, obs
+    return eng[:6] + (eng[6][None], eng[7][None]), obs
+
+
+_stream_jit = eqx.filter_jit(_stream)
+
+
+def _stream_sharded(n_dev, observer, obs0, statics):
+    """``_stream`` over ``n_dev`` device shares, for an observer that names its member axes (``member_axes``);
+    cached per observer structure (its static fields) and static sizes."""
+    obs_axes, acc_axes = observer.member_axes(obs0)
+    key = (n_dev, jax.tree_util.tree_structure(observer), jax.tree_util.tree_structure(obs0),
+           str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)),
+           str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)), statics)
+    if key not in _SHARDED:
+        fn = functools.partial(_stream, **dict(statics))
+        _SHARDED[key] = sharded(fn, n_dev, (0, 0, 0, 0, 0, None, None, None, obs_axes, acc_axes, None, None, None),
+                                ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
+    return _SHARDED[key]
+
+
+_SHARDED: dict = {}
 
 
 def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
                   first_cycle=0, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32,
-                  nodes: int = 8, detect_nodes: int = 3):
+                  nodes: int = 8, detect_nodes: int = 3, devices: int | None = None):
     """Run ``setup``'s ``B`` members from the start of cycle ``first_cycle`` (time ``first_cycle T_z``; traced, so
     a continuation does not recompile) over ``n_cycles`` mesh cycles, calling ``observer`` after every step.
 
@@ -116,6 +136,11 @@ def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samp
             arrays ``z``, ``v``, ``e``; scalars ``k``, ``sample_index`` = ``n * samples_per_cycle + j`` for the
             step ending on sample ``j`` of cycle ``n``, ``is_sample``); ``obs0`` its initial carry.
 
+        devices: local devices to split the members across (:func:`rattlejax._solver.member_devices.member_devices`;
+            default all, at least 64 members each), for an observer with a ``member_axes(obs0)`` method returning
+            the member axis (int, or None: the same in every share) of its own array leaves and of ``obs0``'s;
+            other observers run on one device.
+
     Returns:
         ``(carry, obs)``: the engine carry (:func:`rattlejax._solver.affine_engine.init_carry`) and the observer's.
     """
@@ -123,12 +148,24 @@ def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samp
     b = setup.b
     pin = np.zeros((b, 1)) if setup.pinion is None else setup.pinion
     whe = np.zeros((b, 1)) if setup.wheel is None else setup.wheel
-    y0 = jnp.asarray(y0, dtype=jnp.float64)
-    return _stream(y0[:, 0], y0[:, 1], jnp.asarray(setup.eta), jnp.asarray(pin), jnp.asarray(whe), tab.xs,
-                   jnp.asarray(tab.sample, jnp.int32), jnp.asarray(tab.k_end), observer, obs0,
-                   jnp.asarray(max_passes, jnp.int32), jnp.asarray(max_iterations, jnp.int32),
-                   jnp.asarray(first_cycle, jnp.int32), n_cycles=int(n_cycles),
-                   steps=tab.steps, p=tab.p, spc=tab.samples_per_cycle, capacity=default_capacity(b, capacity))
+    y0 = np.asarray(y0, dtype=np.float64)
+    n_dev = member_devices(b, devices) if hasattr(observer, "member_axes") else 1
+    if n_dev > 1 and b % n_dev:
+        n_dev = 1  # the ensemble layer sends batches of a fixed width; an odd batch runs on one device
+    statics = (("n_cycles", int(n_cycles)), ("steps", tab.steps), ("p", tab.p), ("spc", tab.samples_per_cycle),
+               ("capacity", default_capacity(b // n_dev, capacity)))
+    args = (y0[:, 0], y0[:, 1], np.asarray(setup.eta), np.asarray(pin), np.asarray(whe), tab.xs,
+            np.asarray(tab.sample, np.int32), np.asarray(tab.k_end), observer, obs0, np.int32(max_passes),
+            np.int32(max_iterations), np.int32(first_cycle))
+    if n_dev == 1:
+        eng, obs = _stream_jit(*jax.tree_util.tree_map(jnp.asarray, args[:8]), observer, obs0,
+                               *map(jnp.asarray, args[10:]), **dict(statics))
+    else:
+        run, place = _stream_sharded(n_dev, observer, obs0, statics)
+        eng, obs = run(*place(args))
+        # back on one device as ordinary arrays (the callers index and slice them)
+        eng, obs = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), (eng, obs))
+    return eng[:6] + (eng[6].reshape(()), eng[7].reshape(())), obs
 
 
 __all__ = ["CycleTables", "cycle_tables", "forcing_period_cycles", "stream_affine"]

@@ -1,0 +1,61 @@
+"""The affine engine split across devices (``jax.shard_map``, one share per device) gives each member the result it
+gets on one device: run on two host CPU devices in a subprocess (the device count is fixed when jax starts)."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import rattlejax as rj
+
+SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numpy as np, jax
+    import rattlejax as rj
+    assert jax.local_device_count() == 2
+    base = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    gear = rj.default_gear_pair()
+    draw = lambda r: rj.PitchDeviations.uniform(rj.realisation_key(0, r), gear.z1, gear.z2, 0.5, 0.6)
+    # 129 members: two shares of 65 (one padding copy); member 7 starts from NaN
+    batch = rj.stack_models([rj.with_pitch(base, draw(r)) for r in range(129)])
+    y0 = np.zeros((129, 2)); y0[7] = np.nan
+    one = rj.solve_affine(batch, 0.5, y0=y0, devices=1, poincare=True)
+    two = rj.solve_affine(batch, 0.5, y0=y0, poincare=True)
+    out = {k: np.asarray(getattr(r, f)).tolist() for r, k0 in ((one, "one"), (two, "two"))
+           for f in ("ys", "code", "crossings", "grazing", "poincare") for k in [k0 + "_" + f]}
+    out["buffered"] = [int(one.buffered), int(two.buffered)]
+    json.dump(out, sys.stdout)
+""")
+
+
+@pytest.fixture(scope="module")
+def two_devices():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return {k: np.asarray(v, dtype=float) for k, v in json.loads(proc.stdout.splitlines()[-1]).items()}
+
+
+def test_two_device_shares_equal_one_device(two_devices):
+    r = two_devices
+    ok = np.ones(129, bool)
+    ok[7] = False
+    # every step is exact, so the members' results agree to rounding whatever the share (buffer sizes differ)
+    np.testing.assert_allclose(r["two_ys"][ok], r["one_ys"][ok], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(r["two_poincare"][:, ok], r["one_poincare"][:, ok], rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(r["two_crossings"][ok], r["one_crossings"][ok])
+    assert r["one_crossings"][ok].min() > 0  # the members rattle: the buffer passes ran on both shares
+    # the NaN member is flagged alone, on either layout; the padding copy of member 128 is not returned
+    np.testing.assert_array_equal(r["two_code"], r["one_code"])
+    assert r["two_code"][7] == 4 and np.all(r["two_code"][ok] == 0)
+    assert r["two_ys"].shape == (129, 2)
+
+
+def test_more_devices_than_there_are_is_refused():
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    with pytest.raises(ValueError, match=r"devices = 64: only 1 local device.*xla_force_host_platform_device_count"):
+        rj.solve_affine(m, 0.1, devices=64)
