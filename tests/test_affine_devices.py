@@ -28,6 +28,14 @@ SCRIPT = textwrap.dedent("""
     out = {k: np.asarray(getattr(r, f)).tolist() for r, k0 in ((one, "one"), (two, "two"))
            for f in ("ys", "code", "crossings", "grazing", "poincare") for k in [k0 + "_" + f]}
     out["buffered"] = [int(one.buffered), int(two.buffered)]
+    # the per-member engine: every member with its own zeta
+    models = rj.stack_models([rj.with_pitch(rj.GearRattle1DOF.paper_fig4(zeta=0.03 + 1e-4 * r, pitch_errors=False),
+                                            draw(r)) for r in range(129)])
+    m1 = rj.solve_affine_members(models, 0.25, y0=y0, devices=1)
+    m2 = rj.solve_affine_members(models, 0.25, y0=y0)
+    for r, k0 in ((m1, "mone"), (m2, "mtwo")):
+        for f in ("ys", "code", "crossings"):
+            out[k0 + "_" + f] = np.asarray(getattr(r, f)).tolist()
     json.dump(out, sys.stdout)
 """)
 
@@ -59,3 +67,14 @@ def test_more_devices_than_there_are_is_refused():
     m = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
     with pytest.raises(ValueError, match=r"devices = 64: only 1 local device.*xla_force_host_platform_device_count"):
         rj.solve_affine(m, 0.1, devices=64)
+
+
+def test_per_member_engine_on_two_devices_equals_one(two_devices):
+    r = two_devices
+    ok = np.ones(129, bool)
+    ok[7] = False
+    np.testing.assert_allclose(r["mtwo_ys"][ok], r["mone_ys"][ok], rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(r["mtwo_crossings"], r["mone_crossings"])
+    assert r["mone_crossings"][ok].min() > 0
+    np.testing.assert_array_equal(r["mtwo_code"], r["mone_code"])
+    assert r["mtwo_code"][7] == 4 and np.all(r["mtwo_code"][ok] == 0)

@@ -148,7 +148,7 @@ def _outputs(carry, acc, n_samples: int, n_poincare: int) -> dict:
 
 def member_engine_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
                              samples_per_cycle: int, n_poincare: int = 0, capacity: int | None = None,
-                             max_passes: int = 8) -> dict:
+                             max_passes: int = 8, devices: int | None = None) -> dict:
     """:func:`affine_member_statistics` for members that may each have their own ``zeta``, ``nu``, ``mean_force``
     and forcing (sharing the stiffness), in one batch of the per-member engine
     (:mod:`rattlejax._solver.member_engine`): the same samples (each member's own mesh cycles, ``samples_per_cycle``
@@ -157,7 +157,8 @@ def member_engine_statistics(models, transient_cycles: int, n_segments: int, cyc
     b, spc = st.b, int(samples_per_cycle)
     obs, n_cycles = _observer(st, transient_cycles, n_segments * cycles_per_segment, spc, n_poincare)
     carry, acc = run_members(st, np.zeros((b, 2)), n_cycles, steps_per_mesh=spc, samples_per_cycle=spc,
-                             observer=obs, obs0=obs.init(b), capacity=capacity, max_passes=max_passes)
+                             observer=obs, obs0=obs.init(b), capacity=capacity, max_passes=max_passes,
+                             devices=devices)
     return _outputs(carry, acc, n_segments * cycles_per_segment * spc, n_poincare)
 
 
@@ -186,7 +187,7 @@ def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segm
     would be a padded batch of its own), the members sharing the stiffness run instead in batches of ``width`` of
     the per-member engine (:func:`member_engine_statistics`), when the padded groups would cost more than
     ``PER_MEMBER_PADDING`` times the members. ``per_member`` forces the choice (None: as described). ``devices``:
-    local devices the shared engine splits each batch across (default all; the per-member engine runs on one).
+    local devices either engine splits each batch across (default all).
     Returns host arrays in the members' order."""
     b = int(np.shape(models.eta)[0])
     out: dict = {}
@@ -211,10 +212,7 @@ def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segm
     padded = sum(-(-g.size // width) * width for g in groups)
     use_members = per_member if per_member is not None else padded > PER_MEMBER_PADDING * max(b, width)
     for idx in (_stiffness_groups(models) if use_members else groups):
-        if use_members:
-            run(idx, member_engine_statistics)
-        else:
-            run(idx, affine_member_statistics, devices=devices)
+        run(idx, member_engine_statistics if use_members else affine_member_statistics, devices=devices)
     return out
 
 

@@ -23,6 +23,9 @@ another: every operation is per member, the buffer skips non-finite members).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -32,6 +35,7 @@ from .affine_crossing import resolve_step
 from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, branch_coordinates,
                             default_capacity)
 from .affine_maps import stiffness_values
+from .member_devices import member_devices, sharded
 from .member_setup import MemberSetup, member_setup
 from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables, taylor_series
 from .._validation import check_choice, check_int, check_positive, finite_float
@@ -70,6 +74,13 @@ class MemberArrays(eqx.Module):
     k1: jax.Array
     omega_cycle: jax.Array
     degree: int = eqx.field(static=True)
+
+    def member_axes(self) -> "MemberArrays":
+        """The member axis ``N`` of every leaf (None: shared), for splitting a run across devices."""
+        step = ("ab", "pm", "rho_ab", "rho_p", "nodes_ab", "nodes_q", "fine_ab", "fine_q", "weights")
+        member = ("eta", "zeta", "zeta_gap", "period", "mean", "amps", "phases")
+        return dataclasses.replace(self, **{n: 1 for n in step}, **{n: 0 for n in member},
+                                   **{n: None for n in ("s0", "sigma", "k0", "k1", "omega_cycle")})
 
 
 def member_arrays(st: MemberSetup, pattern: CyclePattern, *, nodes: int = 8, detect_nodes: int = 3) -> MemberArrays:
@@ -197,9 +208,8 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
     return (z_new, v_new, code, ncross, nmulti, ngraze, nbuf, jnp.maximum(pmax, passes))
 
 
-@eqx.filter_jit
-def stream_members(z0, v0, arr: MemberArrays, pinion, wheel, observer, obs0, sample, k_end, max_passes,
-                   max_iterations, first, *, n_steps: int, steps: int, p: int, spc: int, capacity: int):
+def _stream_members(z0, v0, arr: MemberArrays, pinion, wheel, observer, obs0, sample, k_end, max_passes,
+                    max_iterations, first, *, n_steps: int, steps: int, p: int, spc: int, capacity: int):
     """Run ``n_steps`` grid steps from the start of cycle ``first``, calling ``observer`` after every step as
     :func:`rattlejax._solver.affine_stream.stream_affine` does (``observer`` may be None)."""
     z1, z2 = pinion.shape[1], wheel.shape[1]
@@ -222,15 +232,38 @@ def stream_members(z0, v0, arr: MemberArrays, pinion, wheel, observer, obs0, sam
         return (eng, obs), None
 
     (eng, obs), _ = jax.lax.scan(step, (init_carry(z0, v0), obs0), jnp.arange(n_steps))
-    return eng, obs
+    return eng[:6] + (eng[6][None], eng[7][None]), obs
+
+
+stream_members = eqx.filter_jit(_stream_members)
+
+
+def _sharded_members(n_dev, arr, observer, obs0, statics):
+    """``_stream_members`` over ``n_dev`` device shares (cached per structure and static sizes)."""
+    obs_axes, acc_axes = observer.member_axes(obs0) if observer is not None else (None, None)
+    arr_axes = arr.member_axes()
+    key = (n_dev, jax.tree_util.tree_structure(arr), jax.tree_util.tree_structure(observer),
+           jax.tree_util.tree_structure(obs0), str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)),
+           str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)), statics)
+    if key not in _SHARDED:
+        fn = functools.partial(_stream_members, **dict(statics))
+        _SHARDED[key] = sharded(fn, n_dev, (0, 0, arr_axes, 0, 0, obs_axes, acc_axes, None, None, None, None, None),
+                                ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
+    return _SHARDED[key]
+
+
+_SHARDED: dict = {}
 
 
 def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samples_per_cycle: int = 0,
                 observer=None, obs0=None, first_cycle: int = 0, end_fraction: float = 0.0, nodes: int = 8,
-                detect_nodes: int = 3, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32):
+                detect_nodes: int = 3, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32,
+                devices: int | None = None):
     """Run ``st``'s members from the start of cycle ``first_cycle`` over ``n_cycles`` whole mesh cycles (each
     member's own) and then ``end_fraction`` of one more; ``observer`` as in ``stream_members`` (its sample index
-    counts ``samples_per_cycle`` samples per cycle, which are step ends). Returns ``(carry, obs)``."""
+    counts ``samples_per_cycle`` samples per cycle, which are step ends). The step loop is split across
+    ``devices`` local devices (:mod:`rattlejax._solver.member_devices`; default all, at least 64 members each;
+    an observer must name its member axes, ``member_axes``). Returns ``(carry, obs)``."""
     spc = int(samples_per_cycle)
     extra = list(np.arange(1, spc) / spc) if spc else []
     if end_fraction > 0:
@@ -250,16 +283,27 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     b = st.b
     pin = np.zeros((b, 1)) if st.pinion is None else st.pinion
     whe = np.zeros((b, 1)) if st.wheel is None else st.wheel
-    y0 = jnp.asarray(y0, dtype=jnp.float64)
-    return stream_members(y0[:, 0], y0[:, 1], arr, jnp.asarray(pin), jnp.asarray(whe), observer, obs0,
-                          jnp.asarray(sample, jnp.int32), jnp.asarray(k_end), jnp.asarray(max_passes, jnp.int32),
-                          jnp.asarray(max_iterations, jnp.int32), jnp.asarray(first_cycle, jnp.int32),
-                          n_steps=n_steps, steps=J, p=st.p, spc=max(spc, 1), capacity=default_capacity(b, capacity))
+    y0 = np.asarray(y0, dtype=np.float64)
+    n_dev = member_devices(b, devices) if observer is None or hasattr(observer, "member_axes") else 1
+    if n_dev > 1 and b % n_dev:
+        n_dev = 1  # batches come in a fixed width; an odd one runs on one device
+    statics = (("n_steps", n_steps), ("steps", J), ("p", st.p), ("spc", max(spc, 1)),
+               ("capacity", default_capacity(b // n_dev, capacity)))
+    args = (y0[:, 0], y0[:, 1], arr, np.asarray(pin), np.asarray(whe), observer, obs0, np.asarray(sample, np.int32),
+            np.asarray(k_end), np.int32(max_passes), np.int32(max_iterations), np.int32(first_cycle))
+    if n_dev == 1:
+        eng, obs = stream_members(*(jnp.asarray(a) if isinstance(a, (np.ndarray, np.generic)) else a for a in args),
+                                  **dict(statics))
+    else:
+        run, place = _sharded_members(n_dev, arr, observer, obs0, statics)
+        eng, obs = run(*place(args))
+        eng, obs = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), (eng, obs))
+    return eng[:6] + (eng[6].reshape(()), eng[7].reshape(())), obs
 
 
 def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 16, y0=None,
                          nodes: int = 8, detect_nodes: int = 3, capacity: int | None = None, max_passes: int = 8,
-                         max_iterations: int = 32) -> AffineResult:
+                         max_iterations: int = 32, devices: int | None = None) -> AffineResult:
     """Final states of a batch of Eq. 7 members after ``t1`` from rest (or ``y0``), each with its own coefficients.
 
     Args:
@@ -273,7 +317,8 @@ def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_p
         steps_per_mesh: grid steps per mesh period (Eq. 8 kinks added); speed only, every step is exact.
         nodes (``M``), detect_nodes (``K``): node intervals per step for the crossing search and interior nodes of
             the safe test (``M`` a multiple of ``K + 1``); capacity, max_passes, max_iterations: the crossing
-            buffer as in :func:`rattlejax.solve_affine`.
+            buffer as in :func:`rattlejax.solve_affine`; devices: local devices the step loop is split across
+            (as :func:`rattlejax.solve_affine`; the per-member tables are built on one).
 
     Returns:
         :class:`rattlejax.AffineResult` (``ys`` ``(B, 2)``, per-member ``code``, ``crossings``,
@@ -305,7 +350,7 @@ def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_p
     y0 = np.zeros((b, 2)) if y0 is None else np.asarray(y0, dtype=np.float64).reshape((b, 2))
     eng, _ = run_members(st, y0, whole, steps_per_mesh=steps_per_mesh, end_fraction=frac, nodes=nodes,
                          detect_nodes=detect_nodes, capacity=capacity, max_passes=max_passes,
-                         max_iterations=max_iterations)
+                         max_iterations=max_iterations, devices=devices)
     z, v, code, nc, nm, ng, nbuf, pmax = eng
     ys = jnp.stack([z, v], -1)
     if single:
