@@ -19,7 +19,7 @@ amplifies any error ~1e3-fold within one period), each member with its own unifo
 Writes ``results/peers.json`` (with ``speedup_vs_numba`` and ``speedup_vs_scipy_lsoda``: time at matched
 error 1e-6, interpolated in log-log between measured points) and ``results/work_precision.png``.
 Usage: ``python benchmarks/peers.py [--quick] [--n 1000] [--methods affine,numba] [--all-members] [--repeats 5]
-[--horizon 1] [--affine-settings 24,48] [--numba-tolerances 1e-10,1e-11] [--tag NAME]``; XLA settings are read
+[--horizon 1] [--affine-settings 24,48] [--numba-tolerances 1e-10,1e-11] [--tag NAME] [--replot TAG]``; XLA settings are read
 from ``XLA_FLAGS`` and recorded in the JSON, with the load average.
 """
 
@@ -302,7 +302,14 @@ def main(argv=None):
     ap.add_argument("--numba-tolerances", default=None, help="comma-separated tolerances of the numba peer")
     ap.add_argument("--no-interleave", action="store_true", help="skip the interleaved ratio (long runs)")
     ap.add_argument("--tag", default=None, help="results file peers_<tag>.json (default: peers / peers_quick)")
+    ap.add_argument("--replot", default=None, help="only redraw the figure of results/peers_<REPLOT>.json")
     args = ap.parse_args(argv)
+    if args.replot:
+        import json
+
+        name = f"peers_{args.replot}"
+        print("wrote", plot(json.loads((HERE / "results" / f"{name}.json").read_text()), name))
+        return
     chosen = set(args.methods.split(","))
     if chosen - set(METHODS):
         ap.error(f"unknown methods {sorted(chosen - set(METHODS))}; choose from {METHODS}")
@@ -391,20 +398,31 @@ def main(argv=None):
                                    "speedup_affine_vs_numba")})
     name = f"peers_{args.tag}" if args.tag else ("peers_quick" if q else "peers")
     save(name, payload)
+    plot(payload, name)
+
+
+def plot(payload: dict, name: str) -> Path:
+    """The work-precision figure of a ``peers.py`` result (``results/<name>_work_precision.png``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 5.5), constrained_layout=True)
-    for k, rows in wp.items():
-        ax.loglog([r["error"] for r in rows], [r["wall_s"] for r in rows], "o-", label=k)
+    for k, rows in payload["work_precision"].items():
+        ax.loglog([max(r["error"], 1e-13) for r in rows], [r["wall_s"] for r in rows], "o-", label=k)
     ax.axvline(TARGET, color="k", ls=":", lw=0.8)
-    ax.set(xlabel="achieved error (max relative, final state)", ylabel=f"wall time for N = {n} [s]",
-           title=f"work-precision, {machine()['cpu_count']}-core CPU, {payload['problem']}")
+    over = "all members with a reference" if payload.get("error_over_all_members") else "a member subset"
+    flags = payload.get("xla_flags") or "no XLA flags"
+    ax.set(xlabel=f"achieved error (max relative, final state, over {over})",
+           ylabel=f"wall time for N = {payload['n_members']} [s]")
+    ax.set_title(f"work-precision, {payload.get('machine', machine())['cpu_count']}-core CPU\n{payload['problem']}\n{flags}",
+                 fontsize=9)
     ax.legend(fontsize=7)
-    fig.savefig(HERE / "results" / f"{name}_work_precision.png", dpi=110)
-
+    out = HERE / "results" / f"{name}_work_precision.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
 
 if __name__ == "__main__":
     main()

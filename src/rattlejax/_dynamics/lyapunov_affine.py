@@ -45,6 +45,7 @@ import numpy as np
 
 from .._solver.affine_engine import advance, default_capacity, engine_setup, init_carry, shared_groups
 from .._solver.affine_stream import cycle_tables
+from .._solver.member_devices import member_devices, sharded
 from .._validation import check_choice, check_int, finite_float
 from .lyapunov_result import LyapunovResult, estimates
 
@@ -73,10 +74,9 @@ def _row(xs, row):
     return jax.tree_util.tree_map(lambda a: jax.lax.dynamic_index_in_dim(a, row, keepdims=False), xs)
 
 
-@eqx.filter_jit
 def _state_run(z0, v0, eta, pinion, wheel, xs, max_passes, max_iterations, *, n_cycles: int, steps: int, p: int,
                capacity: int):
-    """The transient: ``n_cycles`` mesh cycles from ``t* = 0``, state only; returns the engine carry."""
+    """The transient: ``n_cycles`` mesh cycles from ``t* = 0``, state only; returns ``(z, v, code)``."""
     error = _errors_at(pinion, wheel)
 
     def cycle(carry, n):
@@ -88,15 +88,14 @@ def _state_run(z0, v0, eta, pinion, wheel, xs, max_passes, max_iterations, *, n_
 
         return jax.lax.scan(step, carry, jnp.arange(steps))[0], None
 
-    return jax.lax.scan(cycle, init_carry(z0, v0), jnp.arange(n_cycles))[0]
+    return jax.lax.scan(cycle, init_carry(z0, v0), jnp.arange(n_cycles))[0][:3]
 
 
-@eqx.filter_jit
 def _tangent_run(z0, v0, q0, eta, pinion, wheel, xs, max_passes, max_iterations, first, *, n_intervals: int,
                  steps: int, p: int, capacity: int):
     """``n_intervals`` mesh cycles from the start of cycle ``first`` for ``B`` members and their tangents ``q0``
-    ``(B, 2, k)``; returns the final engine carry (of the ``k B`` replicas) and the per-cycle ``log|R_ii|``
-    ``(n_intervals, B, k)``.
+    ``(B, 2, k)``; returns the members' result codes ``(B,)`` (a flag on any replica fails the member: their primal
+    steps are identical) and the per-cycle ``log|R_ii|`` ``(n_intervals, B, k)``.
 
     Each member runs as ``k`` identical replicas, each with one tangent (a plain jvp of the step): this compiles
     about twice as fast as a ``vmap`` of the jvp over the tangents (measured: 47 s against 106 s on a loaded
@@ -124,7 +123,18 @@ def _tangent_run(z0, v0, q0, eta, pinion, wheel, xs, max_passes, max_iterations,
         return (eng, qn * jnp.sign(d)[:, None, :]), jnp.log(jnp.abs(d))
 
     (eng, _), logs = jax.lax.scan(cycle, (init_carry(tile(z0), tile(v0)), q0), jnp.arange(n_intervals))
-    return eng, logs
+    codes = eng[2].reshape(k, b)
+    return functools.reduce(jnp.bitwise_or, [codes[j] for j in range(k)]), logs
+
+
+@functools.lru_cache(maxsize=32)
+def _runners(n_dev: int, statics_state: tuple, statics_tangent: tuple):
+    """The jitted transient and tangent runs, split across ``n_dev`` devices (one share of members each)."""
+    state = sharded(functools.partial(_state_run, **dict(statics_state)), n_dev,
+                    (0, 0, 0, 0, 0, None, None, None), (0, 0, 0))
+    tangent = sharded(functools.partial(_tangent_run, **dict(statics_tangent)), n_dev,
+                      (0, 0, 0, 0, 0, 0, None, None, None, None), (0, 1))
+    return state, tangent
 
 
 #: relative shift of a start exactly on a backlash boundary at zero velocity into the branch it enters
@@ -192,7 +202,7 @@ def _cycles(value: float, setup, unit: str) -> float:
 
 def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: str = "excitation", k: int = 1,
                     y0=None, n_blocks: int = 10, steps_per_mesh: int = STEPS_PER_MESH, capacity: int | None = None,
-                    max_passes: int = 8, max_iterations: int = 32) -> LyapunovResult:
+                    max_passes: int = 8, max_iterations: int = 32, devices: int | None = None) -> LyapunovResult:
     """The first ``k`` Lyapunov exponents of every member of an Eq. 7 ensemble by the exact affine engine.
 
     Method: module docstring (:mod:`rattlejax._dynamics.lyapunov_affine`): the state and ``k`` tangent vectors of
@@ -214,6 +224,8 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
         steps_per_mesh: engine steps per mesh period (default 16; the kinks are added); exactness does not
             depend on it. ``capacity``, ``max_passes``, ``max_iterations``: the crossing buffer, as in
             :func:`rattlejax.solve_affine`.
+        devices: local devices the members are split across (as :func:`rattlejax.solve_affine`: default all, at
+            least 64 members each).
 
     Returns:
         :class:`rattlejax.LyapunovResult` with leading shape ``(B,)`` (numpy arrays), exponents per unit ``t*``,
@@ -255,25 +267,28 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
     q0 = np.broadcast_to(np.eye(2, k), (b, 2, k))
     for (idx, st), (tab, xs) in zip(groups, _common_tables([st for _, st in groups], spc)):
         nb = idx.size
-        cap = default_capacity(nb, capacity)
+        n_dev = member_devices(nb, devices)
+        if n_dev > 1 and nb % n_dev:
+            n_dev = 1  # an odd group runs on one device
         pin = np.zeros((nb, 1)) if st.pinion is None else st.pinion
         whe = np.zeros((nb, 1)) if st.wheel is None else st.wheel
-        y = jnp.asarray(y0[idx])
-        passes, iters = jnp.asarray(max_passes, jnp.int32), jnp.asarray(max_iterations, jnp.int32)
+        statics = (("steps", tab.steps), ("p", tab.p))
+        (state, place_s), (tangent, place_t) = _runners(
+            n_dev, statics + (("n_cycles", transient_cycles), ("capacity", default_capacity(nb // n_dev, capacity))),
+            statics + (("n_intervals", n_intervals), ("capacity", default_capacity(k * nb // n_dev, capacity))))
+        host = lambda a: np.asarray(a)  # noqa: E731  (sharded results back as plain arrays)
+        y = np.asarray(y0[idx])
+        passes, iters = np.int32(max_passes), np.int32(max_iterations)
         code_g = np.zeros(nb, np.int64)
         if transient_cycles:
-            carry = _state_run(y[:, 0], y[:, 1], jnp.asarray(st.eta), jnp.asarray(pin), jnp.asarray(whe), xs, passes,
-                               iters, n_cycles=transient_cycles, steps=tab.steps, p=tab.p, capacity=cap)
-            y = jnp.stack([carry[0], carry[1]], -1)
-            code_g |= np.asarray(carry[2])
-        y = jnp.asarray(_off_grazing_start(np.asarray(y), st, transient_cycles))
-        eng, lg = _tangent_run(y[:, 0], y[:, 1], jnp.asarray(q0[idx]), jnp.asarray(st.eta), jnp.asarray(pin),
-                               jnp.asarray(whe), xs, passes, iters, jnp.asarray(transient_cycles, jnp.int32),
-                               n_intervals=n_intervals, steps=tab.steps, p=tab.p,
-                               capacity=default_capacity(k * nb, capacity))
-        # the replicas' primal steps are identical; a flag on any of them (e.g. a full buffer) fails the member
-        code[idx] = code_g | np.bitwise_or.reduce(np.asarray(eng[2]).reshape(k, nb), axis=0)
-        logs[idx] = np.moveaxis(np.asarray(lg), 0, 1)
+            z, v, c = state(*place_s((y[:, 0], y[:, 1], st.eta, pin, whe, xs, passes, iters)))
+            y = np.stack([host(z), host(v)], -1)
+            code_g |= host(c)
+        y = _off_grazing_start(y, st, transient_cycles)
+        c, lg = tangent(*place_t((y[:, 0], y[:, 1], np.asarray(q0[idx]), st.eta, pin, whe, xs, passes,
+                                             iters, np.int32(transient_cycles))))
+        code[idx] = code_g | host(c)
+        logs[idx] = np.moveaxis(host(lg), 0, 1)
     ok = (code == 0) & np.all(np.isfinite(logs), axis=(1, 2))
     # per member (vmap): a failed member's NaN stays in its own estimates
     res = _estimates_batch(jnp.asarray(logs), st0.period, jnp.asarray(ok), n_blocks=n_blocks)
