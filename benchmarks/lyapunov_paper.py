@@ -128,9 +128,9 @@ def engines_section(quick: bool) -> dict:
     res = {}
     for name, settings in runs.items():
         walls = []
-        # two calls each (the first includes compilation); diffrax once in the full run (its compilation is a
-        # small part of its first call, and a second call takes minutes)
-        for _ in range(2 if (quick or name == "affine") else 1):
+        # two calls each: the first includes compilation (diffrax's second call took 8.3 s on the quiet 2-core
+        # machine; under load it took minutes, when this ran diffrax once)
+        for _ in range(2):
             t = time.perf_counter()
             res[name] = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=d_map, transient=tr_map, k=2,
                                         solver=settings)
