@@ -39,11 +39,12 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
 import jax  # noqa: E402
+import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import rattlejax as rj  # noqa: E402
 from _common import machine, save, timed  # noqa: E402
-from rattlejax import realisation_key, solve_event_rk, stack_models, with_pitch  # noqa: E402
+from rattlejax import realisation_key, solve_event_rk, with_pitch  # noqa: E402
 from rattlejax._solver.event_rk import steps_for  # noqa: E402
 from rattlejax import solve_affine  # noqa: E402
 from rattlejax import SolveConfig, solve_traced  # noqa: E402
@@ -56,11 +57,47 @@ NUMBA_TOLERANCES = [1e-8, 1e-9, 1e-10, 1e-11, 1e-12]
 AFFINE_SETTINGS = [24, 32, 48, 64]
 
 
+class Members:
+    """The benchmark's members as arrays (indexable like a list of models): building 10^5 models one by one, and
+    stacking them, took longer than the runs. Member ``r`` has the pitch deviations of realisation ``r`` of seed 0
+    (the same draws as ``PitchDeviations.uniform`` one member at a time)."""
+
+    def __init__(self, base, pinion, wheel):
+        self.base, self.pinion, self.wheel = base, np.asarray(pinion), np.asarray(wheel)
+
+    def __len__(self):
+        return self.pinion.shape[0]
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return Members(self.base, self.pinion[i], self.wheel[i])
+        return with_pitch(self.base, rj.PitchDeviations(jnp.asarray(self.pinion[i]), jnp.asarray(self.wheel[i])))
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    @property
+    def zeta(self):
+        return np.full(len(self), float(self.base.zeta))
+
+    @property
+    def eta(self):
+        return np.full(len(self), float(self.base.eta))
+
+    def stacked(self):
+        """The members as one stacked model (leading axis N)."""
+        n = len(self)
+        arrays = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)) if eqx.is_array(x) else x,
+                                        self.base)
+        return with_pitch(arrays, rj.PitchDeviations(jnp.asarray(self.pinion), jnp.asarray(self.wheel)))
+
+
 def members(n: int, zeta: float):
     base = rj.GearRattle1DOF.paper_fig4(zeta=zeta, pitch_errors=False)
     gear = rj.default_gear_pair()
-    draw = lambda r: rj.PitchDeviations.uniform(realisation_key(0, r), gear.z1, gear.z2, 0.5, 0.6)  # noqa: E731
-    return base, [with_pitch(base, draw(r)) for r in range(n)]
+    draw = jax.jit(jax.vmap(lambda r: rj.PitchDeviations.uniform(realisation_key(0, r), gear.z1, gear.z2, 0.5, 0.6)))
+    pd = draw(jnp.arange(n))
+    return base, Members(base, pd.pinion, pd.wheel)
 
 
 REFERENCE_TIMEOUT_S = 60
@@ -189,10 +226,7 @@ def run_numba(ms, n_sub, settings, t_end, repeats=2):
     base = ms[0]
     period, eps = float(base.mesh_period), float(base.stiffness.eps_alpha)
     br = breakpoints(period, eps, t_end)
-    zeta = np.array([float(m.zeta) for m in ms])
-    eta = np.array([float(m.eta) for m in ms])
-    pin = np.stack([np.asarray(m.pitch.pinion) for m in ms])
-    whl = np.stack([np.asarray(m.pitch.wheel) for m in ms])
+    zeta, eta, pin, whl = ms.zeta, ms.eta, ms.pinion, ms.wheel
     amps, w1 = np.asarray(base.amplitudes), float(base.excitation_frequency)
     t = time.perf_counter()
     solve_members(br, zeta[:2], eta[:2], pin[:2], whl[:2], eps, period, amps, w1, 1e-6, 1e-6)
@@ -252,10 +286,7 @@ def interleaved_ratio(batch, ms, wp, t_end, repeats, horizon=1.0):
     base = ms[0]
     period, eps = float(base.mesh_period), float(base.stiffness.eps_alpha)
     br = breakpoints(period, eps, t_end)
-    zeta = np.array([float(m.zeta) for m in ms])
-    eta = np.array([float(m.eta) for m in ms])
-    pin = np.stack([np.asarray(m.pitch.pinion) for m in ms])
-    whl = np.stack([np.asarray(m.pitch.wheel) for m in ms])
+    zeta, eta, pin, whl = ms.zeta, ms.eta, ms.pinion, ms.wheel
     amps, w1 = np.asarray(base.amplitudes), float(base.excitation_frequency)
     t_aff, t_num = [], [[] for _ in pair]
     for _ in range(repeats):
@@ -319,7 +350,7 @@ def main(argv=None):
     base, ms = members(n, zeta)
     t_end = float(base.excitation_period) * args.horizon
     n_cycles = int(math.ceil(t_end / float(base.mesh_period))) + 2
-    batch = stack_models(ms)
+    batch = ms.stacked()
     t = time.perf_counter()
     n_ref = (args.ref_members or n) if args.all_members else n_sub
     ref = references(ms[:n_ref], t_end, processes=(os.cpu_count() or 1) if args.all_members else 1,
@@ -347,7 +378,7 @@ def main(argv=None):
                                                                 "tsit5", t_end, n_cycles)
     if "kvaerno5" in chosen:
         nk = min(n, 100)
-        kv = run_diffrax(stack_models(ms[:nk]), n_sub, [1e-8] if q else [1e-8, 1e-10], "kvaerno5", t_end, n_cycles)
+        kv = run_diffrax(ms[:nk].stacked(), n_sub, [1e-8] if q else [1e-8, 1e-10], "kvaerno5", t_end, n_cycles)
         for r in kv:
             r["wall_s"] *= n / nk
             r["scaled_from"] = nk

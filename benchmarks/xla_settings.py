@@ -46,7 +46,7 @@ def worker(ns, repeats):
     rows = []
     for n in ns:
         _, ms = members(n, 0.05)
-        batch = rj.stack_models(ms)
+        batch = ms.stacked()
         t = time.perf_counter()
         jax.block_until_ready(rj.solve_affine(batch, 1.0).ys)
         first = time.perf_counter() - t

@@ -278,6 +278,41 @@ if perf.exists():
     ax.axvline(1e-6, color="k", ls=":", lw=0.8)
     ax.set(xlabel="achieved error", ylabel="wall time [s] (N = 1000 members)", title="work-precision"); ax.legend(fontsize=7)
     plt.show()"""),
+        ("md", """## The exact affine engine against numba (issue 16)
+
+`benchmarks/peers.py --methods affine,numba --all-members` runs the affine engine (`rj.solve_affine`, exact per
+step) and the numba Dormand-Prince `prange` loop in one process. The worst error is over every member that has
+an event-located reference. The runs below differ in their XLA settings (one device, or two host devices, one per
+core) and in N. Ratio: numba's time at matched error 1e-6 (interpolated between its tolerances) over the engine's
+time."""),
+        ("code", """runs = [("peers_affine_numba_1dev_v5.json", "N = 1000, one device"),
+        ("peers_affine_numba_2dev_v5.json", "N = 1000, two host devices"),
+        ("peers_scaling_n10000_2dev_v5.json", "N = 10^4, two host devices"),
+        ("peers_scaling_n100000_2dev_v5.json", "N = 10^5, two host devices")]
+fig, ax = plt.subplots(figsize=(7, 4.5))
+for fname, label in runs:
+    f = res / fname
+    if not f.exists():
+        continue
+    d = json.loads(f.read_text())
+    wp = d["work_precision"]
+    aff = min(r["wall_s"] for r in wp["rattlejax affine"])
+    num = [(r["error"], r["wall_s"]) for r in wp["numba dopri5 prange"]]
+    ratio = d.get("speedup_affine_vs_numba")
+    print(f"{label:28s} affine {aff:.3g} s (worst error {max(r['error'] for r in wp['rattlejax affine']):.1e}); "
+          f"numba {[f'err {e:.1e}: {w:.3g} s' for e, w in num]}; ratio {ratio and round(ratio, 1)}")
+    n = d["n_members"]
+    ax.loglog([n], [aff / n * 1e6], "o", label=f"affine, {label}")
+    ax.loglog([n], [min(w for _, w in num) / n * 1e6], "s", label=f"numba (loosest run), {label}")
+ax.set(xlabel="members N", ylabel="wall time per member [us] (one excitation period)",
+       title="time per member: affine engine and numba")
+ax.legend(fontsize=6)
+plt.show()
+thr = sorted(res.glob("ensemble_throughput_2dev*.json"))
+for f in thr:
+    d = json.loads(f.read_text())
+    print(f.name, {k: round(d[k]["member_periods_per_s"]) for k in ("affine", "diffrax")},
+          "ratio", round(d["speedup_affine_vs_diffrax"], 1))"""),
         ("code", """scal = res / "scaling.json"
 if scal.exists():
     data = json.loads(scal.read_text())

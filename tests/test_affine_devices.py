@@ -92,3 +92,19 @@ def test_lyapunov_exponents_on_two_devices_equal_one(two_devices):
     np.testing.assert_allclose(r["ltwo"], r["lone"], rtol=0, atol=1e-10)
     # Liouville for Eq. 7 (damping in contact and gap): the two exponents sum to -2 zeta = -0.1 per unit t*
     np.testing.assert_allclose(r["lone"].sum(-1), -0.1, atol=1e-8)
+
+
+def test_a_batch_run_in_chunks_equals_one_call(monkeypatch):
+    from rattlejax._solver import affine_engine
+
+    base = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    gear = rj.default_gear_pair()
+    batch = rj.stack_models([rj.with_pitch(base, rj.PitchDeviations.uniform(rj.realisation_key(0, r), gear.z1,
+                                                                            gear.z2, 0.5, 0.6)) for r in range(40)])
+    whole = rj.solve_affine(batch, 0.25, poincare=True)
+    monkeypatch.setattr(affine_engine, "MAX_SHARE", 16)  # 40 members: 3 chunks of 14 (2 padding copies)
+    parts = rj.solve_affine(batch, 0.25, poincare=True)
+    np.testing.assert_allclose(parts.ys, whole.ys, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(parts.poincare, whole.poincare, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(parts.crossings, whole.crossings)
+    assert parts.ys.shape == (40, 2) and int(np.sum(np.asarray(whole.crossings) > 0)) >= 35  # they rattle

@@ -353,6 +353,9 @@ def _runner(n_dev: int, capacity: int, poincare_mask):
                    (0, 0, 0, 0, 0, "sum", "max", None if poincare_mask is None else 1))
 
 
+#: members per device in one call of the step loop (larger batches run in chunks of this size)
+MAX_SHARE = 4096
+
 #: largest table set kept by :func:`_grid_tables` (bytes): long horizons are built each call, not held
 TABLE_CACHE_BYTES = 64 * 2 ** 20
 
@@ -445,8 +448,14 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
     if y0.shape != (b, 2):
         raise ValueError(f"y0 has shape {y0.shape}; expected ({b}, 2)")
     n_dev = member_devices(b, devices)
-    b_pad = -(-b // n_dev) * n_dev
-    capacity = default_capacity(b_pad // n_dev, capacity)
+    # batches beyond MAX_SHARE members per device run as equal sequential chunks (the same members per chunk, so
+    # one compilation): larger shares outgrow the caches (per member on two host devices: 59 us at N = 10^3 and
+    # 58 us at 10^4 in one call; at 10^5, 95 us in one call, 73 us in chunks of 8192 per device, 70-73 us in
+    # chunks of 2048-4096)
+    n_chunks = max(1, -(-b // (MAX_SHARE * n_dev)))
+    width = -(-b // (n_chunks * n_dev)) * n_dev
+    b_pad = width * n_chunks
+    capacity = default_capacity(width // n_dev, capacity)
     ends = grid.t0 + grid.h
     mask = None
     ptimes = None
@@ -455,13 +464,21 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
         on = np.isclose(ends, k * period, rtol=0, atol=1e-9 * period) | (np.arange(ends.size) == ends.size - 1)
         mask, ptimes = tuple(np.flatnonzero(on).tolist()), tuple(ends[on].tolist())
     run, place = _runner(n_dev, capacity, mask)
-    args = place((pad_members(y0[:, 0], b_pad), pad_members(y0[:, 1], b_pad), pad_members(eta_all, b_pad),
-                  pad_members(E, b_pad, axis=1), xs, np.int32(max_passes), np.int32(max_iterations)))
-    ys, code, nc, nm, ng, nbuf, pmax, pc = run(*(jnp.asarray(a) if isinstance(a, np.ndarray) else a
-                                                 for a in args))
-    if n_dev > 1:  # back on one device as ordinary arrays (an explicitly sharded one cannot be sliced to b)
-        ys, code, nc, nm, ng, nbuf, pmax, pc = jax.tree_util.tree_map(
-            lambda a: jnp.asarray(np.asarray(a)), (ys, code, nc, nm, ng, nbuf, pmax, pc))
+    cols = [pad_members(y0[:, 0], b_pad), pad_members(y0[:, 1], b_pad), pad_members(eta_all, b_pad),
+            pad_members(E, b_pad, axis=1)]
+    parts = []
+    for c in range(n_chunks):
+        sl = slice(c * width, (c + 1) * width)
+        args = place((cols[0][sl], cols[1][sl], cols[2][sl], cols[3][:, sl], xs, np.int32(max_passes),
+                      np.int32(max_iterations)))
+        out = run(*(jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in args))
+        if n_dev > 1:  # back on one device as ordinary arrays (an explicitly sharded one cannot be sliced to b)
+            out = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), out)
+        parts.append(out)
+    ys, code, nc, nm, ng = (jnp.concatenate([p[i] for p in parts]) for i in range(5))
+    nbuf = sum(p[5].reshape(()) for p in parts)
+    pmax = jnp.max(jnp.stack([p[6].reshape(()) for p in parts]))
+    pc = None if mask is None else jnp.concatenate([p[7] for p in parts], axis=1)
     if b_pad != b:
         ys, code, nc, nm, ng = ys[:b], code[:b], nc[:b], nm[:b], ng[:b]
         pc = None if pc is None else pc[:, :b]
