@@ -284,7 +284,8 @@ if perf.exists():
 step) and the numba Dormand-Prince `prange` loop in one process. The worst error is over every member that has
 an event-located reference. The runs below differ in their XLA settings (one device, or two host devices, one per
 core) and in N. Ratio: numba's time at matched error 1e-6 (interpolated between its tolerances) over the engine's
-time."""),
+time. At N >= 10^4 numba ran at 1e-11 only, so the ratio there is at that tolerance: about 1.4x the matched one
+(at N = 1000 numba's time at 1e-6 was 0.72 of its time at 1e-11)."""),
         ("code", """runs = [("peers_affine_numba_1dev_v5.json", "N = 1000, one device"),
         ("peers_affine_numba_2dev_v5.json", "N = 1000, two host devices"),
         ("peers_scaling_n10000_2dev_v5.json", "N = 10^4, two host devices"),
