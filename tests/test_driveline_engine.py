@@ -95,3 +95,48 @@ def test_bad_input_is_refused_before_compiling():
                              rj.periodic_rattle_driveline(engine=rj.EngineTorque(speed=2 * np.pi * 14, amplitudes=[90.0, 22.5]))])
     with pytest.raises(ValueError, match="engine"):
         rj.solve_driveline_ensemble(other, 0.01)
+
+
+DEVICES_SCRIPT = """
+import json, sys
+import numpy as np, jax, jax.numpy as jnp, equinox as eqx
+import rattlejax as rj
+sys.path.insert(0, sys.argv[1])
+from test_driveline_engine import members, starts
+assert jax.local_device_count() == 2
+ms = members()
+stacked = rj.stack_models([ms[i % 3] for i in range(128)])  # two shares of 64
+poison = jnp.asarray(np.where(np.arange(128) % 3 == 2, np.nan, 1.0))
+stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked, stacked.params.mesh_damping * poison)
+y0 = np.tile(starts(ms), (43, 1))[:128]
+t1 = 0.1 * float(ms[0].excitation_period)
+one = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=64, method="dopri5", devices=1)
+two = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=64, method="dopri5")
+json.dump({"one": np.asarray(one.ys).tolist(), "two": np.asarray(two.ys).tolist(),
+           "code_one": np.asarray(one.code).tolist(), "code_two": np.asarray(two.code).tolist(),
+           "redone": np.asarray(one.redone).tolist()}, sys.stdout)
+"""
+
+
+def test_two_device_shares_equal_one_device():
+    """The engine split across two host devices (``jax.shard_map``) gives every member its one-device result."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    here = str(Path(__file__).resolve().parent)
+    proc = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, here], env=env, capture_output=True, text=True,
+                          timeout=900, cwd=here)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout.splitlines()[-1])
+    one, two = np.asarray(r["one"]), np.asarray(r["two"])
+    ok = np.arange(128) % 3 != 2
+    scale = np.abs(one[ok]).max(axis=0)
+    np.testing.assert_allclose(two[ok] / scale, one[ok] / scale, rtol=0, atol=1e-12)
+    assert r["code_two"] == r["code_one"]
+    assert all(c == CODE_NONFINITE for c, bad in zip(r["code_one"], ~ok) if bad)
+    assert all(c == 0 for c, good in zip(r["code_one"], ok) if good)
+    assert max(r["redone"]) > 0  # the buffer ran (contact changes) on both layouts

@@ -35,6 +35,7 @@ else is per member. Final states only (no Poincare samples or streamed statistic
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -42,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .member_devices import member_devices, sharded
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .._kernels.forcing import harmonic_sum
 from .._models.driveline import Driveline3DOF
@@ -269,6 +271,25 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
     return ys, code, redone, nsub, pmax
 
 
+def _share(model_arrays, y0, grid_arrays, k_tab, te_tab, atol_rel, rtol, redo_rtol, *, statics):
+    """``_run`` for one device share (the members' array leaves split, the static parts closed over)."""
+    model_static, grid_static, capacity, max_redo_steps, max_passes, smooth, method = statics
+    ys, code, redone, nsub, pmax = _run(eqx.combine(model_arrays, model_static), y0,
+                                        eqx.combine(grid_arrays, dict(grid_static)), k_tab, te_tab, atol_rel, rtol,
+                                        redo_rtol, capacity, max_redo_steps, max_passes, smooth, method)
+    return ys, code, redone, nsub, pmax[None]
+
+
+_SHARDED: dict = {}
+
+
+def _sharded_run(n_dev: int, statics: tuple):
+    if statics not in _SHARDED:
+        fn = functools.partial(_share, statics=statics)
+        _SHARDED[statics] = sharded(fn, n_dev, (0, 0, None, None, None, None, None, None), (0, 0, 0, 0, "max"))
+    return _SHARDED[statics]
+
+
 def solve_driveline_ensemble(
     model: Driveline3DOF,
     t1: float,
@@ -282,6 +303,7 @@ def solve_driveline_ensemble(
     capacity: int | None = None,
     max_redo_steps: int = 4000,
     method: str = "dopri8",
+    devices: int | None = None,
 ) -> DrivelineResult:
     """Integrate ``B`` Eq. 3 driveline members from ``t0`` to ``t1`` [s] on one fixed grid, redoing the member-steps
     that change a smooth piece of the model or fail the error test adaptively in a compacted buffer (see
@@ -303,6 +325,9 @@ def solve_driveline_ensemble(
         max_redo_steps: adaptive sub-steps per redo before the member is flagged (code 2).
         method: the fixed grid step, ``"dopri8"`` (Prince-Dormand 8(7), 14 stages; default) or ``"dopri5"``
             (Dormand-Prince 5(4), 7 stages); the redo is the same pair, adaptive.
+        devices: local devices the members are split across (``jax.shard_map``, one share each; default all, at
+            least 64 members per device, and only when they divide ``B``; see
+            :mod:`rattlejax._solver.member_devices`). ``capacity`` is then per share.
 
     Returns:
         :class:`DrivelineResult`.
@@ -322,8 +347,12 @@ def solve_driveline_ensemble(
     if jnp.ndim(model.params.inertia1) != 1:
         raise ValueError("model must be stacked: every array leaf with a leading member axis (rj.stack_models)")
     B = int(model.params.inertia1.shape[0])
-    capacity = max(8, B // 16) if capacity is None else check_int("capacity", capacity, lower=1)
-    capacity = min(capacity, B)
+    n_dev = member_devices(B, devices)
+    if n_dev > 1 and B % n_dev:
+        n_dev = 1  # members that do not divide into equal shares run on one device
+    b_share = B // n_dev
+    capacity = max(8, b_share // 16) if capacity is None else check_int("capacity", capacity, lower=1)
+    capacity = min(capacity, b_share)
     y0 = jnp.zeros((B, 6)) if y0 is None else jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
     stiffness, engine, period = shared_terms(model)
     starts, hs, cycle = step_grid(t0, t1, period, np.asarray(stiffness.kink_phases()), steps_per_mesh)
@@ -334,7 +363,18 @@ def solve_driveline_ensemble(
                 engine=engine, period=period)
     # tolerances traced (a new tolerance does not recompile); buffer sizes static
     tol = lambda v: jnp.asarray(float(v))  # noqa: E731
-    ys, code, redone, nsub, pmax = _run(model, y0, grid, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol),
-                                        capacity, max_redo_steps, max(1, -(-B // capacity)) + 1, smoothing_flags(model),
-                                        method)
+    max_passes = max(1, -(-b_share // capacity)) + 1
+    if n_dev == 1:
+        ys, code, redone, nsub, pmax = _run(model, y0, grid, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol),
+                                            capacity, max_redo_steps, max_passes, smoothing_flags(model), method)
+    else:
+        model_arrays, model_static = eqx.partition(model, eqx.is_array)
+        grid_arrays, grid_static = eqx.partition(grid, eqx.is_array)
+        statics = (model_static, tuple(sorted(grid_static.items())), capacity, max_redo_steps, max_passes,
+                   smoothing_flags(model), method)
+        run, place = _sharded_run(n_dev, statics)
+        out = run(*place((model_arrays, y0, grid_arrays, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol))))
+        # back on one device as ordinary arrays
+        ys, code, redone, nsub, pmax = (jnp.asarray(np.asarray(a)) for a in out)
+        pmax = pmax.reshape(())
     return DrivelineResult(ys=ys, code=code, redone=redone, redo_steps=nsub, passes_max=pmax, steps=len(starts))
