@@ -36,10 +36,11 @@ SCRIPT = textwrap.dedent("""
     for r, k0 in ((m1, "mone"), (m2, "mtwo")):
         for f in ("ys", "code", "crossings"):
             out[k0 + "_" + f] = np.asarray(getattr(r, f)).tolist()
-    # Lyapunov exponents by tangent propagation through the same engine: 128 members (two shares of 64), k = 2
+    # Lyapunov exponents by tangent propagation through the same engine: 128 members (two shares of 64); k = 1
+    # (the tangent compile of k = 2 doubled this test's time; Liouville's sum is tested in test_lyapunov_affine.py)
     sub = rj.stack_models([rj.with_pitch(base, draw(r)) for r in range(128)])
-    l1 = rj.lyapunov_affine(sub, duration=1.0, transient=0.5, k=2, devices=1)
-    l2 = rj.lyapunov_affine(sub, duration=1.0, transient=0.5, k=2)
+    l1 = rj.lyapunov_affine(sub, duration=1.0, transient=0.5, k=1, devices=1)
+    l2 = rj.lyapunov_affine(sub, duration=1.0, transient=0.5, k=1)
     out["lone"], out["ltwo"] = np.asarray(l1.exponents).tolist(), np.asarray(l2.exponents).tolist()
     out["lok"] = [bool(np.all(l1.success)), bool(np.all(l2.success))]
     json.dump(out, sys.stdout)
@@ -86,12 +87,12 @@ def test_per_member_engine_on_two_devices_equals_one(two_devices):
     assert r["mtwo_code"][7] == 4 and np.all(r["mtwo_code"][ok] == 0)
 
 
-def test_lyapunov_exponents_on_two_devices_equal_one(two_devices):
+def test_lyapunov_exponent_on_two_devices_equals_one(two_devices):
     r = two_devices
     assert r["lok"].all()
     np.testing.assert_allclose(r["ltwo"], r["lone"], rtol=0, atol=1e-10)
-    # Liouville for Eq. 7 (damping in contact and gap): the two exponents sum to -2 zeta = -0.1 per unit t*
-    np.testing.assert_allclose(r["lone"].sum(-1), -0.1, atol=1e-8)
+    # a damped periodic regime (zeta = 0.05): the largest exponent is negative, and above -2 zeta (the sum of both)
+    assert np.all(r["lone"][:, 0] < 0) and np.all(r["lone"][:, 0] > -0.1)
 
 
 def test_a_batch_run_in_chunks_equals_one_call(monkeypatch):

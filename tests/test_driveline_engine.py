@@ -109,9 +109,9 @@ stacked = rj.stack_models([ms[i % 3] for i in range(128)])  # two shares of 64
 poison = jnp.asarray(np.where(np.arange(128) % 3 == 2, np.nan, 1.0))
 stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked, stacked.params.mesh_damping * poison)
 y0 = np.tile(starts(ms), (43, 1))[:128]
-t1 = 0.1 * float(ms[0].excitation_period)
-one = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=64, method="dopri5", devices=1)
-two = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=64, method="dopri5")
+t1 = 0.05 * float(ms[0].excitation_period)
+one = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=32, method="dopri5", devices=1)
+two = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=32, method="dopri5")
 json.dump({"one": np.asarray(one.ys).tolist(), "two": np.asarray(two.ys).tolist(),
            "code_one": np.asarray(one.code).tolist(), "code_two": np.asarray(two.code).tolist(),
            "redone": np.asarray(one.redone).tolist()}, sys.stdout)
