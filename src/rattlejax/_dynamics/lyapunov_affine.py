@@ -267,28 +267,25 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
     q0 = np.broadcast_to(np.eye(2, k), (b, 2, k))
     for (idx, st), (tab, xs) in zip(groups, _common_tables([st for _, st in groups], spc)):
         nb = idx.size
-        n_dev = member_devices(nb, devices)
-        if n_dev > 1 and nb % n_dev:
-            n_dev = 1  # an odd group runs on one device
+        n_dev = member_devices(nb, devices, equal_shares=True)
         pin = np.zeros((nb, 1)) if st.pinion is None else st.pinion
         whe = np.zeros((nb, 1)) if st.wheel is None else st.wheel
         statics = (("steps", tab.steps), ("p", tab.p))
         (state, place_s), (tangent, place_t) = _runners(
             n_dev, statics + (("n_cycles", transient_cycles), ("capacity", default_capacity(nb // n_dev, capacity))),
             statics + (("n_intervals", n_intervals), ("capacity", default_capacity(k * nb // n_dev, capacity))))
-        host = lambda a: np.asarray(a)  # noqa: E731  (sharded results back as plain arrays)
         y = np.asarray(y0[idx])
         passes, iters = np.int32(max_passes), np.int32(max_iterations)
         code_g = np.zeros(nb, np.int64)
         if transient_cycles:
             z, v, c = state(*place_s((y[:, 0], y[:, 1], st.eta, pin, whe, xs, passes, iters)))
-            y = np.stack([host(z), host(v)], -1)
-            code_g |= host(c)
+            y = np.stack([np.asarray(z), np.asarray(v)], -1)
+            code_g |= np.asarray(c)
         y = _off_grazing_start(y, st, transient_cycles)
         c, lg = tangent(*place_t((y[:, 0], y[:, 1], np.asarray(q0[idx]), st.eta, pin, whe, xs, passes,
                                              iters, np.int32(transient_cycles))))
-        code[idx] = code_g | host(c)
-        logs[idx] = np.moveaxis(host(lg), 0, 1)
+        code[idx] = code_g | np.asarray(c)
+        logs[idx] = np.moveaxis(np.asarray(lg), 0, 1)
     ok = (code == 0) & np.all(np.isfinite(logs), axis=(1, 2))
     # per member (vmap): a failed member's NaN stays in its own estimates
     res = _estimates_batch(jnp.asarray(logs), st0.period, jnp.asarray(ok), n_blocks=n_blocks)

@@ -471,10 +471,7 @@ def solve_affine(models: GearRattle1DOF, t1: float, *, unit: str = "excitation",
         sl = slice(c * width, (c + 1) * width)
         args = place((cols[0][sl], cols[1][sl], cols[2][sl], cols[3][:, sl], xs, np.int32(max_passes),
                       np.int32(max_iterations)))
-        out = run(*(jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in args))
-        if n_dev > 1:  # back on one device as ordinary arrays (an explicitly sharded one cannot be sliced to b)
-            out = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), out)
-        parts.append(out)
+        parts.append(run(*args))
     ys, code, nc, nm, ng = (jnp.concatenate([p[i] for p in parts]) for i in range(5))
     nbuf = sum(p[5].reshape(()) for p in parts)
     pmax = jnp.max(jnp.stack([p[6].reshape(()) for p in parts]))

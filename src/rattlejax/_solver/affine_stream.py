@@ -149,9 +149,8 @@ def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samp
     pin = np.zeros((b, 1)) if setup.pinion is None else setup.pinion
     whe = np.zeros((b, 1)) if setup.wheel is None else setup.wheel
     y0 = np.asarray(y0, dtype=np.float64)
-    n_dev = member_devices(b, devices) if hasattr(observer, "member_axes") else 1
-    if n_dev > 1 and b % n_dev:
-        n_dev = 1  # the ensemble layer sends batches of a fixed width; an odd batch runs on one device
+    # the ensemble layer sends batches of a fixed width; an odd batch runs on one device
+    n_dev = member_devices(b, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
     statics = (("n_cycles", int(n_cycles)), ("steps", tab.steps), ("p", tab.p), ("spc", tab.samples_per_cycle),
                ("capacity", default_capacity(b // n_dev, capacity)))
     args = (y0[:, 0], y0[:, 1], np.asarray(setup.eta), np.asarray(pin), np.asarray(whe), tab.xs,
@@ -163,8 +162,6 @@ def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samp
     else:
         run, place = _stream_sharded(n_dev, observer, obs0, statics)
         eng, obs = run(*place(args))
-        # back on one device as ordinary arrays (the callers index and slice them)
-        eng, obs = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), (eng, obs))
     return eng[:6] + (eng[6].reshape(()), eng[7].reshape(())), obs
 
 

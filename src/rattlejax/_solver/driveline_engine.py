@@ -347,9 +347,7 @@ def solve_driveline_ensemble(
     if jnp.ndim(model.params.inertia1) != 1:
         raise ValueError("model must be stacked: every array leaf with a leading member axis (rj.stack_models)")
     B = int(model.params.inertia1.shape[0])
-    n_dev = member_devices(B, devices)
-    if n_dev > 1 and B % n_dev:
-        n_dev = 1  # members that do not divide into equal shares run on one device
+    n_dev = member_devices(B, devices, equal_shares=True)
     b_share = B // n_dev
     capacity = max(8, b_share // 16) if capacity is None else check_int("capacity", capacity, lower=1)
     capacity = min(capacity, b_share)
@@ -373,8 +371,7 @@ def solve_driveline_ensemble(
         statics = (model_static, tuple(sorted(grid_static.items())), capacity, max_redo_steps, max_passes,
                    smoothing_flags(model), method)
         run, place = _sharded_run(n_dev, statics)
-        out = run(*place((model_arrays, y0, grid_arrays, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol))))
-        # back on one device as ordinary arrays
-        ys, code, redone, nsub, pmax = (jnp.asarray(np.asarray(a)) for a in out)
+        ys, code, redone, nsub, pmax = run(*place((model_arrays, y0, grid_arrays, k_tab, te_tab, tol(atol), tol(rtol),
+                                                   tol(redo_rtol))))
         pmax = pmax.reshape(())
     return DrivelineResult(ys=ys, code=code, redone=redone, redo_steps=nsub, passes_max=pmax, steps=len(starts))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .._validation import check_int
@@ -25,17 +26,20 @@ from .._validation import check_int
 MIN_SHARE = 64
 
 
-def member_devices(b: int, devices: int | None = None) -> int:
+def member_devices(b: int, devices: int | None = None, *, equal_shares: bool = False) -> int:
     """How many local devices a batch of ``b`` members is split across: ``devices`` (at most the local devices),
-    or by default every local device, as long as each share keeps ``MIN_SHARE`` members."""
+    or by default every local device, as long as each share keeps ``MIN_SHARE`` members. ``equal_shares``: one
+    device when ``b`` does not divide into equal shares (for callers that do not pad)."""
     local = jax.local_device_count()
     if devices is not None:
         devices = check_int("devices", devices, lower=1)
         if devices > local:
             raise ValueError(f"devices = {devices}: only {local} local device(s) (on a CPU, set "
                              f"XLA_FLAGS=--xla_force_host_platform_device_count=N before jax is imported)")
-        return min(devices, b)
-    return int(max(1, min(local, b // MIN_SHARE)))
+        n = min(devices, b)
+    else:
+        n = int(max(1, min(local, b // MIN_SHARE)))
+    return 1 if equal_shares and b % n else n
 
 
 @functools.lru_cache(maxsize=8)
@@ -61,7 +65,9 @@ def sharded(fn, n_dev: int, in_axes, out_axes):
     ``in_axes``, ``out_axes``: pytrees (matching ``fn``'s positional arguments and its outputs) of the member axis
     of every array (int) or None for arrays every share gets whole; leaves of ``out_axes`` may also be ``"sum"`` or
     ``"max"`` for per-share scalars that ``fn`` returns with a leading axis of size 1 and that are combined over
-    the shares. Returns ``(function, place)``: ``place(args)`` puts the arguments on the mesh."""
+    the shares. Returns ``(function, place)``: ``place(args)`` puts the arguments on the mesh; for ``n_dev > 1``
+    the function returns ordinary single-device arrays (an explicitly sharded result cannot be sliced or indexed
+    freely by the callers)."""
     if n_dev <= 1:
         return jax.jit(fn), lambda args: args
     from jax.sharding import NamedSharding
@@ -86,7 +92,12 @@ def sharded(fn, n_dev: int, in_axes, out_axes):
         return jax.tree_util.tree_map(lambda s, x: jax.device_put(x, s), shardings, args,
                                       is_leaf=lambda x: isinstance(x, NamedSharding))
 
-    return jax.jit(combined), place
+    run = jax.jit(combined)
+
+    def unsharded(*args):
+        return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), run(*args))
+
+    return unsharded, place
 
 
 def pad_members(x, b_pad: int, axis: int = 0):

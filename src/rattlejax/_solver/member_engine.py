@@ -284,9 +284,8 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     pin = np.zeros((b, 1)) if st.pinion is None else st.pinion
     whe = np.zeros((b, 1)) if st.wheel is None else st.wheel
     y0 = np.asarray(y0, dtype=np.float64)
-    n_dev = member_devices(b, devices) if observer is None or hasattr(observer, "member_axes") else 1
-    if n_dev > 1 and b % n_dev:
-        n_dev = 1  # batches come in a fixed width; an odd one runs on one device
+    # batches come in a fixed width; an odd one runs on one device
+    n_dev = member_devices(b, devices, equal_shares=True) if observer is None or hasattr(observer, "member_axes") else 1
     statics = (("n_steps", n_steps), ("steps", J), ("p", st.p), ("spc", max(spc, 1)),
                ("capacity", default_capacity(b // n_dev, capacity)))
     args = (y0[:, 0], y0[:, 1], arr, np.asarray(pin), np.asarray(whe), observer, obs0, np.asarray(sample, np.int32),
@@ -297,7 +296,6 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     else:
         run, place = _sharded_members(n_dev, arr, observer, obs0, statics)
         eng, obs = run(*place(args))
-        eng, obs = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), (eng, obs))
     return eng[:6] + (eng[6].reshape(()), eng[7].reshape(())), obs
 
 
