@@ -92,51 +92,75 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     g1 = jnp.where(b == 0, w, -w)
     g2 = jnp.where(b == 1, w + eta, jnp.inf)
     zero_i = jnp.zeros(z.shape, dtype=jnp.int32)
-    state = dict(b=b, yw=w, yv=v, ths=jnp.zeros_like(z), gs1=g1, gs2=g2, active=active,
-                 cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
-    jj = jnp.arange(M)
     nodes_w = nodes[:, 0::2]
     nodes_d = nodes[:, 1::2]
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
-    def body(s):
-        b, yw, yv, ths, active = s["b"], s["yw"], s["yv"], s["ths"], s["active"]
-        f = (b == 1).astype(jnp.int32)
-        nv = _select(nodes_w, f)  # (C, 3, M+1): A, B, P at the nodes
-        wn = yw[:, None] * nv[:, 0] + yv[:, None] * nv[:, 1] + nv[:, 2]
-        s1 = jnp.where(b == 0, 1.0, -1.0)
+    def flags(b, yw, yv, ths, gs1, gs2, eta):
+        """The first node interval at or after ``theta_s`` that holds a crossing or a possible grazing excursion:
+        ``(has, q, w_r)`` per member (any flagged, its index, ``w`` at its right node).
+
+        Laid out ``(M, C)`` (slots minor) and reduced row by row after one materialisation: XLA:CPU emitted the
+        ``(C, M)`` form's ``argmax`` along the minor axis as a scalar loop that recomputed its fused producer per
+        element, and copied the test into each result's kernel; that made it most of a resolve iteration."""
         gap = b == 1
-        # distance to the nearer boundary at every node (one array for both of the gap's boundaries)
-        gn = jnp.where(gap[:, None], jnp.minimum(-wn, wn + eta[:, None]), s1[:, None] * wn)
-        rf = _select(rho_fine, f)
-        rho = jnp.abs(yw) * rf[:, 0] + jnp.abs(yv) * rf[:, 1] + rf[:, 2]
+        s1 = jnp.where(b == 0, 1.0, -1.0)
+
+        def branch(table):  # the member's branch entry of a (2, ...) table, per member
+            return lambda *i: jnp.where(gap, table[(1,) + i], table[(0,) + i])
+
+        def at_nodes(table):  # (2, 3, M + 1) series values at the nodes -> the member's trajectory, (M + 1, C)
+            pick = lambda k: jnp.where(gap[None, :], table[1, k][:, None], table[0, k][:, None])  # noqa: E731
+            return yw[None, :] * pick(0) + yv[None, :] * pick(1) + pick(2)
+
+        wn = at_nodes(nodes_w)
+        # distance to the nearer boundary at every node (one value for both of the gap's boundaries)
+        gn = jnp.where(gap[None, :], jnp.minimum(-wn, wn + eta[None, :]), s1[None, :] * wn)
+        rf = branch(rho_fine)
+        rho = jnp.abs(yw) * rf(0) + jnp.abs(yv) * rf(1) + rf(2)
         qs = jnp.clip(jnp.floor(ths * M).astype(jnp.int32), 0, M - 1)
-        valid = jj[None, :] >= qs[:, None]
-        first = jj[None, :] == qs[:, None]
-        gs = jnp.minimum(s["gs1"], s["gs2"])
-        left = jnp.where(first, gs[:, None], gn[:, :-1])
-        right = gn[:, 1:]
+        gs = jnp.minimum(gs1, gs2)
+        jj = jnp.arange(M)[:, None]
+        first = jj == qs[None, :]
+        left = jnp.where(first, gs[None, :], gn[:-1])
+        right = gn[1:]
         # in the interval where the member has just crossed into the branch (g = 0 at theta_s, moving inward)
         # only a sign change counts: a dip needs a maximum and a minimum inside one node interval
-        entered = first & (gs == 0)[:, None]
-        near = jnp.minimum(left, right) < rho[:, None]
+        entered = first & (gs == 0)[None, :]
+        near = jnp.minimum(left, right) < rho[None, :]
         if monotone:
             # an interval on which the distance to each boundary is provably monotone (its derivative's linear
             # interpolant clears zero by the derivative bound) holds no crossing when both ends are inside:
             # this clears the intervals right after a crossing, where the member starts on the boundary
-            nd = _select(nodes_d, f)
-            wd = yw[:, None] * nd[:, 0] + yv[:, None] * nd[:, 1] + nd[:, 2]  # w_t at the nodes
-            rho_d = (jnp.abs(yw) * rf[:, 3] + jnp.abs(yv) * rf[:, 4] + rf[:, 5])[:, None]
-            lo_d = jnp.minimum(wd[:, :-1], wd[:, 1:]) - rho_d
-            hi_d = jnp.maximum(wd[:, :-1], wd[:, 1:]) + rho_d
-            # w monotone on the interval: then each boundary distance is monotone too, and its minimum is at an end
+            wd = at_nodes(nodes_d)  # w_t at the nodes
+            rho_d = (jnp.abs(yw) * rf(3) + jnp.abs(yv) * rf(4) + rf(5))[None, :]
+            lo_d = jnp.minimum(wd[:-1], wd[1:]) - rho_d
+            hi_d = jnp.maximum(wd[:-1], wd[1:]) + rho_d
             mono = (lo_d > 0) | (hi_d < 0)
             near = near & ~(mono & (left >= 0) & (right >= 0))
-        flag = valid & ((right < 0) | (near & ~entered))
-        has = jnp.any(flag, axis=1) & active
-        q = jnp.argmax(flag, axis=1).astype(jnp.int32)
-        w_r = jnp.take_along_axis(wn, q[:, None] + 1, 1)[:, 0]
+        flagged = (jj >= qs[None, :]) & ((right < 0) | (near & ~entered))
+        # materialised once: XLA:CPU otherwise copies the whole test into each of the three results' kernels
+        flagged, w_right = jax.lax.optimization_barrier((flagged, wn[1:]))
+        has = jnp.zeros(b.shape, bool)
+        q = jnp.zeros(b.shape, jnp.int32)
+        w_r = w_right[0]
+        for j in reversed(range(M)):  # the first flagged interval wins
+            has = has | flagged[j]
+            q = jnp.where(flagged[j], j, q)
+            w_r = jnp.where(flagged[j], w_right[j], w_r)
+        return has, q, w_r
+
+    def body(s):
+        b, yw, yv, ths, active, q, eta = s["b"], s["yw"], s["yv"], s["ths"], s["active"], s["q"], s["eta"]
+        # every member in the loop has a flagged interval q (found by the previous iteration's look-ahead: a member
+        # whose rest of the step is clear leaves the loop without another iteration)
+        has = active
+        f = (b == 1).astype(jnp.int32)
+        s1 = jnp.where(b == 0, 1.0, -1.0)
+        gap = b == 1
+        qs = jnp.clip(jnp.floor(ths * M).astype(jnp.int32), 0, M - 1)
+        w_r = s["w_r"]
         # which boundary: in the gap the back flank's when the node lies in its half
         use2 = gap & (w_r < -0.5 * eta)
         # the distance polynomial on interval q, in phi in [0, 1]
@@ -228,16 +252,21 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         gr2 = jnp.where(gap, w_r + eta, jnp.inf)
         ev = event
         adv = has & ~event
-        done = active & (~has | (adv & (q == M - 1)))
         pick = lambda a, new, old: jnp.where(a, new, old)  # noqa: E731
-        return dict(
-            b=pick(ev, b_new, b), yw=pick(ev, yw_new, yw), yv=pick(ev, yv_new, yv),
-            ths=pick(ev, th_c, pick(adv, th_r, ths)),
-            gs1=pick(ev, gs1_new, pick(adv, gr1, s["gs1"])), gs2=pick(ev, gs2_new, pick(adv, gr2, s["gs2"])),
-            active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
-            graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1,
-        )
+        b2, yw2, yv2 = pick(ev, b_new, b), pick(ev, yw_new, yw), pick(ev, yv_new, yv)
+        ths2 = pick(ev, th_c, pick(adv, th_r, ths))
+        gs1_2 = pick(ev, gs1_new, pick(adv, gr1, s["gs1"]))
+        gs2_2 = pick(ev, gs2_new, pick(adv, gr2, s["gs2"]))
+        has2, q2, w_r2 = flags(b2, yw2, yv2, ths2, gs1_2, gs2_2, eta)
+        done = active & (~has2 | (adv & (q == M - 1)))
+        return dict(b=b2, yw=yw2, yv=yv2, ths=ths2, gs1=gs1_2, gs2=gs2_2, q=q2, w_r=w_r2, eta=eta,
+                    active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
+                    graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1)
 
+    ths0 = jnp.zeros_like(z)
+    has0, q0, w_r0 = flags(b, w, v, ths0, g1, g2, eta)
+    state = dict(b=b, yw=w, yv=v, ths=ths0, gs1=g1, gs2=g2, q=q0, w_r=w_r0, eta=eta,
+                 active=active & has0, cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
     f = (s["b"] == 1).astype(jnp.int32)
     nv = _select(nodes, f)[:, :, -1]  # (C, 6)
