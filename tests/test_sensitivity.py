@@ -7,9 +7,10 @@ import pytest
 
 import rattlejax as rj
 
-DESIGN = rj.RattleObjective(transient=2, duration=2)  # transient: see TIGHT
-# Eq. 7 at zeta = 0.05 forgets its start within ~100 t*, far less than one excitation period (645 t*)
-TIGHT = rj.RattleObjective(transient=2, duration=2, rtol=1e-10, atol=1e-10)
+DESIGN = rj.RattleObjective(transient=1, duration=1)  # transient: see TIGHT
+# Eq. 7 at zeta = 0.05 forgets its start within ~100 t*, far less than one excitation period (645 t*): one period
+# of transient and one averaged (the periodic response repeats every excitation period)
+TIGHT = rj.RattleObjective(transient=1, duration=1, rtol=1e-10, atol=1e-10)
 
 
 def periodic_gear(width=0.05):
