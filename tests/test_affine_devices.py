@@ -109,3 +109,28 @@ def test_a_batch_run_in_chunks_equals_one_call(monkeypatch):
     np.testing.assert_allclose(parts.poincare, whole.poincare, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(parts.crossings, whole.crossings)
     assert parts.ys.shape == (40, 2) and int(np.sum(np.asarray(whole.crossings) > 0)) >= 35  # they rattle
+
+
+def test_runner_cache_keeps_one_runner_per_key_and_device_count_and_drops_the_oldest(monkeypatch):
+    from rattlejax._solver import member_devices as md
+
+    monkeypatch.setattr(md, "_RUNNERS", type(md._RUNNERS)())
+    monkeypatch.setattr(md, "RUNNER_CACHE_SIZE", 3)
+    # the mesh of two devices does not exist here: the runner pair is stood in for
+    monkeypatch.setattr(md, "sharded", lambda fn, n_dev, in_axes, out_axes: (fn, n_dev))
+    built = []
+
+    def factory(tag):
+        def make():
+            built.append(tag)
+            return lambda x: x
+        return make
+
+    first = md.cached_sharded("a", factory("a"), 1, (0,), 0)
+    assert md.cached_sharded("a", factory("a again"), 1, (0,), 0) is first  # built once per key
+    md.cached_sharded("a", factory("a, 2 devices"), 2, (0,), 0)  # the device count is part of the key
+    md.cached_sharded("b", factory("b"), 1, (0,), 0)
+    md.cached_sharded("a", factory("a touched"), 1, (0,), 0)  # used again: now the newest
+    md.cached_sharded("c", factory("c"), 1, (0,), 0)  # a fourth runner evicts the least recently used
+    assert built == ["a", "a, 2 devices", "b", "c"]
+    assert list(md._RUNNERS) == [("b", 1), ("a", 1), ("c", 1)]

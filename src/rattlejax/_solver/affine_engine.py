@@ -43,7 +43,7 @@ import numpy as np
 
 from .affine_crossing import resolve_step
 from .affine_maps import affine_tables, step_grid
-from .member_devices import member_devices, pad_members, sharded
+from .member_devices import cached_sharded, member_devices, pad_members
 from .._models.gear_model import GearRattle1DOF
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 from .._validation import check_choice, check_int, check_positive, finite_float
@@ -346,11 +346,11 @@ def _run(z0, v0, eta, E, xs, max_passes, max_iterations, *, capacity, poincare_m
     return jnp.stack([z, v], -1), code, ncross, nmulti, ngraze, nbuf[None], pmax[None], pc
 
 
-@functools.lru_cache(maxsize=32)
 def _runner(n_dev: int, capacity: int, poincare_mask):
-    fn = functools.partial(_run, capacity=capacity, poincare_mask=poincare_mask)
-    return sharded(fn, n_dev, (0, 0, 0, 1, None, None, None),
-                   (0, 0, 0, 0, 0, "sum", "max", None if poincare_mask is None else 1))
+    return cached_sharded(("affine", capacity, poincare_mask),
+                          lambda: functools.partial(_run, capacity=capacity, poincare_mask=poincare_mask), n_dev,
+                          (0, 0, 0, 1, None, None, None),
+                          (0, 0, 0, 0, 0, "sum", "max", None if poincare_mask is None else 1))
 
 
 #: members per device in one call of the step loop (larger batches run in chunks of this size)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .affine_engine import EngineSetup, advance, default_capacity, init_carry
-from .member_devices import member_devices, sharded
+from .member_devices import cached_sharded, member_devices
 from .affine_maps import affine_tables, cycle_grid, stiffness_values
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 
@@ -110,17 +110,12 @@ def _stream_sharded(n_dev, observer, obs0, statics):
     """``_stream`` over ``n_dev`` device shares, for an observer that names its member axes (``member_axes``);
     cached per observer structure (its static fields) and static sizes."""
     obs_axes, acc_axes = observer.member_axes(obs0)
-    key = (n_dev, jax.tree_util.tree_structure(observer), jax.tree_util.tree_structure(obs0),
+    key = (jax.tree_util.tree_structure(observer), jax.tree_util.tree_structure(obs0),
            str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)),
            str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)), statics)
-    if key not in _SHARDED:
-        fn = functools.partial(_stream, **dict(statics))
-        _SHARDED[key] = sharded(fn, n_dev, (0, 0, 0, 0, 0, None, None, None, obs_axes, acc_axes, None, None, None),
-                                ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
-    return _SHARDED[key]
-
-
-_SHARDED: dict = {}
+    return cached_sharded(("stream",) + key, lambda: functools.partial(_stream, **dict(statics)), n_dev,
+                          (0, 0, 0, 0, 0, None, None, None, obs_axes, acc_axes, None, None, None),
+                          ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
 
 
 def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,

@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .member_devices import member_devices, sharded
+from .member_devices import cached_sharded, member_devices
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .._kernels.forcing import harmonic_sum
 from .._models.driveline import Driveline3DOF
@@ -280,14 +280,9 @@ def _share(model_arrays, y0, grid_arrays, k_tab, te_tab, atol_rel, rtol, redo_rt
     return ys, code, redone, nsub, pmax[None]
 
 
-_SHARDED: dict = {}
-
-
 def _sharded_run(n_dev: int, statics: tuple):
-    if statics not in _SHARDED:
-        fn = functools.partial(_share, statics=statics)
-        _SHARDED[statics] = sharded(fn, n_dev, (0, 0, None, None, None, None, None, None), (0, 0, 0, 0, "max"))
-    return _SHARDED[statics]
+    return cached_sharded(("driveline", statics), lambda: functools.partial(_share, statics=statics), n_dev,
+                          (0, 0, None, None, None, None, None, None), (0, 0, 0, 0, "max"))
 
 
 def solve_driveline_ensemble(

@@ -3,9 +3,9 @@
 The affine engines' members are independent (the buffer passes only compact within a batch), so a batch splits
 into equal shares that run as one program per device. On a CPU the devices are host "devices"
 (``XLA_FLAGS=--xla_force_host_platform_device_count=N``, set before jax is imported): XLA:CPU then runs each share
-in its own thread. The engines' step loop is bound by how many kernels XLA launches per buffer pass, not by the
-work per member, so one share per core runs almost that many times faster: measured 2.3x on the 2-core CPU with 2
-host devices (``benchmarks/peers.py``, N = 1000), where XLA's own threads inside one device gave nothing.
+in its own thread. The engines' step loop is made of many small kernels, launched one after another, so one share
+per core runs almost that many times faster: measured 2.3x on the 2-core CPU with 2 host devices
+(``benchmarks/peers.py``, N = 1000), where XLA's own threads inside one device gave nothing.
 
 The mesh has an explicit axis (a jitted vmapped solve fed a sharded array otherwise fails) and the inputs are
 placed on it before the call. A batch that does not divide by the device count is padded with copies of its last
@@ -14,6 +14,7 @@ member (dropped again on return).
 
 from __future__ import annotations
 
+import collections
 import functools
 
 import jax
@@ -100,6 +101,26 @@ def sharded(fn, n_dev: int, in_axes, out_axes):
     return unsharded, place
 
 
+#: sharded runners kept by :func:`cached_sharded` (each holds its compiled programs); the least recently used goes
+#: first, so a long session of varied studies does not keep every step loop it compiled
+RUNNER_CACHE_SIZE = 32
+_RUNNERS: collections.OrderedDict = collections.OrderedDict()
+
+
+def cached_sharded(key, fn, n_dev: int, in_axes, out_axes):
+    """:func:`sharded` of ``fn()``, built once per hashable ``key`` and device count: ``key`` names what fixes the
+    compilation (the caller, the structure of its pytrees, its static sizes). ``fn`` is a function that returns the
+    function to shard (called only when the runner is built). At most ``RUNNER_CACHE_SIZE`` runners are kept."""
+    full = (key, n_dev)
+    if full in _RUNNERS:
+        _RUNNERS.move_to_end(full)
+        return _RUNNERS[full]
+    runner = _RUNNERS[full] = sharded(fn(), n_dev, in_axes, out_axes)
+    if len(_RUNNERS) > RUNNER_CACHE_SIZE:
+        _RUNNERS.popitem(last=False)
+    return runner
+
+
 def pad_members(x, b_pad: int, axis: int = 0):
     """``x`` with its member axis ``axis`` padded to ``b_pad`` by copies of its last member (numpy or jax)."""
     b = x.shape[axis]
@@ -109,4 +130,4 @@ def pad_members(x, b_pad: int, axis: int = 0):
     return x[(slice(None),) * axis + (idx,)]
 
 
-__all__ = ["MIN_SHARE", "member_devices", "member_mesh", "pad_members", "sharded", "spec"]
+__all__ = ["MIN_SHARE", "cached_sharded", "member_devices", "member_mesh", "pad_members", "sharded", "spec"]

@@ -35,7 +35,7 @@ from .affine_crossing import resolve_step
 from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, branch_coordinates,
                             default_capacity)
 from .affine_maps import stiffness_values
-from .member_devices import member_devices, sharded
+from .member_devices import cached_sharded, member_devices
 from .member_setup import MemberSetup, member_setup
 from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables, taylor_series
 from .._validation import check_choice, check_int, check_positive, finite_float
@@ -242,17 +242,12 @@ def _sharded_members(n_dev, arr, observer, obs0, statics):
     """``_stream_members`` over ``n_dev`` device shares (cached per structure and static sizes)."""
     obs_axes, acc_axes = observer.member_axes(obs0) if observer is not None else (None, None)
     arr_axes = arr.member_axes()
-    key = (n_dev, jax.tree_util.tree_structure(arr), jax.tree_util.tree_structure(observer),
+    key = (jax.tree_util.tree_structure(arr), jax.tree_util.tree_structure(observer),
            jax.tree_util.tree_structure(obs0), str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)),
            str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)), statics)
-    if key not in _SHARDED:
-        fn = functools.partial(_stream_members, **dict(statics))
-        _SHARDED[key] = sharded(fn, n_dev, (0, 0, arr_axes, 0, 0, obs_axes, acc_axes, None, None, None, None, None),
-                                ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
-    return _SHARDED[key]
-
-
-_SHARDED: dict = {}
+    return cached_sharded(("members",) + key, lambda: functools.partial(_stream_members, **dict(statics)), n_dev,
+                          (0, 0, arr_axes, 0, 0, obs_axes, acc_axes, None, None, None, None, None),
+                          ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
 
 
 def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samples_per_cycle: int = 0,
