@@ -286,8 +286,11 @@ an event-located reference. The runs below differ in their XLA settings (one dev
 core) and in N. Ratio: numba's time at matched error 1e-6 (interpolated between its tolerances) over the engine's
 time. At N >= 10^4 numba ran at 1e-11 only, so the ratio there is at that tolerance: about 1.4x the matched one
 (at N = 1000 numba's time at 1e-6 was 0.72 of its time at 1e-11)."""),
-        ("code", """runs = [("peers_affine_numba_1dev_v5.json", "N = 1000, one device"),
-        ("peers_affine_numba_2dev_v5.json", "N = 1000, two host devices"),
+        ("code", """runs = [("peers_affine_numba_1dev_v5.json", "N = 1000, one device, v5"),
+        ("peers_affine_numba_2dev_v5.json", "N = 1000, two host devices, v5"),
+        ("peers_affine_numba_1dev_v6.json", "N = 1000, one device, laid-out search"),
+        ("peers_affine_numba_2dev_v6.json", "N = 1000, two host devices, laid-out search"),
+        ("peers_affine_numba_2dev_v7.json", "N = 1000, two host devices, laid-out search, rerun"),
         ("peers_scaling_n10000_2dev_v5.json", "N = 10^4, two host devices"),
         ("peers_scaling_n100000_2dev_v5.json", "N = 10^5, two host devices")]
 fig, ax = plt.subplots(figsize=(7, 4.5))
