@@ -360,14 +360,29 @@ MAX_SHARE = 4096
 TABLE_CACHE_BYTES = 64 * 2 ** 20
 
 
-def _build_grid_tables(key: tuple, t_end: float, steps_per_mesh: int, nodes: int, detect_nodes: int):
+def coefficients_of(key: tuple) -> dict:
+    """:meth:`EngineSetup.key` read back into what the table builders take: ``stiffness`` (a scalar
+    :class:`rattlejax.SatoStiffness` or :class:`rattlejax.ConstantStiffness`), the mesh ``period``, ``zeta``,
+    ``mean`` (B0), the forcing ``amps``, ``omegas`` and ``phases``, ``gap_damping``, ``cylinders``, ``z1``."""
     (kind, kval), zeta, nu, mean, amps, phases, gap_damping, cylinders, z1 = key
-    stiff = SatoStiffness(kval) if kind == "sato" else ConstantStiffness(kval)
-    grid = step_grid(stiff, 2.0 * np.pi / nu, t_end, steps_per_mesh)
-    w1 = 0.5 * cylinders * nu / z1
     amps = np.asarray(amps, dtype=np.float64)
-    tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), np.asarray(phases, np.float64),
-                        nodes=nodes, detect_nodes=detect_nodes, gap_damping=gap_damping)
+    w1 = 0.5 * cylinders * nu / z1
+    return dict(stiffness=SatoStiffness(kval) if kind == "sato" else ConstantStiffness(kval), period=2.0 * np.pi / nu,
+                zeta=zeta, mean=mean, amps=amps, omegas=w1 * np.arange(1, amps.size + 1),
+                phases=np.asarray(phases, np.float64), gap_damping=gap_damping, cylinders=cylinders, z1=z1)
+
+
+def branch_tables(c: dict, grid, nodes: int, detect_nodes: int):
+    """The shared branch maps and crossing-search tables (:func:`affine_tables`) of coefficients ``c``
+    (:func:`coefficients_of`) on ``grid``."""
+    return affine_tables(grid, c["zeta"], c["mean"], c["amps"], c["omegas"], c["phases"], nodes=nodes,
+                         detect_nodes=detect_nodes, gap_damping=c["gap_damping"])
+
+
+def _build_grid_tables(key: tuple, t_end: float, steps_per_mesh: int, nodes: int, detect_nodes: int):
+    c = coefficients_of(key)
+    grid = step_grid(c["stiffness"], c["period"], t_end, steps_per_mesh)
+    tab = branch_tables(c, grid, nodes, detect_nodes)
     xs = dict(cycle=jnp.asarray(grid.cycle, jnp.int32), h=jnp.asarray(grid.h), maps=jnp.asarray(tab.maps),
               detect=jnp.asarray(tab.detect), rho=jnp.asarray(tab.rho_coarse), nodes=jnp.asarray(tab.nodes),
               local=jnp.asarray(tab.local), rho_fine=jnp.asarray(tab.rho_fine))

@@ -27,10 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .affine_engine import EngineSetup, advance, default_capacity, init_carry
+from .affine_engine import EngineSetup, advance, branch_tables, coefficients_of, default_capacity, init_carry
 from .member_devices import cached_sharded, member_devices
-from .affine_maps import affine_tables, cycle_grid, stiffness_values
-from .._kernels.stiffness import ConstantStiffness, SatoStiffness
+from .affine_maps import cycle_grid, stiffness_values
 
 
 def forcing_period_cycles(z1: int, cylinders: int) -> int:
@@ -54,15 +53,11 @@ class CycleTables:
 
 @functools.lru_cache(maxsize=16)
 def _cycle_tables(key: tuple, samples_per_cycle: int, nodes: int, detect_nodes: int) -> CycleTables:
-    (kind, kval), zeta, nu, mean, amps, phases, gap_damping, cylinders, z1 = key
-    stiff = SatoStiffness(kval) if kind == "sato" else ConstantStiffness(kval)
-    period = 2.0 * np.pi / nu
-    p = forcing_period_cycles(z1, cylinders)
+    c = coefficients_of(key)
+    stiff, period = c["stiffness"], c["period"]
+    p = forcing_period_cycles(c["z1"], c["cylinders"])
     grid, sample = cycle_grid(stiff, period, p, samples_per_cycle)
-    w1 = 0.5 * cylinders * nu / z1
-    amps = np.asarray(amps, dtype=np.float64)
-    tab = affine_tables(grid, zeta, mean, amps, w1 * np.arange(1, amps.size + 1), np.asarray(phases, np.float64),
-                        nodes=nodes, detect_nodes=detect_nodes, gap_damping=gap_damping)
+    tab = branch_tables(c, grid, nodes, detect_nodes)
     S = sample.size
     ends = grid.t0[:S] + grid.h[:S]
     # the stiffness at a step end, from the left (Eq. 8 is continuous, so either side)
