@@ -72,9 +72,10 @@ def test_jvp_tangent_matches_finite_difference_tangent():
 def test_periodic_case_matches_floquet_multipliers():
     m = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
     period = float(m.excitation_period)  # the forcing period = 12 mesh periods, the period of the system
-    y_orbit = rj.solve(m, 20, unit="excitation", rtol=1e-11, atol=1e-11).ys[-1]
+    # zeta = 0.05 forgets the start within ~100 t* (a period is 645 t*): five periods put it on the orbit
+    y_orbit = rj.solve(m, 5, unit="excitation", rtol=1e-11, atol=1e-11).ys[-1]
     cfg = rj.SolveConfig(n_cycles=16, save_final=True, max_steps=200_000, adjoint="forward")
-    flow = lambda y: rj.solve_traced(m, y, 20 * period, 21 * period, 1e-10, 1e-10, None, None, cfg).ys[-1]
+    flow = lambda y: rj.solve_traced(m, y, 5 * period, 6 * period, 1e-10, 1e-10, None, None, cfg).ys[-1]
     np.testing.assert_allclose(flow(y_orbit), y_orbit, atol=1e-6)  # it is on the periodic orbit
     mu = np.linalg.eigvals(np.asarray(jax.jacfwd(flow)(y_orbit)))
     # Liouville for the monodromy matrix: det = exp(-2 zeta T)
