@@ -97,7 +97,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
-    def flags(b, yw, yv, ths, gs1, gs2, eta):
+    def flags(b, yw, yv, ths, gs1, gs2):
         """The first node interval at or after ``theta_s`` that holds a crossing or a possible grazing excursion:
         ``(has, q, w_r)`` per member (any flagged, its index, ``w`` at its right node).
 
@@ -137,6 +137,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             rho_d = (jnp.abs(yw) * rf(3) + jnp.abs(yv) * rf(4) + rf(5))[None, :]
             lo_d = jnp.minimum(wd[:-1], wd[1:]) - rho_d
             hi_d = jnp.maximum(wd[:-1], wd[1:]) + rho_d
+            # w monotone on the interval: then each boundary distance is monotone too, and its minimum is at an end
             mono = (lo_d > 0) | (hi_d < 0)
             near = near & ~(mono & (left >= 0) & (right >= 0))
         flagged = (jj >= qs[None, :]) & ((right < 0) | (near & ~entered))
@@ -152,7 +153,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         return has, q, w_r
 
     def body(s):
-        b, yw, yv, ths, active, q, eta = s["b"], s["yw"], s["yv"], s["ths"], s["active"], s["q"], s["eta"]
+        b, yw, yv, ths, active, q = s["b"], s["yw"], s["yv"], s["ths"], s["active"], s["q"]
         # every member in the loop has a flagged interval q (found by the previous iteration's look-ahead: a member
         # whose rest of the step is clear leaves the loop without another iteration)
         has = active
@@ -257,15 +258,15 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         ths2 = pick(ev, th_c, pick(adv, th_r, ths))
         gs1_2 = pick(ev, gs1_new, pick(adv, gr1, s["gs1"]))
         gs2_2 = pick(ev, gs2_new, pick(adv, gr2, s["gs2"]))
-        has2, q2, w_r2 = flags(b2, yw2, yv2, ths2, gs1_2, gs2_2, eta)
+        has2, q2, w_r2 = flags(b2, yw2, yv2, ths2, gs1_2, gs2_2)
         done = active & (~has2 | (adv & (q == M - 1)))
-        return dict(b=b2, yw=yw2, yv=yv2, ths=ths2, gs1=gs1_2, gs2=gs2_2, q=q2, w_r=w_r2, eta=eta,
+        return dict(b=b2, yw=yw2, yv=yv2, ths=ths2, gs1=gs1_2, gs2=gs2_2, q=q2, w_r=w_r2,
                     active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
                     graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1)
 
     ths0 = jnp.zeros_like(z)
-    has0, q0, w_r0 = flags(b, w, v, ths0, g1, g2, eta)
-    state = dict(b=b, yw=w, yv=v, ths=ths0, gs1=g1, gs2=g2, q=q0, w_r=w_r0, eta=eta,
+    has0, q0, w_r0 = flags(b, w, v, ths0, g1, g2)
+    state = dict(b=b, yw=w, yv=v, ths=ths0, gs1=g1, gs2=g2, q=q0, w_r=w_r0,
                  active=active & has0, cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
     f = (s["b"] == 1).astype(jnp.int32)
