@@ -60,7 +60,10 @@ def _select(table, f):
 
 
 def _interval(local, f, q):
-    """``local[f, q]`` per member: ``local`` (2, M, 3, D+1) -> (C, 3, D+1)."""
+    """``local[f, q]`` per member: ``local`` (2, M, 3, D+1) -> (C, 3, D+1); or ``local(f, q)`` where the series
+    are generated on demand (the per-member engine)."""
+    if callable(local):
+        return local(f, q)
     M = local.shape[1]
     return jnp.take(local.reshape((2 * M,) + local.shape[2:]), f * M + q, axis=0)
 
@@ -71,10 +74,13 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     Args:
         z, v: states at the step start, ``(C,)``.
         e: transmission error of the step's mesh cycle, ``(C,)``; eta: backlash ``(C,)``.
-        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)``, rho_fine ``(2, 3)`` or ``(2, 6)`` (with the bounds
+        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)`` (or a function ``local(f, q, weights=None)`` of the flows
+            and node intervals ``(C,)`` that returns their series ``(C, 3, D + 1)``, or with ``weights = (yw, yv)``
+            the trajectory's ``yw A + yv B + P`` ``(C, D + 1)``), rho_fine ``(2, 3)`` or ``(2, 6)`` (with the bounds
             of the time derivatives: then node intervals on which ``w`` is provably monotone are not searched):
             this step's tables.
-        h: step length (scalar, model time).
+        h: step length (scalar, model time). Per-slot tables (each member its own step, the per-member engine):
+            ``nodes`` ``(C, 2, 6, M + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)`` and ``local`` a function.
         active: ``(C,)`` bool, the buffer slots holding a member (the others are padding and stay idle).
 
     Returns:
@@ -92,8 +98,10 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     g1 = jnp.where(b == 0, w, -w)
     g2 = jnp.where(b == 1, w + eta, jnp.inf)
     zero_i = jnp.zeros(z.shape, dtype=jnp.int32)
-    nodes_w = nodes[:, 0::2]
-    nodes_d = nodes[:, 1::2]
+    # per-slot tables (the per-member engine): nodes (C, 2, 6, M + 1), rho_fine (C, 2, 3), h (C,)
+    per_slot = nodes.ndim == 4
+    nodes_w = nodes[..., 0::2, :]
+    nodes_d = nodes[..., 1::2, :]
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
@@ -107,11 +115,16 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         gap = b == 1
         s1 = jnp.where(b == 0, 1.0, -1.0)
 
-        def branch(table):  # the member's branch entry of a (2, ...) table, per member
-            return lambda *i: jnp.where(gap, table[(1,) + i], table[(0,) + i])
+        def branch(table):  # the member's branch entry of a (2, n) or per-slot (C, 2, n) table, per member
+            if per_slot:
+                return lambda i: jnp.where(gap, table[:, 1, i], table[:, 0, i])
+            return lambda i: jnp.where(gap, table[1, i], table[0, i])
 
         def at_nodes(table):  # (2, 3, M + 1) series values at the nodes -> the member's trajectory, (M + 1, C)
-            pick = lambda k: jnp.where(gap[None, :], table[1, k][:, None], table[0, k][:, None])  # noqa: E731
+            if per_slot:  # (C, 2, 3, M + 1)
+                pick = lambda k: jnp.where(gap[None, :], table[:, 1, k].T, table[:, 0, k].T)  # noqa: E731
+            else:
+                pick = lambda k: jnp.where(gap[None, :], table[1, k][:, None], table[0, k][:, None])  # noqa: E731
             return yw[None, :] * pick(0) + yv[None, :] * pick(1) + pick(2)
 
         wn = at_nodes(nodes_w)
@@ -165,8 +178,11 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         # which boundary: in the gap the back flank's when the node lies in its half
         use2 = gap & (w_r < -0.5 * eta)
         # the distance polynomial on interval q, in phi in [0, 1]
-        L = _interval(local, f, q)  # (C, 3, D+1)
-        wc = yw[:, None] * L[:, 0] + yv[:, None] * L[:, 1] + L[:, 2]
+        if callable(local):  # the member's trajectory series directly (one recurrence, not three)
+            wc = local(f, q, (yw, yv))
+        else:
+            L = _interval(local, f, q)  # (C, 3, D+1)
+            wc = yw[:, None] * L[:, 0] + yv[:, None] * L[:, 1] + L[:, 2]
         sig = jnp.where(use2, 1.0, s1)
         gc = sig[:, None] * wc
         gc = gc.at[:, 0].add(jnp.where(use2, eta, 0.0))
@@ -270,7 +286,10 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
                  active=active & has0, cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
     f = (s["b"] == 1).astype(jnp.int32)
-    nv = _select(nodes, f)[:, :, -1]  # (C, 6)
+    if per_slot:
+        nv = jnp.where((f == 1)[:, None], nodes[:, 1, :, -1], nodes[:, 0, :, -1])  # (C, 6)
+    else:
+        nv = _select(nodes, f)[:, :, -1]  # (C, 6)
     w1 = s["yw"] * nv[:, 0] + s["yv"] * nv[:, 2] + nv[:, 4]
     v1 = s["yw"] * nv[:, 1] + s["yv"] * nv[:, 3] + nv[:, 5]
     c1 = e + jnp.where(s["b"] == 2, eta, 0.0)

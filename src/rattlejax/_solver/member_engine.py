@@ -11,10 +11,11 @@ cycle start (periodic over the forcing period, ``p`` cycles). All members advanc
 2. the *safe* test of :mod:`rattlejax._solver.affine_engine` with the member's own detection nodes and
    interpolation bounds: inside its branch by more than the bound at every node, so the map's result is exact;
 3. members that are not safe are compacted into a fixed-capacity buffer (``jnp.nonzero(size=capacity)``, gather,
-   scatter, more passes while any remain), their local Taylor series are generated on the fly from the member's
-   node table and forcing (the recurrence of :func:`rattlejax._solver.member_tables.taylor_series`), and the step
-   is resolved by :func:`rattlejax._solver.affine_crossing.resolve_step`, one member per slot (``vmap``): every
-   crossing located on the exact local series, double crossings and grazing excursions found and counted.
+   scatter, more passes while any remain) and the step is resolved by
+   :func:`rattlejax._solver.affine_crossing.resolve_step` on the whole buffer, each slot with its own tables:
+   every crossing located on the exact local series, double crossings and grazing excursions found and counted.
+   The local Taylor series are generated on demand, for the node interval a search iteration looks at, from the
+   member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence).
 
 Exact to rounding per step, so ``steps_per_mesh`` trades speed only. Result codes as
 :class:`rattlejax.AffineResult` (1 buffer overflow, 2 unresolved, 4 non-finite; a failed member never touches
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import equinox as eqx
 import jax
@@ -37,7 +39,7 @@ from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, Affi
 from .affine_maps import stiffness_values
 from .member_devices import cached_sharded, member_devices
 from .member_setup import MemberSetup, member_setup
-from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables, taylor_series
+from .member_tables import CyclePattern, cycle_pattern, member_tables
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -108,48 +110,82 @@ def _combine(nodes, rho_coarse, rho_fine, W, *, M, K, extra):
 
 def _buffer_tables(arr: MemberArrays, idx, j, cyc):
     """``resolve_step``'s tables for the members ``idx`` ``(C,)`` at step ``j`` of a cycle with forcing residue
-    ``cyc``: ``nodes`` ``(C, 2, 6, M + 1)``, ``local`` ``(C, 2, M, 3, D + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)``."""
-    take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
-    nab = take(arr.nodes_ab[j])  # (C, 2, 2, M+1, 2)
-    nq = take(arr.nodes_q[j])  # (C, 2, Sq, M+1, 2)
-    w = take(arr.weights[cyc])  # (C, Sq)
+    ``cyc``: ``nodes`` ``(C, 2, 6, M + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)``, and ``series``, what
+    :func:`_local_series` needs to generate a node interval's Taylor series on demand (per slot)."""
+    J, N = arr.nodes_ab.shape[:2]
+    # one gather per table at the flat (step, member) index: indexing the step first copied its whole slab
+    row = j * N + jnp.minimum(idx, N - 1)
+    take = lambda a: jnp.take(a.reshape((J * N,) + a.shape[2:]), row, axis=0)  # noqa: E731
+    takem = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+    nab = take(arr.nodes_ab)  # (C, 2, 2, M+1, 2)
+    nq = take(arr.nodes_q)  # (C, 2, Sq, M+1, 2)
+    w = takem(arr.weights[cyc])  # (C, Sq)
     npf = jnp.einsum("cs,cfsmx->cfmx", w, nq)  # (C, 2, M+1, 2)
     allv = jnp.concatenate([nab, npf[:, :, None]], 2)  # (C, 2, 3, M+1, 2): A, B, P
     M = allv.shape[3] - 1
     nodes = jnp.moveaxis(allv, -1, 3).reshape((allv.shape[0], 2, 6, M + 1))  # A, A_t, B, B_t, P, P_t
-    fine = jnp.concatenate([take(arr.fine_ab[j]), jnp.einsum("cs,cfs->cf", jnp.abs(w), take(arr.fine_q[j]))[..., None]],
-                           -1)
-    # local Taylor series on every node interval, from the node values (forcing only in the P series)
-    T = take(arr.period)
+    fine = jnp.concatenate([take(arr.fine_ab), jnp.einsum("cs,cfs->cf", jnp.abs(w), take(arr.fine_q))[..., None]], -1)
+    T = takem(arr.period)
     h = arr.sigma[j] * T
-    H = (h / M)[:, None, None, None]  # (C, 1, 1, 1)
-    zeta, zgap = take(arr.zeta), take(arr.zeta_gap)
-    zf = jnp.stack([zeta, zgap], -1)[:, :, None, None]  # (C, 2, 1, 1)
-    contact = jnp.array([1.0, 0.0])[None, :, None, None]
-    m = jnp.arange(M)
-    frac = m / M * arr.sigma[j]  # (M,)
-    k0n = (arr.k0[j] + arr.k1[j] * frac)[None, None, :, None] * contact
-    k1t = (arr.k1[j] / T)[:, None, None, None] * contact
-    tau = (arr.s0[j] + frac)[None, :] * T[:, None]  # (C, M)
-    om = arr.omega_cycle[None, :] / T[:, None]  # (C, L)
-    psi = arr.omega_cycle[None, :] * cyc + take(arr.phases)  # (C, L)
-    alpha = psi[:, None, :] + om[:, None, :] * tau[:, :, None]  # (C, M, L)
-    D = arr.degree
-    amps = take(arr.amps)[:, None, :] + jnp.zeros_like(alpha)
-    Fh = forcing_taylor(amps, alpha, om[:, None, :], (h / M)[:, None, None] + jnp.zeros_like(alpha), D).sum(2)
-    Fh = Fh.at[..., 0].add(take(arr.mean)[:, None])  # (C, M, D+1)
-    F = jnp.stack([jnp.zeros_like(Fh), jnp.zeros_like(Fh), Fh], 2)[:, None]  # (C, 1, M, 3, D+1)
-    v0 = allv[:, :, :, :M, 0]  # (C, 2, 3, M)
-    d0 = allv[:, :, :, :M, 1]
-    v0, d0 = jnp.swapaxes(v0, 2, 3), jnp.swapaxes(d0, 2, 3)  # (C, 2, M, 3)
-    local = taylor_series(v0, H * d0, zf, H, k0n, k1t, F, D)
-    return nodes, local, fine, h
+    C = idx.shape[0]
+    shared = lambda a: jnp.broadcast_to(a, (C,) + jnp.shape(a))  # noqa: E731
+    psi = arr.omega_cycle[None, :] * cyc + takem(arr.phases)  # (C, L): harmonic phases at the cycle start
+    series = (takem(arr.zeta), takem(arr.zeta_gap), T, takem(arr.mean), takem(arr.amps), psi,
+              shared(arr.k0[j]), shared(arr.k1[j]), shared(arr.s0[j]), shared(arr.sigma[j]),
+              shared(arr.omega_cycle))
+    return nodes, series, fine, h
 
 
-def _resolve_one(z, v, e, eta, nodes, local, fine, h, active, max_iterations):
-    out = resolve_step(z[None], v[None], e[None], eta[None], nodes, local, fine, h, active[None],
-                       max_iterations=max_iterations)
-    return tuple(o[0] for o in out)
+def _local_series(nodes, series, M: int, D: int):
+    """``local(f, q)`` for buffer slots: the Taylor series ``(C, 3, D + 1)`` (``A``, ``B``, ``P`` in the node
+    interval's local variable) of flows ``f`` on node intervals ``q`` ``(C,)``, from the node values ``nodes`` ``(C,
+    2, 6, M + 1)`` and the members' coefficients ``series`` (the recurrence of
+    :func:`rattlejax._solver.member_tables.taylor_series`, unrolled).
+
+    Generated for the interval a search iteration looks at, not tabled: a table holds ``2 M`` intervals' series
+    per slot and pass, of which a search reads one or two."""
+    zeta, zgap, T, mean, amps, psi, k0, k1, s0, sigma, om_cycle = series
+    fact = [float(math.factorial(n)) for n in range(D + 1)]
+
+    flat = jnp.moveaxis(nodes, 2, 1).reshape((nodes.shape[0], 6, 2 * (M + 1)))  # (C, 6, flow-major node)
+
+    def local(f, q, weights=None):
+        col = jnp.take_along_axis(flat, (f * (M + 1) + q)[:, None, None], axis=2)[..., 0]  # (C, 6)
+        v0, d0 = col[:, 0::2], col[:, 1::2]  # (C, 3)
+        forced = jnp.array([0.0, 0.0, 1.0])
+        if weights is not None:
+            # the series are linear in their start values and the forcing, with one recurrence per flow: their
+            # combination yw A + yv B + P is one chain, a third of the work
+            yw, yv = weights
+            v0 = (yw * v0[:, 0] + yv * v0[:, 1] + v0[:, 2])[:, None]
+            d0 = (yw * d0[:, 0] + yv * d0[:, 1] + d0[:, 2])[:, None]
+            forced = jnp.ones(1)
+        contact = f == 0
+        hl = sigma * T / M
+        frac = q / M * sigma
+        zf = jnp.where(contact, zeta, zgap)
+        k0n = jnp.where(contact, k0 + k1 * frac, 0.0)
+        k1t = jnp.where(contact, k1 / T, 0.0)
+        om = om_cycle / T[:, None]
+        alpha = psi + om * ((s0 + frac) * T)[:, None]  # (C, L)
+        # the forcing's Taylor coefficients: sum_l B_l (om_l hl)^n / n! sin(alpha_l + n pi / 2), plus B0
+        x = om * hl[:, None]
+        sn, cs = amps * jnp.sin(alpha), amps * jnp.cos(alpha)
+        cyc4, p, fn = [sn, cs, -sn, -cs], jnp.ones_like(x), []
+        for n in range(D - 1):
+            fn.append(jnp.sum(p * cyc4[n % 4], -1) / fact[n] + (mean if n == 0 else 0.0))
+            p = p * x
+        H = hl[:, None]
+        z2, k0c, k1c = 2.0 * zf[:, None], k0n[:, None], k1t[:, None]
+        c = [v0, H * d0]
+        for n in range(D - 1):
+            prev = c[n - 1] if n >= 1 else jnp.zeros_like(v0)
+            rhs = -z2 * H * (n + 1) * c[n + 1] - H * H * k0c * c[n] - H**3 * k1c * prev + H * H * fn[n][:, None] * forced
+            c.append(rhs / ((n + 2) * (n + 1)))
+        out = jnp.stack(c, -1)  # (C, 3, D + 1)
+        return out[:, 0] if weights is not None else out
+
+    return local
 
 
 def init_carry(z0, v0):
@@ -180,16 +216,18 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
     finite = jnp.isfinite(z) & jnp.isfinite(v)
     need = ~safe & finite
     z_new, v_new = w1 - c, v1
-    solve = jax.vmap(_resolve_one, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, None))
 
     def body(s):
         zn, vn, remaining, nc, nm, ng, p, unres_acc = s
         idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
         slot = idx < B
         takef = lambda a, fill: jnp.take(a, idx, mode="fill", fill_value=fill)  # noqa: E731
-        nodes_b, local_b, fine_b, h_b = _buffer_tables(arr, idx, j, cyc)
-        zb, vb, cb, gb, unres = solve(takef(z, 0.0), takef(v, 0.0), takef(e, 0.0), takef(eta, 1.0), nodes_b, local_b,
-                                      fine_b, h_b, slot, max_iterations)
+        nodes_b, series_b, fine_b, h_b = _buffer_tables(arr, idx, j, cyc)
+        # one search for the whole buffer, each slot with its own tables (vmapped per slot, the search's
+        # conditional branches would run for every slot)
+        local = _local_series(nodes_b, series_b, nodes_b.shape[-1] - 1, arr.degree)
+        zb, vb, cb, gb, unres = resolve_step(takef(z, 0.0), takef(v, 0.0), takef(e, 0.0), takef(eta, 1.0), nodes_b,
+                                             local, fine_b, h_b, slot, max_iterations=max_iterations)
         put = lambda a, val: a.at[idx].set(val, mode="drop")  # noqa: E731
         zn, vn = put(zn, zb), put(vn, vb)
         nc = nc.at[idx].add(cb, mode="drop")
