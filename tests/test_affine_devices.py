@@ -31,8 +31,11 @@ SCRIPT = textwrap.dedent("""
     # the per-member engine: every member with its own zeta
     models = rj.stack_models([rj.with_pitch(rj.GearRattle1DOF.paper_fig4(zeta=0.03 + 1e-4 * r, pitch_errors=False),
                                             draw(r)) for r in range(129)])
+    from rattlejax._solver import member_devices
     m1 = rj.solve_affine_members(models, 0.25, y0=y0, devices=1)
     m2 = rj.solve_affine_members(models, 0.25, y0=y0)
+    # 129 members do not split in two: padded by one copy, not run on one device
+    out["member_runner_devices"] = [k[1] for k in member_devices._RUNNERS if k[0][0] == "members"]
     for r, k0 in ((m1, "mone"), (m2, "mtwo")):
         for f in ("ys", "code", "crossings"):
             out[k0 + "_" + f] = np.asarray(getattr(r, f)).tolist()
@@ -85,6 +88,9 @@ def test_per_member_engine_on_two_devices_equals_one(two_devices):
     assert r["mone_crossings"][ok].min() > 0
     np.testing.assert_array_equal(r["mtwo_code"], r["mone_code"])
     assert r["mtwo_code"][7] == 4 and np.all(r["mtwo_code"][ok] == 0)
+    # the odd batch really ran on two devices (before, it fell back to one and this test compared one with one)
+    assert list(r["member_runner_devices"]) == [2]
+    assert r["mtwo_ys"].shape == (129, 2)
 
 
 def test_lyapunov_exponent_on_two_devices_equals_one(two_devices):

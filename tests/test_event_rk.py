@@ -50,9 +50,11 @@ def test_fifth_order_convergence_through_backlash_crossings(members_and_referenc
 def test_a_member_in_a_batch_equals_the_member_alone(members_and_reference):
     ms, _ = members_and_reference
     together, _ = rj.solve_event_rk(rj.stack_models(ms), 0.5, steps_per_mesh=160)
-    alone, _ = rj.solve_event_rk(rj.stack_models(ms[1:]), 0.5, steps_per_mesh=160)
-    # the same operations; XLA vectorises a batch of 2 and of 1 differently, so equal to rounding only
+    # member 1 beside a copy of itself, not beside member 0: a batch of the same size reuses the compiled program
+    # (a batch of one compiled for 20 s); the members cross at different times, so a leak between them would show
+    alone, _ = rj.solve_event_rk(rj.stack_models([ms[1], ms[1]]), 0.5, steps_per_mesh=160)
     np.testing.assert_allclose(np.asarray(together)[1], np.asarray(alone)[0], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(alone)[1], np.asarray(alone)[0], rtol=0, atol=0)
 
 
 def test_engine_rejects_what_it_does_not_handle():

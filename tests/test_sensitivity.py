@@ -66,8 +66,10 @@ def test_clutch_gradients_through_eq3_where_the_teeth_hit_match_central_differen
 def test_ensemble_mean_gradient_agrees_with_difference_of_mean():
     gear = rj.default_gear_pair()
     sampler = rj.PitchSampler("gaussian", 0.3, 0.3, gear.z2)
+    # forward mode: the same estimator, and its program compiles in 19 s against reverse mode's 26 s (the reverse
+    # path is checked against central differences by the single-member tests above)
     s = rj.sensitivity(periodic_gear(), ("zeta",), objective=TIGHT, realisations=2, pitch=sampler,
-                       seed=3)
+                       seed=3, mode="forward")
     assert s.value.shape == (2,) and s.gradient.shape == (2, 1)
     assert np.all(s.ok)
     assert np.max(s.relative_error) < 3e-4

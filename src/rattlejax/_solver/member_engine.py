@@ -37,8 +37,8 @@ from .affine_crossing import resolve_step
 from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, branch_coordinates,
                             default_capacity)
 from .affine_maps import stiffness_values
-from .member_devices import cached_sharded, member_devices
-from .member_setup import MemberSetup, member_setup
+from .member_devices import cached_sharded, member_devices, pad_members
+from .member_setup import MemberSetup, member_setup, pad_setup
 from .member_tables import CyclePattern, cycle_pattern, member_tables
 from .._validation import check_choice, check_int, check_positive, finite_float
 
@@ -296,13 +296,14 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     member's own) and then ``end_fraction`` of one more; ``observer`` as in ``stream_members`` (its sample index
     counts ``samples_per_cycle`` samples per cycle, which are step ends). The step loop is split across
     ``devices`` local devices (:mod:`rattlejax._solver.member_devices`; default all, at least 64 members each;
-    an observer must name its member axes, ``member_axes``). Returns ``(carry, obs)``."""
+    without an observer a batch that does not divide is padded by copies of its last member, which are not
+    returned but are counted in ``buffered``; an observer must name its member axes, ``member_axes``, and its
+    batch must divide). Returns ``(carry, obs)``."""
     spc = int(samples_per_cycle)
     extra = list(np.arange(1, spc) / spc) if spc else []
     if end_fraction > 0:
         extra.append(float(end_fraction))
     pattern = cycle_pattern(st.stiffness, steps_per_mesh, extra)
-    arr = member_arrays(st, pattern, nodes=nodes, detect_nodes=detect_nodes)
     J = pattern.steps
     ends = pattern.ends
     sample = np.zeros(J, np.int64)
@@ -314,13 +315,21 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     if end_fraction > 0:
         n_steps += int(np.sum(ends <= end_fraction + 1e-12))
     b = st.b
-    pin = np.zeros((b, 1)) if st.pinion is None else st.pinion
-    whe = np.zeros((b, 1)) if st.wheel is None else st.wheel
     y0 = np.asarray(y0, dtype=np.float64)
-    # batches come in a fixed width; an odd one runs on one device
-    n_dev = member_devices(b, devices, equal_shares=True) if observer is None or hasattr(observer, "member_axes") else 1
+    if observer is None:
+        # a batch that does not split into equal shares is padded by copies of its last member (sliced off below)
+        n_dev = member_devices(b, devices)
+        b_pad = -(-b // n_dev) * n_dev
+        if b_pad != b:
+            st, y0 = pad_setup(st, b_pad), pad_members(y0, b_pad)
+    else:
+        # an observer's accumulators come in the batch's width: one that does not split runs on one device
+        n_dev = member_devices(b, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
+    arr = member_arrays(st, pattern, nodes=nodes, detect_nodes=detect_nodes)
+    pin = np.zeros((st.b, 1)) if st.pinion is None else st.pinion
+    whe = np.zeros((st.b, 1)) if st.wheel is None else st.wheel
     statics = (("n_steps", n_steps), ("steps", J), ("p", st.p), ("spc", max(spc, 1)),
-               ("capacity", default_capacity(b // n_dev, capacity)))
+               ("capacity", default_capacity(st.b // n_dev, capacity)))
     args = (y0[:, 0], y0[:, 1], arr, np.asarray(pin), np.asarray(whe), observer, obs0, np.asarray(sample, np.int32),
             np.asarray(k_end), np.int32(max_passes), np.int32(max_iterations), np.int32(first_cycle))
     if n_dev == 1:
@@ -329,7 +338,7 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     else:
         run, place = _sharded_members(n_dev, arr, observer, obs0, statics)
         eng, obs = run(*place(args))
-    return eng[:6] + (eng[6].reshape(()), eng[7].reshape(())), obs
+    return tuple(a[:b] for a in eng[:6]) + (eng[6].reshape(()), eng[7].reshape(())), obs
 
 
 def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_per_mesh: int = 16, y0=None,

@@ -72,6 +72,14 @@ class MemberSetup:
         return (self.pinion[:, n % self.pinion.shape[1]] - self.wheel[:, n % self.wheel.shape[1]]).T
 
 
+def pad_setup(st: MemberSetup, b_pad: int) -> MemberSetup:
+    """``st`` padded to ``b_pad`` members by copies of its last member (to split a batch into equal shares)."""
+    idx = np.minimum(np.arange(b_pad), st.b - 1)
+    per = {f: getattr(st, f)[idx] for f in ("eta", "zeta", "nu", "mean", "amps", "phases", "pinion", "wheel")
+           if getattr(st, f) is not None}
+    return dataclasses.replace(st, b=int(b_pad), **per)
+
+
 def _per_member(name, value, b, trailing=()):
     a = np.asarray(value, dtype=np.float64)
     try:
@@ -124,4 +132,4 @@ def member_setup(models) -> MemberSetup:
                        stiff, models.damping_mode == "always", xp, xw, int(models.cylinders), int(models.z1))
 
 
-__all__ = ["MemberSetup", "forcing_period_cycles", "member_setup"]
+__all__ = ["MemberSetup", "forcing_period_cycles", "member_setup", "pad_setup"]
