@@ -61,3 +61,25 @@ def test_a_study_that_does_not_rattle_says_so(tmp_path, capsys):
     assert main(["simulate", "paper_fig4", "--quick", "--no-progress", "--out", str(out)]) == 0
     assert "does not rattle" not in capsys.readouterr().err
     assert "rattle_warning" not in json.loads((out / "summary.json").read_text())
+
+
+HOST_DEVICES = """
+import os, sys, jax
+from rattlejax._cli.cli import host_devices
+if sys.argv[1] == "late":
+    jax.numpy.zeros(1).block_until_ready()  # a backend runs: too late to change its device count
+host_devices()
+print(jax.local_device_count(), "xla_force_host_platform_device_count=3" in os.environ.get("XLA_FLAGS", ""))
+"""
+
+
+@pytest.mark.parametrize("when, expected", [("early", "3 True"), ("late", "1 False")])
+def test_host_devices_splits_the_cpu_before_jax_starts_and_leaves_a_running_backend_alone(when, expected):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["RATTLEJAX_HOST_DEVICES"] = "3"
+    out = subprocess.run([sys.executable, "-c", HOST_DEVICES, when], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split("\n")[-2] == expected

@@ -168,15 +168,16 @@ def host_devices() -> None:
         n = int(want) if want != "auto" else len(os.sched_getaffinity(0))
     except (ValueError, AttributeError):
         n = os.cpu_count() or 1
-    try:  # too late once a backend runs (main() called inside a process that has computed): leave it be
-        from jax._src import xla_bridge
+    if n <= 1:
+        return
+    import jax
 
-        if xla_bridge._backends:
-            return
-    except (ImportError, AttributeError):
-        pass
-    if n > 1:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+    try:  # jax refuses once a backend runs (main() called inside a process that has computed): leave it be
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        return
+    # the same count for processes this one starts (they read it from the environment)
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
 def main(argv: list[str] | None = None) -> int:

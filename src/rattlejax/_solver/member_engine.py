@@ -17,7 +17,10 @@ cycle start (periodic over the forcing period, ``p`` cycles). All members advanc
    The local Taylor series are generated on demand, for the node interval a search iteration looks at, from the
    member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence).
 
-Exact to rounding per step, so ``steps_per_mesh`` trades speed only. Result codes as
+Every step is exact up to the series' truncation and the root search's tolerance, so ``steps_per_mesh`` trades
+speed first: over one excitation period of ``benchmarks/peers_members.py`` (81 crossings per member) the worst
+relative error against the 1e-12 event-located reference is 1.9e-11 at 16 steps/mesh, 1.8e-10 at 12 and 1.1e-9 at
+8 (longer steps, longer node intervals). Result codes as
 :class:`rattlejax.AffineResult` (1 buffer overflow, 2 unresolved, 4 non-finite; a failed member never touches
 another: every operation is per member, the buffer skips non-finite members).
 """
@@ -354,7 +357,8 @@ def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_p
             :func:`rattlejax.solve_affine` (exact backlash and pitch jumps, piecewise-linear stiffness).
         t1: end time in ``unit``: ``"excitation"`` or ``"mesh"`` periods, each member's own (so every member ends
             at the same point of its own cycle); ``"time"`` (model time ``t*``) only when all members share ``nu``.
-        steps_per_mesh: grid steps per mesh period (Eq. 8 kinks added); speed only, every step is exact.
+        steps_per_mesh: grid steps per mesh period (Eq. 8 kinks added); mostly speed, every step is exact to
+            ~1e-11 at 16 and ~1e-9 at 8 (module docstring).
         nodes (``M``), detect_nodes (``K``): node intervals per step for the crossing search and interior nodes of
             the safe test (``M`` a multiple of ``K + 1``); capacity, max_passes, max_iterations: the crossing
             buffer as in :func:`rattlejax.solve_affine`; devices: local devices the step loop is split across
