@@ -74,9 +74,10 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     Args:
         z, v: states at the step start, ``(C,)``.
         e: transmission error of the step's mesh cycle, ``(C,)``; eta: backlash ``(C,)``.
-        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)`` (or a function ``local(f, q, weights=None)`` of the flows
-            and node intervals ``(C,)`` that returns their series ``(C, 3, D + 1)``, or with ``weights = (yw, yv)``
-            the trajectory's ``yw A + yv B + P`` ``(C, D + 1)``), rho_fine ``(2, 3)`` or ``(2, 6)`` (with the bounds
+        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)`` (or a function ``local(f, q, weights=None, at=None)`` of
+            the flows and node intervals ``(C,)`` that returns their series ``(C, 3, D + 1)``; with ``weights = (yw,
+            yv)`` the trajectory's ``yw A + yv B + P`` ``(C, D + 1)``; with ``at = phi`` ``(C,)`` the series' values
+            and ``phi``-derivatives there, ``(C, 3)`` each), rho_fine ``(2, 3)`` or ``(2, 6)`` (with the bounds
             of the time derivatives: then node intervals on which ``w`` is provably monotone are not searched):
             this step's tables.
         h: step length (scalar, model time). Per-slot tables (each member its own step, the per-member engine):
@@ -247,10 +248,14 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             b_new = jnp.where(b == 1, jnp.where(up, 0, 2), 1)
             w_new = jnp.where((b == 2) & (b_new == 1), -eta, 0.0)
             f_new = (b_new == 1).astype(jnp.int32)
-            Ln = _interval(local, f_new, q)
-            A, Ad = _poly(Ln[:, 0], phi)
-            B, Bd = _poly(Ln[:, 1], phi)
-            P, Pd = _poly(Ln[:, 2], phi)
+            if callable(local):  # the three series' values at phi only, summed as they are generated
+                val, der = local(f_new, q, at=phi)
+                (A, B, P), (Ad, Bd, Pd) = val.T, der.T
+            else:
+                Ln = _interval(local, f_new, q)
+                A, Ad = _poly(Ln[:, 0], phi)
+                B, Bd = _poly(Ln[:, 1], phi)
+                P, Pd = _poly(Ln[:, 2], phi)
             Ad, Bd, Pd = Ad / hl, Bd / hl, Pd / hl
             det = A * Bd - B * Ad
             rw, rv = w_new - P, vc - Pd

@@ -146,13 +146,15 @@ def _local_series(nodes, series, M: int, D: int):
     :func:`rattlejax._solver.member_tables.taylor_series`, unrolled).
 
     Generated for the interval a search iteration looks at, not tabled: a table holds ``2 M`` intervals' series
-    per slot and pass, of which a search reads one or two."""
+    per slot and pass, of which a search reads one or two. ``weights = (yw, yv)``: the trajectory's series ``yw A
+    + yv B + P`` ``(C, D + 1)`` (one recurrence); ``at = phi`` ``(C,)``: the three series' values and
+    ``phi``-derivatives at ``phi``, ``(C, 3)`` each, without the coefficients."""
     zeta, zgap, T, mean, amps, psi, k0, k1, s0, sigma, om_cycle = series
     fact = [float(math.factorial(n)) for n in range(D + 1)]
 
     flat = jnp.moveaxis(nodes, 2, 1).reshape((nodes.shape[0], 6, 2 * (M + 1)))  # (C, 6, flow-major node)
 
-    def local(f, q, weights=None):
+    def local(f, q, weights=None, at=None):
         col = jnp.take_along_axis(flat, (f * (M + 1) + q)[:, None, None], axis=2)[..., 0]  # (C, 6)
         v0, d0 = col[:, 0::2], col[:, 1::2]  # (C, 3)
         forced = jnp.array([0.0, 0.0, 1.0])
@@ -180,6 +182,24 @@ def _local_series(nodes, series, M: int, D: int):
             p = p * x
         H = hl[:, None]
         z2, k0c, k1c = 2.0 * zf[:, None], k0n[:, None], k1t[:, None]
+        if at is not None:
+            # only the values and phi-derivatives at phi = at: summed in a loop as the coefficients come (no
+            # coefficient array, whose unrolled chain XLA split into several kernels that each recompute it)
+            x1 = at[:, None]
+            fl = jnp.stack(fn, 0)  # (D - 1, C)
+
+            def order(n, carry):
+                cm1, cn, cn1, pw, val, der = carry  # c_{n-1}, c_n, c_{n+1}, phi^n
+                nf = n.astype(v0.dtype)
+                c2 = (-z2 * H * (nf + 1) * cn1 - H * H * k0c * cn - H**3 * k1c * cm1
+                      + H * H * fl[n][:, None] * forced) / ((nf + 2) * (nf + 1))
+                pw2 = pw * x1 * x1  # phi^(n + 2)
+                return cn, cn1, c2, pw * x1, val + c2 * pw2, der + (nf + 2) * c2 * pw * x1
+
+            c1 = H * d0
+            init = (jnp.zeros_like(v0), v0, c1, jnp.ones_like(x1), v0 + c1 * x1, c1 + jnp.zeros_like(v0))
+            out = jax.lax.fori_loop(0, D - 1, order, init)
+            return out[4], out[5]
         c = [v0, H * d0]
         for n in range(D - 1):
             prev = c[n - 1] if n >= 1 else jnp.zeros_like(v0)
