@@ -103,3 +103,43 @@ def test_ensemble_chunk_over_a_zeta_nu_grid_gives_the_shared_engines_statistics(
     assert np.all(per["drive_impacts"] > 0)  # rattling members: the statistics see impacts
     for k in shared:
         np.testing.assert_allclose(per[k], shared[k], rtol=1e-9, atol=1e-10, err_msg=k)
+
+
+def test_on_demand_series_continue_the_tabled_nodes_and_their_short_forms_agree():
+    """The buffer's local series (generated per node interval from the node values, unrolled) against the
+    per-member node table (built by ``member_tables``' scanned recurrence, chained interval by interval): each
+    series at the interval's right end is the table's next node, value and time derivative. The trajectory form
+    (``weights``) and the point form (``at``) equal the full series combined and summed."""
+    import jax.numpy as jnp
+
+    from rattlejax._solver import member_engine as me
+    from rattlejax._solver.member_setup import member_setup
+    from rattlejax._solver.member_tables import cycle_pattern
+
+    st = member_setup(rj.stack_models(MEMBERS))
+    arr = me.member_arrays(st, cycle_pattern(st.stiffness, 16))
+    idx = jnp.arange(len(MEMBERS))
+    M = arr.nodes_ab.shape[-2] - 1
+    rng = np.random.default_rng(0)
+    for j, cyc in ((0, 0), (5, 3), (arr.ab.shape[0] - 1, st.p - 1)):
+        nodes, series, _, h = me._buffer_tables(arr, idx, j, cyc)
+        local = me._local_series(nodes, series, M, arr.degree)
+        hl = np.asarray(h) / M
+        for f in (0, 1):
+            for q in (0, M // 2, M - 1):
+                fv, qv = jnp.full(idx.shape, f), jnp.full(idx.shape, q)
+                c = np.asarray(local(fv, qv))  # (C, 3, D + 1)
+                n = np.arange(c.shape[-1])
+                nxt = np.asarray(nodes)[:, f, :, q + 1]  # (C, 6): A, A_t, B, B_t, P, P_t
+                np.testing.assert_allclose(c.sum(-1), nxt[:, 0::2], rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose((c * n).sum(-1) / hl[:, None], nxt[:, 1::2], rtol=1e-11, atol=1e-11)
+                yw, yv = rng.normal(size=(2, idx.size))
+                comb = np.asarray(local(fv, qv, (jnp.asarray(yw), jnp.asarray(yv))))
+                np.testing.assert_allclose(comb, yw[:, None] * c[:, 0] + yv[:, None] * c[:, 1] + c[:, 2],
+                                           rtol=1e-12, atol=1e-13)
+                phi = rng.uniform(size=idx.size)
+                val, der = (np.asarray(a) for a in local(fv, qv, at=jnp.asarray(phi)))
+                pw = phi[:, None, None] ** n
+                np.testing.assert_allclose(val, (c * pw).sum(-1), rtol=1e-12, atol=1e-13)
+                dpw = np.where(n > 0, n * phi[:, None, None] ** np.maximum(n - 1, 0), 0.0)
+                np.testing.assert_allclose(der, (c * dpw).sum(-1), rtol=1e-12, atol=1e-13)
