@@ -30,7 +30,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-NEWTON_ITERATIONS = 6
+#: at most this many Newton updates per located root: a near-tangent crossing converges linearly at first, and 6
+#: left one of the peers_members.py members 1e-9 off at 8 steps/mesh (10: 7e-11, the level of the reference)
+NEWTON_ITERATIONS = 10
 #: a Newton update below this (in units of the node interval) ends the root search: the next is below rounding
 NEWTON_TOLERANCE = 1e-9
 MIN_ITERATIONS = 4
@@ -106,7 +108,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
-    def flags(b, yw, yv, ths, gs1, gs2):
+    def flags(b, yw, yv, qs, gs1, gs2):
         """The first node interval at or after ``theta_s`` that holds a crossing or a possible grazing excursion:
         ``(has, q, w_r)`` per member (any flagged, its index, ``w`` at its right node).
 
@@ -133,7 +135,6 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         gn = jnp.where(gap[None, :], jnp.minimum(-wn, wn + eta[None, :]), s1[None, :] * wn)
         rf = branch(rho_fine)
         rho = jnp.abs(yw) * rf(0) + jnp.abs(yv) * rf(1) + rf(2)
-        qs = jnp.clip(jnp.floor(ths * M).astype(jnp.int32), 0, M - 1)
         gs = jnp.minimum(gs1, gs2)
         jj = jnp.arange(M)[:, None]
         first = jj == qs[None, :]
@@ -174,7 +175,9 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         f = (b == 1).astype(jnp.int32)
         s1 = jnp.where(b == 0, 1.0, -1.0)
         gap = b == 1
-        qs = jnp.clip(jnp.floor(ths * M).astype(jnp.int32), 0, M - 1)
+        # the node interval holding theta_s, carried: floor(theta_s M) of a point at a node (theta_s = (q + 1) / M
+        # after an advance, or a crossing at phi ~ 0) can round into the interval before, which the search has left
+        qs = s["qs"]
         w_r = s["w_r"]
         # which boundary: in the gap the back flank's when the node lies in its half
         use2 = gap & (w_r < -0.5 * eta)
@@ -279,15 +282,16 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         ths2 = pick(ev, th_c, pick(adv, th_r, ths))
         gs1_2 = pick(ev, gs1_new, pick(adv, gr1, s["gs1"]))
         gs2_2 = pick(ev, gs2_new, pick(adv, gr2, s["gs2"]))
-        has2, q2, w_r2 = flags(b2, yw2, yv2, ths2, gs1_2, gs2_2)
+        qs2 = pick(ev, q, pick(adv, jnp.minimum(q + 1, M - 1), qs))
+        has2, q2, w_r2 = flags(b2, yw2, yv2, qs2, gs1_2, gs2_2)
         done = active & (~has2 | (adv & (q == M - 1)))
-        return dict(b=b2, yw=yw2, yv=yv2, ths=ths2, gs1=gs1_2, gs2=gs2_2, q=q2, w_r=w_r2,
+        return dict(b=b2, yw=yw2, yv=yv2, ths=ths2, qs=qs2, gs1=gs1_2, gs2=gs2_2, q=q2, w_r=w_r2,
                     active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
                     graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1)
 
     ths0 = jnp.zeros_like(z)
-    has0, q0, w_r0 = flags(b, w, v, ths0, g1, g2)
-    state = dict(b=b, yw=w, yv=v, ths=ths0, gs1=g1, gs2=g2, q=q0, w_r=w_r0,
+    has0, q0, w_r0 = flags(b, w, v, zero_i, g1, g2)
+    state = dict(b=b, yw=w, yv=v, ths=ths0, qs=zero_i, gs1=g1, gs2=g2, q=q0, w_r=w_r0,
                  active=active & has0, cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
     f = (s["b"] == 1).astype(jnp.int32)

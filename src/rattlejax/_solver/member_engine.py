@@ -18,9 +18,10 @@ cycle start (periodic over the forcing period, ``p`` cycles). All members advanc
    member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence).
 
 Every step is exact up to the series' truncation and the root search's tolerance, so ``steps_per_mesh`` trades
-speed first: over one excitation period of ``benchmarks/peers_members.py`` (81 crossings per member) the worst
-relative error against the 1e-12 event-located reference is 1.9e-11 at 16 steps/mesh, 1.8e-10 at 12 and 1.1e-9 at
-8 (longer steps, longer node intervals). Result codes as
+speed only: over one excitation period of ``benchmarks/peers_members.py`` (81 crossings per member, 200 members)
+the worst relative error against the 1e-12 event-located reference is 7.1e-11 at 6, 8, 12 and 16 steps/mesh alike
+(the reference's own level; ``nodes = 8``). With ``nodes = 6`` or ``12`` one member ended 1.4e-8 and 3.4e-9 off
+(crossing counts equal to the reference's; not understood, see ``benchmarks/README.md``). Result codes as
 :class:`rattlejax.AffineResult` (1 buffer overflow, 2 unresolved, 4 non-finite; a failed member never touches
 another: every operation is per member, the buffer skips non-finite members).
 """
@@ -377,8 +378,8 @@ def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_p
             :func:`rattlejax.solve_affine` (exact backlash and pitch jumps, piecewise-linear stiffness).
         t1: end time in ``unit``: ``"excitation"`` or ``"mesh"`` periods, each member's own (so every member ends
             at the same point of its own cycle); ``"time"`` (model time ``t*``) only when all members share ``nu``.
-        steps_per_mesh: grid steps per mesh period (Eq. 8 kinks added); mostly speed, every step is exact to
-            ~1e-11 at 16 and ~1e-9 at 8 (module docstring).
+        steps_per_mesh: grid steps per mesh period (Eq. 8 kinks added); speed only, every step is exact (to the
+            reference's 7e-11 from 6 to 16 steps/mesh, module docstring).
         nodes (``M``), detect_nodes (``K``): node intervals per step for the crossing search and interior nodes of
             the safe test (``M`` a multiple of ``K + 1``); capacity, max_passes, max_iterations: the crossing
             buffer as in :func:`rattlejax.solve_affine`; devices: local devices the step loop is split across
