@@ -145,19 +145,22 @@ def test_on_demand_series_continue_the_tabled_nodes_and_their_short_forms_agree(
                 np.testing.assert_allclose(der, (c * dpw).sum(-1), rtol=1e-12, atol=1e-13)
 
 
-def test_a_near_tangent_crossing_is_located_to_the_reference_at_long_steps():
-    """Member 156 of ``benchmarks/peers_members.py`` at 8 steps/mesh: a near-tangent crossing where Newton converges
-    linearly at first. With at most 6 Newton updates per root it ended 1.1e-9 (relative) off the event-located
-    reference; with 10, 2.4e-12."""
+@pytest.mark.parametrize("r, steps, nodes, detect", [(156, 8, 8, 3), (38, 12, 6, 2)])
+def test_members_of_the_benchmark_match_the_reference_at_long_steps_and_other_node_counts(r, steps, nodes, detect):
+    """Members of ``benchmarks/peers_members.py`` that failed once. Member 156 at 8 steps/mesh has a near-tangent
+    crossing where Newton converges linearly at first: with at most 6 Newton updates per root it ended 1.1e-9
+    (relative) off the event-located reference; with 10, 2.4e-12. Member 38 with 6 node intervals per step: the
+    on-demand series took the interval's offset ``q / M`` in float32 (jax divides int32 by an int in float32, exact
+    only for powers of two), 1.4e-8 off; in float64, 1.1e-11."""
     base = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
-    rng = np.random.default_rng([0, 156])
+    rng = np.random.default_rng([0, r])
     zeta, nu_f = rng.uniform(0.03, 0.07), rng.uniform(0.95, 1.05)
     amps = np.asarray(base.amplitudes) * rng.uniform(0.8, 1.2, np.size(base.amplitudes))
-    pitch = rj.PitchDeviations.uniform(rj.realisation_key(0, 156), GEAR.z1, GEAR.z2, 0.5, 0.6)
+    pitch = rj.PitchDeviations.uniform(rj.realisation_key(0, r), GEAR.z1, GEAR.z2, 0.5, 0.6)
     m = rj.GearRattle1DOF(zeta=float(zeta), eta=float(base.eta), nu=float(base.nu) * float(nu_f), amplitudes=amps,
                           z1=base.z1, stiffness=base.stiffness, pitch=pitch)
     ref, crossings = reference(m, float(m.excitation_period))
-    r = rj.solve_affine_members(m, 1.0, steps_per_mesh=8)
-    assert int(r.code) == 0 and int(r.crossings) == len(crossings)
-    err = np.max(np.abs(np.asarray(r.ys) - ref)) / max(np.max(np.abs(ref)), 1.0)
+    res = rj.solve_affine_members(m, 1.0, steps_per_mesh=steps, nodes=nodes, detect_nodes=detect)
+    assert int(res.code) == 0 and int(res.crossings) == len(crossings)
+    err = np.max(np.abs(np.asarray(res.ys) - ref)) / max(np.max(np.abs(ref)), 1.0)
     assert err < 1e-10, err

@@ -20,8 +20,7 @@ cycle start (periodic over the forcing period, ``p`` cycles). All members advanc
 Every step is exact up to the series' truncation and the root search's tolerance, so ``steps_per_mesh`` trades
 speed only: over one excitation period of ``benchmarks/peers_members.py`` (81 crossings per member, 200 members)
 the worst relative error against the 1e-12 event-located reference is 7.1e-11 at 6, 8, 12 and 16 steps/mesh alike
-(the reference's own level; ``nodes = 8``). With ``nodes = 6`` or ``12`` one member ended 1.4e-8 and 3.4e-9 off
-(crossing counts equal to the reference's; not understood, see ``benchmarks/README.md``). Result codes as
+(the reference's own level), and with ``nodes`` 4, 6, 8 or 12 alike. Result codes as
 :class:`rattlejax.AffineResult` (1 buffer overflow, 2 unresolved, 4 non-finite; a failed member never touches
 another: every operation is per member, the buffer skips non-finite members).
 """
@@ -168,7 +167,7 @@ def _local_series(nodes, series, M: int, D: int):
             forced = jnp.ones(1)
         contact = f == 0
         hl = sigma * T / M
-        frac = q / M * sigma
+        frac = q.astype(sigma.dtype) / M * sigma  # (jax divides int32 by an int in float32: 6e-8 off at M = 6)
         zf = jnp.where(contact, zeta, zgap)
         k0n = jnp.where(contact, k0 + k1 * frac, 0.0)
         k1t = jnp.where(contact, k1 / T, 0.0)
