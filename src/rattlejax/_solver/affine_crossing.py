@@ -56,16 +56,8 @@ def _poly2(c, x):
     return v, d, dd
 
 
-def _select(table, f):
-    """``table[f]`` per member: ``table`` (2, ...), ``f`` (C,) in {0, 1}."""
-    return jnp.take(table, f, axis=0)
-
-
 def _interval(local, f, q):
-    """``local[f, q]`` per member: ``local`` (2, M, 3, D+1) -> (C, 3, D+1); or ``local(f, q)`` where the series
-    are generated on demand (the per-member engine)."""
-    if callable(local):
-        return local(f, q)
+    """``local[f, q]`` per member: ``local`` (2, M, 3, D+1) -> (C, 3, D+1)."""
     M = local.shape[1]
     return jnp.take(local.reshape((2 * M,) + local.shape[2:]), f * M + q, axis=0)
 
@@ -101,10 +93,12 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     g1 = jnp.where(b == 0, w, -w)
     g2 = jnp.where(b == 1, w + eta, jnp.inf)
     zero_i = jnp.zeros(z.shape, dtype=jnp.int32)
-    # per-slot tables (the per-member engine): nodes (C, 2, 6, M + 1), rho_fine (C, 2, 3), h (C,)
-    per_slot = nodes.ndim == 4
-    nodes_w = nodes[..., 0::2, :]
-    nodes_d = nodes[..., 1::2, :]
+    # tables shared by the buffer get a leading slot axis of 1, per-slot tables (the per-member engine) have C:
+    # nodes (1 or C, 2, 6, M + 1), rho_fine (1 or C, 2, 3 or 6); both broadcast against the (C,) members
+    if nodes.ndim == 3:
+        nodes, rho_fine = nodes[None], rho_fine[None]
+    nodes_w = nodes[:, :, 0::2]
+    nodes_d = nodes[:, :, 1::2]
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
@@ -118,16 +112,11 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         gap = b == 1
         s1 = jnp.where(b == 0, 1.0, -1.0)
 
-        def branch(table):  # the member's branch entry of a (2, n) or per-slot (C, 2, n) table, per member
-            if per_slot:
-                return lambda i: jnp.where(gap, table[:, 1, i], table[:, 0, i])
-            return lambda i: jnp.where(gap, table[1, i], table[0, i])
+        def branch(table):  # the member's branch entry of a (1 or C, 2, n) table, per member
+            return lambda i: jnp.where(gap, table[:, 1, i], table[:, 0, i])
 
-        def at_nodes(table):  # (2, 3, M + 1) series values at the nodes -> the member's trajectory, (M + 1, C)
-            if per_slot:  # (C, 2, 3, M + 1)
-                pick = lambda k: jnp.where(gap[None, :], table[:, 1, k].T, table[:, 0, k].T)  # noqa: E731
-            else:
-                pick = lambda k: jnp.where(gap[None, :], table[1, k][:, None], table[0, k][:, None])  # noqa: E731
+        def at_nodes(table):  # (1 or C, 2, 3, M + 1) series values at the nodes -> the trajectory, (M + 1, C)
+            pick = lambda k: jnp.where(gap[None, :], table[:, 1, k].T, table[:, 0, k].T)  # noqa: E731
             return yw[None, :] * pick(0) + yv[None, :] * pick(1) + pick(2)
 
         wn = at_nodes(nodes_w)
@@ -295,10 +284,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
                  active=active & has0, cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
     s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
     f = (s["b"] == 1).astype(jnp.int32)
-    if per_slot:
-        nv = jnp.where((f == 1)[:, None], nodes[:, 1, :, -1], nodes[:, 0, :, -1])  # (C, 6)
-    else:
-        nv = _select(nodes, f)[:, :, -1]  # (C, 6)
+    nv = jnp.where((f == 1)[:, None], nodes[:, 1, :, -1], nodes[:, 0, :, -1])  # (C, 6)
     w1 = s["yw"] * nv[:, 0] + s["yv"] * nv[:, 2] + nv[:, 4]
     v1 = s["yw"] * nv[:, 1] + s["yv"] * nv[:, 3] + nv[:, 5]
     c1 = e + jnp.where(s["b"] == 2, eta, 0.0)

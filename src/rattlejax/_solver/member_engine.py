@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import equinox as eqx
 import jax
@@ -42,7 +41,7 @@ from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, Affi
 from .affine_maps import stiffness_values
 from .member_devices import cached_sharded, member_devices, pad_members
 from .member_setup import MemberSetup, member_setup, pad_setup
-from .member_tables import CyclePattern, cycle_pattern, member_tables
+from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -130,12 +129,10 @@ def _buffer_tables(arr: MemberArrays, idx, j, cyc):
     fine = jnp.concatenate([take(arr.fine_ab), jnp.einsum("cs,cfs->cf", jnp.abs(w), take(arr.fine_q))[..., None]], -1)
     T = takem(arr.period)
     h = arr.sigma[j] * T
-    C = idx.shape[0]
-    shared = lambda a: jnp.broadcast_to(a, (C,) + jnp.shape(a))  # noqa: E731
     psi = arr.omega_cycle[None, :] * cyc + takem(arr.phases)  # (C, L): harmonic phases at the cycle start
+    # per slot (C,) or (C, L), and the step's shared scalars and (L,) frequencies
     series = (takem(arr.zeta), takem(arr.zeta_gap), T, takem(arr.mean), takem(arr.amps), psi,
-              shared(arr.k0[j]), shared(arr.k1[j]), shared(arr.s0[j]), shared(arr.sigma[j]),
-              shared(arr.omega_cycle))
+              arr.k0[j], arr.k1[j], arr.s0[j], arr.sigma[j], arr.omega_cycle)
     return nodes, series, fine, h
 
 
@@ -143,14 +140,14 @@ def _local_series(nodes, series, M: int, D: int):
     """``local(f, q)`` for buffer slots: the Taylor series ``(C, 3, D + 1)`` (``A``, ``B``, ``P`` in the node
     interval's local variable) of flows ``f`` on node intervals ``q`` ``(C,)``, from the node values ``nodes`` ``(C,
     2, 6, M + 1)`` and the members' coefficients ``series`` (the recurrence of
-    :func:`rattlejax._solver.member_tables.taylor_series`, unrolled).
+    :func:`rattlejax._solver.member_tables.taylor_series`, unrolled; the forcing's coefficients from
+    :func:`rattlejax._solver.member_tables.forcing_taylor`).
 
     Generated for the interval a search iteration looks at, not tabled: a table holds ``2 M`` intervals' series
     per slot and pass, of which a search reads one or two. ``weights = (yw, yv)``: the trajectory's series ``yw A
     + yv B + P`` ``(C, D + 1)`` (one recurrence); ``at = phi`` ``(C,)``: the three series' values and
     ``phi``-derivatives at ``phi``, ``(C, 3)`` each, without the coefficients."""
     zeta, zgap, T, mean, amps, psi, k0, k1, s0, sigma, om_cycle = series
-    fact = [float(math.factorial(n)) for n in range(D + 1)]
 
     flat = jnp.moveaxis(nodes, 2, 1).reshape((nodes.shape[0], 6, 2 * (M + 1)))  # (C, 6, flow-major node)
 
@@ -173,39 +170,35 @@ def _local_series(nodes, series, M: int, D: int):
         k1t = jnp.where(contact, k1 / T, 0.0)
         om = om_cycle / T[:, None]
         alpha = psi + om * ((s0 + frac) * T)[:, None]  # (C, L)
-        # the forcing's Taylor coefficients: sum_l B_l (om_l hl)^n / n! sin(alpha_l + n pi / 2), plus B0
-        x = om * hl[:, None]
-        sn, cs = amps * jnp.sin(alpha), amps * jnp.cos(alpha)
-        cyc4, p, fn = [sn, cs, -sn, -cs], jnp.ones_like(x), []
-        for n in range(D - 1):
-            fn.append(jnp.sum(p * cyc4[n % 4], -1) / fact[n] + (mean if n == 0 else 0.0))
-            p = p * x
+        # the forcing's Taylor coefficients summed over the harmonics, plus B0: (D - 1, C), the orders the
+        # recurrence reads
+        fl = forcing_taylor(amps, alpha, om, hl[:, None], D - 2).sum(-2).T
+        fl = fl.at[0].add(mean)
         H = hl[:, None]
         z2, k0c, k1c = 2.0 * zf[:, None], k0n[:, None], k1t[:, None]
+
+        def coefficient(n, cm1, cn, cn1):  # c_{n+2} from c_{n-1}, c_n, c_{n+1} (taylor_series' recurrence)
+            return (-z2 * H * (n + 1) * cn1 - H * H * k0c * cn - H**3 * k1c * cm1
+                    + H * H * fl[n][:, None] * forced) / ((n + 2) * (n + 1))
+
+        c1 = H * d0
         if at is not None:
             # only the values and phi-derivatives at phi = at: summed in a loop as the coefficients come (no
             # coefficient array, whose unrolled chain XLA split into several kernels that each recompute it)
             x1 = at[:, None]
-            fl = jnp.stack(fn, 0)  # (D - 1, C)
 
             def order(n, carry):
                 cm1, cn, cn1, pw, val, der = carry  # c_{n-1}, c_n, c_{n+1}, phi^n
-                nf = n.astype(v0.dtype)
-                c2 = (-z2 * H * (nf + 1) * cn1 - H * H * k0c * cn - H**3 * k1c * cm1
-                      + H * H * fl[n][:, None] * forced) / ((nf + 2) * (nf + 1))
-                pw2 = pw * x1 * x1  # phi^(n + 2)
-                return cn, cn1, c2, pw * x1, val + c2 * pw2, der + (nf + 2) * c2 * pw * x1
+                c2 = coefficient(n, cm1, cn, cn1)
+                return cn, cn1, c2, pw * x1, val + c2 * pw * x1 * x1, der + (n + 2) * c2 * pw * x1
 
-            c1 = H * d0
             init = (jnp.zeros_like(v0), v0, c1, jnp.ones_like(x1), v0 + c1 * x1, c1 + jnp.zeros_like(v0))
             out = jax.lax.fori_loop(0, D - 1, order, init)
             return out[4], out[5]
-        c = [v0, H * d0]
+        c = [jnp.zeros_like(v0), v0, c1]  # c_{-1} = 0, c_0, c_1
         for n in range(D - 1):
-            prev = c[n - 1] if n >= 1 else jnp.zeros_like(v0)
-            rhs = -z2 * H * (n + 1) * c[n + 1] - H * H * k0c * c[n] - H**3 * k1c * prev + H * H * fn[n][:, None] * forced
-            c.append(rhs / ((n + 2) * (n + 1)))
-        out = jnp.stack(c, -1)  # (C, 3, D + 1)
+            c.append(coefficient(n, c[-3], c[-2], c[-1]))
+        out = jnp.stack(c[1:], -1)  # (C, 3, D + 1)
         return out[:, 0] if weights is not None else out
 
     return local

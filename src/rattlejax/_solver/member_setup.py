@@ -75,8 +75,8 @@ class MemberSetup:
 def pad_setup(st: MemberSetup, b_pad: int) -> MemberSetup:
     """``st`` padded to ``b_pad`` members by copies of its last member (to split a batch into equal shares)."""
     idx = np.minimum(np.arange(b_pad), st.b - 1)
-    per = {f: getattr(st, f)[idx] for f in ("eta", "zeta", "nu", "mean", "amps", "phases", "pinion", "wheel")
-           if getattr(st, f) is not None}
+    per = {f.name: getattr(st, f.name)[idx] for f in dataclasses.fields(st)
+           if isinstance(getattr(st, f.name), np.ndarray)}  # the per-member arrays (b, ...)
     return dataclasses.replace(st, b=int(b_pad), **per)
 
 
