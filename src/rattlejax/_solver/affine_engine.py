@@ -11,10 +11,10 @@ backlash branch, so the step is an exact affine map per branch, the same for all
    node) stays inside its branch by more than the interpolation bound ``|w0| rho_A + |w0'| rho_B + rho_P``;
    then the map's result is exact (no crossing can hide between the nodes);
 3. members that are not safe (they cross, or may graze a boundary) are compacted into a fixed-capacity buffer
-   (``jnp.nonzero(size=capacity)``, gather, scatter; more passes while any remain, up to ``max_passes``) and
-   resolved exactly by :func:`rattlejax._solver.affine_crossing.resolve_step`: every crossing located on the exact
-   local Taylor series, any number of crossings per step (double crossings and grazing excursions are found by
-   the interpolation bound and a minimum search, and counted).
+   (:func:`rattlejax._solver.compaction.compact`, gather, scatter; more passes while any remain, up to
+   ``max_passes``) and resolved exactly by :func:`rattlejax._solver.affine_crossing.resolve_step`: every crossing
+   located on the exact local Taylor series, any number of crossings per step (double crossings and grazing
+   excursions are found by the interpolation bound and a minimum search, and counted).
 
 Every step is exact to rounding (~1e-14 per step), so the error does not depend on ``steps_per_mesh``: that
 parameter trades main-path work against the fraction of members that need the buffer.
@@ -43,6 +43,7 @@ import numpy as np
 
 from .affine_crossing import resolve_step
 from .affine_maps import affine_tables, step_grid
+from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices, pad_members
 from .._models.gear_model import GearRattle1DOF
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
@@ -300,7 +301,7 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
 
     def pass_(s, size):
         zn, vn, remaining, nc, nm, ng, p = s
-        idx = jnp.nonzero(remaining, size=size, fill_value=B)[0]
+        idx = compact(remaining, size)
         take = lambda a: jnp.take(a, idx, mode="fill", fill_value=0.0)  # noqa: E731
         zb, vb, cb, gb, unres = resolve_step(take(z), take(v), take(e), jnp.take(eta, idx, mode="fill",
                                              fill_value=1.0), x["nodes"], x["local"], x["rho_fine"], x["h"],
@@ -310,7 +311,7 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
         nc = nc.at[idx].add(cb, mode="drop")
         nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
         ng = ng.at[idx].add(gb, mode="drop")
-        remaining = put(remaining, jnp.zeros(size, bool))
+        remaining = left_after(remaining, idx)
         unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
         return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
 

@@ -15,10 +15,10 @@ Per step:
    member stays in one smooth piece of the model (backlash contact/gap, clutch stage, friction sign, each with
    its smoothing band) at both ends of the step;
 3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) are
-   compacted into a fixed-capacity buffer (``jnp.nonzero(size=capacity)``, gather, scatter; further passes while
-   any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (standard step-size control;
-   kinks inside the step are resolved by the controller, as diffrax's adaptive path does, not located), at most
-   ``max_redo_steps`` sub-steps.
+   compacted into a fixed-capacity buffer (:func:`rattlejax._solver.compaction.compact`, gather, scatter; further
+   passes while any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (standard step-size
+   control; kinks inside the step are resolved by the controller, as diffrax's adaptive path does, not located), at
+   most ``max_redo_steps`` sub-steps.
 
 Accuracy is "handled to a measured accuracy": the kinks are not located, the tolerance is what controls the
 error (``tests/test_driveline_engine.py``; ``benchmarks/driveline_peers.py`` measures the worst error over 1000
@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .._kernels.forcing import harmonic_sum
@@ -237,7 +238,7 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
 
         def pass_(s):
             yn, remaining, code, redone, nsub, p = s
-            idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+            idx = compact(remaining, capacity)
             valid = idx < B
             mb = m.take(idx)
             take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
@@ -251,7 +252,7 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
                                     mode="drop")
             redone = redone.at[idx].add(valid.astype(redone.dtype), mode="drop")
             nsub = nsub.at[idx].add(jnp.where(valid, nb, 0), mode="drop")
-            remaining = remaining.at[idx].set(False, mode="drop")
+            remaining = left_after(remaining, idx)
             return yn, remaining, code, redone, nsub, p + 1
 
         def cond(s):

@@ -10,12 +10,12 @@ cycle start (periodic over the forcing period, ``p`` cycles). All members advanc
    ``w = z + c`` (12 flops and a table read);
 2. the *safe* test of :mod:`rattlejax._solver.affine_engine` with the member's own detection nodes and
    interpolation bounds: inside its branch by more than the bound at every node, so the map's result is exact;
-3. members that are not safe are compacted into a fixed-capacity buffer (``jnp.nonzero(size=capacity)``, gather,
-   scatter, more passes while any remain) and the step is resolved by
-   :func:`rattlejax._solver.affine_crossing.resolve_step` on the whole buffer, each slot with its own tables:
-   every crossing located on the exact local series, double crossings and grazing excursions found and counted.
-   The local Taylor series are generated on demand, for the node interval a search iteration looks at, from the
-   member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence).
+3. members that are not safe are compacted into a fixed-capacity buffer
+   (:func:`rattlejax._solver.compaction.compact`, gather, scatter, more passes while any remain) and the step is
+   resolved by :func:`rattlejax._solver.affine_crossing.resolve_step` on the whole buffer, each slot with its own
+   tables: every crossing located on the exact local series, double crossings and grazing excursions found and
+   counted. The local Taylor series are generated on demand, for the node interval a search iteration looks at, from
+   the member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence).
 
 Every step is exact up to the series' truncation and the root search's tolerance, so ``steps_per_mesh`` trades
 speed only: over one excitation period of ``benchmarks/peers_members.py`` (81 crossings per member, 200 members)
@@ -39,6 +39,7 @@ from .affine_crossing import resolve_step
 from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, branch_coordinates,
                             default_capacity)
 from .affine_maps import stiffness_values
+from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices, pad_members
 from .member_setup import MemberSetup, member_setup, pad_setup
 from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables
@@ -235,7 +236,7 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
 
     def body(s):
         zn, vn, remaining, nc, nm, ng, p, unres_acc = s
-        idx = jnp.nonzero(remaining, size=capacity, fill_value=B)[0]
+        idx = compact(remaining, capacity)
         slot = idx < B
         takef = lambda a, fill: jnp.take(a, idx, mode="fill", fill_value=fill)  # noqa: E731
         nodes_b, series_b, fine_b, h_b = _buffer_tables(arr, idx, j, cyc)
@@ -249,7 +250,7 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
         nc = nc.at[idx].add(cb, mode="drop")
         nm = nm.at[idx].add((cb >= 2).astype(nm.dtype), mode="drop")
         ng = ng.at[idx].add(gb, mode="drop")
-        remaining = put(remaining, jnp.zeros(capacity, bool))
+        remaining = left_after(remaining, idx)
         unres_acc = unres_acc | jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
         return zn, vn, remaining, nc, nm, ng, p + 1, unres_acc
 
