@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._solver.affine_engine import CODE_NONFINITE, CODE_OVERFLOW, solve_affine
+from rattlejax._solver.affine_engine import CODE_NONFINITE, CODE_OVERFLOW, small_capacity, solve_affine
 
 from reference import reference_solution
 
@@ -142,6 +142,19 @@ def test_buffer_overflow_is_flagged_never_silent(regimes):
     r = solve_affine(many, SPAN, steps_per_mesh=8, capacity=8, max_passes=3)
     assert np.all(np.asarray(r.code) == 0) and int(r.passes_max) >= 2
     np.testing.assert_allclose(np.asarray(r.ys), np.tile(ref, (6, 1)), rtol=0, atol=1e-9)
+
+
+def test_passes_that_hold_few_members_take_the_quarter_buffer_and_agree(regimes):
+    ms, ref, _ = regimes
+    many = rj.stack_models(ms * 24)  # 72 members that all cross: a pass of 64, then the 8 left in a buffer of 16
+    assert small_capacity(64) == 16 and small_capacity(40) == 40
+    r = solve_affine(many, SPAN, steps_per_mesh=8, capacity=64)
+    assert np.all(np.asarray(r.code) == 0) and int(r.passes_max) >= 2
+    np.testing.assert_allclose(np.asarray(r.ys), np.tile(ref, (24, 1)), rtol=0, atol=1e-9)
+    # one buffer size (below SMALL_BUFFER_FROM): the same members to rounding, the same crossings
+    one = solve_affine(many, SPAN, steps_per_mesh=8, capacity=40)
+    np.testing.assert_allclose(np.asarray(r.ys), np.asarray(one.ys), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(r.crossings), np.asarray(one.crossings))
 
 
 def test_poincare_samples_are_the_states_at_the_cycle_starts(regimes):

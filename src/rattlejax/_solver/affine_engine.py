@@ -315,15 +315,22 @@ def advance(carry, eta, e, x, max_passes, max_iterations, *, capacity: int):
         unresolved = jnp.zeros(B, bool).at[idx].set(unres, mode="drop")
         return zn, vn, remaining, nc, nm, ng, p + 1, unresolved
 
-    # one buffer size: passes sized to the remaining members (capacity/16, /4, full, by lax.switch) measured no
-    # faster at N = 1000 (0.185 s against 0.200 s, within the noise) and tripled the compile time (17 s against 6 s)
+    small = small_capacity(capacity)
 
     def cond(s):
         return jnp.any(s[2]) & (s[6] < max_passes)
 
     def body(s):
         *rest, unres_acc = s
-        out = pass_(tuple(rest), capacity)
+        rest = tuple(rest)
+        if small < capacity:
+            # a pass costs in proportion to its slots, used or not: the overflow of a full pass (a few members)
+            # and small bursts take a quarter-size buffer (issue 16: 0.044-0.046 s against 0.052-0.055 s, medians,
+            # benchmarks/peers.py problem on two host devices; a third size gained nothing and compiled longer)
+            out = jax.lax.cond(jnp.sum(rest[2]) <= small, lambda r: pass_(r, small), lambda r: pass_(r, capacity),
+                               rest)
+        else:
+            out = pass_(rest, capacity)
         return out[:-1] + (unres_acc | out[-1],)
 
     init = (z_new, v_new, need, ncross, nmulti, ngraze, jnp.zeros((), jnp.int32), jnp.zeros(B, bool))
@@ -403,6 +410,17 @@ def _grid_tables(key: tuple, t_end: float, steps_per_mesh: int, nodes: int, dete
     if steps * per_step > TABLE_CACHE_BYTES:
         return _build_grid_tables(key, t_end, steps_per_mesh, nodes, detect_nodes)
     return _cached_grid_tables(key, t_end, steps_per_mesh, nodes, detect_nodes)
+
+
+#: buffers of at least this many slots get a second, quarter-size buffer for passes that hold few members (below
+#: it the second compiled pass costs more compile time than it saves)
+SMALL_BUFFER_FROM = 64
+
+
+def small_capacity(capacity: int) -> int:
+    """The buffer of a pass that holds few members: a quarter of ``capacity`` (a multiple of 8) when ``capacity``
+    is at least ``SMALL_BUFFER_FROM``, else ``capacity`` itself (one buffer size)."""
+    return capacity // 4 // 8 * 8 if capacity >= SMALL_BUFFER_FROM else capacity
 
 
 def default_capacity(b: int, capacity: int | None = None) -> int:
