@@ -9,7 +9,7 @@ from rattlejax._solver.compaction import compact, left_after
 
 
 @pytest.mark.parametrize("density", [0.0, 0.05, 0.5, 1.0])
-@pytest.mark.parametrize("size", [1, 8, 64, 200])
+@pytest.mark.parametrize("size", [1, 8, 64, 200, 208])
 def test_compact_equals_nonzero_and_the_rest_is_what_was_not_taken(density, size):
     rng = np.random.default_rng(int(density * 100) + size)
     mask = rng.random(200) < density

@@ -18,7 +18,10 @@ def compact(mask, size: int):
     """The indices of the first ``size`` members where ``mask`` ``(B,)`` holds, ascending, padded with ``B``:
     ``(size,)`` int32 (the same as ``jnp.nonzero(mask, size=size, fill_value=B)[0]``)."""
     b = mask.shape[0]
-    return jnp.sort(jnp.where(mask, jnp.arange(b, dtype=jnp.int32), b))[:size]
+    keys = jnp.sort(jnp.where(mask, jnp.arange(b, dtype=jnp.int32), b))
+    if size > b:  # a buffer wider than the batch (capacities are rounded up to 8): padded like nonzero's
+        return jnp.concatenate([keys, jnp.full((size - b,), b, jnp.int32)])
+    return keys[:size]
 
 
 def left_after(mask, idx):
