@@ -51,6 +51,8 @@ BAD = [
     ("sweep", "sweep.memory_budget_mb=nan", ("sweep.memory_budget_mb = nan", "> 0")),
     ("sweep", "pitch.seed=9223372036854775808", ("pitch.seed = 9223372036854775808", "<= 9.22337e+18")),
     ("sweep", "sweep.realisations=10000000", ("needs about", "GiB")),
+    # the study has [pitch] (kind = uniform): zero realisations would drop it silently (run_ensemble refuses too)
+    ("sweep", "sweep.realisations=0", ("sweep.realisations = 0", "[pitch] has kind = 'uniform'", "pitch.kind")),
     ("sensitivity", "sensitivity.design_bounds=[]", ("sensitivity.design_bounds = []", "[low, high]")),
     ("sensitivity", "sensitivity.sweep_values=[-1.0, 2.0]", ("sensitivity.sweep_values: ", "= -1.0", "out of range")),
     ("simulate", "output.figures=false", ("output.figures", "allowed: folder, format")),

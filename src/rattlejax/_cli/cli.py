@@ -52,7 +52,7 @@ def _run_study(args) -> int:
         data, model, label = load(args.study, default, args.set)
     out = args.out or data.get("output", {}).get("folder") or f"rattlejax-{args.command}"
     summary = run(data, model, label, out, quick=args.quick, progress=not args.no_progress)
-    print(f"wrote {out}/summary.json and {', '.join(summary.get('files', []))}")
+    print(f"wrote {', '.join(['summary.json'] + list(summary.get('files', [])))} to {out}/")
     failures = summary.get("failures")
     if failures:
         reasons = "; ".join(failures["reasons"]) or "unknown"

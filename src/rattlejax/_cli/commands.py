@@ -279,6 +279,11 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
         sampler = build_sampler(data, model) if realisations else None
     if realisations and sampler is None:
         raise StudyError("sweep.realisations > 0 needs [pitch] with kind = uniform, gaussian or iso")
+    kind = data.get("pitch", {}).get("kind", "none")
+    if not realisations and kind != "none":
+        # as run_ensemble does: a [pitch] section with no realisations would be dropped without a word
+        raise StudyError(f"sweep.realisations = 0 but [pitch] has kind = {kind!r}: ask for sweep.realisations >= 1, "
+                         f"or set pitch.kind = \"none\" for a sweep without pitch deviations")
     tr, du, unit = _time(data, quick)
     settings = _solver(data)
     store = sw.get("store")
