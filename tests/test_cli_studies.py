@@ -118,6 +118,10 @@ def test_unknown_study_file_and_studies_listing(capsys):
     assert main(["studies"]) == 0
     listing = capsys.readouterr().out
     assert all(name in listing for name in builtin_studies())
+    # each study's first sentence, whole (its first comment line alone can stop mid-sentence), without usage lines
+    for line in listing.splitlines():
+        assert line.endswith("."), line
+        assert "rattlejax " not in line, line
     assert main(["studies", "iso_montecarlo"]) == 0
     assert "grade = 6" in capsys.readouterr().out
     assert main(["studies", "--paths", "driveline3dof"]) == 0

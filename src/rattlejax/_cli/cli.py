@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 
@@ -62,6 +63,20 @@ def _run_study(args) -> int:
     return 0
 
 
+def _first_sentence(text: str) -> str:
+    """The first sentence of a study file's leading comment block (its lines joined: a first line alone can stop
+    mid-sentence)."""
+    words = ""
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        words = f"{words} {line.lstrip('# ').strip()}".strip()
+        end = re.search(r"\.(?=\s+[A-Z]|$)", words)  # not the period of "Eq. 7" or "Fig. 4"
+        if end is not None:
+            return words[:end.start() + 1]
+    return words
+
+
 def _studies(args) -> int:
     from .._paths import scalar_paths
     from .study import StudyError, build_model, builtin_studies
@@ -73,8 +88,7 @@ def _studies(args) -> int:
         return 0
     if args.name is None:
         for name, text in studies.items():
-            first = text.splitlines()[0].lstrip("# ")
-            print(f"{name:24s} {first}")
+            print(f"{name:24s} {_first_sentence(text)}")
         return 0
     if args.name not in studies:
         raise StudyError(f"study {args.name!r} is not built in; built-in: {', '.join(studies)}")
