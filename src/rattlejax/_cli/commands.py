@@ -276,14 +276,13 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     realisations = int(sw.get("realisations", 0))
     realisations = min(realisations, 2) if quick else realisations
     with _config():
-        sampler = build_sampler(data, model) if realisations else None
+        sampler = build_sampler(data, model)
     if realisations and sampler is None:
         raise StudyError("sweep.realisations > 0 needs [pitch] with kind = uniform, gaussian or iso")
-    kind = data.get("pitch", {}).get("kind", "none")
-    if not realisations and kind != "none":
+    if not realisations and sampler is not None:
         # as run_ensemble does: a [pitch] section with no realisations would be dropped without a word
-        raise StudyError(f"sweep.realisations = 0 but [pitch] has kind = {kind!r}: ask for sweep.realisations >= 1, "
-                         f"or set pitch.kind = \"none\" for a sweep without pitch deviations")
+        raise StudyError(f"sweep.realisations = 0 but [pitch] has kind = {data['pitch']['kind']!r}: ask for "
+                         f"sweep.realisations >= 1, or set pitch.kind = \"none\" for a sweep without pitch deviations")
     tr, du, unit = _time(data, quick)
     settings = _solver(data)
     store = sw.get("store")
