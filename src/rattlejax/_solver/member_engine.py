@@ -141,7 +141,7 @@ def _local_series(nodes, series, M: int, D: int):
     """``local(f, q)`` for buffer slots: the Taylor series ``(C, 3, D + 1)`` (``A``, ``B``, ``P`` in the node
     interval's local variable) of flows ``f`` on node intervals ``q`` ``(C,)``, from the node values ``nodes`` ``(C,
     2, 6, M + 1)`` and the members' coefficients ``series`` (the recurrence of
-    :func:`rattlejax._solver.member_tables.taylor_series`, unrolled; the forcing's coefficients from
+    the table build, :mod:`rattlejax._solver.member_tables`, unrolled; the forcing's coefficients from
     :func:`rattlejax._solver.member_tables.forcing_taylor`).
 
     Generated for the interval a search iteration looks at, not tabled: a table holds ``2 M`` intervals' series
@@ -178,7 +178,7 @@ def _local_series(nodes, series, M: int, D: int):
         H = hl[:, None]
         z2, k0c, k1c = 2.0 * zf[:, None], k0n[:, None], k1t[:, None]
 
-        def coefficient(n, cm1, cn, cn1):  # c_{n+2} from c_{n-1}, c_n, c_{n+1} (taylor_series' recurrence)
+        def coefficient(n, cm1, cn, cn1):  # c_{n+2} from c_{n-1}, c_n, c_{n+1} (the tables' recurrence)
             return (-z2 * H * (n + 1) * cn1 - H * H * k0c * cn - H**3 * k1c * cm1
                     + H * H * fl[n][:, None] * forced) / ((n + 2) * (n + 1))
 

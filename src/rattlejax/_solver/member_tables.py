@@ -19,12 +19,15 @@ depend on the member only through ``(zeta, nu)`` and on the step only through it
 they are a per-member table of ``J`` steps, built once per run. The cycle dependence is the weights
 ``B_l cos(psi_ln)``, ``B_l sin(psi_ln)`` (periodic in ``n`` with the forcing period ``p`` in cycles).
 
-Built in JAX (vectorised over steps and members): each step is cut into ``M`` node intervals; on each the series
-are Taylor polynomials in the local variable, from the recurrence of the linear ODE (the method of
+Built in JAX (vectorised over steps, members and both flows): each step is cut into ``M`` node intervals; on each
+the series are Taylor polynomials in the local variable, from the recurrence of the linear ODE (the method of
 :mod:`rattlejax._solver.affine_maps`, per member), chained interval by interval; the degree ``D`` makes the
-truncation < 1e-18 relative. Also the interpolation bounds: how far each series departs from its piecewise-linear
-interpolant through the ``K`` detection nodes (``rho_coarse``) and through the ``M`` nodes (``rho_fine``), sampled
-on every interval, times :data:`RHO_SAFETY`.
+truncation < 1e-18 relative. The recurrence runs as a loop over the order that makes the forcing's coefficients as
+it goes and sums each series' node value, derivative and samples on the way: no coefficient array is stored
+(storing it, with the forcing's broadcast to every series, took 1.5x the time at N = 1000). Also the
+interpolation bounds: how far each series departs from its piecewise-linear interpolant through the ``K``
+detection nodes (``rho_coarse``) and through the ``M`` nodes (``rho_fine``), sampled on every interval, times
+:data:`RHO_SAFETY`.
 
 Shapes (``J`` steps per cycle, ``N`` members, flow 0 = contact, 1 = gap, ``S = 3 + 2 L`` series
 ``A, B, Q_0, Q_s1, Q_c1, ...``): ``nodes`` ``(J, N, 2, S, M + 1, 2)`` (value, ``t*``-derivative at ``theta = m /
@@ -105,29 +108,6 @@ def forcing_taylor(amp, alpha, om, H, degree):
     return jnp.stack(terms, -1)
 
 
-def taylor_series(c0, c1, zf, H, k0, k1, F, degree):
-    """Taylor coefficients of ``w'' + 2 zf w' + (k0 + k1 t) w = F`` in ``phi`` (``t = H phi``) with ``w(0) = c0``,
-    ``H w'(0) = c1``; ``F`` has the coefficient index last. Returns ``c0.shape + (degree + 1,)``.
-
-    A ``lax.scan`` over the order (the recurrence needs the last three coefficients): compiles in a fixed time
-    whatever the degree."""
-    shape = jnp.broadcast_shapes(jnp.shape(c0), jnp.shape(c1), jnp.shape(zf), jnp.shape(H), jnp.shape(k0),
-                                 jnp.shape(k1), jnp.shape(F)[:-1])
-    c0, c1 = jnp.broadcast_to(c0, shape), jnp.broadcast_to(c1, shape)
-    Fn = jnp.moveaxis(jnp.broadcast_to(F, shape + (F.shape[-1],)), -1, 0)[: degree - 1]
-
-    def step(carry, x):
-        cm1, cn, cn1 = carry
-        n, f = x
-        rhs = -2.0 * zf * H * (n + 1) * cn1 - H * H * k0 * cn - H**3 * k1 * cm1 + H * H * f
-        c2 = rhs / ((n + 2) * (n + 1))
-        return (cn, cn1, c2), c2
-
-    ns = jnp.arange(degree - 1, dtype=c0.dtype)
-    _, rest = jax.lax.scan(step, (jnp.zeros(shape, c0.dtype), c0, c1), (ns, Fn))
-    return jnp.moveaxis(jnp.concatenate([c0[None], c1[None], rest], 0), 0, -1)
-
-
 @functools.partial(jax.jit, static_argnames=("nodes", "detect_nodes", "degree"))
 def _build(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
     M, K, D = nodes, detect_nodes, degree
@@ -136,48 +116,59 @@ def _build(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, de
     J, N = s0.shape[0], zeta.shape[0]
     T = period[None, :]  # (1, N)
     H = (sigma[:, None] * T / M)[:, :, None, None]  # (J, N, 1, 1)
-    zf = jnp.stack([zeta, zgap], -1)[None, :, :, None]  # (1, N, 2, 1)
+    zf = jnp.stack([zeta, zgap], -1)[None, :, :, None]  # (1, N, 2, 1): flow 0 contact, 1 gap
     contact = jnp.array([1.0, 0.0])[None, None, :, None]
     k1t = (k1[:, None] / T)[:, :, None, None] * contact  # per t*
     om = omega_cycle[None, :] / T.T  # (N, L) per t*
     phi = np.arange(RHO_SAMPLES) / RHO_SAMPLES  # phi = 0: the node (exact on the fine interpolant)
-    powers = jnp.asarray(phi[:, None] ** np.arange(D + 1))  # (RS, D+1)
-    orders = jnp.arange(D + 1, dtype=jnp.float64)
-    amp1 = jnp.ones((J, N, L))
+    inner = phi[1:]
 
     def interval(carry, m):
-        val, der = carry
+        val, der = carry  # (J, N, 2, S)
         tau = (s0 + m * sigma / M)[:, None] * T  # (J, N), time since the cycle start
         k0n = (k0 + k1 * m * sigma / M)[:, None, None, None] * contact
         alpha = om[None] * tau[..., None]  # (J, N, L)
-        Hs = H[..., 0, 0][..., None]
-        Fs = forcing_taylor(amp1, alpha, om[None], Hs, D)  # (J, N, L, D+1): sin(w_l tau)
-        Fc = forcing_taylor(amp1, alpha + 0.5 * np.pi, om[None], Hs, D)  # cos(w_l tau)
-        F0 = jnp.zeros((J, N, 1, D + 1)).at[..., 0, 0].set(1.0)
-        Fq = jnp.stack([Fs, Fc], 3).reshape((J, N, 2 * L, D + 1))
-        F = jnp.concatenate([jnp.zeros((J, N, 2, D + 1)), F0, Fq], 2)[:, :, None]  # (J, N, 1, S, D+1)
-        c = taylor_series(val, H * der, zf, H, k0n, k1t, F, D)  # (J, N, 2, S, D+1)
-        v1 = c.sum(-1)
-        d1 = (c * orders).sum(-1) / H
-        samp = jnp.einsum("jnfsd,rd->jnfsr", c, powers)
+        x = om[None] * H[..., 0]  # (J, N, L): the harmonics' phase advance over the interval
+        zeros2, delta = jnp.zeros((J, N, 2)), jnp.ones((J, N, 1))
+        z2, Hk0, Hk1, H2 = 2.0 * zf * H, H * H * k0n, H**3 * k1t, H * H
+
+        # the Taylor coefficients in phi (t = H phi) of w'' + 2 zf w' + (k0 + k1 t) w = f, with w(0) = val and
+        # H w'(0) = H der: (n + 2)(n + 1) c_{n+2} = -2 zf H (n + 1) c_{n+1} - H^2 k0 c_n - H^3 k1 c_{n-1} + H^2 f_n.
+        # The series 3 + 2 l and 4 + 2 l are forced by sin and cos of w_l tau, whose n-th coefficients are
+        # (x^n / n!) sin and cos of (alpha + n pi / 2) (pa, pb, made as the orders come); each series' end value,
+        # end derivative and samples are summed on the way
+        def order(n, c):
+            cm1, cn, cn1, v, dv, pa, pb, smp, pw = c
+            f = jnp.concatenate([zeros2, delta * (n == 0), jnp.stack([pa, pb], -1).reshape((J, N, 2 * L))], -1)
+            c2 = (-z2 * (n + 1) * cn1 - Hk0 * cn - Hk1 * cm1 + H2 * f[:, :, None]) / ((n + 2) * (n + 1))
+            xn = x / (n + 1)
+            pw = pw * inner
+            return cn, cn1, c2, v + c2, dv + (n + 2) * c2, xn * pb, -xn * pa, smp + c2[..., None] * pw, pw
+
+        c1 = H * der
+        init = (jnp.zeros_like(val), val, c1, val + c1, c1, jnp.sin(alpha), jnp.cos(alpha),
+                val[..., None] + c1[..., None] * inner, jnp.asarray(inner))
+        out = jax.lax.fori_loop(0, D - 1, order, init)
+        v1, d1 = out[3], out[4] / H
+        # the samples at phi = 0 (the node) and the interior phi
+        samp = jnp.concatenate([val[..., None], out[7]], -1)
         return (v1, d1), (v1, d1, samp)
 
     val = jnp.zeros((J, N, 2, S)).at[..., 0].set(1.0)
     der = jnp.zeros((J, N, 2, S)).at[..., 1].set(1.0)
     _, (vs, ds, sm) = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
+    sm = jnp.moveaxis(sm, 0, -2)  # (J, N, 2, S, M, RS)
     nv = jnp.moveaxis(jnp.concatenate([val[None], vs], 0), 0, -1)  # (J, N, 2, S, M+1)
     nd = jnp.moveaxis(jnp.concatenate([der[None], ds], 0), 0, -1)
-    sm = jnp.moveaxis(sm, 0, -2)  # (J, N, 2, S, M, RS)
     left, right = nv[..., :-1, None], nv[..., 1:, None]
     fine = sm - ((1 - phi) * left + phi * right)
     rho_fine = RHO_SAFETY * jnp.max(jnp.abs(fine), axis=(-1, -2)) + 1e-15
+    # against the coarse line through every stride-th node: the node intervals grouped by coarse interval
     stride = M // (K + 1)
-    theta = (np.arange(M)[:, None] + phi[None, :]) / M  # (M, RS)
-    cq = np.minimum((theta * (K + 1)).astype(int), K)
-    psi = theta * (K + 1) - cq
-    coarse = nv[..., ::stride]  # (..., K+2)
-    lin = (1 - psi) * coarse[..., cq] + psi * coarse[..., cq + 1]
-    rho_coarse = RHO_SAFETY * jnp.max(jnp.abs(sm - lin), axis=(-1, -2)) + 1e-15
+    psi = (np.arange(stride)[:, None] + phi[None, :]) / stride  # (stride, RS): where in its coarse interval
+    left, right = nv[..., 0:M:stride, None, None], nv[..., stride::stride, None, None]  # (..., K+1, 1, 1)
+    sm = sm.reshape(sm.shape[:-2] + (K + 1, stride, RHO_SAMPLES))
+    rho_coarse = RHO_SAFETY * jnp.max(jnp.abs(sm - (1 - psi) * left - psi * right), axis=(-1, -2, -3)) + 1e-15
     return jnp.stack([nv, nd], -1), rho_coarse, rho_fine
 
 
@@ -209,5 +200,4 @@ def member_tables(pattern: CyclePattern, zeta, zeta_gap, nu, omega_cycle, *, nod
     return MemberTables(nv, rc, rf, M, K, D)
 
 
-__all__ = ["CyclePattern", "MemberTables", "cycle_pattern", "forcing_taylor", "member_tables", "series_degree",
-           "taylor_series"]
+__all__ = ["CyclePattern", "MemberTables", "cycle_pattern", "forcing_taylor", "member_tables", "series_degree"]
