@@ -123,7 +123,7 @@ def test_runner_cache_keeps_one_runner_per_key_and_device_count_and_drops_the_ol
     monkeypatch.setattr(md, "_RUNNERS", type(md._RUNNERS)())
     monkeypatch.setattr(md, "RUNNER_CACHE_SIZE", 3)
     # the mesh of two devices does not exist here: the runner pair is stood in for
-    monkeypatch.setattr(md, "sharded", lambda fn, n_dev, in_axes, out_axes: (fn, n_dev))
+    monkeypatch.setattr(md, "sharded", lambda fn, n_dev, in_axes, out_axes, **kw: (fn, n_dev))
     built = []
 
     def factory(tag):

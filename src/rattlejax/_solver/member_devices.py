@@ -60,7 +60,7 @@ def spec(axis: int | None):
     return P(*([None] * axis + ["members"]))
 
 
-def sharded(fn, n_dev: int, in_axes, out_axes):
+def sharded(fn, n_dev: int, in_axes, out_axes, *, keep_sharded: bool = False):
     """``fn`` jitted, and for ``n_dev > 1`` mapped over the member axes with ``jax.shard_map``.
 
     ``in_axes``, ``out_axes``: pytrees (matching ``fn``'s positional arguments and its outputs) of the member axis
@@ -68,7 +68,8 @@ def sharded(fn, n_dev: int, in_axes, out_axes):
     ``"max"`` for per-share scalars that ``fn`` returns with a leading axis of size 1 and that are combined over
     the shares. Returns ``(function, place)``: ``place(args)`` puts the arguments on the mesh; for ``n_dev > 1``
     the function returns ordinary single-device arrays (an explicitly sharded result cannot be sliced or indexed
-    freely by the callers)."""
+    freely by the callers), or with ``keep_sharded`` its results as they lie on the mesh (for a caller that only
+    passes them on to another sharded function, with the same member axes: ``place`` leaves them where they are)."""
     if n_dev <= 1:
         return jax.jit(fn), lambda args: args
     from jax.sharding import NamedSharding
@@ -94,6 +95,8 @@ def sharded(fn, n_dev: int, in_axes, out_axes):
                                       is_leaf=lambda x: isinstance(x, NamedSharding))
 
     run = jax.jit(combined)
+    if keep_sharded:
+        return run, place
 
     def unsharded(*args):
         return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), run(*args))
@@ -107,15 +110,16 @@ RUNNER_CACHE_SIZE = 32
 _RUNNERS: collections.OrderedDict = collections.OrderedDict()
 
 
-def cached_sharded(key, fn, n_dev: int, in_axes, out_axes):
+def cached_sharded(key, fn, n_dev: int, in_axes, out_axes, *, keep_sharded: bool = False):
     """:func:`sharded` of ``fn()``, built once per hashable ``key`` and device count: ``key`` names what fixes the
-    compilation (the caller, the structure of its pytrees, its static sizes). ``fn`` is a function that returns the
-    function to shard (called only when the runner is built). At most ``RUNNER_CACHE_SIZE`` runners are kept."""
+    compilation (the caller, the structure of its pytrees, its static sizes; a caller that asks for
+    ``keep_sharded`` has a key of its own). ``fn`` is a function that returns the function to shard (called only
+    when the runner is built). At most ``RUNNER_CACHE_SIZE`` runners are kept."""
     full = (key, n_dev)
     if full in _RUNNERS:
         _RUNNERS.move_to_end(full)
         return _RUNNERS[full]
-    runner = _RUNNERS[full] = sharded(fn(), n_dev, in_axes, out_axes)
+    runner = _RUNNERS[full] = sharded(fn(), n_dev, in_axes, out_axes, keep_sharded=keep_sharded)
     if len(_RUNNERS) > RUNNER_CACHE_SIZE:
         _RUNNERS.popitem(last=False)
     return runner

@@ -42,7 +42,7 @@ from .affine_maps import stiffness_values
 from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices, pad_members
 from .member_setup import MemberSetup, member_setup, pad_setup
-from .member_tables import CyclePattern, cycle_pattern, forcing_taylor, member_tables
+from .member_tables import CyclePattern, _build as _build_tables, cycle_pattern, forcing_taylor, series_degree
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -88,27 +88,50 @@ class MemberArrays(eqx.Module):
                                    **{n: None for n in ("s0", "sigma", "k0", "k1", "omega_cycle")})
 
 
-def member_arrays(st: MemberSetup, pattern: CyclePattern, *, nodes: int = 8, detect_nodes: int = 3) -> MemberArrays:
-    """Build the per-member tables of ``st`` on ``pattern`` and combine the forced responses per cycle."""
+def member_arrays(st: MemberSetup, pattern: CyclePattern, *, nodes: int = 8, detect_nodes: int = 3,
+                  n_dev: int = 1) -> MemberArrays:
+    """Build the per-member tables of ``st`` on ``pattern`` and combine the forced responses per cycle. With ``n_dev
+    > 1`` each device builds the tables of its share of the members (``st.b`` divisible by ``n_dev``), and the
+    tables stay on the mesh, split as :func:`_sharded_members` takes them."""
+    M, K = int(nodes), int(detect_nodes)
+    if M % (K + 1):
+        raise ValueError(f"nodes = {M} must be a multiple of detect_nodes + 1 = {K + 1}")
     zgap = st.zeta if st.gap_damping else np.zeros_like(st.zeta)
-    tab = member_tables(pattern, st.zeta, zgap, st.nu, st.omega_cycle, nodes=nodes, detect_nodes=detect_nodes)
-    return _combine(tab.nodes, tab.rho_coarse, tab.rho_fine, jnp.asarray(st.weights()), M=tab.M, K=tab.K,
-                    extra=(st, pattern, zgap, tab.degree))
+    D = series_degree(pattern, st.zeta, st.nu, st.omega_cycle, M)  # over all members: one program for every share
+    f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
+    args = (f64(st.zeta), f64(zgap), f64(2.0 * np.pi / f64(st.nu)), f64(pattern.s0), f64(pattern.sigma),
+            f64(pattern.k0), f64(pattern.k1), f64(st.omega_cycle), f64(st.weights()))
+    fn = functools.partial(_step_tables, M=M, K=K, D=D)
+    if n_dev == 1:
+        tables = _step_tables_jit(*(jnp.asarray(a) for a in args), M=M, K=K, D=D)
+    else:
+        shared = None
+        run, place = cached_sharded(("member_tables", M, K, D, tuple(a.shape for a in args)), lambda: fn, n_dev,
+                                    (0, 0, 0, shared, shared, shared, shared, shared, 1), (1,) * 8,
+                                    keep_sharded=True)
+        tables = run(*place(args))
+    j = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
+    return MemberArrays(*tables, j(args[-1]), j(st.eta), j(st.zeta), j(zgap), j(st.period), j(st.mean), j(st.amps), j(st.phases),
+                        j(pattern.s0), j(pattern.sigma), j(pattern.k0), j(pattern.k1), j(st.omega_cycle), int(D))
 
 
-def _combine(nodes, rho_coarse, rho_fine, W, *, M, K, extra):
-    st, pattern, zgap, degree = extra
+def _step_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, W, *, M, K, D):
+    """The step tables of :class:`MemberArrays` (its first eight leaves, member axis 1) for members ``(N,)``: the
+    series of :mod:`rattlejax._solver.member_tables`, and the forced offsets combined per cycle of the forcing
+    period by the weights ``W`` ``(p, N, Sq)``."""
+    nodes, rho_coarse, rho_fine = _build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, nodes=M,
+                                                detect_nodes=K, degree=D)
     stride = M // (K + 1)
     main = jnp.concatenate([nodes[..., M, :], nodes[..., stride:M:stride, 0]], -1)  # (J, N, 2, S, 2 + K)
     ab, q = main[:, :, :, :2], main[:, :, :, 2:]
-    J, N = ab.shape[:2]
+    N = ab.shape[1]
     pm = jnp.einsum("pns,jnfsx->pjnfx", W, q).reshape((-1, N, 2, 2 + K))
     rho_p = jnp.einsum("pns,jnfs->pjnf", jnp.abs(W), rho_coarse[..., 2:]).reshape((-1, N, 2))
-    f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
-    return MemberArrays(ab, pm, rho_coarse[..., :2], rho_p, nodes[:, :, :, :2], nodes[:, :, :, 2:], rho_fine[..., :2],
-                        rho_fine[..., 2:], W, f64(st.eta), f64(st.zeta), f64(zgap), f64(st.period), f64(st.mean),
-                        f64(st.amps), f64(st.phases), f64(pattern.s0), f64(pattern.sigma), f64(pattern.k0),
-                        f64(pattern.k1), f64(st.omega_cycle), int(degree))
+    return (ab, pm, rho_coarse[..., :2], rho_p, nodes[:, :, :, :2], nodes[:, :, :, 2:], rho_fine[..., :2],
+            rho_fine[..., 2:])
+
+
+_step_tables_jit = jax.jit(_step_tables, static_argnames=("M", "K", "D"))
 
 
 def _buffer_tables(arr: MemberArrays, idx, j, cyc):
@@ -342,7 +365,7 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     else:
         # an observer's accumulators come in the batch's width: one that does not split runs on one device
         n_dev = member_devices(b, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
-    arr = member_arrays(st, pattern, nodes=nodes, detect_nodes=detect_nodes)
+    arr = member_arrays(st, pattern, nodes=nodes, detect_nodes=detect_nodes, n_dev=n_dev)
     pin = np.zeros((st.b, 1)) if st.pinion is None else st.pinion
     whe = np.zeros((st.b, 1)) if st.wheel is None else st.wheel
     statics = (("n_steps", n_steps), ("steps", J), ("p", st.p), ("spc", max(spc, 1)),
@@ -376,7 +399,7 @@ def solve_affine_members(models, t1: float, *, unit: str = "excitation", steps_p
         nodes (``M``), detect_nodes (``K``): node intervals per step for the crossing search and interior nodes of
             the safe test (``M`` a multiple of ``K + 1``); capacity, max_passes, max_iterations: the crossing
             buffer as in :func:`rattlejax.solve_affine`; devices: local devices the step loop is split across
-            (as :func:`rattlejax.solve_affine`; the per-member tables are built on one).
+            (as :func:`rattlejax.solve_affine`; each device builds the tables of its own share).
 
     Returns:
         :class:`rattlejax.AffineResult` (``ys`` ``(B, 2)``, per-member ``code``, ``crossings``,
