@@ -88,6 +88,14 @@ class DrivelineResult(eqx.Module):
         return self.code == 0
 
 
+def default_redo_capacity(share: int) -> int:
+    """Default redo buffer size for a device share of ``share`` members: ``share / 64`` rounded down to a multiple of
+    8, at least 8. About 2.5 % of the member-steps of the rattling default need a redo, so this holds one grid
+    step's redo members in one or two passes. At N = 1000 on two devices (12 redo members per share and step) a
+    buffer of 8 took 3.1-3.2 s, one of 31 (the old ``share // 16``) 4.1-4.9 s and one of 128 13.5 s."""
+    return max(8, share // 64 // 8 * 8)
+
+
 def step_grid(t0: float, t1: float, period: float, kink_phases, steps_per_mesh: int):
     """Host-side grid ``(starts, h, cycle)`` over ``[t0, t1]``: every mesh-cycle start and stiffness kink is a grid
     point; each piece between them gets ``ceil(length / (period / steps_per_mesh))`` equal steps. ``cycle`` is
@@ -317,7 +325,8 @@ def solve_driveline_ensemble(
             shaft twist at the stage-1 limit torque, backlash angle, and these times the firing angular
             frequency; see :func:`rattlejax._solver.driveline_members.state_scale`).
         redo_rtol: tolerance of the adaptive redo (default ``rtol``); atol: see ``rtol`` (> 0, default 1).
-        capacity: buffer size (default ``max(8, B // 16)``); more passes run while members remain.
+        capacity: buffer size (default :func:`default_redo_capacity` of the share); more passes run while
+            members remain.
         max_redo_steps: adaptive sub-steps per redo before the member is flagged (code 2).
         method: the fixed grid step, ``"dopri8"`` (Prince-Dormand 8(7), 14 stages; default) or ``"dopri5"``
             (Dormand-Prince 5(4), 7 stages); the redo is the same pair, adaptive.
@@ -345,7 +354,9 @@ def solve_driveline_ensemble(
     B = int(model.params.inertia1.shape[0])
     n_dev = member_devices(B, devices, equal_shares=True)
     b_share = B // n_dev
-    capacity = max(8, b_share // 16) if capacity is None else check_int("capacity", capacity, lower=1)
+    # a redo pass runs until its slowest member is done and costs in proportion to its slots, used or not: a small
+    # buffer, more passes (benchmarks/README.md, the driveline engine's buffer size)
+    capacity = default_redo_capacity(b_share) if capacity is None else check_int("capacity", capacity, lower=1)
     capacity = min(capacity, b_share)
     y0 = jnp.zeros((B, 6)) if y0 is None else jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
     stiffness, engine, period = shared_terms(model)
