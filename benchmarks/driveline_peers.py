@@ -19,7 +19,8 @@ Methods, each at several settings, the loosest whose worst error <= 1e-6 quoted:
 
 Timing: median of ``--repeats`` calls after a warm-up call (compile); both in this process, one after the other;
 the load (``os.getloadavg``) is recorded. Writes ``results/driveline_peers.json``.
-Usage: ``python benchmarks/driveline_peers.py [--n 1000] [--periods 1] [--repeats 3] [--quick]``.
+Usage: ``python benchmarks/driveline_peers.py [--n 1000] [--periods 1] [--repeats 3] [--quick] [--settings
+32:1e-11,...]``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ TARGET = 1e-6
 #: a state on the periodic orbit of rj.periodic_rattle_driveline() (20.1 excitation periods from rest)
 Y_ORBIT = np.array([-0.01702879076163853, -4.7423439090340344e-05, -0.0035986637616356675, -2.1254958923572698,
                     -0.01272528419728565, -0.5503906366165284])
-ENGINE_SETTINGS = [(128, 1e-10), (128, 1e-11)]
+ENGINE_SETTINGS = [(32, 1e-10), (32, 1e-11), (64, 1e-11), (128, 1e-11)]
 NUMBA_RTOLS = [1e-11, 1e-12]
 
 
@@ -175,9 +176,13 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="N = 100")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--settings", default=None,
+                    help="engine settings steps_per_mesh:rtol,... (default " +
+                    ",".join(f"{a}:{b:g}" for a, b in ENGINE_SETTINGS) + ")")
     args = ap.parse_args()
     n = 100 if args.quick else args.n
-    engine_settings = ENGINE_SETTINGS
+    engine_settings = ENGINE_SETTINGS if args.settings is None else [
+        (int(a), float(b)) for a, b in (x.split(":") for x in args.settings.split(","))]
     numba_rtols = NUMBA_RTOLS
     import _numba_driveline as nd
 

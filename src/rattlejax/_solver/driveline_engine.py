@@ -300,7 +300,7 @@ def solve_driveline_ensemble(
     *,
     t0: float = 0.0,
     y0=None,
-    steps_per_mesh: int = 96,
+    steps_per_mesh: int = 32,
     rtol: float = 1e-8,
     redo_rtol: float | None = None,
     atol: float = 1.0,
@@ -319,7 +319,10 @@ def solve_driveline_ensemble(
         t1, t0: span [s], ``t1 > t0``.
         y0: initial states ``(B, 6)`` or ``(6,)`` (default rest, zeros).
         steps_per_mesh: grid steps per mesh period (>= 4); the grid also lands on every stiffness kink and
-            mesh-cycle start.
+            mesh-cycle start. Speed only (the tolerance controls the error): in ``benchmarks/driveline_peers.py``
+            the redo's sub-steps are about the same at 32 to 192 steps per mesh period (they resolve the contact,
+            stage and friction changes), so the fewest main steps whose redo fraction stays small win: 32 (4 %
+            redone) ran 1.6-1.7 s, 64 1.8-2.2 s, 128 2.9-3.2 s, while 24 redid 25 % of the member-steps (3.1 s).
         rtol: relative tolerance of the acceptance test of the fixed steps (> 0); the absolute tolerance of
             component ``i`` is ``atol * rtol * s_i`` with the member's state scale ``s_i`` (clutch stage angle,
             shaft twist at the stage-1 limit torque, backlash angle, and these times the firing angular
