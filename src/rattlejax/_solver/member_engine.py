@@ -42,7 +42,7 @@ from .affine_maps import stiffness_values
 from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices, pad_members
 from .member_setup import MemberSetup, member_setup, pad_setup
-from .member_tables import CyclePattern, _build as _build_tables, cycle_pattern, forcing_taylor, series_degree
+from .member_tables import CyclePattern, build_tables, cycle_pattern, forcing_taylor, table_inputs
 from .._validation import check_choice, check_int, check_positive, finite_float
 
 
@@ -93,45 +93,35 @@ def member_arrays(st: MemberSetup, pattern: CyclePattern, *, nodes: int = 8, det
     """Build the per-member tables of ``st`` on ``pattern`` and combine the forced responses per cycle. With ``n_dev
     > 1`` each device builds the tables of its share of the members (``st.b`` divisible by ``n_dev``), and the
     tables stay on the mesh, split as :func:`_sharded_members` takes them."""
-    M, K = int(nodes), int(detect_nodes)
-    if M % (K + 1):
-        raise ValueError(f"nodes = {M} must be a multiple of detect_nodes + 1 = {K + 1}")
     zgap = st.zeta if st.gap_damping else np.zeros_like(st.zeta)
-    D = series_degree(pattern, st.zeta, st.nu, st.omega_cycle, M)  # over all members: one program for every share
-    f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
-    args = (f64(st.zeta), f64(zgap), f64(2.0 * np.pi / f64(st.nu)), f64(pattern.s0), f64(pattern.sigma),
-            f64(pattern.k0), f64(pattern.k1), f64(st.omega_cycle), f64(st.weights()))
-    fn = functools.partial(_step_tables, M=M, K=K, D=D)
-    if n_dev == 1:
-        tables = _step_tables_jit(*(jnp.asarray(a) for a in args), M=M, K=K, D=D)
-    else:
-        shared = None
-        run, place = cached_sharded(("member_tables", M, K, D, tuple(a.shape for a in args)), lambda: fn, n_dev,
-                                    (0, 0, 0, shared, shared, shared, shared, shared, 1), (1,) * 8,
-                                    keep_sharded=True)
-        tables = run(*place(args))
-    j = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
-    return MemberArrays(*tables, j(args[-1]), j(st.eta), j(st.zeta), j(zgap), j(st.period), j(st.mean), j(st.amps), j(st.phases),
-                        j(pattern.s0), j(pattern.sigma), j(pattern.k0), j(pattern.k1), j(st.omega_cycle), int(D))
+    arrays, statics = table_inputs(pattern, st.zeta, zgap, st.nu, st.omega_cycle, nodes=nodes,
+                                   detect_nodes=detect_nodes)
+    args = arrays + (np.asarray(st.weights(), dtype=np.float64),)
+    run, place = cached_sharded(("member_tables", tuple(sorted(statics.items())), tuple(a.shape for a in args)),
+                                lambda: functools.partial(_step_tables, **statics), n_dev,
+                                (0, 0, 0, None, None, None, None, None, 1), (1,) * 8, keep_sharded=True)
+    tables = run(*place(args))
+    f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
+    return MemberArrays(*tables, f64(args[-1]), f64(st.eta), f64(st.zeta), f64(zgap), f64(st.period), f64(st.mean),
+                        f64(st.amps), f64(st.phases), f64(pattern.s0), f64(pattern.sigma), f64(pattern.k0),
+                        f64(pattern.k1), f64(st.omega_cycle), int(statics["degree"]))
 
 
-def _step_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, W, *, M, K, D):
+def _step_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, W, *, nodes, detect_nodes, degree):
     """The step tables of :class:`MemberArrays` (its first eight leaves, member axis 1) for members ``(N,)``: the
-    series of :mod:`rattlejax._solver.member_tables`, and the forced offsets combined per cycle of the forcing
-    period by the weights ``W`` ``(p, N, Sq)``."""
-    nodes, rho_coarse, rho_fine = _build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, nodes=M,
-                                                detect_nodes=K, degree=D)
+    series of :func:`rattlejax._solver.member_tables.build_tables`, and the forced offsets combined per cycle of the
+    forcing period by the weights ``W`` ``(p, N, Sq)``."""
+    M, K = nodes, detect_nodes
+    nv, rho_coarse, rho_fine = build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, nodes=M,
+                                            detect_nodes=K, degree=degree)
     stride = M // (K + 1)
-    main = jnp.concatenate([nodes[..., M, :], nodes[..., stride:M:stride, 0]], -1)  # (J, N, 2, S, 2 + K)
+    main = jnp.concatenate([nv[..., M, :], nv[..., stride:M:stride, 0]], -1)  # (J, N, 2, S, 2 + K)
     ab, q = main[:, :, :, :2], main[:, :, :, 2:]
     N = ab.shape[1]
     pm = jnp.einsum("pns,jnfsx->pjnfx", W, q).reshape((-1, N, 2, 2 + K))
     rho_p = jnp.einsum("pns,jnfs->pjnf", jnp.abs(W), rho_coarse[..., 2:]).reshape((-1, N, 2))
-    return (ab, pm, rho_coarse[..., :2], rho_p, nodes[:, :, :, :2], nodes[:, :, :, 2:], rho_fine[..., :2],
+    return (ab, pm, rho_coarse[..., :2], rho_p, nv[:, :, :, :2], nv[:, :, :, 2:], rho_fine[..., :2],
             rho_fine[..., 2:])
-
-
-_step_tables_jit = jax.jit(_step_tables, static_argnames=("M", "K", "D"))
 
 
 def _buffer_tables(arr: MemberArrays, idx, j, cyc):
@@ -164,7 +154,7 @@ def _local_series(nodes, series, M: int, D: int):
     """``local(f, q)`` for buffer slots: the Taylor series ``(C, 3, D + 1)`` (``A``, ``B``, ``P`` in the node
     interval's local variable) of flows ``f`` on node intervals ``q`` ``(C,)``, from the node values ``nodes`` ``(C,
     2, 6, M + 1)`` and the members' coefficients ``series`` (the recurrence of
-    the table build, :mod:`rattlejax._solver.member_tables`, unrolled; the forcing's coefficients from
+    :func:`rattlejax._solver.member_tables.build_tables`, unrolled; the forcing's coefficients from
     :func:`rattlejax._solver.member_tables.forcing_taylor`).
 
     Generated for the interval a search iteration looks at, not tabled: a table holds ``2 M`` intervals' series

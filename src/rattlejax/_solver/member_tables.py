@@ -109,7 +109,8 @@ def forcing_taylor(amp, alpha, om, H, degree):
 
 
 @functools.partial(jax.jit, static_argnames=("nodes", "detect_nodes", "degree"))
-def _build(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
+def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
+    """The tables ``(nodes, rho_coarse, rho_fine)`` (shapes in the module docstring) from :func:`table_inputs`."""
     M, K, D = nodes, detect_nodes, degree
     L = omega_cycle.shape[0]
     S = 3 + 2 * L
@@ -184,20 +185,31 @@ class MemberTables:
     degree: int
 
 
-def member_tables(pattern: CyclePattern, zeta, zeta_gap, nu, omega_cycle, *, nodes: int = 8,
-                  detect_nodes: int = 3) -> MemberTables:
-    """Build the per-member tables for members ``(N,)`` with damping ``zeta`` (contact), ``zeta_gap`` (gap), mesh
-    frequency ``nu`` and harmonic frequencies ``omega_cycle`` ``(L,)`` in rad per mesh cycle (shared)."""
+def table_inputs(pattern: CyclePattern, zeta, zeta_gap, nu, omega_cycle, *, nodes: int = 8,
+                 detect_nodes: int = 3):
+    """The arguments of :func:`build_tables` for members ``(N,)`` with damping ``zeta`` (contact), ``zeta_gap``
+    (gap), mesh frequency ``nu`` and harmonic frequencies ``omega_cycle`` ``(L,)`` in rad per mesh cycle (shared):
+    ``(arrays, statics)``, float64 numpy arrays ``(zeta, zeta_gap, period, s0, sigma, k0, k1, omega_cycle)`` and
+    ``dict(nodes=M, detect_nodes=K, degree=D)``, the degree for the fastest of all the members (so every share of a
+    batch split across devices builds with the same program)."""
     M, K = int(nodes), int(detect_nodes)
     if M % (K + 1):
         raise ValueError(f"nodes = {M} must be a multiple of detect_nodes + 1 = {K + 1}")
-    zeta = np.asarray(zeta, dtype=np.float64)
+    f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
+    zeta = f64(zeta)
     D = series_degree(pattern, zeta, nu, omega_cycle, M)
-    nv, rc, rf = _build(jnp.asarray(zeta), jnp.asarray(zeta_gap, dtype=jnp.float64),
-                        jnp.asarray(2.0 * np.pi / np.asarray(nu, dtype=np.float64)), jnp.asarray(pattern.s0),
-                        jnp.asarray(pattern.sigma), jnp.asarray(pattern.k0), jnp.asarray(pattern.k1),
-                        jnp.asarray(omega_cycle, dtype=jnp.float64), nodes=M, detect_nodes=K, degree=D)
-    return MemberTables(nv, rc, rf, M, K, D)
+    arrays = (zeta, f64(zeta_gap), 2.0 * np.pi / f64(nu), f64(pattern.s0), f64(pattern.sigma), f64(pattern.k0),
+              f64(pattern.k1), f64(omega_cycle))
+    return arrays, dict(nodes=M, detect_nodes=K, degree=D)
 
 
-__all__ = ["CyclePattern", "MemberTables", "cycle_pattern", "forcing_taylor", "member_tables", "series_degree"]
+def member_tables(pattern: CyclePattern, zeta, zeta_gap, nu, omega_cycle, *, nodes: int = 8,
+                  detect_nodes: int = 3) -> MemberTables:
+    """Build the per-member tables (arguments as :func:`table_inputs`)."""
+    arrays, statics = table_inputs(pattern, zeta, zeta_gap, nu, omega_cycle, nodes=nodes, detect_nodes=detect_nodes)
+    nv, rc, rf = build_tables(*arrays, **statics)
+    return MemberTables(nv, rc, rf, statics["nodes"], statics["detect_nodes"], statics["degree"])
+
+
+__all__ = ["CyclePattern", "MemberTables", "build_tables", "cycle_pattern", "forcing_taylor", "member_tables",
+           "series_degree", "table_inputs"]
