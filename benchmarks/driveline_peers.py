@@ -26,6 +26,7 @@ Usage: ``python benchmarks/driveline_peers.py [--n 1000] [--periods 1] [--repeat
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import os
 import sys
@@ -50,6 +51,8 @@ Y_ORBIT = np.array([-0.01702879076163853, -4.7423439090340344e-05, -0.0035986637
                     -0.01272528419728565, -0.5503906366165284])
 ENGINE_SETTINGS = [(32, 1e-10), (32, 1e-11), (64, 1e-11), (128, 1e-11)]
 NUMBA_RTOLS = [1e-11, 1e-12]
+#: the vmapped diffrax path as run_ensemble runs it (method, rtol, atol): the library default first
+DIFFRAX_SETTINGS = [("tsit5", 1e-8, 1e-8), ("tsit5", 1e-10, 1e-12), ("dopri8", 1e-10, 1e-13), ("dopri8", 1e-11, 1e-14)]
 
 
 def ensemble(n: int, seed: int = 0):
@@ -100,6 +103,27 @@ def reference(stacked, t1, rtol=1e-12, chunk=50, subset=None):
     RESULTS.mkdir(parents=True, exist_ok=True)
     np.savez(path, ys=ys)
     return ys
+
+
+def diffrax_runner(stacked, t1, method, chunk=50):
+    """Final states ``(N, 6)`` of the vmapped diffrax path (``rj.solve_traced`` with the model's breakpoints, as
+    ``run_ensemble``'s members), ``chunk`` members vmapped at a time (``lax.map`` over the chunks), at traced
+    tolerances."""
+    n = int(stacked.params.backlash.shape[0])
+    pad = -(-n // chunk) * chunk
+    idx = np.minimum(np.arange(pad), n - 1)
+    models = jax.tree_util.tree_map(lambda a: a[idx].reshape((pad // chunk, chunk) + a.shape[1:]) if jnp.ndim(a)
+                                    else a, stacked)
+    cycles = int(np.ceil(t1 / float(member(stacked, 0).mesh_period))) + 2
+    config = rj.SolveConfig(solver=method, n_cycles=cycles, save_final=True, max_steps=2_000_000)
+    y0 = jnp.asarray(Y_ORBIT)
+
+    @jax.jit
+    def run(models, rtol, atol):
+        one = lambda m: rj.solve_traced(m, y0, 0.0, t1, rtol, atol, None, None, config).ys[-1]  # noqa: E731
+        return jax.lax.map(jax.vmap(one), models).reshape((pad, 6))[:n]
+
+    return lambda rtol, atol: jax.block_until_ready(run(models, jnp.asarray(rtol), jnp.asarray(atol)))
 
 
 def error_of(ys, ref):
@@ -176,6 +200,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="N = 100")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--diffrax", action="store_true", help="also the vmapped diffrax path (DIFFRAX_SETTINGS)")
     ap.add_argument("--settings", default=None,
                     help="engine settings steps_per_mesh:rtol,... (default " +
                     ",".join(f"{a}:{b:g}" for a, b in ENGINE_SETTINGS) + ")")
@@ -212,6 +237,20 @@ def main():
         err = error_of(ys, ref)
         rows.append(dict(method="numba", rtol=rtol, seconds=sec, times=ts, error=err, mean_steps=float(steps.mean())))
         print(f"numba rtol {rtol:.0e}: {sec:.3f} s, error {err:.2e}, steps/member {steps.mean():.0f}", flush=True)
+    runners = {}
+    for method, rtol, atol in DIFFRAX_SETTINGS if args.diffrax else []:
+        if method not in runners:
+            runners[method] = diffrax_runner(stacked, t1, method)
+        run = functools.partial(runners[method], rtol, atol)
+        t = time.perf_counter()
+        ys = run()
+        first = time.perf_counter() - t
+        sec, ts = median_time(run, args.repeats)
+        err = error_of(ys, ref)
+        rows.append(dict(method="diffrax", solver=method, rtol=rtol, atol=atol, seconds=sec, times=ts,
+                         first_call_s=first, error=err))
+        print(f"diffrax {method} rtol {rtol:.0e} atol {atol:.0e}: {sec:.3f} s (first {first:.1f} s), error {err:.2e}",
+              flush=True)
     y0j = jnp.asarray(Y_ORBIT)
     for spm, rtol in engine_settings:
         def run():
@@ -235,8 +274,10 @@ def main():
         ok = [r for r in rows if r["method"] == method and r["error"] <= TARGET]
         return min(ok, key=lambda r: r["seconds"]) if ok else None
 
-    b_rj, b_nb = best("rattlejax"), best("numba")
+    b_rj, b_nb, b_dx = best("rattlejax"), best("numba"), best("diffrax")
     speedup = b_nb["seconds"] / b_rj["seconds"] if b_rj and b_nb else None
+    speedup_dx = b_dx["seconds"] / b_rj["seconds"] if b_rj and b_dx else None
+    print(f"at error <= {TARGET:g}: diffrax {b_dx and b_dx['seconds']}, speed-up vs diffrax {speedup_dx}")
     print(f"at error <= {TARGET:g}: rattlejax {b_rj and b_rj['seconds']}, numba {b_nb and b_nb['seconds']}, "
           f"speed-up vs numba {speedup}")
     save("driveline_peers" + (f"_{args.tag}" if args.tag else ""), dict(
@@ -245,7 +286,7 @@ def main():
         reference=dict(method="diffrax dopri8 rtol 1e-12 atol 1e-16 (rj.solve_traced, vmapped)", seconds=ref_s,
                        error_of_rtol_1e11_run=ref_err),
         numba_field_check=field_err, target=TARGET, rows=rows, best_rattlejax=b_rj, best_numba=b_nb,
-        speedup_vs_numba=speedup, load=load, xla_flags=os.environ.get("XLA_FLAGS", ""),
+        speedup_vs_numba=speedup, best_diffrax=b_dx, speedup_vs_diffrax=speedup_dx, load=load, xla_flags=os.environ.get("XLA_FLAGS", ""),
         numba_threads=int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
     ))
 

@@ -27,6 +27,7 @@ from .._solver.affine_stream import stream_affine
 from .._solver.member_engine import run_members
 from .._solver.member_setup import member_setup
 from .._kernels.stiffness import SatoStiffness
+from .sample_statistics import accumulate, init_sums, outputs
 
 #: padding factor of the shared engine's groups above which :func:`affine_chunk` uses the per-member engine
 PER_MEMBER_PADDING = 4
@@ -61,11 +62,7 @@ class StatisticsObserver(eqx.Module):
     n_poincare: int = eqx.field(static=True)
 
     def init(self, b: int) -> dict:
-        z = jnp.zeros(b)
-        return dict(dmin=z + jnp.inf, dmax=z - jnp.inf, dsum=z, dsq=z, fmin=z + jnp.inf, fmax=z - jnp.inf, fsum=z,
-                    fsq=z, losses=z, impacts=z, back=z, ngap=z, nback=z, prev_drive=jnp.ones(b, bool),
-                    prev_back=jnp.zeros(b, bool), finite=jnp.ones(b, bool),
-                    poincare=jnp.full((max(self.n_poincare, 1), b, 2), jnp.nan))
+        return init_sums(b, self.n_poincare, 2)
 
     def member_axes(self, acc: dict):
         """The member axis of this observer's array leaves (``eta``; ``zeta`` when per member) and of ``acc``'s,
@@ -78,29 +75,11 @@ class StatisticsObserver(eqx.Module):
         d = z + e
         drive = d > 0
         back = d < -self.eta
-        contact = drive | back
         elastic = k * jnp.where(drive, d, jnp.where(back, d + self.eta, 0.0))
-        chi = contact.astype(d.dtype) if self.contact_damping else 1.0
+        chi = (drive | back).astype(d.dtype) if self.contact_damping else 1.0
         f = elastic + 2.0 * self.zeta * v * chi
-        w = count.astype(d.dtype)
-        sel = lambda new, old: jnp.where(count, new, old)  # noqa: E731
-        out = dict(
-            dmin=sel(jnp.minimum(acc["dmin"], d), acc["dmin"]), dmax=sel(jnp.maximum(acc["dmax"], d), acc["dmax"]),
-            dsum=acc["dsum"] + w * d, dsq=acc["dsq"] + w * d * d,
-            fmin=sel(jnp.minimum(acc["fmin"], f), acc["fmin"]), fmax=sel(jnp.maximum(acc["fmax"], f), acc["fmax"]),
-            fsum=acc["fsum"] + w * f, fsq=acc["fsq"] + w * f * f,
-            losses=acc["losses"] + w * (acc["prev_drive"] & ~drive), impacts=acc["impacts"] + w * (~acc["prev_drive"] & drive),
-            back=acc["back"] + w * (~acc["prev_back"] & back), ngap=acc["ngap"] + w * (~contact),
-            nback=acc["nback"] + w * back,
-            prev_drive=sel(drive, acc["prev_drive"]), prev_back=sel(back, acc["prev_back"]),
-            finite=acc["finite"] & (~count | (jnp.isfinite(z) & jnp.isfinite(v))),
-            poincare=acc["poincare"],
-        )
-        if self.n_poincare:
-            m = index - self.start
-            slot = jnp.where(count & (m % self.spc == 0), m // self.spc, self.n_poincare)  # out of range: dropped
-            out["poincare"] = acc["poincare"].at[slot].set(jnp.stack([z, v], -1), mode="drop")
-        return out
+        return accumulate(acc, d, f, self.eta, jnp.stack([z, v], -1), count, index, start=self.start, spc=self.spc,
+                          n_poincare=self.n_poincare)
 
 
 def affine_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
@@ -129,21 +108,7 @@ def _observer(st, transient_cycles: int, window_cycles: int, spc: int, n_poincar
 
 def _outputs(carry, acc, n_samples: int, n_poincare: int) -> dict:
     """The statistics dictionary from the engine carry and the observer's sums."""
-    code = np.asarray(carry[2])
-    n = float(n_samples)
-    a = {k: np.asarray(v) for k, v in acc.items()}
-    out = {
-        "deflection_min": a["dmin"], "deflection_max": a["dmax"], "deflection_mean": a["dsum"] / n,
-        "deflection_rms": np.sqrt(a["dsq"] / n), "force_min": a["fmin"], "force_max": a["fmax"],
-        "force_mean": a["fsum"] / n, "force_rms": np.sqrt(a["fsq"] / n),
-        "drive_losses": a["losses"], "drive_impacts": a["impacts"], "back_impacts": a["back"],
-        "fraction_gap": a["ngap"] / n, "fraction_back": a["nback"] / n,
-        "result": np.where(code != 0, AFFINE_RESULT_BASE + code, 0).astype(np.int32),
-        "finite": a["finite"] & ((code & CODE_NONFINITE) == 0),
-    }
-    if n_poincare:
-        out["poincare"] = np.moveaxis(a["poincare"], 1, 0)
-    return out
+    return outputs(acc, carry[2], n_samples, n_poincare, result_base=AFFINE_RESULT_BASE, nonfinite=CODE_NONFINITE)
 
 
 def member_engine_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,

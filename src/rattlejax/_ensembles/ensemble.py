@@ -30,6 +30,7 @@ import numpy as np
 
 from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
 from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
+from .driveline_statistics import DRIVELINE_RESULT_BASE, driveline_chunk, driveline_result_message
 from .._solver.affine_engine import resolve_engine
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, setter, tooth_counts, with_pitch
@@ -288,9 +289,10 @@ class EnsemblePlan:
     wait_timeout: float
     progress: bool
     batch_width: int = 1
-    #: the engine that computes the members: "affine" (:func:`rattlejax.solve_affine`'s exact maps) or "diffrax"
+    #: the engine that computes the members: "affine" (:func:`rattlejax.solve_affine`'s exact maps), "driveline"
+    #: (:func:`rattlejax.solve_driveline_ensemble`'s grid and redo) or "diffrax"
     engine: str = "diffrax"
-    #: why "auto" chose diffrax (None when it chose affine or diffrax was asked for)
+    #: why "auto" chose diffrax (None when it chose a fast engine or diffrax was asked for)
     engine_reason: str | None = None
 
     def chunk_range(self, c: int) -> tuple[int, int]:
@@ -348,7 +350,7 @@ def plan_ensemble(
         candidates += [setters[name](model, v) for v in vals]  # the engine is chosen for every value
     if pitch is not None:
         candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
-    engine, engine_reason = resolve_engine(settings_, candidates)
+    engine, engine_reason = resolve_engine(settings_, candidates, engines=("affine", "driveline"))
     per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
     transient_cycles = int(round(transient * per_exc))
     n_segments = max(1, int(round(duration * per_exc / cycles_per_segment)))
@@ -594,6 +596,12 @@ def _compute_chunk(plan: EnsemblePlan, run, place, tol, c: int) -> dict:
                            width=plan.chunk_size, on_group=lambda k: _ticks(k, plan.batch_width),
                            devices=plan.n_dev)
         return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
+    if plan.engine == "driveline":
+        out = driveline_chunk(_stacked_members(plan, lo, hi), plan.transient_cycles, plan.n_segments,
+                              plan.cycles_per_segment, samples_per_cycle=SAMPLES_PER_CYCLE, n_poincare=plan.n_poincare,
+                              width=plan.chunk_size, rtol=plan.solver.rtol, on_group=lambda k: _ticks(k, plan.batch_width),
+                              devices=plan.n_dev)
+        return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
     members = [_build_member(plan.model, plan.setters, *plan.layout.member(i), pitch=plan.pitch, seed=plan.seed)
                for i in range(lo, hi)]
     members += [members[-1]] * (plan.chunk_size - len(members))  # pad: same shapes, one compilation
@@ -608,7 +616,7 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
-    run, place = (None, None) if plan.engine == "affine" else _chunk_runner(
+    run, place = (None, None) if plan.engine in ("affine", "driveline") else _chunk_runner(
         plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare, plan.solver.max_steps,
         plan.n_dev, plan.solver.method, plan.batch_width)
     tol = (jnp.asarray(plan.solver.rtol, dtype=float), jnp.asarray(plan.solver.atol, dtype=float))
@@ -717,8 +725,14 @@ def failure_reasons(ds, n: int = 3) -> list[str]:
 
     codes = np.asarray(ds.result).reshape(-1)
     ok = np.asarray(ds.success).reshape(-1)
-    reasons = [(affine_result_message(int(code)) if code >= AFFINE_RESULT_BASE else _result_message(int(code))
-                if code != 0 else "non-finite values in the solution") for code in codes[~ok]]
+    def reason(code: int) -> str:
+        if code >= DRIVELINE_RESULT_BASE:
+            return driveline_result_message(code)
+        if code >= AFFINE_RESULT_BASE:
+            return affine_result_message(code)
+        return _result_message(code) if code != 0 else "non-finite values in the solution"
+
+    reasons = [reason(int(code)) for code in codes[~ok]]
     uniq, counts = np.unique(np.asarray(reasons, dtype=str), return_counts=True) if reasons else ([], [])
     order = np.argsort(-np.asarray(counts), kind="stable")
     return [f"{uniq[i]} ({counts[i]})" for i in order[:n]]
@@ -801,10 +815,15 @@ def run_ensemble(
             (``rattlejax.ENGINES``) picks the engine: ``"auto"`` (default) runs the exact affine engine
             (:func:`rattlejax.solve_affine`; tolerances unused, every step exact to rounding) when every member is
             in its scope (:class:`rattlejax.GearRattle1DOF` with exact backlash, exact pitch jumps, a piecewise-linear
-            stiffness) and diffrax otherwise; ``"affine"`` out of scope raises ``ValueError`` naming why. The
-            dataset's ``engine`` attribute names the engine used (``engine_reason``: why auto chose diffrax). Both
-            engines compute the same statistics from the same samples (see
-            :mod:`rattlejax._ensembles.affine_statistics`); members differing in ``zeta``, ``nu`` or the forcing
+            stiffness), the driveline engine (:func:`rattlejax.solve_driveline_ensemble`: a fixed grid of
+            Prince-Dormand 8(7) steps at ``rtol`` with per-state absolute tolerances, the member-steps that change
+            contact, clutch stage or friction sign redone adaptively) when every member is a
+            :class:`rattlejax.Driveline3DOF` in its scope (Sato or constant stiffness, exact pitch jumps, the same
+            stiffness and engine harmonics), and diffrax otherwise; ``"affine"`` or ``"driveline"`` out of scope
+            raises ``ValueError`` naming why. The dataset's ``engine`` attribute names the engine used
+            (``engine_reason``: why auto chose diffrax). Every engine computes the same statistics from the same
+            samples (see :mod:`rattlejax._ensembles.affine_statistics`,
+            :mod:`rattlejax._ensembles.driveline_statistics`); members differing in ``zeta``, ``nu`` or the forcing
             run as separate engine batches. The affine engine runs each chunk as one batch split across the
             ``devices`` (on a CPU: one host device per core, ``XLA_FLAGS=--xla_force_host_platform_device_count``,
             which the ``rattlejax`` command sets; ``batch_width`` applies to the diffrax path; one engine step

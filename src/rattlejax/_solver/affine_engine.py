@@ -114,34 +114,51 @@ def affine_unsupported(model) -> str | None:
     return None
 
 
-def resolve_engine(settings, models) -> tuple[str, str | None]:
+def resolve_engine(settings, models, engines: tuple[str, ...] = ("affine",)) -> tuple[str, str | None]:
     """The engine an ensemble entry point uses for :class:`rattlejax.SolverSettings` ``settings``.
 
-    ``("affine", None)`` when ``settings.engine`` is ``"auto"`` or ``"affine"`` and every model in ``models`` (the
-    base model with each grid value and a pitch realisation applied) is in the affine engine's scope; otherwise
-    ``("diffrax", reason)`` (``reason`` says why not affine; None when diffrax was asked for). ``"auto"`` also keeps
+    ``engines``: the fast engines the entry point can run (``"affine"``, for Eq. 7; ``"driveline"``, for Eq. 3:
+    :func:`rattlejax.run_ensemble` and what is built on it). The fast engine for the models' type (the affine
+    engine for :class:`rattlejax.GearRattle1DOF`, the driveline engine for :class:`rattlejax.Driveline3DOF`) is
+    chosen, ``(name, None)``, when ``settings.engine`` is ``"auto"`` or that name and every model in ``models``
+    (the base model with each grid value and a pitch realisation applied) is in its scope; otherwise
+    ``("diffrax", reason)`` (``reason`` says why not; None when diffrax was asked for). ``"auto"`` also keeps
     diffrax when ``settings`` name a diffrax method other than the default or a step limit other than the default:
     both only mean something to diffrax, and a user who sets them asks for that solver (``rtol``, ``atol`` do not
-    count: the affine engine is exact to rounding, tighter than any tolerance). ``"affine"`` out of scope raises
-    ``ValueError`` naming why, before anything is compiled."""
+    count: the affine engine is exact to rounding, tighter than any tolerance; the driveline engine uses ``rtol``
+    with its own per-state absolute scale). A named engine out of scope, or one the entry point cannot run,
+    raises ``ValueError`` naming why, before anything is compiled."""
+    from .driveline_engine import driveline_unsupported
     from .solve import SolverSettings
+    from .._models.driveline import Driveline3DOF
 
     requested = settings.engine
     if requested == "diffrax":
         return "diffrax", None
-    for m in models:
-        why = affine_unsupported(m)
-        if why is not None:
-            if requested == "affine":
-                raise ValueError(f"solver engine = 'affine' does not apply to this run: {why}; use engine = 'auto' "
-                                 f"or 'diffrax'")
-            return "diffrax", why
+    if requested != "auto" and requested not in engines:
+        raise ValueError(f"solver engine = {requested!r} is not available here: allowed 'auto', 'diffrax'"
+                         + "".join(f", {e!r}" for e in engines))
+    kind = "driveline" if isinstance(models[0], Driveline3DOF) else "affine"
+    if requested != "auto" and requested != kind:
+        why = affine_unsupported(models[0]) if requested == "affine" else driveline_unsupported(models)
+        raise ValueError(f"solver engine = {requested!r} does not apply to this run: {why}; use engine = 'auto' "
+                         f"or 'diffrax'")
+    if kind not in engines:
+        return "diffrax", (affine_unsupported(models[0]) if kind == "affine" else
+                           f"model = {type(models[0]).__name__}: this entry point has no driveline engine")
+    why = next((w for w in map(affine_unsupported, models) if w is not None), None) if kind == "affine" else \
+        driveline_unsupported(models)
+    if why is not None:
+        if requested == kind:
+            raise ValueError(f"solver engine = {requested!r} does not apply to this run: {why}; use engine = 'auto' "
+                             f"or 'diffrax'")
+        return "diffrax", why
     default = SolverSettings()
     if requested == "auto" and settings.method != default.method:
         return "diffrax", f"solver method = {settings.method!r} names a diffrax solver"
     if requested == "auto" and settings.max_steps != default.max_steps:
         return "diffrax", f"max_steps = {settings.max_steps} is a diffrax step limit"
-    return "affine", None
+    return kind, None
 
 
 def shared_groups(models) -> list:

@@ -30,7 +30,9 @@ slows or poisons the others; its ``ys`` are NaN. ``success`` is ``code == 0``.
 
 Scope: the Eq. 3 model with a :class:`rattlejax.SatoStiffness` or :class:`rattlejax.ConstantStiffness` and exact
 pitch jumps (pitch width 0); the stiffness, the engine speed and harmonics are shared by all members, everything
-else is per member. Final states only (no Poincare samples or streamed statistics yet).
+else is per member. :func:`solve_driveline_ensemble` returns final states; the streamed form with an observer
+(statistics, Poincare samples; memory independent of the horizon) is :mod:`rattlejax._solver.driveline_stream`,
+which :func:`rattlejax.run_ensemble` uses for drivelines (:mod:`rattlejax._ensembles.driveline_statistics`).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .._kernels.forcing import harmonic_sum
+from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 from .._models.driveline import Driveline3DOF
 from .._validation import check_choice, check_int, check_positive
 
@@ -86,6 +89,37 @@ class DrivelineResult(eqx.Module):
     @property
     def success(self):
         return self.code == 0
+
+
+def driveline_unsupported(models) -> str | None:
+    """Why the driveline engine cannot run the models ``models`` together (a sentence naming the field and its
+    values), or None when it can: every one a :class:`rattlejax.Driveline3DOF` (Eq. 3) with a
+    :class:`rattlejax.SatoStiffness` or :class:`rattlejax.ConstantStiffness`, exact pitch jumps (pitch width 0),
+    and the same time-only terms (stiffness, engine speed and harmonics, tooth counts), which the engine computes
+    once for all members. Host side, before anything is compiled."""
+    models = list(models)
+    for m in models:
+        if not isinstance(m, Driveline3DOF):
+            return f"model = {type(m).__name__}: the driveline engine handles Driveline3DOF (Eq. 3) only"
+        p = m.params
+        if not isinstance(p.stiffness, (SatoStiffness, ConstantStiffness)):
+            return (f"stiffness = {type(p.stiffness).__name__}: the driveline engine needs SatoStiffness or "
+                    "ConstantStiffness")
+        if p.pitch is not None and np.any(np.asarray(p.pitch.width) != 0):
+            return (f"pitch width = {np.asarray(p.pitch.width).tolist()}: the driveline engine needs exact pitch "
+                    "jumps (pitch width = 0)")
+
+    def shared(m):
+        p = m.params
+        leaves = jax.tree_util.tree_leaves((p.stiffness, p.engine.speed, p.engine.amplitudes, p.engine.phases))
+        return (type(p.stiffness).__name__, p.z1, p.z2) + tuple(np.asarray(x, dtype=float).tobytes() for x in leaves)
+
+    first = shared(models[0])
+    for m in models[1:]:
+        if shared(m) != first:
+            return ("the members differ in a time-only term (stiffness, engine speed or harmonics, tooth counts), "
+                    "which the driveline engine shares between all members")
+    return None
 
 
 def default_redo_capacity(share: int) -> int:
@@ -214,26 +248,24 @@ def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, 
     return tuple(yy), n, t < t_end
 
 
-@eqx.filter_jit
-def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, max_redo_steps, max_passes, smooth,
-         method):
-    tab = _tableau(method)
-    stiffness, engine, period, mode = grid["stiffness"], grid["engine"], grid["period"], model.params.damping_mode
-    m = members_of(model)
-    B = y0.shape[0]
+def tolerances(m: Members, engine, atol_rel, rtol):
+    """Per-component absolute tolerances ``(6 x (B,))``: ``atol_rel * rtol`` times the members' state scale."""
     scale = state_scale(m, engine.fundamental)
-    atol = tuple(atol_rel * rtol * scale[c] for c in range(6))
-    pitch = model.params.pitch
+    return tuple(atol_rel * rtol * scale[c] for c in range(6))
 
-    def error_of(cyc):
-        if pitch is None:
-            return jnp.zeros((B,))
-        return pitch.pinion[:, cyc % pitch.z1] - pitch.wheel[:, cyc % pitch.z2]
 
-    def step(carry, x):
+def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mode: str, smooth, tab, capacity: int,
+            max_redo_steps: int, max_passes: int):
+    """The engine's grid step for the members ``m`` (traced coefficients ``(B,)``): a function
+    ``advance(carry, t0, h, e, ks, tes) -> carry`` with ``carry = (y, code, redone, redo_steps, passes_max)`` (``y`` a
+    tuple of six ``(B,)`` arrays, the others as in :class:`DrivelineResult`), ``e`` the members' transmission error
+    over the step ``(B,)`` and ``ks``, ``tes`` the stiffness and engine torque at the stage times (shared, one value
+    per stage). The one step of :func:`solve_driveline_ensemble` and of the streamed statistics
+    (:mod:`rattlejax._solver.driveline_stream`)."""
+    B = m.eta.shape[0]
+
+    def advance(carry, t0, h, e, ks, tes):
         y, code, redone, nsub, pmax = carry
-        t0, h, cyc, ks, tes = x["t0"], x["h"], x["cycle"], x["k"], x["te"]
-        e = error_of(cyc)
         live = code == 0
         k1 = field(y, ks[0], tes[0], e, m, mode, smooth)
         y_new, err = _rk(y, h, k1, lambda i, yi: field(yi, ks[i], tes[i], e, m, mode, smooth), tab)
@@ -268,13 +300,41 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
 
         yn, _, code, redone, nsub, p = jax.lax.while_loop(
             cond, pass_, (y_new, need, code, redone, nsub, jnp.zeros((), jnp.int32)))
-        return (yn, code, redone, nsub, jnp.maximum(pmax, p)), None
+        return yn, code, redone, nsub, jnp.maximum(pmax, p)
 
-    y = tuple(y0[:, c] for c in range(6))
-    zi = jnp.zeros((B,), jnp.int32)
-    carry = (y, zi, zi, zi, jnp.zeros((), jnp.int32))
+    return advance
+
+
+def init_carry(y0):
+    """The engine carry of states ``y0`` ``(B, 6)`` (see :func:`stepper`)."""
+    zi = jnp.zeros((y0.shape[0],), jnp.int32)
+    return tuple(y0[:, c] for c in range(6)), zi, zi, zi, jnp.zeros((), jnp.int32)
+
+
+def pair_error(pitch, n, b: int):
+    """The members' transmission error of mesh cycle ``n`` (the incoming pair's, exact jumps) ``(B,)``."""
+    if pitch is None:
+        return jnp.zeros((b,))
+    return (jax.lax.dynamic_index_in_dim(pitch.pinion, n % pitch.z1, axis=1, keepdims=False)
+            - jax.lax.dynamic_index_in_dim(pitch.wheel, n % pitch.z2, axis=1, keepdims=False))
+
+
+@eqx.filter_jit
+def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, max_redo_steps, max_passes, smooth,
+         method):
+    m = members_of(model)
+    B = y0.shape[0]
+    atol = tolerances(m, grid["engine"], atol_rel, rtol)
+    advance = stepper(m, atol, rtol, redo_rtol, stiffness=grid["stiffness"], engine=grid["engine"],
+                      period=grid["period"], mode=model.params.damping_mode, smooth=smooth, tab=_tableau(method),
+                      capacity=capacity, max_redo_steps=max_redo_steps, max_passes=max_passes)
+    pitch = model.params.pitch
+
+    def step(carry, x):
+        return advance(carry, x["t0"], x["h"], pair_error(pitch, x["cycle"], B), x["k"], x["te"]), None
+
     xs = dict(t0=grid["t0"], h=grid["h"], cycle=grid["cycle"], k=k_tab, te=te_tab)
-    (y, code, redone, nsub, pmax), _ = jax.lax.scan(step, carry, xs)
+    (y, code, redone, nsub, pmax), _ = jax.lax.scan(step, init_carry(y0), xs)
     ys = jnp.stack(y, axis=-1)
     ys = jnp.where((code == 0)[:, None], ys, jnp.nan)
     return ys, code, redone, nsub, pmax

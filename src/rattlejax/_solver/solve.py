@@ -51,11 +51,13 @@ SOLVER_ORDER = {
 #: The default solver; see the docs page "Choosing an engine and a solver" for the measurement behind it.
 DEFAULT_SOLVER = "tsit5"
 UNITS = ("time", "mesh", "excitation")
-#: Engines of the ensemble entry points: ``"auto"`` uses the fast engine (:func:`rattlejax.solve_affine`) where it
-#: is valid for the model and the call and diffrax otherwise; ``"diffrax"`` always integrates with diffrax (the
-#: general, reference and differentiable path); ``"affine"`` insists on the fast engine (an error names why it
-#: does not apply). Entry points with no fast engine accept ``"auto"`` and ``"diffrax"`` only.
-ENGINES = ("auto", "diffrax", "affine")
+#: Engines of the ensemble entry points: ``"auto"`` uses the fast engine of the model where it is valid for the
+#: model and the call (Eq. 7: the exact affine engine, :func:`rattlejax.solve_affine`; Eq. 3: the driveline
+#: engine, :func:`rattlejax.solve_driveline_ensemble`, in :func:`rattlejax.run_ensemble` and what is built on it)
+#: and diffrax otherwise; ``"diffrax"`` always integrates with diffrax (the general, reference and differentiable
+#: path); ``"affine"`` or ``"driveline"`` insists on that engine (an error names why it does not apply). Entry
+#: points with no fast engine accept ``"auto"`` and ``"diffrax"`` only.
+ENGINES = ("auto", "diffrax", "affine", "driveline")
 
 
 #: Default tolerances and step limit of every entry point (defined here once; see :class:`SolverSettings`).

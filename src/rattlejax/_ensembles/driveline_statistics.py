@@ -1,0 +1,123 @@
+"""The ensemble statistics of :func:`rattlejax.member_statistics` for the Eq. 3 driveline, computed by the
+driveline engine (:mod:`rattlejax._solver.driveline_stream`).
+
+Same definitions, same samples as the diffrax path: ``SAMPLES_PER_CYCLE`` states per mesh cycle, from the start
+of cycle ``transient_cycles + 1`` over ``n_segments * cycles_per_segment`` cycles (the end of the window
+excluded); the Poincare samples are the six states at the cycle starts of that window. Every sample time is a
+step end of the engine's grid, so the samples are the engine's step-end states. Deflection
+``d = r3 psi3 + e_n`` (the cycle starting at a sample's time owns it), force
+``k_gl k(t) F(d) + c_g r3 psi3' chi`` (the model's :meth:`rattlejax.Driveline3DOF.mesh_force`, with the same
+backlash and contact kernels), impacts and losses as transitions between consecutive samples
+(:mod:`rattlejax._ensembles.sample_statistics`). Differences to the diffrax path are both engines' integration
+errors at their tolerances (and, for chaotic members, their amplification).
+
+Result codes: ``result = DRIVELINE_RESULT_BASE + code`` for a member the engine flags (``code`` the bit flags of
+:mod:`rattlejax._solver.driveline_engine`: 2 a redo did not finish in its sub-step limit, 4 non-finite state), 0
+otherwise. A flagged member is frozen where it failed; the others run on.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._kernels.backlash import backlash, damping_factor
+from .._solver.driveline_engine import CODE_NONFINITE, CODE_UNRESOLVED
+from .._solver.driveline_stream import stream_driveline
+from .sample_statistics import accumulate, init_sums, outputs
+
+#: offset of the driveline engine's result codes in an ensemble's ``result`` variable (above the affine engine's)
+DRIVELINE_RESULT_BASE = 128
+
+
+def driveline_result_message(result: int) -> str:
+    """The reason of an ensemble ``result`` code at or above ``DRIVELINE_RESULT_BASE``."""
+    code = int(result) - DRIVELINE_RESULT_BASE
+    parts = []
+    if code & CODE_UNRESOLVED:
+        parts.append("driveline engine: a redo did not finish in max_redo_steps sub-steps")
+    if code & CODE_NONFINITE:
+        parts.append("driveline engine: non-finite state")
+    return "; ".join(parts) or f"driveline engine code {code}"
+
+
+class DrivelineObserver(eqx.Module):
+    """Accumulates the ``member_statistics`` sums of Eq. 3 members over the samples ``start <= index < stop`` and
+    keeps the states at the cycle starts ``start, start + spc, ...`` (the first ``n_poincare``)."""
+
+    r3: jax.Array  # (B,) base radius of the loose gear [m]
+    eta: jax.Array  # (B,) backlash [m]
+    width: jax.Array  # (B,) backlash smoothing width [m]
+    kgl: jax.Array  # (B,) pair stiffness [N/m]
+    cg: jax.Array  # (B,) mesh damping [N s/m]
+    damping_mode: str = eqx.field(static=True)
+    start: int = eqx.field(static=True)
+    stop: int = eqx.field(static=True)
+    spc: int = eqx.field(static=True)
+    n_poincare: int = eqx.field(static=True)
+
+    def init(self, b: int) -> dict:
+        return init_sums(b, self.n_poincare, 6)
+
+    def member_axes(self, acc: dict):
+        """The member axis of this observer's array leaves and of ``acc``'s (for splitting across devices)."""
+        mine = jax.tree_util.tree_map(lambda x: 0, self)
+        return mine, {k: (1 if k == "poincare" else 0) for k in acc}
+
+    def __call__(self, acc, y, e, k, index, is_sample):
+        count = is_sample & (index >= self.start) & (index < self.stop)
+        d = self.r3 * y[2] + e
+        f = (self.kgl * k * backlash(d, self.eta, self.width)
+             + self.cg * self.r3 * y[5] * damping_factor(self.damping_mode, d, self.eta, self.width))
+        return accumulate(acc, d, f, self.eta, jnp.stack(y, -1), count, index, start=self.start, spc=self.spc,
+                          n_poincare=self.n_poincare)
+
+
+def driveline_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
+                                samples_per_cycle: int, n_poincare: int = 0, rtol: float = 1e-8,
+                                devices: int | None = None, **engine) -> dict:
+    """The outputs of :func:`rattlejax.member_statistics` (``STAT_NAMES``, ``result``, ``finite``, ``poincare``)
+    for ``B`` stacked Eq. 3 members from rest, by the driveline engine at relative tolerance ``rtol`` (its
+    absolute tolerances scale with each member's state, :func:`rattlejax.solve_driveline_ensemble`), split across
+    ``devices`` local devices (default all). ``engine``: further :func:`stream_driveline` settings. Host arrays
+    ``(B,)`` (``poincare`` ``(B, n_poincare, 6)``)."""
+    p = models.params
+    b, spc = int(np.shape(p.inertia1)[0]), int(samples_per_cycle)
+    window = n_segments * cycles_per_segment
+    n_cycles = transient_cycles + 1 + window
+    vec = lambda a: jnp.broadcast_to(jnp.asarray(a, dtype=float), (b,))  # noqa: E731
+    obs = DrivelineObserver(vec(p.base_radius3), vec(p.backlash), vec(p.backlash_width), vec(p.pair_stiffness),
+                            vec(p.mesh_damping), p.damping_mode, (transient_cycles + 1) * spc, n_cycles * spc, spc,
+                            int(n_poincare))
+    _, code, _, _, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
+                                             samples_per_cycle=spc, rtol=rtol, devices=devices, **engine)
+    return outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE)
+
+
+def driveline_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
+                    samples_per_cycle: int, n_poincare: int, width: int, rtol: float, on_group=None,
+                    devices: int | None = None) -> dict:
+    """:func:`driveline_member_statistics` for stacked members, in batches padded to ``width`` members (copies of
+    the last; one compiled shape per run). Returns host arrays in the members' order."""
+    b = int(np.shape(models.params.inertia1)[0])
+    out: dict = {}
+    for lo in range(0, b, width):
+        part = np.arange(lo, min(lo + width, b))
+        padded = np.concatenate([part, np.full(width - part.size, part[-1])])
+        batch = jax.tree_util.tree_map(lambda x: x[jnp.asarray(padded)] if eqx.is_array(x) else x, models)
+        res = driveline_member_statistics(batch, transient_cycles, n_segments, cycles_per_segment,
+                                          samples_per_cycle=samples_per_cycle, n_poincare=n_poincare, rtol=rtol,
+                                          devices=devices)
+        for k, v in res.items():
+            if k not in out:
+                out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
+            out[k][part] = v[: part.size]
+        if on_group is not None:
+            on_group(int(part.size))
+    return out
+
+
+__all__ = ["DRIVELINE_RESULT_BASE", "DrivelineObserver", "driveline_chunk", "driveline_member_statistics",
+           "driveline_result_message"]

@@ -1,0 +1,168 @@
+"""The driveline engine over long horizons with memory independent of the horizon, with an observer.
+
+:func:`rattlejax.solve_driveline_ensemble` lays out its step grid (and the stiffness and engine torque at every
+stage) for the whole run. For ensembles (statistics over hundreds of mesh cycles) that grows with the horizon.
+Here every mesh cycle has the same steps (:func:`cycle_template`): they land on every Eq. 8 kink and on every
+sample ``j T_z / samples_per_cycle``, ``steps_per_mesh`` steps per period spread over the pieces by length. The
+stiffness at the stage times repeats every cycle (computed once); the engine torque at the stage times of a
+cycle is computed at the start of that cycle, for all members at once (shared). Cycle ``n``'s transmission error
+is gathered from the members' pitch deviations. The step is the engine's own
+(:func:`rattlejax._solver.driveline_engine.stepper`: the same code as ``solve_driveline_ensemble``).
+
+After every step an *observer* (an ``eqx.Module``) is called with the step-end state, the transmission error and
+the stiffness at the step end, the global sample index and whether the step ends on a sample; it updates its
+own carry (the ensemble statistics, :mod:`rattlejax._ensembles.driveline_statistics`).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .driveline_engine import (_tableau, default_redo_capacity, init_carry, pair_error, step_grid, stepper,
+                               tolerances)
+from .driveline_members import members_of, shared_terms, smoothing_flags
+from .member_devices import cached_sharded, member_devices
+from .._kernels.forcing import harmonic_sum
+from .._models.driveline import Driveline3DOF
+from .._validation import check_choice, check_int, check_positive
+
+
+def cycle_template(period: float, kink_phases, samples_per_cycle: int, steps_per_mesh: int):
+    """The steps of one mesh cycle ``[0, T_z]``: ``(starts, h, sample)``, ``sample[s]`` the sample ``j`` (1 ..
+    ``samples_per_cycle``) step ``s`` ends on, 0 for none. Every kink and every sample time is a step end."""
+    spc = int(samples_per_cycle)
+    phases = np.concatenate([np.asarray(kink_phases, dtype=float) % 1.0, np.arange(1, spc) / spc])
+    starts, hs, _ = step_grid(0.0, period, period, phases, steps_per_mesh)
+    ends = (starts + hs) / period * spc
+    j = np.rint(ends).astype(np.int64)
+    sample = np.where(np.abs(ends - j) < 1e-9, j, 0)
+    if sorted(sample[sample > 0].tolist()) != list(range(1, spc + 1)):
+        raise AssertionError("cycle template misses a sample time")
+    return starts, hs, sample
+
+
+def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, *, n_cycles: int,
+            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int):
+    m = members_of(model)
+    B = y0.shape[0]
+    stiffness, engine, period = shared["stiffness"], shared["engine"], shared["period"]
+    tab = _tableau(method)
+    atol = tolerances(m, engine, atol_rel, rtol)
+    advance = stepper(m, atol, rtol, redo_rtol, stiffness=stiffness, engine=engine, period=period,
+                      mode=model.params.damping_mode, smooth=smooth, tab=tab, capacity=capacity,
+                      max_redo_steps=max_redo_steps, max_passes=max_passes)
+    pitch = model.params.pitch
+    c = jnp.asarray(tab[0])
+    rel = tmpl["t0"][:, None] + tmpl["h"][:, None] * c[None, :]  # (S, stages) stage times within a cycle
+    k_tab = stiffness(rel, period)
+    ends = tmpl["t0"] + tmpl["h"]
+    k_end = stiffness(ends - 1e-12 * period, period)  # Eq. 8 is continuous: either side of a kink will do
+
+    def cycle(carry, n):
+        eng, obs = carry
+        start = n * period
+        te_tab = harmonic_sum((start + rel)[..., None], 0.0, engine.amplitudes, engine.phases, engine.fundamental)
+        e = pair_error(pitch, n, B)
+        e_next = pair_error(pitch, n + 1, B)
+
+        def step(carry, x):
+            eng, obs = carry
+            eng = advance(eng, start + x["t0"], x["h"], e, x["k"], x["te"])
+            j = x["sample"]
+            e_end = jnp.where(j == spc, e_next, e)  # the end of the cycle is the next cycle's start
+            obs = observer(obs, eng[0], e_end, x["k_end"], n * spc + j, j > 0)
+            return (eng, obs), None
+
+        xs = dict(t0=tmpl["t0"], h=tmpl["h"], k=k_tab, te=te_tab, sample=tmpl["sample"], k_end=k_end)
+        return jax.lax.scan(step, (eng, obs), xs)[0], None
+
+    (eng, obs), _ = jax.lax.scan(cycle, (init_carry(y0), obs0), first + jnp.arange(n_cycles))
+    y, code, redone, nsub, pmax = eng
+    return jnp.stack(y, axis=-1), code, redone, nsub, pmax[None], obs
+
+
+_stream_jit = eqx.filter_jit(_stream)
+
+
+def _stream_sharded(n_dev, observer, obs0, statics, model_static):
+    """``_stream`` over ``n_dev`` device shares (the members' array leaves split, the observer naming its member
+    axes with ``member_axes``); cached per observer structure, model structure and static sizes."""
+    obs_axes, acc_axes = observer.member_axes(obs0)
+    key = ("driveline_stream", jax.tree_util.tree_structure(observer), jax.tree_util.tree_structure(obs0),
+           str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)),
+           str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)), statics, model_static)
+
+    def make():
+        def share(model_arrays, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first):
+            return _stream(eqx.combine(model_arrays, model_static), y0, tmpl, shared, observer, obs0, atol_rel, rtol,
+                           redo_rtol, first, **dict(statics))
+        return share
+
+    return cached_sharded(key, make, n_dev, (0, 0, None, None, obs_axes, acc_axes, None, None, None, None),
+                          (0, 0, 0, 0, "max", acc_axes))
+
+
+def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
+                     first_cycle: int = 0, steps_per_mesh: int = 32, rtol: float = 1e-8,
+                     redo_rtol: float | None = None, atol: float = 1.0, capacity: int | None = None,
+                     max_redo_steps: int = 4000, method: str = "dopri8", devices: int | None = None):
+    """Run the ``B`` members of a stacked :class:`rattlejax.Driveline3DOF` from the start of mesh cycle
+    ``first_cycle`` (time ``first_cycle T_z``; traced, a continuation does not recompile) over ``n_cycles`` mesh
+    cycles with the driveline engine, calling ``observer`` after every step.
+
+    Args:
+        model: stacked members (as :func:`rattlejax.solve_driveline_ensemble`); y0: states ``(B, 6)``.
+        observer: an ``eqx.Module`` ``(obs, y, e, k, sample_index, is_sample) -> obs`` (``y`` a tuple of six
+            ``(B,)`` arrays, ``e`` ``(B,)`` the transmission error at the step end, ``k`` the stiffness there,
+            ``sample_index = n * samples_per_cycle + j`` for the step ending on sample ``j`` of cycle ``n``);
+            ``obs0`` its initial carry. With a ``member_axes(obs0)`` method (the member axis of its own array
+            leaves and of ``obs0``'s) the members are split across ``devices``; without, one device.
+        samples_per_cycle: sample times per mesh cycle (every one a step end; >= 1).
+        steps_per_mesh, rtol, redo_rtol, atol, capacity, max_redo_steps, method: as
+            :func:`rattlejax.solve_driveline_ensemble` (``capacity`` per device share).
+        devices: local devices (default all, at least 64 members each, equal shares).
+
+    Returns:
+        ``(ys, code, redone, redo_steps, passes_max, obs)``: final states ``(B, 6)`` (as the engine left them; a
+        failed member's last good state), the engine's per-member bit flags and counters
+        (:class:`rattlejax._solver.driveline_engine.DrivelineResult`), and the observer's carry.
+    """
+    if not isinstance(model, Driveline3DOF):
+        raise ValueError(f"model = {type(model).__name__} is not supported: allowed a stacked Driveline3DOF")
+    check_int("n_cycles", n_cycles, lower=1)
+    spc = check_int("samples_per_cycle", samples_per_cycle, lower=1)
+    check_int("steps_per_mesh", steps_per_mesh, lower=4)
+    check_positive("rtol", rtol)
+    check_positive("atol", atol)
+    redo_rtol = rtol if redo_rtol is None else redo_rtol
+    check_positive("redo_rtol", redo_rtol)
+    check_int("max_redo_steps", max_redo_steps, lower=1)
+    check_choice("method", method, ("dopri8", "dopri5"))
+    B = int(model.params.inertia1.shape[0])
+    stiffness, engine, period = shared_terms(model)
+    starts, hs, sample = cycle_template(float(period), np.asarray(stiffness.kink_phases()), spc, steps_per_mesh)
+    tmpl = dict(t0=jnp.asarray(starts), h=jnp.asarray(hs), sample=jnp.asarray(sample, jnp.int32))
+    shared = dict(stiffness=stiffness, engine=engine, period=jnp.asarray(period))
+    n_dev = member_devices(B, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
+    b_share = B // n_dev
+    capacity = default_redo_capacity(b_share) if capacity is None else check_int("capacity", capacity, lower=1)
+    capacity = min(capacity, b_share)
+    statics = (("n_cycles", int(n_cycles)), ("capacity", capacity), ("max_redo_steps", int(max_redo_steps)),
+               ("max_passes", max(1, -(-b_share // capacity)) + 1), ("smooth", smoothing_flags(model)),
+               ("method", method), ("spc", spc))
+    y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
+    tol = lambda v: jnp.asarray(float(v))  # noqa: E731
+    args = (y0, tmpl, shared, observer, obs0, tol(atol), tol(rtol), tol(redo_rtol), jnp.asarray(first_cycle))
+    if n_dev == 1:
+        ys, code, redone, nsub, pmax, obs = _stream_jit(model, *args, **dict(statics))
+    else:
+        model_arrays, model_static = eqx.partition(model, eqx.is_array)
+        run, place = _stream_sharded(n_dev, observer, obs0, statics, model_static)
+        ys, code, redone, nsub, pmax, obs = run(*place((model_arrays,) + args))
+    return ys, code, redone, nsub, pmax.reshape(()), obs
+
+
+__all__ = ["cycle_template", "stream_driveline"]
