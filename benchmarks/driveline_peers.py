@@ -265,7 +265,7 @@ def main():
                          error=err, failed=int(np.sum(np.asarray(out.code) != 0)), steps=out.steps,
                          redone_fraction=float(np.asarray(out.redone).sum() / (n * out.steps)),
                          redo_substeps_per_member=float(np.asarray(out.redo_steps).mean()),
-                         passes_max=int(out.passes_max)))
+                         passes_max=int(out.passes_max), grazed=int(np.asarray(out.grazed).sum())))
         print(f"rattlejax spm {spm} rtol {rtol:.0e}: {sec:.3f} s (first {first:.1f} s), error {err:.2e}, "
               f"redone {rows[-1]['redone_fraction']:.3%}, failed {rows[-1]['failed']}", flush=True)
     load["after"] = os.getloadavg()

@@ -140,3 +140,32 @@ def test_two_device_shares_equal_one_device():
     assert all(c == CODE_NONFINITE for c, bad in zip(r["code_one"], ~ok) if bad)
     assert all(c == 0 for c, good in zip(r["code_one"], ok) if good)
     assert max(r["redone"]) > 0  # the buffer ran (contact changes) on both layouts
+
+
+def test_an_impact_inside_one_step_is_counted_and_redone():
+    """A double crossing inside one grid step: at 16 steps per mesh period a step (1.7e-4 s) is longer than a tooth
+    contact (half a period of the contact oscillation, pi sqrt(J3 / (k_gl r3^2)) = 9.3e-5 s), so a wheel that
+    reaches the back flank just after a step starts hits it and leaves it before the step ends: both step ends are
+    in the gap (exact backlash). The engine must see the contact in a Runge-Kutta stage, count the step as grazed
+    and redo it; a member moving away from the flank grazes nothing."""
+    from rattlejax._solver.driveline_engine import step_grid
+
+    m = rj.periodic_rattle_driveline(backlash_width=0.0)
+    r3, eta, period = float(m.params.base_radius3), float(m.params.backlash), float(m.mesh_period)
+    starts, hs, _ = step_grid(0.0, period, period, np.asarray(m.params.stiffness.kink_phases()), 16)
+    j = int(np.argmax(hs))  # the longest step of a cycle, inside one stiffness piece
+    t0, h = float(starts[j]), float(hs[j])
+    v = -0.0124  # m/s toward the back flank (the orbit's impact speed, Y_ORBIT)
+    hit, away = Y_ORBIT.copy(), Y_ORBIT.copy()
+    hit[2], hit[5] = (-eta - v * 0.1 * h) / r3, v / r3  # the flank reached after a tenth of the step
+    away[2], away[5] = hit[2], -hit[5]
+    ts = np.linspace(t0, t0 + h, 401)
+    ref = rj.solve(m, t0 + h, t0=t0, y0=jnp.asarray(hit), rtol=1e-12, atol=1e-16, max_steps=10**6, save=ts)
+    d = r3 * np.asarray(ref.ys)[:, 2]
+    assert d[0] > -eta and d[-1] > -eta and (d < -eta).any()  # in contact inside the step, not at its ends
+    out = rj.solve_driveline_ensemble(rj.stack_models([m, m]), t0 + h, t0=t0, y0=np.stack([hit, away]),
+                                      steps_per_mesh=16, rtol=1e-10, method="dopri5")
+    assert out.steps == 1
+    assert out.grazed.tolist() == [1, 0] and int(out.redone[0]) == 1
+    err = np.abs(np.asarray(out.ys[0]) - np.asarray(ref.ys[-1])) / np.abs(np.asarray(ref.ys)).max(axis=0)
+    assert err.max() <= 1e-7, err  # the redo at rtol 1e-10 (measured 1.4e-8 of the step's largest values)

@@ -91,7 +91,7 @@ def driveline_member_statistics(models, transient_cycles: int, n_segments: int, 
     obs = DrivelineObserver(vec(p.base_radius3), vec(p.backlash), vec(p.backlash_width), vec(p.pair_stiffness),
                             vec(p.mesh_damping), p.damping_mode, (transient_cycles + 1) * spc, n_cycles * spc, spc,
                             int(n_poincare))
-    _, code, _, _, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
+    _, code, _, _, _, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
                                              samples_per_cycle=spc, rtol=rtol, devices=devices, **engine)
     return outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE)
 

@@ -13,7 +13,9 @@ Per step:
 2. the step is *accepted* for a member when its embedded error estimate is within tolerance
    (``|err_i| <= atol_i + rtol max(|y_i|, |y_i'|)`` in the RMS norm, Hairer-Norsett-Wanner II.4) **and** the
    member stays in one smooth piece of the model (backlash contact/gap, clutch stage, friction sign, each with
-   its smoothing band) at both ends of the step;
+   its smoothing band) at both ends of the step and at every Runge-Kutta stage state (a step whose ends are in one
+   piece but a stage in another holds a double crossing: an impact that starts and ends inside the step, a graze;
+   it is counted, ``grazed``, and redone, never accepted at the pair's order lost to the kinks);
 3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) are
    compacted into a fixed-capacity buffer (:func:`rattlejax._solver.compaction.compact`, gather, scatter; further
    passes while any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (standard step-size
@@ -57,6 +59,9 @@ CODE_UNRESOLVED = 2
 #: the redo's stage loop rolled (smaller program, slower per sub-step) or unrolled
 ROLLED_REDO = True
 CODE_NONFINITE = 4
+#: redo the steps with a Runge-Kutta stage state in another smooth piece than both ends (a double crossing inside
+#: the step; see :class:`DrivelineResult`'s ``grazed``); False only to measure what the check catches
+DETECT_GRAZING = True
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table II.5.2); E = b5 - b4 (error estimate)
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
@@ -75,6 +80,9 @@ class DrivelineResult(eqx.Module):
             failed members).
         code: per-member result bit flags ``(B,)`` (0 = success; 2 = redo step limit, 4 = non-finite).
         redone: grid steps the member redid in the buffer ``(B,)``; redo_steps: adaptive sub-steps it took there.
+        grazed: grid steps ``(B,)`` whose two ends lie in the same smooth piece of the model but with a Runge-Kutta
+            stage state in another (a double crossing inside the step: a graze of a flank, a clutch stage or a
+            friction reversal entered and left); they are redone like every other crossing, never accepted.
         passes_max: most buffer passes in one grid step (scalar).
         steps: grid steps of the run.
     """
@@ -82,6 +90,7 @@ class DrivelineResult(eqx.Module):
     ys: jax.Array
     code: jax.Array
     redone: jax.Array
+    grazed: jax.Array
     redo_steps: jax.Array
     passes_max: jax.Array
     steps: int = eqx.field(static=True)
@@ -257,7 +266,7 @@ def tolerances(m: Members, engine, atol_rel, rtol):
 def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mode: str, smooth, tab, capacity: int,
             max_redo_steps: int, max_passes: int):
     """The engine's grid step for the members ``m`` (traced coefficients ``(B,)``): a function
-    ``advance(carry, t0, h, e, ks, tes) -> carry`` with ``carry = (y, code, redone, redo_steps, passes_max)`` (``y`` a
+    ``advance(carry, t0, h, e, ks, tes) -> carry`` with ``carry = (y, code, redone, redo_steps, grazed, passes_max)`` (``y`` a
     tuple of six ``(B,)`` arrays, the others as in :class:`DrivelineResult`), ``e`` the members' transmission error
     over the step ``(B,)`` and ``ks``, ``tes`` the stiffness and engine torque at the stage times (shared, one value
     per stage). The one step of :func:`solve_driveline_ensemble` and of the streamed statistics
@@ -265,13 +274,23 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
     B = m.eta.shape[0]
 
     def advance(carry, t0, h, e, ks, tes):
-        y, code, redone, nsub, pmax = carry
+        y, code, redone, nsub, grazed, pmax = carry
         live = code == 0
         k1 = field(y, ks[0], tes[0], e, m, mode, smooth)
-        y_new, err = _rk(y, h, k1, lambda i, yi: field(yi, ks[i], tes[i], e, m, mode, smooth), tab)
+        z0 = zone(y, e, m)
+        inside = []  # stage states in another piece than the start: a crossing inside the step
+
+        def rhs_at(i, yi):
+            inside.append(zone(yi, e, m) != z0)
+            return field(yi, ks[i], tes[i], e, m, mode, smooth)
+
+        y_new, err = _rk(y, h, k1, rhs_at, tab)
         en = _norm(err, y, y_new, atol, rtol)
         finite = jnp.isfinite(en) & jnp.all(jnp.stack([jnp.isfinite(c) for c in y_new]), axis=0)
-        need = live & finite & ((en > 1.0) | (zone(y, e, m) != zone(y_new, e, m)))
+        ends = z0 != zone(y_new, e, m)
+        graze = functools.reduce(jnp.logical_or, inside) & ~ends & DETECT_GRAZING
+        need = live & finite & ((en > 1.0) | ends | graze)
+        grazed = grazed + (live & finite & graze).astype(grazed.dtype)
         code = code | jnp.where(live & ~finite, CODE_NONFINITE, 0)
         live = code == 0
         y_new = tuple(jnp.where(live, a, b) for a, b in zip(y_new, y))
@@ -300,7 +319,7 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
 
         yn, _, code, redone, nsub, p = jax.lax.while_loop(
             cond, pass_, (y_new, need, code, redone, nsub, jnp.zeros((), jnp.int32)))
-        return yn, code, redone, nsub, jnp.maximum(pmax, p)
+        return yn, code, redone, nsub, grazed, jnp.maximum(pmax, p)
 
     return advance
 
@@ -308,7 +327,7 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
 def init_carry(y0):
     """The engine carry of states ``y0`` ``(B, 6)`` (see :func:`stepper`)."""
     zi = jnp.zeros((y0.shape[0],), jnp.int32)
-    return tuple(y0[:, c] for c in range(6)), zi, zi, zi, jnp.zeros((), jnp.int32)
+    return tuple(y0[:, c] for c in range(6)), zi, zi, zi, zi, jnp.zeros((), jnp.int32)
 
 
 def pair_error(pitch, n, b: int):
@@ -334,24 +353,24 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
         return advance(carry, x["t0"], x["h"], pair_error(pitch, x["cycle"], B), x["k"], x["te"]), None
 
     xs = dict(t0=grid["t0"], h=grid["h"], cycle=grid["cycle"], k=k_tab, te=te_tab)
-    (y, code, redone, nsub, pmax), _ = jax.lax.scan(step, init_carry(y0), xs)
+    (y, code, redone, nsub, grazed, pmax), _ = jax.lax.scan(step, init_carry(y0), xs)
     ys = jnp.stack(y, axis=-1)
     ys = jnp.where((code == 0)[:, None], ys, jnp.nan)
-    return ys, code, redone, nsub, pmax
+    return ys, code, redone, nsub, grazed, pmax
 
 
 def _share(model_arrays, y0, grid_arrays, k_tab, te_tab, atol_rel, rtol, redo_rtol, *, statics):
     """``_run`` for one device share (the members' array leaves split, the static parts closed over)."""
     model_static, grid_static, capacity, max_redo_steps, max_passes, smooth, method = statics
-    ys, code, redone, nsub, pmax = _run(eqx.combine(model_arrays, model_static), y0,
+    ys, code, redone, nsub, grazed, pmax = _run(eqx.combine(model_arrays, model_static), y0,
                                         eqx.combine(grid_arrays, dict(grid_static)), k_tab, te_tab, atol_rel, rtol,
                                         redo_rtol, capacity, max_redo_steps, max_passes, smooth, method)
-    return ys, code, redone, nsub, pmax[None]
+    return ys, code, redone, nsub, grazed, pmax[None]
 
 
 def _sharded_run(n_dev: int, statics: tuple):
     return cached_sharded(("driveline", statics), lambda: functools.partial(_share, statics=statics), n_dev,
-                          (0, 0, None, None, None, None, None, None), (0, 0, 0, 0, "max"))
+                          (0, 0, None, None, None, None, None, None), (0, 0, 0, 0, 0, "max"))
 
 
 def solve_driveline_ensemble(
@@ -433,7 +452,7 @@ def solve_driveline_ensemble(
     tol = lambda v: jnp.asarray(float(v))  # noqa: E731
     max_passes = max(1, -(-b_share // capacity)) + 1
     if n_dev == 1:
-        ys, code, redone, nsub, pmax = _run(model, y0, grid, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol),
+        ys, code, redone, nsub, grazed, pmax = _run(model, y0, grid, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol),
                                             capacity, max_redo_steps, max_passes, smoothing_flags(model), method)
     else:
         model_arrays, model_static = eqx.partition(model, eqx.is_array)
@@ -441,7 +460,8 @@ def solve_driveline_ensemble(
         statics = (model_static, tuple(sorted(grid_static.items())), capacity, max_redo_steps, max_passes,
                    smoothing_flags(model), method)
         run, place = _sharded_run(n_dev, statics)
-        ys, code, redone, nsub, pmax = run(*place((model_arrays, y0, grid_arrays, k_tab, te_tab, tol(atol), tol(rtol),
+        ys, code, redone, nsub, grazed, pmax = run(*place((model_arrays, y0, grid_arrays, k_tab, te_tab, tol(atol), tol(rtol),
                                                    tol(redo_rtol))))
         pmax = pmax.reshape(())
-    return DrivelineResult(ys=ys, code=code, redone=redone, redo_steps=nsub, passes_max=pmax, steps=len(starts))
+    return DrivelineResult(ys=ys, code=code, redone=redone, redo_steps=nsub, grazed=grazed, passes_max=pmax,
+                           steps=len(starts))

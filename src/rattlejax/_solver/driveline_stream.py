@@ -80,8 +80,8 @@ def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, 
         return jax.lax.scan(step, (eng, obs), xs)[0], None
 
     (eng, obs), _ = jax.lax.scan(cycle, (init_carry(y0), obs0), first + jnp.arange(n_cycles))
-    y, code, redone, nsub, pmax = eng
-    return jnp.stack(y, axis=-1), code, redone, nsub, pmax[None], obs
+    y, code, redone, nsub, grazed, pmax = eng
+    return jnp.stack(y, axis=-1), code, redone, nsub, grazed, pmax[None], obs
 
 
 _stream_jit = eqx.filter_jit(_stream)
@@ -102,7 +102,7 @@ def _stream_sharded(n_dev, observer, obs0, statics, model_static):
         return share
 
     return cached_sharded(key, make, n_dev, (0, 0, None, None, obs_axes, acc_axes, None, None, None, None),
-                          (0, 0, 0, 0, "max", acc_axes))
+                          (0, 0, 0, 0, 0, "max", acc_axes))
 
 
 def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
@@ -126,7 +126,7 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
         devices: local devices (default all, at least 64 members each, equal shares).
 
     Returns:
-        ``(ys, code, redone, redo_steps, passes_max, obs)``: final states ``(B, 6)`` (as the engine left them; a
+        ``(ys, code, redone, redo_steps, grazed, passes_max, obs)``: final states ``(B, 6)`` (as the engine left them; a
         failed member's last good state), the engine's per-member bit flags and counters
         (:class:`rattlejax._solver.driveline_engine.DrivelineResult`), and the observer's carry.
     """
@@ -157,12 +157,12 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
     tol = lambda v: jnp.asarray(float(v))  # noqa: E731
     args = (y0, tmpl, shared, observer, obs0, tol(atol), tol(rtol), tol(redo_rtol), jnp.asarray(first_cycle))
     if n_dev == 1:
-        ys, code, redone, nsub, pmax, obs = _stream_jit(model, *args, **dict(statics))
+        ys, code, redone, nsub, grazed, pmax, obs = _stream_jit(model, *args, **dict(statics))
     else:
         model_arrays, model_static = eqx.partition(model, eqx.is_array)
         run, place = _stream_sharded(n_dev, observer, obs0, statics, model_static)
-        ys, code, redone, nsub, pmax, obs = run(*place((model_arrays,) + args))
-    return ys, code, redone, nsub, pmax.reshape(()), obs
+        ys, code, redone, nsub, grazed, pmax, obs = run(*place((model_arrays,) + args))
+    return ys, code, redone, nsub, grazed, pmax.reshape(()), obs
 
 
 __all__ = ["cycle_template", "stream_driveline"]
