@@ -1,9 +1,10 @@
 """``rj.run_ensemble`` on the driveline engine (Eq. 3, :mod:`rattlejax._ensembles.driveline_statistics`): the
-engine is chosen for drivelines, its statistics are the diffrax path's (an independent integrator, tight
-tolerances) on a rattling, a double-sided and a non-impacting member, and a member with a NaN parameter is
-flagged alone.
+engine is chosen for drivelines; its statistics are the diffrax path's (an independent integrator, Dopri8 at
+rtol 1e-12) on rattling members with pitch deviations and on members whose teeth never separate; a member with a
+NaN parameter is flagged alone and leaves the others' results bit for bit as they were.
 
-Both tests run the engine at the same static configuration (32 members, the same cycles), so it compiles once."""
+Every engine run has the same static configuration (one chunk of 32 members, the same cycles, pitch deviations)
+and every diffrax reference too, so each compiles once."""
 
 import equinox as eqx
 import jax
@@ -13,43 +14,41 @@ import pytest
 
 import rattlejax as rj
 from rattlejax._ensembles.driveline_statistics import DRIVELINE_RESULT_BASE, driveline_member_statistics
-from rattlejax._ensembles.ensemble import STAT_NAMES, failure_reasons, member_statistics, plan_ensemble
+from rattlejax._ensembles.ensemble import STAT_NAMES, _stacked_members, failure_reasons, plan_ensemble
 from rattlejax._solver.driveline_engine import CODE_NONFINITE
 
 # transient 1 and duration 1 excitation periods (12 mesh cycles each) of rj.periodic_rattle_driveline()
 TRANSIENT, DURATION = 1, 1
 CYCLES = 12
 RTOL = 1e-10
+TIGHT = rj.SolverSettings(method="dopri8", rtol=1e-12, atol=1e-15, engine="diffrax")
 
 
-def diffrax_statistics(models):
-    """``member_statistics`` of the diffrax path at tight tolerances (diffrax's Dopri8, the same tableau as the
-    engine's main step but its own adaptive steps, kink handling and interpolation), vmapped over stacked
-    members."""
-    fn = jax.jit(jax.vmap(lambda m: member_statistics(m, m.rest_state(), CYCLES, 1, CYCLES, 1e-12, 1e-15,
-                                                      n_poincare=CYCLES, solver="dopri8")))
-    return {k: np.asarray(v) for k, v in fn(models).items()}
+def settings(base, sigma=3e-6):
+    """Two backlash values, each with a Gaussian pitch realisation (``sigma`` per tooth; 3 um: 3 % of the
+    backlash)."""
+    return dict(grid={"backlash": [1.0e-4, 1.2e-4]}, realisations=1, seed=3, transient=TRANSIENT, duration=DURATION,
+                n_poincare=CYCLES, progress=False, pitch=rj.PitchSampler("gaussian", sigma, sigma, int(base.params.z2)))
 
 
-def test_run_ensemble_picks_the_driveline_engine_and_matches_diffrax():
-    base = rj.periodic_rattle_driveline()
-    # two backlash values, each with a Gaussian pitch realisation (sigma 3 um per tooth: 3 % of the backlash)
-    kw = dict(grid={"backlash": [1.0e-4, 1.2e-4]}, realisations=1, seed=3, transient=TRANSIENT, duration=DURATION,
-              n_poincare=CYCLES, progress=False,
-              pitch=rj.PitchSampler("gaussian", 3e-6, 3e-6, int(base.params.z2)))
-    plan = plan_ensemble(base, **kw)
-    assert plan.engine == "driveline" and plan.engine_reason is None
-    ds = rj.run_ensemble(base, rtol=RTOL, **kw)
-    assert ds.attrs["engine"] == "driveline"
-    assert bool(ds.success.all())
-    tight = rj.SolverSettings(method="dopri8", rtol=1e-12, atol=1e-15, engine="diffrax")
-    ref = rj.run_ensemble(base, solver=tight, batch_width=2, **kw)
-    assert ref.attrs["engine"] == "diffrax"
+@pytest.fixture(scope="module")
+def runs():
+    """``{name: (base, engine dataset, reference dataset)}`` for the rattling default and a loaded variant (a mean
+    drag 4000x the default's, with the engine mean that balances it, and pitch deviations of 10 nm, below the
+    teeth's static compression: the flanks stay together; 3 um jumps of the transmission error would separate
+    them at every cycle start)."""
+    out = {}
+    for name, base, sigma in (("rattling", rj.periodic_rattle_driveline(), 3e-6),
+                              ("loaded", rj.periodic_rattle_driveline(drag_torque=8.0, backlash=0.8e-4), 1e-8)):
+        kw = settings(base, sigma)
+        ds = rj.run_ensemble(base, rtol=RTOL, **kw)
+        ref = rj.run_ensemble(base, solver=TIGHT, batch_width=2, **kw)
+        out[name] = (base, ds, ref)
+    return out
+
+
+def compare(ds, ref):
     ref = {k: ref[k].values for k in ref.data_vars}
-    # rattle in the window, still on the way from rest: the teeth of both members leave the drive flank and hit a
-    # flank again, most samples are in the gap
-    assert np.all(ref["drive_losses"] >= 1) and np.all(ref["drive_impacts"] + ref["back_impacts"] >= 1)
-    assert np.all(ref["fraction_gap"] > 0.9)
     for k in ("drive_impacts", "back_impacts", "drive_losses", "fraction_gap", "fraction_back"):
         np.testing.assert_allclose(ds[k].values, ref[k], rtol=1e-12, err_msg=k)  # counts: the same samples
     for k in ("deflection_mean", "deflection_rms", "force_rms", "force_mean"):
@@ -62,31 +61,50 @@ def test_run_ensemble_picks_the_driveline_engine_and_matches_diffrax():
     np.testing.assert_allclose(p / scale, ref["poincare"] / scale, rtol=0, atol=1e-6)
 
 
-def test_no_impact_member_and_a_nan_member_flagged_alone():
-    rattling = rj.periodic_rattle_driveline()
-    # a mean drag 4000x the rattling default's (with the engine mean that balances it) holds the flanks together
-    loaded = rj.periodic_rattle_driveline(drag_torque=8.0, backlash=0.8e-4)
-    ms = [rattling, loaded, rattling]
-    stacked = rj.stack_models([ms[i % 3] for i in range(32)])
-    poison = jnp.asarray(np.where(np.arange(32) % 3 == 2, np.nan, 1.0))
-    stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked, stacked.params.mesh_damping * poison)
+def test_run_ensemble_picks_the_driveline_engine_and_matches_diffrax(runs):
+    base, ds, ref = runs["rattling"]
+    plan = plan_ensemble(base, **settings(base))
+    assert plan.engine == "driveline" and plan.engine_reason is None
+    assert ds.attrs["engine"] == "driveline" and ref.attrs["engine"] == "diffrax"
+    assert bool(ds.success.all())
+    # rattle in the window, still on the way from rest: the teeth of both members leave the drive flank and hit a
+    # flank again, most samples are in the gap
+    assert np.all(ref.drive_losses.values >= 1) and np.all(ref.drive_impacts.values + ref.back_impacts.values >= 1)
+    assert np.all(ref.fraction_gap.values > 0.9)
+    compare(ds, ref)
+
+
+def test_members_whose_teeth_stay_in_contact_match_diffrax(runs):
+    _, ds, ref = runs["loaded"]
+    assert ds.attrs["engine"] == "driveline" and bool(ds.success.all())
+    # no impact: the teeth never leave the drive flank
+    assert np.all(ref.drive_losses.values == 0) and np.all(ref.back_impacts.values == 0)
+    assert np.all(ref.fraction_gap.values == 0)
+    compare(ds, ref)
+
+
+def test_a_nan_member_is_flagged_alone_and_the_others_are_untouched(runs):
+    base, ds, _ = runs["rattling"]
+    plan = plan_ensemble(base, rtol=RTOL, **settings(base))
+    members = _stacked_members(plan, 0, 2)  # the run's two members, as run_ensemble built them
+    idx = jnp.asarray(np.arange(32) % 2)  # one chunk, as run_ensemble pads it
+    stacked = jax.tree_util.tree_map(lambda a: a[idx] if eqx.is_array(a) else a, members)
+    bad = np.arange(32) % 3 == 2
+    stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked,
+                          stacked.params.mesh_damping * jnp.asarray(np.where(bad, np.nan, 1.0)))
     out = driveline_member_statistics(stacked, CYCLES, 1, CYCLES, samples_per_cycle=32, n_poincare=CYCLES,
                                       rtol=RTOL)
-    bad = np.arange(32) % 3 == 2
     assert np.all(out["result"][bad] == DRIVELINE_RESULT_BASE + CODE_NONFINITE)
     assert np.all(out["result"][~bad] == 0) and not out["finite"][bad].any() and out["finite"][~bad].all()
-    ref = diffrax_statistics(rj.stack_models(ms[:2]))
-    assert ref["drive_impacts"][1] == 0 and ref["back_impacts"][1] == 0 and ref["fraction_gap"][1] == 0
-    for i in (0, 1):
-        got = {k: out[k][i::3][: (~bad[i::3]).sum()] for k in STAT_NAMES}
-        for k in ("drive_impacts", "back_impacts", "fraction_gap"):
-            np.testing.assert_allclose(got[k], ref[k][i], rtol=1e-12, err_msg=f"{i} {k}")
-        np.testing.assert_allclose(got["force_rms"], ref["force_rms"][i], rtol=1e-5)
+    alone = {k: ds[k].values.reshape(-1) for k in STAT_NAMES}
+    for i in np.flatnonzero(~bad):
+        for k in STAT_NAMES:
+            assert out[k][i] == alone[k][i % 2], (i, k)
     # the poisoned members' reason reaches an ensemble's failure list
     import xarray as xr
 
-    ds = xr.Dataset({"result": ("m", out["result"]), "success": ("m", out["result"] == 0)})
-    assert failure_reasons(ds) == [f"driveline engine: non-finite state ({int(bad.sum())})"]
+    flagged = xr.Dataset({"result": ("m", out["result"]), "success": ("m", out["result"] == 0)})
+    assert failure_reasons(flagged) == [f"driveline engine: non-finite state ({int(bad.sum())})"]
 
 
 def test_engine_choice_for_drivelines_is_made_before_compiling():

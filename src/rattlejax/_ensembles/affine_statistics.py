@@ -27,7 +27,7 @@ from .._solver.affine_stream import stream_affine
 from .._solver.member_engine import run_members
 from .._solver.member_setup import member_setup
 from .._kernels.stiffness import SatoStiffness
-from .sample_statistics import accumulate, init_sums, outputs
+from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
 
 #: padding factor of the shared engine's groups above which :func:`affine_chunk` uses the per-member engine
 PER_MEMBER_PADDING = 4
@@ -38,15 +38,9 @@ AFFINE_RESULT_BASE = 64
 
 def affine_result_message(result: int) -> str:
     """The reason of an ensemble ``result`` code at or above ``AFFINE_RESULT_BASE``."""
-    code = int(result) - AFFINE_RESULT_BASE
-    parts = []
-    if code & CODE_OVERFLOW:
-        parts.append("affine engine: crossing buffer full after max_passes (raise capacity)")
-    if code & CODE_UNRESOLVED:
-        parts.append("affine engine: more crossings in one step than max_iterations")
-    if code & CODE_NONFINITE:
-        parts.append("affine engine: non-finite state")
-    return "; ".join(parts) or f"affine engine code {code}"
+    return flag_message(int(result) - AFFINE_RESULT_BASE, "affine", {
+        CODE_OVERFLOW: "crossing buffer full after max_passes (raise capacity)",
+        CODE_UNRESOLVED: "more crossings in one step than max_iterations", CODE_NONFINITE: "non-finite state"})
 
 
 class StatisticsObserver(eqx.Module):
@@ -138,10 +132,6 @@ def _stiffness_groups(models) -> list:
     return [np.flatnonzero(inverse == g) for g in range(int(inverse.max()) + 1)]
 
 
-def _take(models, idx):
-    return jax.tree_util.tree_map(lambda x: x[idx] if eqx.is_array(x) else x, models)
-
-
 def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
                  samples_per_cycle: int, n_poincare: int, width: int, on_group=None,
                  per_member: bool | None = None, devices: int | None = None) -> dict:
@@ -158,17 +148,9 @@ def affine_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segm
     out: dict = {}
 
     def run(idx, fn, **kw):
-        for lo in range(0, idx.size, width):
-            part = idx[lo : lo + width]
-            padded = np.concatenate([part, np.full(width - part.size, part[-1])])
-            res = fn(_take(models, jnp.asarray(padded)), transient_cycles, n_segments, cycles_per_segment,
-                     samples_per_cycle=samples_per_cycle, n_poincare=n_poincare, **kw)
-            for k, v in res.items():
-                if k not in out:
-                    out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
-                out[k][part] = v[: part.size]
-            if on_group is not None:
-                on_group(int(part.size))
+        run_padded(models, idx, width, lambda batch: fn(batch, transient_cycles, n_segments, cycles_per_segment,
+                                                        samples_per_cycle=samples_per_cycle, n_poincare=n_poincare,
+                                                        **kw), out, on_group=on_group)
 
     groups = shared_groups(models)
     # the shared engine's work with the padding of every group, against one padded set of batches: the per-member

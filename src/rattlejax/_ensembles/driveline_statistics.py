@@ -26,7 +26,7 @@ import numpy as np
 from .._kernels.backlash import backlash, damping_factor
 from .._solver.driveline_engine import CODE_NONFINITE, CODE_UNRESOLVED
 from .._solver.driveline_stream import stream_driveline
-from .sample_statistics import accumulate, init_sums, outputs
+from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
 
 #: offset of the driveline engine's result codes in an ensemble's ``result`` variable (above the affine engine's)
 DRIVELINE_RESULT_BASE = 128
@@ -34,13 +34,8 @@ DRIVELINE_RESULT_BASE = 128
 
 def driveline_result_message(result: int) -> str:
     """The reason of an ensemble ``result`` code at or above ``DRIVELINE_RESULT_BASE``."""
-    code = int(result) - DRIVELINE_RESULT_BASE
-    parts = []
-    if code & CODE_UNRESOLVED:
-        parts.append("driveline engine: a redo did not finish in max_redo_steps sub-steps")
-    if code & CODE_NONFINITE:
-        parts.append("driveline engine: non-finite state")
-    return "; ".join(parts) or f"driveline engine code {code}"
+    return flag_message(int(result) - DRIVELINE_RESULT_BASE, "driveline", {
+        CODE_UNRESOLVED: "a redo did not finish in max_redo_steps sub-steps", CODE_NONFINITE: "non-finite state"})
 
 
 class DrivelineObserver(eqx.Module):
@@ -101,21 +96,11 @@ def driveline_chunk(models, transient_cycles: int, n_segments: int, cycles_per_s
                     devices: int | None = None) -> dict:
     """:func:`driveline_member_statistics` for stacked members, in batches padded to ``width`` members (copies of
     the last; one compiled shape per run). Returns host arrays in the members' order."""
-    b = int(np.shape(models.params.inertia1)[0])
     out: dict = {}
-    for lo in range(0, b, width):
-        part = np.arange(lo, min(lo + width, b))
-        padded = np.concatenate([part, np.full(width - part.size, part[-1])])
-        batch = jax.tree_util.tree_map(lambda x: x[jnp.asarray(padded)] if eqx.is_array(x) else x, models)
-        res = driveline_member_statistics(batch, transient_cycles, n_segments, cycles_per_segment,
-                                          samples_per_cycle=samples_per_cycle, n_poincare=n_poincare, rtol=rtol,
-                                          devices=devices)
-        for k, v in res.items():
-            if k not in out:
-                out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
-            out[k][part] = v[: part.size]
-        if on_group is not None:
-            on_group(int(part.size))
+    b = int(np.shape(models.params.inertia1)[0])
+    run_padded(models, np.arange(b), width, lambda batch: driveline_member_statistics(
+        batch, transient_cycles, n_segments, cycles_per_segment, samples_per_cycle=samples_per_cycle,
+        n_poincare=n_poincare, rtol=rtol, devices=devices), out, on_group=on_group)
     return out
 
 

@@ -11,6 +11,8 @@ consecutive samples (the first sample compared with a virtual previous one in dr
 
 from __future__ import annotations
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -74,4 +76,28 @@ def outputs(acc: dict, code, n_samples: int, n_poincare: int, *, result_base: in
     return out
 
 
-__all__ = ["accumulate", "init_sums", "outputs"]
+def run_padded(models, idx, width: int, fn, out: dict, *, on_group=None) -> None:
+    """``fn(batch)`` (a dict of host arrays ``(width, ...)``) for the members ``idx`` of the stacked ``models`` in
+    batches of ``width``, the last padded with copies of its last member (one compiled shape per run); the
+    results are written into ``out[key][idx]`` (arrays created ``(B, ...)`` on first use) and ``on_group`` is told
+    each batch's member count."""
+    b = int(jax.tree_util.tree_leaves(models)[0].shape[0])
+    for lo in range(0, idx.size, width):
+        part = idx[lo : lo + width]
+        padded = jnp.asarray(np.concatenate([part, np.full(width - part.size, part[-1])]))
+        res = fn(jax.tree_util.tree_map(lambda x: x[padded] if eqx.is_array(x) else x, models))
+        for k, v in res.items():
+            if k not in out:
+                out[k] = np.zeros((b,) + v.shape[1:], dtype=v.dtype)
+            out[k][part] = v[: part.size]
+        if on_group is not None:
+            on_group(int(part.size))
+
+
+def flag_message(code: int, engine: str, messages: dict) -> str:
+    """The reason of an engine's bit flags ``code``: the ``messages`` of the set bits, joined."""
+    parts = [f"{engine} engine: {text}" for bit, text in messages.items() if code & bit]
+    return "; ".join(parts) or f"{engine} engine code {code}"
+
+
+__all__ = ["accumulate", "flag_message", "init_sums", "outputs", "run_padded"]

@@ -131,6 +131,18 @@ def driveline_unsupported(models) -> str | None:
     return None
 
 
+def check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method) -> float:
+    """Validate the engine's settings (host side, naming the bad one); returns the redo tolerance."""
+    check_int("steps_per_mesh", steps_per_mesh, lower=4)
+    check_positive("rtol", rtol)
+    check_positive("atol", atol)
+    redo_rtol = rtol if redo_rtol is None else redo_rtol
+    check_positive("redo_rtol", redo_rtol)
+    check_int("max_redo_steps", max_redo_steps, lower=1)
+    check_choice("method", method, ("dopri8", "dopri5"))
+    return redo_rtol
+
+
 def default_redo_capacity(share: int) -> int:
     """Default redo buffer size for a device share of ``share`` members: ``share / 64`` rounded down to a multiple of
     8, at least 8. About 2.5 % of the member-steps of the rattling default need a redo, so this holds one grid
@@ -421,13 +433,7 @@ def solve_driveline_ensemble(
     """
     if not isinstance(model, Driveline3DOF):
         raise ValueError(f"model = {type(model).__name__} is not supported: allowed a stacked Driveline3DOF")
-    check_int("steps_per_mesh", steps_per_mesh, lower=4)
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
-    redo_rtol = rtol if redo_rtol is None else redo_rtol
-    check_positive("redo_rtol", redo_rtol)
-    check_int("max_redo_steps", max_redo_steps, lower=1)
-    check_choice("method", method, ("dopri8", "dopri5"))
+    redo_rtol = check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method)
     t0, t1 = float(t0), float(t1)
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
         raise ValueError(f"t1 = {t1} must be finite and > t0 = {t0}")

@@ -21,13 +21,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .driveline_engine import (_tableau, default_redo_capacity, init_carry, pair_error, step_grid, stepper,
-                               tolerances)
+from .driveline_engine import (_tableau, check_settings, default_redo_capacity, init_carry, pair_error, step_grid,
+                               stepper, tolerances)
 from .driveline_members import members_of, shared_terms, smoothing_flags
 from .member_devices import cached_sharded, member_devices
 from .._kernels.forcing import harmonic_sum
 from .._models.driveline import Driveline3DOF
-from .._validation import check_choice, check_int, check_positive
+from .._validation import check_int
 
 
 def cycle_template(period: float, kink_phases, samples_per_cycle: int, steps_per_mesh: int):
@@ -134,13 +134,7 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
         raise ValueError(f"model = {type(model).__name__} is not supported: allowed a stacked Driveline3DOF")
     check_int("n_cycles", n_cycles, lower=1)
     spc = check_int("samples_per_cycle", samples_per_cycle, lower=1)
-    check_int("steps_per_mesh", steps_per_mesh, lower=4)
-    check_positive("rtol", rtol)
-    check_positive("atol", atol)
-    redo_rtol = rtol if redo_rtol is None else redo_rtol
-    check_positive("redo_rtol", redo_rtol)
-    check_int("max_redo_steps", max_redo_steps, lower=1)
-    check_choice("method", method, ("dopri8", "dopri5"))
+    redo_rtol = check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method)
     B = int(model.params.inertia1.shape[0])
     stiffness, engine, period = shared_terms(model)
     starts, hs, sample = cycle_template(float(period), np.asarray(stiffness.kink_phases()), spc, steps_per_mesh)
