@@ -3,7 +3,10 @@ paper case (statistics only, one excitation period) for N = 1e4 ... 1e6, float64
 ``run_ensemble`` on the affine engine (``engine="auto"``, the default; streamed statistics) and on vmapped adaptive
 diffrax (``engine="diffrax"``, N <= 1e5), the fused event engine, the affine engine alone (``rj.solve_affine``,
 final states, float64 only: its maps are built in float64 on the host) and the per-member engine
-(``rj.solve_affine_members``, every member its own zeta and nu, N <= 1e5). Run with the ``device`` tool:
+(``rj.solve_affine_members``, every member its own zeta and nu, N <= 1e5); and the Eq. 3 driveline engine, through
+``run_ensemble`` (``rj.periodic_rattle_driveline()`` over N backlash values, one excitation period from rest,
+statistics only) and alone (``rj.solve_driveline_ensemble``, final states), N <= 1e5. Run with the ``device``
+tool:
 
     python benchmarks/gpu_throughput.py            # float64 (rattlejax's default)
     RATTLEJAX_FLOAT32=1 python benchmarks/gpu_throughput.py --tag float32
@@ -27,12 +30,50 @@ from _common import save  # noqa: E402
 from rattlejax import realisation_key, solve_affine, solve_event_rk, stack_models, with_pitch  # noqa: E402
 
 
+PATHS = ("ensemble-affine", "ensemble-diffrax", "event-rk", "affine", "affine-members", "driveline-ensemble",
+         "driveline")
+
+
+def driveline_row(path: str, n: int) -> dict:
+    """The Eq. 3 driveline engine for ``n`` members of ``rj.periodic_rattle_driveline()`` with backlash 80-160 um,
+    one excitation period from rest: ``run_ensemble`` (statistics) or ``solve_driveline_ensemble`` (final states);
+    the second call timed."""
+    import numpy as np
+
+    base = rj.periodic_rattle_driveline()
+    values = np.linspace(0.8e-4, 1.6e-4, n)
+    if path == "driveline-ensemble":
+        def run():
+            ds = rj.run_ensemble(base, grid={"backlash": values}, transient=0, duration=1, progress=False,
+                                 chunk_size=min(n, 100_000))
+            assert ds.attrs["engine"] == "driveline", ds.attrs["engine_reason"]
+            return int(ds.attrs["failed_members"])
+    else:
+        batch = eqx.tree_at(lambda m: m.params.backlash, stack_models([base] * n), jax.numpy.asarray(values))
+        t1 = float(base.excitation_period)
+
+        def run():
+            r = rj.solve_driveline_ensemble(batch, t1)
+            jax.block_until_ready(r.ys)
+            return int((r.code != 0).sum())
+    t = time.perf_counter()
+    run()
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    failed = run()
+    wall = time.perf_counter() - t
+    return dict(path=path, n=n, wall_s_including_compile=first, wall_s=wall, member_periods_per_s=n / wall,
+                failed=failed)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--tag", default="float64")
     ap.add_argument("--ns", default="10000,100000,1000000")
     ap.add_argument("--budget-s", type=float, default=240.0)
+    ap.add_argument("--paths", default=",".join(PATHS), help="which paths (default all: " + ",".join(PATHS) + ")")
     args = ap.parse_args()
+    paths = args.paths.split(",")
     started = time.perf_counter()
     model = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     sampler = rj.PitchSampler("uniform", 0.5, 0.6, z2=50)
@@ -40,8 +81,14 @@ def main():
     for n in map(int, args.ns.split(",")):
         if time.perf_counter() - started > args.budget_s:
             break
-        for path in ("ensemble-affine", "ensemble-diffrax", "event-rk", "affine", "affine-members"):
+        for path in paths:
             t = time.perf_counter()
+            if path.startswith("driveline"):
+                if n > 100_000:
+                    continue
+                rows.append(driveline_row(path, n))
+                print(rows[-1], flush=True)
+                continue
             if path == "affine-members" and n > 100_000:
                 continue  # its per-member step tables take ~5 GB per 10^5 members
             if path.startswith("ensemble"):
