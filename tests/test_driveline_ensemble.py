@@ -120,4 +120,18 @@ def test_engine_choice_for_drivelines_is_made_before_compiling():
     assert plan_ensemble(base, solver=rj.SolverSettings(method="kvaerno5"), progress=False).engine == "diffrax"
     # an entry point without the driveline engine refuses it by name
     with pytest.raises(ValueError, match="not available here"):
-        rj.bifurcation_diagram(base, "backlash", [1e-4], solver=rj.SolverSettings(engine="driveline"))
+        rj.regime_map(base, "backlash", [1e-4], "clutch.c1", [0.1], solver=rj.SolverSettings(engine="driveline"))
+
+
+def test_bifurcation_diagram_on_the_driveline_engine_matches_diffrax():
+    """Poincare samples of two backlash values on the driveline engine against diffrax Dopri8 at rtol 1e-12."""
+    base = rj.periodic_rattle_driveline()
+    kw = dict(transient_cycles=CYCLES, n_samples=CYCLES)
+    values = [1.0e-4, 1.2e-4]
+    bd = rj.bifurcation_diagram(base, "backlash", values, rtol=RTOL, **kw)
+    assert bd.engine == "driveline" and bool(bd.success.all())
+    ref = rj.bifurcation_diagram(base, "backlash", values, solver=TIGHT, **kw)
+    assert ref.engine == "diffrax"
+    scale = np.abs(ref.samples).max(axis=(0, 1))
+    np.testing.assert_allclose(bd.samples / scale, ref.samples / scale, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(bd.final / scale, ref.final / scale, rtol=0, atol=1e-6)

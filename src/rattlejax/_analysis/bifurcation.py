@@ -87,7 +87,7 @@ class BifurcationDiagram:
         success: solver success per value.
         mode: ``"independent"`` or ``"continuation-up"`` / ``"continuation-down"``.
         param: parameter name.
-        engine: the engine that computed it (``"affine"`` or ``"diffrax"``; see ``SolverSettings.engine``).
+        engine: the engine that computed it (``"affine"``, ``"driveline"`` or ``"diffrax"``; see ``SolverSettings.engine``).
     """
 
     values: np.ndarray
@@ -132,8 +132,10 @@ def bifurcation_diagram(
         solver: :class:`rattlejax.SolverSettings` (or a method name); ``rtol``, ``atol``, ``max_steps``, given,
             override its fields. Its ``engine`` (default ``"auto"``) runs the exact affine engine where every value's
             model is in its scope (Eq. 7 with exact backlash, exact pitch jumps, piecewise-linear stiffness; the
-            samples are its exact states at the cycle starts), else diffrax; ``"affine"`` out of scope raises
-            ``ValueError``. The diagram's ``engine`` field names the engine used.
+            samples are its exact states at the cycle starts), the driveline engine for Eq. 3 models in its scope
+            (:func:`rattlejax.solve_driveline_ensemble`; its step-end states at the cycle starts, at ``rtol``),
+            else diffrax; a named engine out of scope raises ``ValueError``. The diagram's ``engine`` field names
+            the engine used.
     """
     check_choice("mode", mode, ("independent", "continuation"))
     transient_cycles = check_int("transient_cycles", transient_cycles, lower=0)
@@ -148,11 +150,14 @@ def bifurcation_diagram(
     y_start = model.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
     spm = SAMPLES_PER_CYCLE
     f = lambda v: jnp.asarray(v, dtype=float)
-    engine, _ = resolve_engine(settings, models)
+    engine, _ = resolve_engine(settings, models, engines=("affine", "driveline"))
 
     if engine == "affine":
         return _affine_diagram(models, vals, mode, transient_cycles, n_samples, np.asarray(y_start), name,
                                period_rtol)
+    if engine == "driveline":
+        return _driveline_diagram(models, vals, mode, transient_cycles, n_samples, np.asarray(y_start), name,
+                                  period_rtol, rtol)
 
     if mode == "independent":
         batch = eqx.filter_vmap(lambda v: setter(model, v))(jnp.asarray(vals))
@@ -219,6 +224,35 @@ def _affine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, na
         samples = np.asarray(samples)
         res.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
                                       np.asarray(ok), f"continuation-{direction}", name, "affine"))
+    return tuple(res)
+
+
+def _driveline_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, rtol):
+    """:func:`bifurcation_diagram` on the driveline engine (Eq. 3; the samples: its step-end states at the cycle
+    starts, every one a step end of its grid, at ``rtol``)."""
+    from .._solver.driveline_stream import driveline_sample_cycles
+
+    spc = SAMPLES_PER_CYCLE
+    if mode == "independent":
+        out = driveline_sample_cycles(_stack(models), y_start, 0, transient_cycles, n_samples, samples_per_cycle=spc,
+                                      rtol=rtol)
+        return BifurcationDiagram(vals, out["samples"], out["final"],
+                                  detect_period(out["samples"], rtol=period_rtol), out["code"] == 0, mode, name,
+                                  "driveline")
+    res = []
+    y, cycle = y_start, 0
+    for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
+        samples, final, ok = [], [], []
+        for m in models[order]:
+            out = driveline_sample_cycles(_stack([m]), y, cycle, transient_cycles, n_samples, samples_per_cycle=spc,
+                                          rtol=rtol)
+            samples.append(out["samples"][0])
+            final.append(out["final"][0])
+            ok.append(out["code"][0] == 0)
+            y, cycle = final[-1], cycle + transient_cycles + n_samples  # warm start: state and time go on
+        samples = np.asarray(samples)
+        res.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
+                                      np.asarray(ok), f"continuation-{direction}", name, "driveline"))
     return tuple(res)
 
 
