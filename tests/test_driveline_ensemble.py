@@ -120,7 +120,8 @@ def test_engine_choice_for_drivelines_is_made_before_compiling():
     assert plan_ensemble(base, solver=rj.SolverSettings(method="kvaerno5"), progress=False).engine == "diffrax"
     # an entry point without the driveline engine refuses it by name
     with pytest.raises(ValueError, match="not available here"):
-        rj.regime_map(base, "backlash", [1e-4], "clutch.c1", [0.1], solver=rj.SolverSettings(engine="driveline"))
+        rj.lyapunov_map(rj.GearRattle1DOF.paper_fig4(), eta=[16.6666], zeta=[1e-3], duration=1,
+                        solver=rj.SolverSettings(engine="driveline"))
 
 
 def test_bifurcation_diagram_on_the_driveline_engine_matches_diffrax():
@@ -135,3 +136,20 @@ def test_bifurcation_diagram_on_the_driveline_engine_matches_diffrax():
     scale = np.abs(ref.samples).max(axis=(0, 1))
     np.testing.assert_allclose(bd.samples / scale, ref.samples / scale, rtol=0, atol=1e-6)
     np.testing.assert_allclose(bd.final / scale, ref.final / scale, rtol=0, atol=1e-6)
+
+
+def test_regime_map_on_the_driveline_engine_matches_diffrax():
+    """Impact class, period, RMS dynamic force and impact rates over backlash x clutch hysteresis against diffrax
+    Dopri8 at rtol 1e-12 (the same samples: 32 per mesh cycle, the end included)."""
+    base = rj.periodic_rattle_driveline()
+    args = (base, "backlash", [1.0e-4, 1.2e-4], "clutch.hysteresis", [0.15])
+    kw = dict(transient_cycles=CYCLES, n_cycles=CYCLES)
+    rm = rj.regime_map(*args, rtol=RTOL, **kw)
+    ref = rj.regime_map(*args, solver=TIGHT, **kw)
+    assert rm.engine == "driveline" and ref.engine == "diffrax" and bool(rm.success.all())
+    assert np.all(ref.impact_class >= 1)  # the teeth hit a flank in the window
+    np.testing.assert_array_equal(rm.impact_class, ref.impact_class)
+    np.testing.assert_array_equal(rm.period, ref.period)
+    np.testing.assert_allclose(rm.impact_rate, ref.impact_rate, rtol=1e-12)
+    np.testing.assert_allclose(rm.back_impact_rate, ref.back_impact_rate, rtol=1e-12)
+    np.testing.assert_allclose(rm.rms_force, ref.rms_force, rtol=1e-5)

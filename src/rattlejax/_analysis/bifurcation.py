@@ -266,7 +266,7 @@ class RegimeMap:
         rms_force: RMS dynamic mesh force (model units).
         impact_rate, back_impact_rate: re-contacts per unit time.
         success: solver success.
-        engine: the engine that computed it (``"affine"`` or ``"diffrax"``; see ``SolverSettings.engine``).
+        engine: the engine that computed it (``"affine"``, ``"driveline"`` or ``"diffrax"``; see ``SolverSettings.engine``).
     """
 
     x_param: str
@@ -288,8 +288,9 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     """Impact class, period and rattle metrics over a grid of two parameters (e.g. ``"eta"`` x ``"zeta"``), every
     grid point from rest, all in one vmapped solve with 32 samples per mesh period after the transient.
     ``solver``: :class:`rattlejax.SolverSettings` (or a method name), overridden by ``rtol``, ``atol``, ``max_steps``;
-    its ``engine`` picks the affine engine where every grid point is in its scope (``"auto"``), as
-    :func:`bifurcation_diagram` does (the same samples, exact); the map's ``engine`` field names it."""
+    its ``engine`` picks the affine engine (Eq. 7) or the driveline engine (Eq. 3) where every grid point is in its
+    scope (``"auto"``), as :func:`bifurcation_diagram` does (the same samples); the map's ``engine`` field names
+    it."""
     settings = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     rtol, atol = settings.rtol, settings.atol
     xs = np.atleast_1d(np.asarray(x_values, dtype=float))
@@ -301,9 +302,21 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     y0 = model.rest_state()
     f = lambda v: jnp.asarray(v, dtype=float)
     grid_models = [sy(sx(model, a), b) for a in xs for b in ys_]
-    engine, _ = resolve_engine(settings, grid_models)
+    engine, _ = resolve_engine(settings, grid_models, engines=("affine", "driveline"))
     shape = (xs.size, ys_.size)
     r = lambda a: np.asarray(a).reshape(shape)
+    if engine == "driveline":
+        from .._ensembles.driveline_statistics import driveline_series
+
+        batch = _stack(grid_models)
+        out = driveline_series(batch, transient_cycles, n_cycles, samples_per_cycle=SAMPLES_PER_CYCLE, rtol=rtol)
+        defl = out["deflection"]
+        stats = impact_statistics(np.broadcast_to(out["ts"], defl.shape), defl, out["rate"],
+                                  np.asarray(batch.backlash_gap))
+        period = detect_period(out["starts"][:, :-1], rtol=period_rtol)
+        return RegimeMap(str(x_param), xs, str(y_param), ys_, r(stats.impact_class), r(period),
+                         r(rms_dynamic_force(out["force"])), r(stats.impact_rate), r(stats.back_impact_rate),
+                         r(out["code"] == 0), "driveline")
     if engine == "affine":
         batch = _stack(grid_models)
         out = affine_sample_cycles(batch, np.asarray(y0), 0, transient_cycles, n_cycles,

@@ -54,7 +54,7 @@ UNITS = ("time", "mesh", "excitation")
 #: Engines of the ensemble entry points: ``"auto"`` uses the fast engine of the model where it is valid for the
 #: model and the call (Eq. 7: the exact affine engine, :func:`rattlejax.solve_affine`; Eq. 3: the driveline
 #: engine, :func:`rattlejax.solve_driveline_ensemble`, in :func:`rattlejax.run_ensemble` and what is built on it,
-#: and :func:`rattlejax.bifurcation_diagram`)
+#: :func:`rattlejax.bifurcation_diagram` and :func:`rattlejax.regime_map`)
 #: and diffrax otherwise; ``"diffrax"`` always integrates with diffrax (the general, reference and differentiable
 #: path); ``"affine"`` or ``"driveline"`` insists on that engine (an error names why it does not apply). Entry
 #: points with no fast engine accept ``"auto"`` and ``"diffrax"`` only.
