@@ -230,7 +230,7 @@ def _affine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, na
 def _driveline_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, rtol):
     """:func:`bifurcation_diagram` on the driveline engine (Eq. 3; the samples: its step-end states at the cycle
     starts, every one a step end of its grid, at ``rtol``)."""
-    from .._solver.driveline_stream import driveline_sample_cycles
+    from .._solver.driveline_samples import driveline_sample_cycles
 
     spc = SAMPLES_PER_CYCLE
     if mode == "independent":
@@ -306,7 +306,7 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     shape = (xs.size, ys_.size)
     r = lambda a: np.asarray(a).reshape(shape)
     if engine == "driveline":
-        from .._ensembles.driveline_statistics import driveline_series
+        from .._solver.driveline_samples import driveline_series
 
         batch = _stack(grid_models)
         out = driveline_series(batch, transient_cycles, n_cycles, samples_per_cycle=SAMPLES_PER_CYCLE, rtol=rtol)

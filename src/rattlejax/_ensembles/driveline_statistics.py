@@ -25,6 +25,7 @@ import numpy as np
 
 from .._kernels.backlash import backlash, damping_factor
 from .._solver.driveline_engine import CODE_NONFINITE, CODE_UNRESOLVED
+from .._solver.driveline_samples import observer_coefficients
 from .._solver.driveline_stream import stream_driveline
 from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
 
@@ -70,72 +71,6 @@ class DrivelineObserver(eqx.Module):
                           n_poincare=self.n_poincare)
 
 
-class DrivelineSeries(eqx.Module):
-    """Keeps the mesh deflection, its rate ``r3 psi3'`` and the mesh force at the samples ``first, ..., first + n -
-    1`` (``(n, B)`` each) and the states at the cycle starts among them (``(n // spc + 1, B, 6)``)."""
-
-    r3: jax.Array
-    eta: jax.Array
-    width: jax.Array
-    kgl: jax.Array
-    cg: jax.Array
-    damping_mode: str = eqx.field(static=True)
-    first: int = eqx.field(static=True)
-    n: int = eqx.field(static=True)
-    spc: int = eqx.field(static=True)
-
-    def init(self, b: int) -> dict:
-        z = jnp.full((self.n, b), jnp.nan)
-        return dict(d=z, rate=z, f=z, starts=jnp.full((self.n // self.spc + 1, b, 6), jnp.nan))
-
-    def member_axes(self, acc: dict):
-        return jax.tree_util.tree_map(lambda x: 0, self), {k: 1 for k in acc}
-
-    def __call__(self, acc, y, e, k, index, is_sample):
-        m = index - self.first
-        slot = jnp.where(is_sample & (m >= 0) & (m < self.n), m, self.n)  # out of range: dropped
-        d = self.r3 * y[2] + e
-        f = (self.kgl * k * backlash(d, self.eta, self.width)
-             + self.cg * self.r3 * y[5] * damping_factor(self.damping_mode, d, self.eta, self.width))
-        cyc = jnp.where(slot % self.spc == 0, slot // self.spc, self.n)
-        return dict(d=acc["d"].at[slot].set(d, mode="drop"), rate=acc["rate"].at[slot].set(self.r3 * y[5], mode="drop"),
-                    f=acc["f"].at[slot].set(f, mode="drop"),
-                    starts=acc["starts"].at[cyc].set(jnp.stack(y, -1), mode="drop"))
-
-
-def _coefficients(models):
-    p = models.params
-    b = int(np.shape(p.inertia1)[0])
-    vec = lambda a: jnp.broadcast_to(jnp.asarray(a, dtype=float), (b,))  # noqa: E731
-    return b, (vec(p.base_radius3), vec(p.backlash), vec(p.backlash_width), vec(p.pair_stiffness),
-               vec(p.mesh_damping), p.damping_mode)
-
-
-def driveline_series(models, transient_cycles: int, n_cycles: int, *, samples_per_cycle: int, rtol: float,
-                     devices: int | None = None) -> dict:
-    """The samples of :func:`rattlejax.regime_map`'s diffrax path by the driveline engine, from rest: ``samples_per_cycle``
-    per mesh cycle from the start of cycle ``transient_cycles`` to the end of ``n_cycles`` more, the end included
-    (``n = n_cycles * samples_per_cycle + 1``). Host arrays: ``ts`` ``(n,)``, ``deflection``, ``rate``, ``force``
-    ``(B, n)``, ``starts`` ``(B, n_cycles + 1, 6)`` (the states at the cycle starts), ``code`` ``(B,)``."""
-    b, coef = _coefficients(models)
-    spc = int(samples_per_cycle)
-    n = n_cycles * spc + 1
-    obs = DrivelineSeries(*coef, transient_cycles * spc, n, spc)
-    _, code, _, _, _, _, acc = stream_driveline(models, jnp.zeros((b, 6)), transient_cycles + n_cycles, obs,
-                                                obs.init(b), samples_per_cycle=spc, rtol=rtol, devices=devices)
-    out = {k: np.moveaxis(np.array(v), 0, 1) for k, v in acc.items()}
-    if transient_cycles == 0:  # the start (rest) is no step end
-        rest = jnp.zeros(6)
-        out["d"][:, 0] = np.asarray(jax.vmap(lambda m: m.mesh_deflection(0.0, rest))(models))
-        out["rate"][:, 0] = 0.0
-        out["f"][:, 0] = np.asarray(jax.vmap(lambda m: m.mesh_force(0.0, rest))(models))
-        out["starts"][:, 0] = 0.0
-    code = np.asarray(code)
-    period = float(np.asarray(models.mesh_period).reshape(-1)[0])
-    ts = (transient_cycles + np.arange(n) / spc) * period
-    return dict(ts=ts, deflection=out["d"], rate=out["rate"], force=out["f"], starts=out["starts"], code=code)
-
-
 def driveline_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
                                 samples_per_cycle: int, n_poincare: int = 0, rtol: float = 1e-8,
                                 devices: int | None = None, **engine) -> dict:
@@ -144,7 +79,7 @@ def driveline_member_statistics(models, transient_cycles: int, n_segments: int, 
     absolute tolerances scale with each member's state, :func:`rattlejax.solve_driveline_ensemble`), split across
     ``devices`` local devices (default all). ``engine``: further :func:`stream_driveline` settings. Host arrays
     ``(B,)`` (``poincare`` ``(B, n_poincare, 6)``)."""
-    b, coef = _coefficients(models)
+    b, coef = observer_coefficients(models)
     spc = int(samples_per_cycle)
     window = n_segments * cycles_per_segment
     n_cycles = transient_cycles + 1 + window
@@ -167,5 +102,5 @@ def driveline_chunk(models, transient_cycles: int, n_segments: int, cycles_per_s
     return out
 
 
-__all__ = ["DRIVELINE_RESULT_BASE", "DrivelineObserver", "DrivelineSeries", "driveline_series", "driveline_chunk", "driveline_member_statistics",
+__all__ = ["DRIVELINE_RESULT_BASE", "DrivelineObserver", "driveline_chunk", "driveline_member_statistics",
            "driveline_result_message"]

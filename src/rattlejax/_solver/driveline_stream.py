@@ -159,46 +159,4 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
     return ys, code, redone, nsub, grazed, pmax.reshape(()), obs
 
 
-class PoincareObserver(eqx.Module):
-    """Keeps the states at the cycle starts ``first, first + 1, ..., first + n - 1`` (samples ``first * spc``,
-    ``(first + 1) * spc``, ...): ``acc["samples"]`` ``(n, B, 6)``."""
-
-    first: int = eqx.field(static=True)
-    n: int = eqx.field(static=True)
-    spc: int = eqx.field(static=True)
-
-    def init(self, b: int) -> dict:
-        return dict(samples=jnp.full((self.n, b, 6), jnp.nan))
-
-    def member_axes(self, acc: dict):
-        return jax.tree_util.tree_map(lambda x: 0, self), {"samples": 1}
-
-    def __call__(self, acc, y, e, k, index, is_sample):
-        m = index - self.first * self.spc
-        slot = jnp.where(is_sample & (m >= 0) & (m % self.spc == 0), m // self.spc, self.n)  # out of range: dropped
-        return dict(samples=acc["samples"].at[slot].set(jnp.stack(y, -1), mode="drop"))
-
-
-def driveline_sample_cycles(models, y0, first_cycle: int, transient_cycles: int, n_cycles: int, *,
-                            samples_per_cycle: int, rtol: float, devices: int | None = None) -> dict:
-    """The driveline engine's :func:`rattlejax.sample_cycles` at the cycle starts: from the start of cycle
-    ``first_cycle``, ``transient_cycles`` unsaved, then the states at the next ``n_cycles`` cycle starts and the
-    final state. Returns host arrays ``samples`` ``(B, n_cycles, 6)``, ``final`` ``(B, 6)`` (NaN for a failed
-    member) and the engine's bit flags ``code`` ``(B,)``."""
-    b = int(np.shape(models.params.inertia1)[0])
-    y0 = np.broadcast_to(np.asarray(y0, dtype=float), (b, 6))
-    obs = PoincareObserver(int(first_cycle) + int(transient_cycles), int(n_cycles), int(samples_per_cycle))
-    ys, code, _, _, _, _, acc = stream_driveline(models, y0, transient_cycles + n_cycles, obs, obs.init(b),
-                                                 samples_per_cycle=samples_per_cycle, first_cycle=first_cycle,
-                                                 rtol=rtol, devices=devices)
-    samples = np.moveaxis(np.array(acc["samples"]), 1, 0)
-    if transient_cycles == 0:
-        samples[:, 0] = y0  # the start itself is no step end
-    code = np.asarray(code)
-    bad = code != 0
-    samples[bad] = np.nan
-    final = np.where(bad[:, None], np.nan, np.asarray(ys))
-    return dict(samples=samples, final=final, code=code)
-
-
-__all__ = ["PoincareObserver", "cycle_template", "driveline_sample_cycles", "stream_driveline"]
+__all__ = ["cycle_template", "stream_driveline"]
