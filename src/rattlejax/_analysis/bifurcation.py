@@ -201,30 +201,40 @@ def _stack(models):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
 
 
-def _affine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol):
-    """:func:`bifurcation_diagram` on the affine engine (the samples: its exact states at the cycle starts)."""
-    spm = SAMPLES_PER_CYCLE
+def _engine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, engine, sample):
+    """:func:`bifurcation_diagram` on a fast engine. ``sample(batch, y0, first_cycle)`` runs a stacked batch from
+    the start of cycle ``first_cycle`` over ``transient_cycles`` and ``n_samples`` cycles and returns its states at
+    the ``n_samples`` cycle starts ``(B, n_samples, d)``, its final states ``(B, d)`` and its success ``(B,)``."""
     if mode == "independent":
-        batch = _stack(models)
-        out = affine_sample_cycles(batch, y_start, 0, transient_cycles, n_samples, samples_per_cycle=spm)
-        samples = out["ys"][:, :-1:spm]
-        return BifurcationDiagram(vals, samples, out["ys"][:, -1], detect_period(samples, rtol=period_rtol),
-                                  out["code"] == 0, mode, name, "affine")
+        samples, final, ok = sample(_stack(models), y_start, 0)
+        return BifurcationDiagram(vals, samples, final, detect_period(samples, rtol=period_rtol), ok, mode, name,
+                                  engine)
     res = []
     y, cycle = y_start, 0
     for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
         samples, final, ok = [], [], []
         for m in models[order]:
-            one = _stack([m])
-            out = affine_sample_cycles(one, y, cycle, transient_cycles, n_samples, samples_per_cycle=spm)
-            samples.append(out["ys"][0, :-1:spm])
-            final.append(out["ys"][0, -1])
-            ok.append(out["code"][0] == 0)
+            s, f, o = sample(_stack([m]), y, cycle)
+            samples.append(s[0])
+            final.append(f[0])
+            ok.append(o[0])
             y, cycle = final[-1], cycle + transient_cycles + n_samples  # warm start: state and time go on
         samples = np.asarray(samples)
         res.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
-                                      np.asarray(ok), f"continuation-{direction}", name, "affine"))
+                                      np.asarray(ok), f"continuation-{direction}", name, engine))
     return tuple(res)
+
+
+def _affine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol):
+    """:func:`bifurcation_diagram` on the affine engine (the samples: its exact states at the cycle starts)."""
+    spm = SAMPLES_PER_CYCLE
+
+    def sample(batch, y0, cycle):
+        out = affine_sample_cycles(batch, y0, cycle, transient_cycles, n_samples, samples_per_cycle=spm)
+        return out["ys"][:, :-1:spm], out["ys"][:, -1], out["code"] == 0
+
+    return _engine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, "affine",
+                           sample)
 
 
 def _driveline_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, rtol):
@@ -232,28 +242,13 @@ def _driveline_diagram(models, vals, mode, transient_cycles, n_samples, y_start,
     starts, every one a step end of its grid, at ``rtol``)."""
     from .._solver.driveline_samples import driveline_sample_cycles
 
-    spc = SAMPLES_PER_CYCLE
-    if mode == "independent":
-        out = driveline_sample_cycles(_stack(models), y_start, 0, transient_cycles, n_samples, samples_per_cycle=spc,
-                                      rtol=rtol)
-        return BifurcationDiagram(vals, out["samples"], out["final"],
-                                  detect_period(out["samples"], rtol=period_rtol), out["code"] == 0, mode, name,
-                                  "driveline")
-    res = []
-    y, cycle = y_start, 0
-    for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
-        samples, final, ok = [], [], []
-        for m in models[order]:
-            out = driveline_sample_cycles(_stack([m]), y, cycle, transient_cycles, n_samples, samples_per_cycle=spc,
-                                          rtol=rtol)
-            samples.append(out["samples"][0])
-            final.append(out["final"][0])
-            ok.append(out["code"][0] == 0)
-            y, cycle = final[-1], cycle + transient_cycles + n_samples  # warm start: state and time go on
-        samples = np.asarray(samples)
-        res.append(BifurcationDiagram(vals[order], samples, np.asarray(final), detect_period(samples, rtol=period_rtol),
-                                      np.asarray(ok), f"continuation-{direction}", name, "driveline"))
-    return tuple(res)
+    def sample(batch, y0, cycle):
+        out = driveline_sample_cycles(batch, y0, cycle, transient_cycles, n_samples,
+                                      samples_per_cycle=SAMPLES_PER_CYCLE, rtol=rtol)
+        return out["samples"], out["final"], out["code"] == 0
+
+    return _engine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, "driveline",
+                           sample)
 
 
 @dataclasses.dataclass(frozen=True)

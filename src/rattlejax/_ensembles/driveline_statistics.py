@@ -23,9 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._kernels.backlash import backlash, damping_factor
 from .._solver.driveline_engine import CODE_NONFINITE, CODE_UNRESOLVED
-from .._solver.driveline_samples import observer_coefficients
+from .._solver.driveline_samples import deflection_and_force, observer_coefficients
 from .._solver.driveline_stream import stream_driveline
 from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
 
@@ -64,9 +63,7 @@ class DrivelineObserver(eqx.Module):
 
     def __call__(self, acc, y, e, k, index, is_sample):
         count = is_sample & (index >= self.start) & (index < self.stop)
-        d = self.r3 * y[2] + e
-        f = (self.kgl * k * backlash(d, self.eta, self.width)
-             + self.cg * self.r3 * y[5] * damping_factor(self.damping_mode, d, self.eta, self.width))
+        d, f = deflection_and_force(self, y, e, k)
         return accumulate(acc, d, f, self.eta, jnp.stack(y, -1), count, index, start=self.start, spc=self.spc,
                           n_poincare=self.n_poincare)
 

@@ -18,6 +18,15 @@ from .driveline_stream import stream_driveline
 from .._kernels.backlash import backlash, damping_factor
 
 
+def deflection_and_force(c, y, e, k):
+    """Mesh deflection ``r3 psi3 + e`` and force ``k_gl k F(d) + c_g r3 psi3' chi`` ``(B,)`` of the states ``y`` (six
+    ``(B,)`` arrays) for an observer ``c`` holding the :func:`observer_coefficients` as fields; the model's
+    :meth:`rattlejax.Driveline3DOF.mesh_force`, with its kernels."""
+    d = c.r3 * y[2] + e
+    f = c.kgl * k * backlash(d, c.eta, c.width) + c.cg * c.r3 * y[5] * damping_factor(c.damping_mode, d, c.eta, c.width)
+    return d, f
+
+
 class PoincareObserver(eqx.Module):
     """Keeps the states at the cycle starts ``first, first + 1, ..., first + n - 1`` (samples ``first * spc``,
     ``(first + 1) * spc``, ...): ``acc["samples"]`` ``(n, B, 6)``."""
@@ -84,9 +93,7 @@ class DrivelineSeries(eqx.Module):
     def __call__(self, acc, y, e, k, index, is_sample):
         m = index - self.first
         slot = jnp.where(is_sample & (m >= 0) & (m < self.n), m, self.n)  # out of range: dropped
-        d = self.r3 * y[2] + e
-        f = (self.kgl * k * backlash(d, self.eta, self.width)
-             + self.cg * self.r3 * y[5] * damping_factor(self.damping_mode, d, self.eta, self.width))
+        d, f = deflection_and_force(self, y, e, k)
         cyc = jnp.where(slot % self.spc == 0, slot // self.spc, self.n)
         return dict(d=acc["d"].at[slot].set(d, mode="drop"), rate=acc["rate"].at[slot].set(self.r3 * y[5], mode="drop"),
                     f=acc["f"].at[slot].set(f, mode="drop"),
@@ -128,5 +135,5 @@ def driveline_series(models, transient_cycles: int, n_cycles: int, *, samples_pe
     return dict(ts=ts, deflection=out["d"], rate=out["rate"], force=out["f"], starts=out["starts"], code=code)
 
 
-__all__ = ["DrivelineSeries", "PoincareObserver", "driveline_sample_cycles", "driveline_series",
-           "observer_coefficients"]
+__all__ = ["DrivelineSeries", "PoincareObserver", "deflection_and_force", "driveline_sample_cycles",
+           "driveline_series", "observer_coefficients"]
