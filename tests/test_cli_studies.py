@@ -76,6 +76,24 @@ def test_sweep_summary_names_the_engine_it_was_told(tmp_path):
         assert ds.attrs["engine"] == "diffrax"
 
 
+def test_driveline_sweep_runs_on_the_driveline_engine_and_totals_its_counters(tmp_path):
+    """The built-in driveline sweep (two members, two excitation periods) names the driveline engine, and the
+    summary's counter totals are the dataset's per-member counters summed."""
+    import xarray as xr
+
+    out = tmp_path / "dsweep"
+    argv = ["sweep", "driveline_sweep", "--no-progress", "--out", str(out), "--set", "sweep.grid.backlash=[1e-4]",
+            "--set", "sweep.grid.'clutch.hysteresis'=[0.05, 0.15]", "--set", "time.transient=1",
+            "--set", "time.duration=1"]
+    assert main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    with xr.open_dataset(out / "results.nc") as ds:
+        assert ds.attrs["engine"] == summary["engine"] == "driveline"
+        assert summary["engine_counters"] == {k: int(ds[k].sum()) for k in ("engine_redone_steps",
+                                                                            "engine_grazed_steps")}
+        assert summary["engine_counters"]["engine_redone_steps"] > 0  # the default rattles: contacts change
+
+
 def test_set_overrides_reach_the_model():
     _, model, _ = load(None, "paper_fig4", ["parameters.zeta=0.02", "parameters.eta=8"])
     assert float(model.zeta) == 0.02 and float(model.eta) == 8.0
@@ -132,3 +150,13 @@ def test_every_builtin_study_validates():
     for name in builtin_studies():
         data, model, _ = load(name, name)
         assert np.isfinite(float(model.mesh_period))
+
+
+def test_sweep_figure_cells_are_centred_on_the_grid_values():
+    """A log grid gets geometric cell edges (each value the geometric mean of its cell's edges), a linear grid
+    arithmetic ones."""
+    from rattlejax._cli.commands import _cell_edges
+
+    edges = _cell_edges(np.array([0.05, 0.5, 5.0]), True)
+    np.testing.assert_allclose(np.sqrt(edges[:-1] * edges[1:]), [0.05, 0.5, 5.0], rtol=1e-12)
+    np.testing.assert_allclose(_cell_edges(np.array([1.0, 2.0, 4.0]), False), [0.5, 1.5, 3.0, 5.0])

@@ -74,6 +74,19 @@ def test_run_ensemble_picks_the_driveline_engine_and_matches_diffrax(runs):
     compare(ds, ref)
 
 
+def test_the_engine_counters_cover_every_sampled_transition(runs):
+    """Each contact change seen between two samples is a change of the smooth piece inside a grid step between
+    them, which the engine redoes: the run's redone-step counter bounds the window's losses and impacts from
+    above (the clutch's stage and friction changes add to it); grazed steps are a part of the redone ones."""
+    _, ds, ref = runs["rattling"]
+    seen = ds.drive_losses.values + ds.drive_impacts.values + ds.back_impacts.values
+    assert seen.min() > 0
+    assert np.all(ds.engine_redone_steps.values >= seen)
+    assert np.all((ds.engine_grazed_steps.values >= 0)
+                  & (ds.engine_grazed_steps.values <= ds.engine_redone_steps.values))
+    assert "engine_redone_steps" not in ref
+
+
 def test_members_whose_teeth_stay_in_contact_match_diffrax(runs):
     _, ds, ref = runs["loaded"]
     assert ds.attrs["engine"] == "driveline" and bool(ds.success.all())

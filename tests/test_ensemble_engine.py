@@ -68,6 +68,20 @@ def test_affine_statistics_match_the_diffrax_path_on_every_regime(runs, bound):
     np.testing.assert_allclose(aff.poincare.values, dif.poincare.values, rtol=0, atol=1e-5)
 
 
+@pytest.mark.parametrize("bound", [0.5, 2.0])
+def test_the_engine_counters_cover_every_sampled_transition(runs, bound):
+    """Each contact change seen between two samples is a branch change the engine located between them, so the
+    run's crossing counter bounds the window's losses and impacts from above; grazing crossings are a part of
+    the crossings. The diffrax path has no such counters."""
+    aff, dif = runs[bound]
+    seen = aff.drive_losses.values + aff.drive_impacts.values + aff.back_impacts.values
+    assert seen.max() > 0
+    assert np.all(aff.engine_crossings.values >= seen)
+    assert np.all((aff.engine_grazing.values >= 0) & (aff.engine_grazing.values <= aff.engine_crossings.values))
+    assert aff.engine_crossings.attrs["description"]
+    assert "engine_crossings" not in dif and "engine_redone_steps" not in dif
+
+
 def test_affine_samples_match_the_event_located_reference(runs):
     """The statistics of one double-sided member recomputed from the scipy reference's states at the same
     sample times (an independent integration and an independent evaluation of the definitions)."""

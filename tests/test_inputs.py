@@ -163,6 +163,7 @@ def test_failed_members_of_a_sweep_exit_3_and_summary_is_valid_json(tmp_path, ca
         lo, hi = plan.chunk_range(c)
         out = {k: np.full(hi - lo, np.nan) for k in rj.STAT_NAMES}
         out.update(result=np.full(hi - lo, 5), finite=np.zeros(hi - lo, bool))
+        out.update({k: np.zeros(hi - lo, np.int64) for k in ensemble.ENGINE_COUNTERS.get(plan.engine, {})})
         return out
 
     monkeypatch.setattr(ensemble, "_compute_chunk", every_member_fails)

@@ -251,14 +251,30 @@ def _check_values(model, path: str, values, key: str) -> None:
 
 
 def _engine(ds) -> dict:
-    """The ensemble engine that ran ``ds`` and, where auto fell back to diffrax, why (issue 16)."""
-    return {"engine": ds.attrs["engine"], "engine_reason": ds.attrs.get("engine_reason", "")}
+    """The ensemble engine that ran ``ds``, where auto fell back to diffrax why, and the totals of the engine's
+    counters over all members (crossings, grazing, redone steps; issue 16)."""
+    from .._ensembles.ensemble import ENGINE_COUNTERS
+
+    totals = {name: int(ds[name].sum()) for name in ENGINE_COUNTERS.get(ds.attrs["engine"], {}) if name in ds}
+    return {"engine": ds.attrs["engine"], "engine_reason": ds.attrs.get("engine_reason", ""),
+            "engine_counters": totals}
 
 
 def _ensemble_failures(ds) -> dict | None:
     from .._ensembles.ensemble import failure_reasons
 
     return _failures(int(ds.attrs["failed_members"]), int(ds.success.size), failure_reasons(ds))
+
+
+def _cell_edges(values, log: bool):
+    """Edges ``(n + 1,)`` of the cells centred on the sorted grid ``values`` ``(n,)``: midpoints between neighbours
+    (geometric where ``log``), the outer ones mirrored; a single value gets a cell of +-10 %."""
+    v = np.log(values) if log else np.asarray(values, dtype=float)
+    if v.size == 1:
+        return np.asarray(values, dtype=float) * np.array([0.9, 1.1]) if log or values[0] != 0 else np.array([-0.5, 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    edges = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    return np.exp(edges) if log else edges
 
 
 def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
@@ -313,12 +329,16 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
         s2 = stat
         for extra in names[2:]:
             s2 = s2.mean(extra)
-        im = ax.pcolormesh(s2[names[1]], s2[names[0]], np.asarray(s2), shading="auto")
+        logs = [log_axis(np.asarray(grid[n])) for n in names[:2]]
+        # cell edges midway between grid values, geometric on a log axis (matplotlib's "auto" shading takes
+        # arithmetic midpoints, which squeezes the first cell of a log axis)
+        im = ax.pcolormesh(_cell_edges(np.asarray(s2[names[1]]), logs[1]), _cell_edges(np.asarray(s2[names[0]]), logs[0]),
+                           np.asarray(s2), shading="flat")
         fig.colorbar(im, ax=ax, label=force_label)
         ax.set(xlabel=names[1], ylabel=names[0], title="Sweep")
-        if log_axis(np.asarray(grid[names[1]])):
+        if logs[1]:
             ax.set_xscale("log")
-        if log_axis(np.asarray(grid[names[0]])):
+        if logs[0]:
             ax.set_yscale("log")
     fig.savefig(out / "sweep.png", dpi=100)
     files.append("sweep.png")

@@ -170,6 +170,10 @@ def _parse_value(text: str):
         return text  # a bare word is a string: --set model.type=driveline3dof
 
 
+def _unquote(key: str) -> str:
+    return key[1:-1] if len(key) >= 2 and key[0] == key[-1] and key[0] in "\"'" else key
+
+
 def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     """``["section.key=value", ...]`` applied to a copy of ``raw`` (values parsed as TOML)."""
     data = copy.deepcopy(raw)
@@ -188,6 +192,8 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
             parts = [parts[0], ".".join(parts[1:])]
         elif parts[0] == "sweep" and len(parts) > 2 and parts[1] == "grid":
             parts = ["sweep", "grid", ".".join(parts[2:])]
+        # TOML's quoted form of a dotted key (sweep.grid."clutch.k1", as in the study files) names the same path
+        parts[-1] = _unquote(parts[-1].strip())
         node = data
         for p in parts[:-1]:
             node = node.setdefault(p, {})

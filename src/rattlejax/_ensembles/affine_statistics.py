@@ -102,7 +102,9 @@ def _observer(st, transient_cycles: int, window_cycles: int, spc: int, n_poincar
 
 def _outputs(carry, acc, n_samples: int, n_poincare: int) -> dict:
     """The statistics dictionary from the engine carry and the observer's sums."""
-    return outputs(acc, carry[2], n_samples, n_poincare, result_base=AFFINE_RESULT_BASE, nonfinite=CODE_NONFINITE)
+    # carry = (z, v, code, crossings, multi, grazing, buffered, passes_max), both affine engines
+    return outputs(acc, carry[2], n_samples, n_poincare, result_base=AFFINE_RESULT_BASE, nonfinite=CODE_NONFINITE,
+                   counters={"engine_crossings": carry[3], "engine_grazing": carry[5]})
 
 
 def member_engine_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,

@@ -81,9 +81,10 @@ def driveline_member_statistics(models, transient_cycles: int, n_segments: int, 
     window = n_segments * cycles_per_segment
     n_cycles = transient_cycles + 1 + window
     obs = DrivelineObserver(*coef, (transient_cycles + 1) * spc, n_cycles * spc, spc, int(n_poincare))
-    _, code, _, _, _, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
+    _, code, redone, _, grazed, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
                                              samples_per_cycle=spc, rtol=rtol, devices=devices, **engine)
-    return outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE)
+    return outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE,
+                   counters={"engine_redone_steps": redone, "engine_grazed_steps": grazed})
 
 
 def driveline_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,

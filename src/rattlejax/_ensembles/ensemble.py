@@ -44,6 +44,21 @@ STAT_NAMES = (
     "force_min", "force_max", "force_mean", "force_rms",
     "drive_losses", "drive_impacts", "back_impacts", "fraction_gap", "fraction_back",
 )
+#: the fast engines' per-member counters over the whole run (transient included), stored with the statistics: name
+#: -> description (the dataset variable's ``description`` attribute). Grazing is counted, never dropped (issue 16).
+ENGINE_COUNTERS = {
+    "affine": {
+        "engine_crossings": "backlash branch changes (contact <-> gap) located by the affine engine",
+        "engine_grazing": "of these, crossings found only by the grazing test (no sign change at any interpolation "
+                          "node: the member entered and left a branch inside one node interval)",
+    },
+    "driveline": {
+        "engine_redone_steps": "grid steps redone adaptively (a contact, clutch stage or friction sign change, "
+                               "or a failed error test)",
+        "engine_grazed_steps": "of these, grid steps with both ends in one smooth piece but a Runge-Kutta stage "
+                               "in another (a double crossing inside the step: a graze), redone, never accepted",
+    },
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,7 +315,8 @@ class EnsemblePlan:
 
     @property
     def data_keys(self) -> tuple[str, ...]:
-        return STAT_NAMES + ("result", "finite") + (("poincare",) if self.n_poincare else ())
+        return (STAT_NAMES + ("result", "finite") + tuple(ENGINE_COUNTERS.get(self.engine, {}))
+                + (("poincare",) if self.n_poincare else ()))
 
 
 def _check_store_writable(path: Path) -> None:
@@ -756,6 +772,8 @@ def _assemble(plan: EnsemblePlan, results: dict):
         data[name] = (dims, arr.reshape(shape))
     data["success"] = (dims, success.reshape(shape))
     data["result"] = (dims, merged["result"].reshape(shape))
+    for name, description in ENGINE_COUNTERS.get(plan.engine, {}).items():
+        data[name] = (dims, merged[name].reshape(shape), {"description": description, "units": "1"})
     if plan.n_poincare:
         pts = np.where(success[:, None, None], merged["poincare"], np.nan)
         data["poincare"] = (dims + ["sample", "state"], pts.reshape(shape + pts.shape[1:]))

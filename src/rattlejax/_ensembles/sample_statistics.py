@@ -55,10 +55,12 @@ def accumulate(acc: dict, d, f, gap, state, count, index, *, start: int, spc: in
     return out
 
 
-def outputs(acc: dict, code, n_samples: int, n_poincare: int, *, result_base: int, nonfinite: int) -> dict:
+def outputs(acc: dict, code, n_samples: int, n_poincare: int, *, result_base: int, nonfinite: int,
+            counters: dict | None = None) -> dict:
     """The statistics dictionary (``STAT_NAMES``, ``result``, ``finite``, ``poincare`` ``(B, n_poincare, n_state)``)
     from the sums and the engine's per-member bit flags ``code`` (``result = result_base + code`` where
-    ``code != 0``; ``nonfinite`` the engine's non-finite flag)."""
+    ``code != 0``; ``nonfinite`` the engine's non-finite flag), plus the engine's per-member ``counters``
+    (name -> ``(B,)`` integer counts over the whole run, transient included; see ``ENGINE_COUNTERS``)."""
     code = np.asarray(code)
     n = float(n_samples)
     a = {k: np.asarray(v) for k, v in acc.items()}
@@ -71,6 +73,8 @@ def outputs(acc: dict, code, n_samples: int, n_poincare: int, *, result_base: in
         "result": np.where(code != 0, result_base + code, 0).astype(np.int32),
         "finite": a["finite"] & ((code & nonfinite) == 0),
     }
+    for name, value in (counters or {}).items():
+        out[name] = np.asarray(value).astype(np.int64)
     if n_poincare:
         out["poincare"] = np.moveaxis(a["poincare"], 1, 0)
     return out
