@@ -50,6 +50,7 @@ import numpy as np
 from .compaction import compact, left_after
 from .member_devices import cached_sharded, member_devices
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
+from .driveline_time_terms import horner, piece_phases, polynomial_degrees, step_polynomials
 from .._kernels.forcing import harmonic_sum
 from .._kernels.stiffness import ConstantStiffness, SatoStiffness
 from .._models.driveline import Driveline3DOF
@@ -225,19 +226,28 @@ def _rk_rolled(y, t, h, rhs, tab):
     return y + h * jnp.tensordot(a[n - 1], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
 
 
-def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab):
+def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab,
+          time_poly=None):
     """Adaptive steps of the pair ``tab`` over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
-    arrays); per-lane time-only terms. Returns ``(y_end, steps, unresolved)``."""
+    arrays). The time-only terms are the step's shared polynomials (``time_poly``, the degrees of
+    :func:`rattlejax._solver.driveline_time_terms.polynomial_degrees`), or per lane where None. Returns
+    ``(y_end, steps, unresolved)``."""
     cap = e.shape[0]
     amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
     t_end = t0 + h
     atol = jnp.stack(atol)
     expo = 1.0 / (5.0 if len(tab[0]) == len(_C) else 8.0)  # 1 / (order of the error estimate + 1)
+    if time_poly is not None:
+        tm, half, c_k, c_te = step_polynomials(t0, h, stiffness, engine, period, time_poly)
 
     def rhs(t, yy):
         tc = jnp.minimum(t, t_end)  # k(t) and T_e(t) are continuous: either side of a grid point will do
-        k = stiffness(tc, period)
-        te = harmonic_sum(tc[:, None], 0.0, amps, phases, w)
+        if time_poly is None:
+            k = stiffness(tc, period)
+            te = harmonic_sum(tc[:, None], 0.0, amps, phases, w)
+        else:
+            u = (tc - tm) / half
+            k, te = horner(c_k, u), horner(c_te, u)
         return jnp.stack(field(tuple(yy), k, te, e, m, mode, smooth))
 
     def cond(s):
@@ -276,7 +286,7 @@ def tolerances(m: Members, engine, atol_rel, rtol):
 
 
 def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mode: str, smooth, tab, capacity: int,
-            max_redo_steps: int, max_passes: int):
+            max_redo_steps: int, max_passes: int, time_poly=None):
     """The engine's grid step for the members ``m`` (traced coefficients ``(B,)``): a function
     ``advance(carry, t0, h, e, ks, tes) -> carry`` with ``carry = (y, code, redone, redo_steps, grazed, passes_max)`` (``y`` a
     tuple of six ``(B,)`` arrays, the others as in :class:`DrivelineResult`), ``e`` the members' transmission error
@@ -315,7 +325,7 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
             take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
             yb, nb, unres = _redo(tuple(take(a) for a in y), take(e), t0, h, mb,
                                   tuple(take(a) * (redo_rtol / rtol) for a in atol), redo_rtol, stiffness, engine,
-                                  period, mode, smooth, max_redo_steps, tab)
+                                  period, mode, smooth, max_redo_steps, tab, time_poly)
             unres = unres & valid
             put = lambda a, v: a.at[idx].set(jnp.where(valid, v, jnp.take(a, idx, mode="clip")), mode="drop")  # noqa: E731
             yn = tuple(put(a, b) for a, b in zip(yn, yb))
@@ -352,13 +362,13 @@ def pair_error(pitch, n, b: int):
 
 @eqx.filter_jit
 def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, max_redo_steps, max_passes, smooth,
-         method):
+         method, time_poly):
     m = members_of(model)
     B = y0.shape[0]
     atol = tolerances(m, grid["engine"], atol_rel, rtol)
     advance = stepper(m, atol, rtol, redo_rtol, stiffness=grid["stiffness"], engine=grid["engine"],
                       period=grid["period"], mode=model.params.damping_mode, smooth=smooth, tab=_tableau(method),
-                      capacity=capacity, max_redo_steps=max_redo_steps, max_passes=max_passes)
+                      capacity=capacity, max_redo_steps=max_redo_steps, max_passes=max_passes, time_poly=time_poly)
     pitch = model.params.pitch
 
     def step(carry, x):
@@ -373,10 +383,10 @@ def _run(model, y0, grid, k_tab, te_tab, atol_rel, rtol, redo_rtol, capacity, ma
 
 def _share(model_arrays, y0, grid_arrays, k_tab, te_tab, atol_rel, rtol, redo_rtol, *, statics):
     """``_run`` for one device share (the members' array leaves split, the static parts closed over)."""
-    model_static, grid_static, capacity, max_redo_steps, max_passes, smooth, method = statics
+    model_static, grid_static, capacity, max_redo_steps, max_passes, smooth, method, time_poly = statics
     ys, code, redone, nsub, grazed, pmax = _run(eqx.combine(model_arrays, model_static), y0,
                                         eqx.combine(grid_arrays, dict(grid_static)), k_tab, te_tab, atol_rel, rtol,
-                                        redo_rtol, capacity, max_redo_steps, max_passes, smooth, method)
+                                        redo_rtol, capacity, max_redo_steps, max_passes, smooth, method, time_poly)
     return ys, code, redone, nsub, grazed, pmax[None]
 
 
@@ -448,7 +458,9 @@ def solve_driveline_ensemble(
     capacity = min(capacity, b_share)
     y0 = jnp.zeros((B, 6)) if y0 is None else jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
     stiffness, engine, period = shared_terms(model)
-    starts, hs, cycle = step_grid(t0, t1, period, np.asarray(stiffness.kink_phases()), steps_per_mesh)
+    # every kink and rounding-band edge of k(t) a grid point: on each step k is one polynomial
+    starts, hs, cycle = step_grid(t0, t1, period, piece_phases(stiffness), steps_per_mesh)
+    time_poly = polynomial_degrees(stiffness, engine, float(np.max(hs)))
     ts = jnp.asarray(starts)[:, None] + jnp.asarray(hs)[:, None] * jnp.asarray(_tableau(method)[0])[None, :]
     k_tab = stiffness(ts, period)
     te_tab = harmonic_sum(ts[..., None], 0.0, engine.amplitudes, engine.phases, engine.fundamental)
@@ -459,12 +471,13 @@ def solve_driveline_ensemble(
     max_passes = max(1, -(-b_share // capacity)) + 1
     if n_dev == 1:
         ys, code, redone, nsub, grazed, pmax = _run(model, y0, grid, k_tab, te_tab, tol(atol), tol(rtol), tol(redo_rtol),
-                                            capacity, max_redo_steps, max_passes, smoothing_flags(model), method)
+                                            capacity, max_redo_steps, max_passes, smoothing_flags(model), method,
+                                            time_poly)
     else:
         model_arrays, model_static = eqx.partition(model, eqx.is_array)
         grid_arrays, grid_static = eqx.partition(grid, eqx.is_array)
         statics = (model_static, tuple(sorted(grid_static.items())), capacity, max_redo_steps, max_passes,
-                   smoothing_flags(model), method)
+                   smoothing_flags(model), method, time_poly)
         run, place = _sharded_run(n_dev, statics)
         ys, code, redone, nsub, grazed, pmax = run(*place((model_arrays, y0, grid_arrays, k_tab, te_tab, tol(atol), tol(rtol),
                                                    tol(redo_rtol))))

@@ -24,6 +24,7 @@ import numpy as np
 from .driveline_engine import (_tableau, check_settings, default_redo_capacity, init_carry, pair_error, step_grid,
                                stepper, tolerances)
 from .driveline_members import members_of, shared_terms, smoothing_flags
+from .driveline_time_terms import piece_phases, polynomial_degrees
 from .member_devices import cached_sharded, member_devices
 from .._kernels.forcing import harmonic_sum
 from .._models.driveline import Driveline3DOF
@@ -45,7 +46,7 @@ def cycle_template(period: float, kink_phases, samples_per_cycle: int, steps_per
 
 
 def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, *, n_cycles: int,
-            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int):
+            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None):
     m = members_of(model)
     B = y0.shape[0]
     stiffness, engine, period = shared["stiffness"], shared["engine"], shared["period"]
@@ -53,7 +54,7 @@ def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, 
     atol = tolerances(m, engine, atol_rel, rtol)
     advance = stepper(m, atol, rtol, redo_rtol, stiffness=stiffness, engine=engine, period=period,
                       mode=model.params.damping_mode, smooth=smooth, tab=tab, capacity=capacity,
-                      max_redo_steps=max_redo_steps, max_passes=max_passes)
+                      max_redo_steps=max_redo_steps, max_passes=max_passes, time_poly=time_poly)
     pitch = model.params.pitch
     c = jnp.asarray(tab[0])
     rel = tmpl["t0"][:, None] + tmpl["h"][:, None] * c[None, :]  # (S, stages) stage times within a cycle
@@ -137,7 +138,8 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
     redo_rtol = check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method)
     B = int(model.params.inertia1.shape[0])
     stiffness, engine, period = shared_terms(model)
-    starts, hs, sample = cycle_template(float(period), np.asarray(stiffness.kink_phases()), spc, steps_per_mesh)
+    # every kink and rounding-band edge of k(t) a step end: on each step k is one polynomial
+    starts, hs, sample = cycle_template(float(period), piece_phases(stiffness), spc, steps_per_mesh)
     tmpl = dict(t0=jnp.asarray(starts), h=jnp.asarray(hs), sample=jnp.asarray(sample, jnp.int32))
     shared = dict(stiffness=stiffness, engine=engine, period=jnp.asarray(period))
     n_dev = member_devices(B, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
@@ -146,7 +148,8 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
     capacity = min(capacity, b_share)
     statics = (("n_cycles", int(n_cycles)), ("capacity", capacity), ("max_redo_steps", int(max_redo_steps)),
                ("max_passes", max(1, -(-b_share // capacity)) + 1), ("smooth", smoothing_flags(model)),
-               ("method", method), ("spc", spc))
+               ("method", method), ("spc", spc),
+               ("time_poly", polynomial_degrees(stiffness, engine, float(np.max(hs)))))
     y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
     tol = lambda v: jnp.asarray(float(v))  # noqa: E731
     args = (y0, tmpl, shared, observer, obs0, tol(atol), tol(rtol), tol(redo_rtol), jnp.asarray(first_cycle))
