@@ -13,14 +13,14 @@ Methods, each at several settings, the loosest whose worst error <= 1e-6 quoted:
 
 - rattlejax ``solve_driveline_ensemble`` (fixed-grid DP5 on a grid through every stiffness kink and mesh-cycle
   start, member-steps that change a smooth piece or fail the error test redone adaptively, compacted),
-  settings ``(steps_per_mesh, rtol)``;
+  settings ``(steps_per_mesh, rtol[, redo_rtol])`` (``redo_rtol`` default ``rtol / 100``, the engine's);
 - numba adaptive DP5, ``prange`` over members, restarts at every breakpoint (``_numba_driveline.py``), rtol
   (atol per component = rtol x the same state scales).
 
 Timing: median of ``--repeats`` calls after a warm-up call (compile); both in this process, one after the other;
 the load (``os.getloadavg``) is recorded. Writes ``results/driveline_peers.json``.
 Usage: ``python benchmarks/driveline_peers.py [--n 1000] [--periods 1] [--repeats 3] [--quick] [--settings
-32:1e-11,...]``.
+32:1e-11,32:1e-10:1e-10,...]`` (``spm:rtol[:redo_rtol]``).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ TARGET = 1e-6
 #: a state on the periodic orbit of rj.periodic_rattle_driveline() (20.1 excitation periods from rest)
 Y_ORBIT = np.array([-0.01702879076163853, -4.7423439090340344e-05, -0.0035986637616356675, -2.1254958923572698,
                     -0.01272528419728565, -0.5503906366165284])
-ENGINE_SETTINGS = [(32, 1e-10), (32, 1e-11), (64, 1e-11), (128, 1e-11)]
+ENGINE_SETTINGS = [(32, 1e-9), (32, 1e-10), (32, 1e-10, 1e-10), (32, 1e-11)]
 NUMBA_RTOLS = [1e-11, 1e-12]
 #: the vmapped diffrax path as run_ensemble runs it (method, rtol, atol): the library default first
 DIFFRAX_SETTINGS = [("tsit5", 1e-8, 1e-8), ("tsit5", 1e-10, 1e-12), ("dopri8", 1e-10, 1e-13), ("dopri8", 1e-11, 1e-14)]
@@ -203,11 +203,12 @@ def main():
     ap.add_argument("--diffrax", action="store_true", help="also the vmapped diffrax path (DIFFRAX_SETTINGS)")
     ap.add_argument("--settings", default=None,
                     help="engine settings steps_per_mesh:rtol,... (default " +
-                    ",".join(f"{a}:{b:g}" for a, b in ENGINE_SETTINGS) + ")")
+                    ",".join(":".join(f"{v:g}" for v in s) for s in ENGINE_SETTINGS) + ")")
     args = ap.parse_args()
     n = 100 if args.quick else args.n
     engine_settings = ENGINE_SETTINGS if args.settings is None else [
-        (int(a), float(b)) for a, b in (x.split(":") for x in args.settings.split(","))]
+        (int(p[0]), float(p[1])) + ((float(p[2]),) if len(p) > 2 else ())
+        for p in (x.split(":") for x in args.settings.split(","))]
     numba_rtols = NUMBA_RTOLS
     import _numba_driveline as nd
 
@@ -252,21 +253,24 @@ def main():
         print(f"diffrax {method} rtol {rtol:.0e} atol {atol:.0e}: {sec:.3f} s (first {first:.1f} s), error {err:.2e}",
               flush=True)
     y0j = jnp.asarray(Y_ORBIT)
-    for spm, rtol in engine_settings:
+    for spm, rtol, *redo in engine_settings:
+        redo_rtol = redo[0] if redo else None
+
         def run():
             return jax.block_until_ready(rj.solve_driveline_ensemble(stacked, t1, y0=y0j, steps_per_mesh=spm,
-                                                                     rtol=rtol))
+                                                                     rtol=rtol, redo_rtol=redo_rtol))
         t = time.perf_counter()
         out = run()
         first = time.perf_counter() - t
         sec, ts = median_time(run, args.repeats)
         err = error_of(out.ys, ref)
-        rows.append(dict(method="rattlejax", steps_per_mesh=spm, rtol=rtol, seconds=sec, times=ts, first_call_s=first,
+        rows.append(dict(method="rattlejax", steps_per_mesh=spm, rtol=rtol, redo_rtol=redo_rtol or "default (rtol / 100)",
+                         seconds=sec, times=ts, first_call_s=first,
                          error=err, failed=int(np.sum(np.asarray(out.code) != 0)), steps=out.steps,
                          redone_fraction=float(np.asarray(out.redone).sum() / (n * out.steps)),
                          redo_substeps_per_member=float(np.asarray(out.redo_steps).mean()),
                          passes_max=int(out.passes_max), grazed=int(np.asarray(out.grazed).sum())))
-        print(f"rattlejax spm {spm} rtol {rtol:.0e}: {sec:.3f} s (first {first:.1f} s), error {err:.2e}, "
+        print(f"rattlejax spm {spm} rtol {rtol:.0e} redo {redo_rtol or rtol / 100:.0e}: {sec:.3f} s (first {first:.1f} s), error {err:.2e}, "
               f"redone {rows[-1]['redone_fraction']:.3%}, failed {rows[-1]['failed']}", flush=True)
     load["after"] = os.getloadavg()
 

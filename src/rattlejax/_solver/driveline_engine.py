@@ -60,6 +60,11 @@ CODE_UNRESOLVED = 2
 #: the redo's stage loop rolled (smaller program, slower per sub-step) or unrolled
 ROLLED_REDO = True
 CODE_NONFINITE = 4
+#: the redo's default tolerance relative to ``rtol``. The impacts, stage changes and friction reversals the redo
+#: integrates are where a member's error is amplified: on ``benchmarks/driveline_peers.py`` (N = 1000, 32 steps per
+#: mesh period, rtol 1e-10) a redo at ``rtol`` left a worst member error of 1.8e-6 (median 4.7e-10), one at
+#: ``rtol / 100`` 4.3e-8 (median 6.2e-12) for about 30 % more redo sub-steps (2026-12-20)
+REDO_TOLERANCE_FACTOR = 0.01
 #: redo the steps with a Runge-Kutta stage state in another smooth piece than both ends (a double crossing inside
 #: the step; see :class:`DrivelineResult`'s ``grazed``); False only to measure what the check catches
 DETECT_GRAZING = True
@@ -137,7 +142,7 @@ def check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method
     check_int("steps_per_mesh", steps_per_mesh, lower=4)
     check_positive("rtol", rtol)
     check_positive("atol", atol)
-    redo_rtol = rtol if redo_rtol is None else redo_rtol
+    redo_rtol = REDO_TOLERANCE_FACTOR * rtol if redo_rtol is None else redo_rtol
     check_positive("redo_rtol", redo_rtol)
     check_int("max_redo_steps", max_redo_steps, lower=1)
     check_choice("method", method, ("dopri8", "dopri5"))
@@ -428,7 +433,8 @@ def solve_driveline_ensemble(
             component ``i`` is ``atol * rtol * s_i`` with the member's state scale ``s_i`` (clutch stage angle,
             shaft twist at the stage-1 limit torque, backlash angle, and these times the firing angular
             frequency; see :func:`rattlejax._solver.driveline_members.state_scale`).
-        redo_rtol: tolerance of the adaptive redo (default ``rtol``); atol: see ``rtol`` (> 0, default 1).
+        redo_rtol: tolerance of the adaptive redo (default ``rtol / 100``, ``REDO_TOLERANCE_FACTOR``: the crossings
+            it integrates are where errors are amplified); atol: see ``rtol`` (> 0, default 1).
         capacity: buffer size (default :func:`default_redo_capacity` of the share); more passes run while
             members remain.
         max_redo_steps: adaptive sub-steps per redo before the member is flagged (code 2).
