@@ -651,8 +651,9 @@ def execute_ensemble(plan: EnsemblePlan):
 
         def settle():
             done[0] = sum(plan.chunk_range(c)[1] - plan.chunk_range(c)[0] for c in results)
-            bar.n = done[0]
-            bar.refresh()
+            if bar.n != done[0]:  # a refresh is a new line where stderr is not a terminal (logs, CI)
+                bar.n = done[0]
+                bar.refresh()
 
         _GROUP_LISTENERS.append(tick)
 
