@@ -871,9 +871,11 @@ def run_ensemble(
             the other chunks and returns the whole dataset; process 0 writes ``ensemble.nc``.
 
     Returns:
-        ``xarray.Dataset`` with one variable per statistic (``STAT_NAMES``), ``success``, ``result``, and
-        ``poincare`` when asked; dimensions named after the grid fields and ``realisation``; attributes with the
-        settings, the solver settings, the seed and the package versions. Failed members keep NaN statistics and
+        ``xarray.Dataset`` with one variable per statistic (``STAT_NAMES``), ``success``, ``result``, the fast
+        engine's per-member counters (``ENGINE_COUNTERS``: crossings and grazing for ``"affine"``, redone and
+        grazed steps for ``"driveline"``; none for diffrax), and ``poincare`` when asked; dimensions named after
+        the grid fields and ``realisation``; attributes with the settings, the solver settings, the engine, the
+        seed and the package versions. Failed members keep NaN statistics and
         ``success = False``: select ``ds.where(ds.success)`` for statistics over the valid ones.
     """
     plan = plan_ensemble(model, grid=grid, realisations=realisations, pitch=pitch, seed=seed, transient=transient,

@@ -18,9 +18,11 @@ Per step:
    it is counted, ``grazed``, and redone, never accepted at the pair's order lost to the kinks);
 3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) are
    compacted into a fixed-capacity buffer (:func:`rattlejax._solver.compaction.compact`, gather, scatter; further
-   passes while any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (standard step-size
-   control; kinks inside the step are resolved by the controller, as diffrax's adaptive path does, not located), at
-   most ``max_redo_steps`` sub-steps.
+   passes while any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (default ``rtol /
+   100``: the crossings are where a member's error is amplified; standard step-size control; kinks inside the step
+   are resolved by the controller, as diffrax's adaptive path does, not located), at most ``max_redo_steps``
+   sub-steps. The redo's time-only terms are polynomials over the grid step shared by the whole buffer
+   (:mod:`rattlejax._solver.driveline_time_terms`; the grid lands on every kink and rounding-band edge of ``k``).
 
 Accuracy is "handled to a measured accuracy": the kinks are not located, the tolerance is what controls the
 error (``tests/test_driveline_engine.py``; ``benchmarks/driveline_peers.py`` measures the worst error over 1000
