@@ -5,6 +5,7 @@ harmonics (Eq. 4) as the library kernels evaluate them, to rounding, at points a
 import numpy as np
 import pytest
 
+import jax
 import jax.numpy as jnp
 
 import rattlejax as rj
@@ -30,17 +31,17 @@ def test_step_polynomials_match_the_kernels_on_every_grid_step(name, steps_per_m
     starts, hs, _ = step_grid(t0, t0 + 2 * period, period, piece_phases(stiffness), steps_per_mesh)
     degrees = polynomial_degrees(stiffness, engine, float(hs.max()))
     assert degrees is not None and degrees[0] == {"sato exact": 1, "sato rounded": 4, "constant": 0}[name]
-    u = np.linspace(-1.0, 1.0, 41)
-    worst_k = worst_te = 0.0
+    u = jnp.linspace(-1.0, 1.0, 41)
     amp = float(np.sum(np.abs(engine.amplitudes)))
-    for a, h in zip(starts, hs):
-        tm, half, c_k, c_te = step_polynomials(jnp.asarray(a), jnp.asarray(h), stiffness, engine, period, degrees)
+
+    def gaps(a, h):  # one step: the largest gaps of the two polynomials to the kernels over the step
+        _, _, c_k, c_te = step_polynomials(a, h, stiffness, engine, period, degrees)
         t = a + 0.5 * h + 0.5 * h * u
-        k_ref = np.asarray(stiffness(jnp.asarray(t), period))
-        te_ref = np.asarray(harmonic_sum(jnp.asarray(t)[:, None], 0.0, engine.amplitudes, engine.phases,
-                                         engine.fundamental))
-        worst_k = max(worst_k, float(np.max(np.abs(np.asarray(horner(c_k, jnp.asarray(u))) - k_ref))))
-        worst_te = max(worst_te, float(np.max(np.abs(np.asarray(horner(c_te, jnp.asarray(u))) - te_ref))) / amp)
+        te = harmonic_sum(t[:, None], 0.0, engine.amplitudes, engine.phases, engine.fundamental)
+        return jnp.max(jnp.abs(horner(c_k, u) - stiffness(t, period))), jnp.max(jnp.abs(horner(c_te, u) - te))
+
+    gk, gte = jax.jit(jax.vmap(gaps))(jnp.asarray(starts), jnp.asarray(hs))
+    worst_k, worst_te = float(gk.max()), float(gte.max()) / amp
     # rounding of the kernels at t ~ 1e3 T_z (their phase carries ~1e-13 absolute error) and of the polynomials
     assert worst_k < 1e-11, worst_k
     assert worst_te < 1e-11, worst_te
@@ -56,13 +57,14 @@ def test_the_grid_lands_on_the_rounding_band_edges():
         assert np.any(np.isclose(phases, k - 0.025)) and np.any(np.isclose(phases, k + 0.025))
     starts, hs, _ = step_grid(0.0, 1.0, 1.0, np.asarray(st.kink_phases()), 5)  # kinks only
     _, engine, _ = shared_terms(rj.stack_models([rj.periodic_rattle_driveline()]))
-    u = np.linspace(-1.0, 1.0, 41)
-    worst = 0.0
-    for a, h in zip(starts, hs):
-        _, _, c_k, _ = step_polynomials(jnp.asarray(a), jnp.asarray(h), st, engine, 1.0, (4, 1))
+    u = jnp.linspace(-1.0, 1.0, 41)
+
+    def gap(a, h):
+        _, _, c_k, _ = step_polynomials(a, h, st, engine, 1.0, (4, 1))
         t = a + 0.5 * h + 0.5 * h * u
-        worst = max(worst, float(np.max(np.abs(np.asarray(horner(c_k, jnp.asarray(u))) - np.asarray(st(t, 1.0))))))
-    assert worst > 1e-6
+        return jnp.max(jnp.abs(horner(c_k, u) - st(t, 1.0)))
+
+    assert float(jax.jit(jax.vmap(gap))(jnp.asarray(starts), jnp.asarray(hs)).max()) > 1e-6
 
 
 def test_a_step_many_harmonic_periods_long_falls_back_to_per_lane_terms():
