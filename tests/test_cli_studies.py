@@ -92,6 +92,9 @@ def test_driveline_sweep_runs_on_the_driveline_engine_and_totals_its_counters(tm
         assert summary["engine_counters"] == {k: int(ds[k].sum()) for k in ("engine_redone_steps",
                                                                             "engine_grazed_steps")}
         assert summary["engine_counters"]["engine_redone_steps"] > 0  # the default rattles: contacts change
+    # the study's rtol 1e-8, and the engine's redo a hundred times tighter
+    assert summary["engine_settings"]["rtol"] == 1e-8
+    assert summary["engine_settings"]["redo_rtol"] == pytest.approx(1e-10, rel=1e-12)
 
 
 def test_set_overrides_reach_the_model():

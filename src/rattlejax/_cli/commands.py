@@ -255,9 +255,23 @@ def _engine(ds) -> dict:
     counters over all members (crossings, grazing, redone steps; issue 16)."""
     from .._ensembles.ensemble import ENGINE_COUNTERS
 
-    totals = {name: int(ds[name].sum()) for name in ENGINE_COUNTERS.get(ds.attrs["engine"], {}) if name in ds}
-    return {"engine": ds.attrs["engine"], "engine_reason": ds.attrs.get("engine_reason", ""),
-            "engine_counters": totals}
+    engine = ds.attrs["engine"]
+    totals = {name: int(ds[name].sum()) for name in ENGINE_COUNTERS.get(engine, {}) if name in ds}
+    out = {"engine": engine, "engine_reason": ds.attrs.get("engine_reason", ""), "engine_counters": totals}
+    # what the fast engines used of the [solver] table (its method, and for the affine engine its tolerances, are
+    # diffrax's)
+    if engine == "driveline":
+        from .._solver.driveline_engine import REDO_TOLERANCE_FACTOR
+
+        rtol = float(json.loads(ds.attrs["solver"])["rtol"])
+        out["engine_settings"] = {
+            "step": "Prince-Dormand 8(7) on a grid of 32 steps per mesh period through every sample time and "
+                    "stiffness kink; member-steps that change a smooth piece or fail the error test redone adaptively",
+            "rtol": rtol, "redo_rtol": REDO_TOLERANCE_FACTOR * rtol, "unused": ["method", "atol", "max_steps"]}
+    elif engine == "affine":
+        out["engine_settings"] = {"step": "exact affine step maps (no tolerance)",
+                                  "unused": ["method", "rtol", "atol", "max_steps"]}
+    return out
 
 
 def _ensemble_failures(ds) -> dict | None:
