@@ -251,26 +251,17 @@ def _check_values(model, path: str, values, key: str) -> None:
 
 
 def _engine(ds) -> dict:
-    """The ensemble engine that ran ``ds``, where auto fell back to diffrax why, and the totals of the engine's
-    counters over all members (crossings, grazing, redone steps; issue 16)."""
+    """The ensemble engine that ran ``ds``, where auto fell back to diffrax why, the totals of the engine's
+    counters over all members (crossings, grazing, redone steps) and what it used of ``[solver]`` (the dataset's
+    ``engine_settings``; issue 16)."""
     from .._ensembles.ensemble import ENGINE_COUNTERS
 
     engine = ds.attrs["engine"]
     totals = {name: int(ds[name].sum()) for name in ENGINE_COUNTERS.get(engine, {}) if name in ds}
     out = {"engine": engine, "engine_reason": ds.attrs.get("engine_reason", ""), "engine_counters": totals}
-    # what the fast engines used of the [solver] table (its method, and for the affine engine its tolerances, are
-    # diffrax's)
-    if engine == "driveline":
-        from .._solver.driveline_engine import REDO_TOLERANCE_FACTOR
-
-        rtol = float(json.loads(ds.attrs["solver"])["rtol"])
-        out["engine_settings"] = {
-            "step": "Prince-Dormand 8(7) on a grid of 32 steps per mesh period through every sample time and "
-                    "stiffness kink; member-steps that change a smooth piece or fail the error test redone adaptively",
-            "rtol": rtol, "redo_rtol": REDO_TOLERANCE_FACTOR * rtol, "unused": ["method", "atol", "max_steps"]}
-    elif engine == "affine":
-        out["engine_settings"] = {"step": "exact affine step maps (no tolerance)",
-                                  "unused": ["method", "rtol", "atol", "max_steps"]}
+    settings = json.loads(ds.attrs.get("engine_settings", "{}"))
+    if settings:
+        out["engine_settings"] = settings
     return out
 
 

@@ -32,6 +32,7 @@ from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
 from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
 from .driveline_statistics import DRIVELINE_RESULT_BASE, driveline_chunk, driveline_result_message
 from .._solver.affine_engine import resolve_engine
+from .._solver.driveline_engine import REDO_TOLERANCE_FACTOR
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
@@ -59,6 +60,21 @@ ENGINE_COUNTERS = {
                                "in another (a double crossing inside the step: a graze), redone, never accepted",
     },
 }
+
+
+def engine_settings(engine: str, rtol: float) -> dict:
+    """What a fast engine uses of the ``SolverSettings`` (whose method, and for the affine engine tolerances, are
+    diffrax's), and which of its fields it ignores; empty for diffrax. Stored as the dataset's ``engine_settings``
+    attribute (JSON)."""
+    if engine == "driveline":
+        return {"step": "Prince-Dormand 8(7) on a grid of 32 steps per mesh period through every sample time and "
+                        "stiffness kink; member-steps that change a smooth piece or fail the error test redone "
+                        "adaptively",
+                "rtol": float(rtol), "redo_rtol": REDO_TOLERANCE_FACTOR * float(rtol),
+                "unused": ["method", "atol", "max_steps"]}
+    if engine == "affine":
+        return {"step": "exact affine step maps (no tolerance)", "unused": ["method", "rtol", "atol", "max_steps"]}
+    return {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -784,6 +800,7 @@ def _assemble(plan: EnsemblePlan, results: dict):
         "solver": json.dumps(plan.solver.asdict()),
         "engine": plan.engine,
         "engine_reason": plan.engine_reason or "",
+        "engine_settings": json.dumps(engine_settings(plan.engine, plan.solver.rtol)),
         "settings_hash": plan.key, "seed": plan.seed if plan.seed < 2**31 else str(plan.seed),
         "failed_members": int((~success).sum()),
         "versions": json.dumps({"jax": jax.__version__, "diffrax": diffrax.__version__, "equinox": eqx.__version__}),

@@ -234,22 +234,22 @@ def _rk_rolled(y, t, h, rhs, tab):
 
 
 def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab,
-          time_poly=None):
+          poly=None):
     """Adaptive steps of the pair ``tab`` over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
-    arrays). The time-only terms are the step's shared polynomials (``time_poly``, the degrees of
-    :func:`rattlejax._solver.driveline_time_terms.polynomial_degrees`), or per lane where None. Returns
+    arrays). The time-only terms are the step's shared polynomials (``poly``, the output of
+    :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None. Returns
     ``(y_end, steps, unresolved)``."""
     cap = e.shape[0]
     amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
     t_end = t0 + h
     atol = jnp.stack(atol)
     expo = 1.0 / (5.0 if len(tab[0]) == len(_C) else 8.0)  # 1 / (order of the error estimate + 1)
-    if time_poly is not None:
-        tm, half, c_k, c_te = step_polynomials(t0, h, stiffness, engine, period, time_poly)
+    if poly is not None:
+        tm, half, c_k, c_te = poly
 
     def rhs(t, yy):
         tc = jnp.minimum(t, t_end)  # k(t) and T_e(t) are continuous: either side of a grid point will do
-        if time_poly is None:
+        if poly is None:
             k = stiffness(tc, period)
             te = harmonic_sum(tc[:, None], 0.0, amps, phases, w)
         else:
@@ -323,6 +323,8 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
         code = code | jnp.where(live & ~finite, CODE_NONFINITE, 0)
         live = code == 0
         y_new = tuple(jnp.where(live, a, b) for a, b in zip(y_new, y))
+        # once per grid step, for every pass and lane of the redo
+        poly = None if time_poly is None else step_polynomials(t0, h, stiffness, engine, period, time_poly)
 
         def pass_(s):
             yn, remaining, code, redone, nsub, p = s
@@ -332,7 +334,7 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
             take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
             yb, nb, unres = _redo(tuple(take(a) for a in y), take(e), t0, h, mb,
                                   tuple(take(a) * (redo_rtol / rtol) for a in atol), redo_rtol, stiffness, engine,
-                                  period, mode, smooth, max_redo_steps, tab, time_poly)
+                                  period, mode, smooth, max_redo_steps, tab, poly)
             unres = unres & valid
             put = lambda a, v: a.at[idx].set(jnp.where(valid, v, jnp.take(a, idx, mode="clip")), mode="drop")  # noqa: E731
             yn = tuple(put(a, b) for a, b in zip(yn, yb))
