@@ -15,3 +15,16 @@ import rattlejax  # noqa: E402,F401  (switches float64 on before any test builds
 # compiled programs kept on disk and shared by the workers and by .ci/run's later stages (RATTLEJAX_COMPILATION_CACHE
 # names the folder; "off" keeps it off): most of the suite's time is compiling
 rattlejax.enable_compilation_cache()
+
+# The files that take the longest (seconds of one worker, measured on the 2-core CI machine's peer, 2026-12-21),
+# first: under ``--dist loadfile`` the workers take files in collection order as they free up, so a long file
+# collected last (alphabetically test_sensitivity.py is near the end) left one worker running it alone at the end
+HEAVY_FIRST = ("test_sensitivity.py", "test_driveline_ensemble.py", "test_ensemble.py", "test_affine_devices.py",
+               "test_solve_behaviour.py", "test_driveline_engine.py", "test_lyapunov_driveline.py", "test_event_rk.py",
+               "test_cli.py", "test_driveline.py", "test_lyapunov.py", "test_periodic_orbit.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    # a stable sort: the tests of one file keep their order
+    items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))

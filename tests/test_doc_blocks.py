@@ -33,6 +33,7 @@ needs_run = pytest.mark.skipif(not RUN, reason=".ci/run runs the documentation b
 # (a line that identifies the block, [(text, reduced text), ...]); an empty list: the block runs unchanged
 PYTHON: list[tuple[str, list[tuple[str, str]]]] = [
     ("print(jax.local_device_count())   # 2 on a CPU", []),
+    ('print(lm.engine, lm.exponents[..., 0])    # "driveline"; 1/s, shape (2, 2)', [("duration=40", "duration=10")]),
     ("met = rj.solution_metrics(sol)                         # impact class", [
         ("rj.solve(model, 20,", "rj.solve(model, 3,"), ("save_from=10)", "save_from=1)")]),
     ("force = sol.mesh_force()                               # dynamic mesh force / nominal load, shape (4000,)\n"

@@ -131,8 +131,8 @@ def test_engine_choice_for_drivelines_is_made_before_compiling():
     with pytest.raises(ValueError, match="Driveline3DOF"):
         plan_ensemble(rj.GearRattle1DOF.paper_fig4(), solver=rj.SolverSettings(engine="driveline"), progress=False)
     assert plan_ensemble(base, solver=rj.SolverSettings(method="kvaerno5"), progress=False).engine == "diffrax"
-    # an entry point without the driveline engine refuses it by name
-    with pytest.raises(ValueError, match="not available here"):
+    # the driveline engine named for a single-DOF model is refused by name
+    with pytest.raises(ValueError, match="does not apply.*Driveline3DOF"):
         rj.lyapunov_map(rj.GearRattle1DOF.paper_fig4(), eta=[16.6666], zeta=[1e-3], duration=1,
                         solver=rj.SolverSettings(engine="driveline"))
 

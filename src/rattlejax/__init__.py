@@ -92,6 +92,7 @@ from ._dynamics.lyapunov import (
     lyapunov_traced as lyapunov_traced,
 )
 from ._dynamics.lyapunov_affine import lyapunov_affine as lyapunov_affine
+from ._dynamics.lyapunov_driveline import lyapunov_driveline as lyapunov_driveline
 from ._analysis.metrics import (
     NoRattleWarning as NoRattleWarning,
     dynamic_load_factor as dynamic_load_factor,

@@ -178,18 +178,22 @@ def plot_regime_map(rm, path=None, axes=None):
     return fig
 
 
-def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None):
+def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None, *, row_label: str = "backlash eta [x_st]",
+                      col_label: str = "damping ratio zeta", col_log: bool = True, unit: str = "per unit t*"):
     """Heat map of the largest Lyapunov exponent ``largest`` (shape ``(len(eta), len(zeta))``, per unit ``t*``)
-    over backlash ``eta`` and damping ``zeta`` (log-scaled axis), diverging around 0 (> 0: chaotic); members
-    with ``success`` False are left blank. Returns the axes (saved to ``path`` when given, without pyplot)."""
+    over backlash ``eta`` (rows) and damping ``zeta`` (columns, log-scaled axis), diverging around 0 (> 0:
+    chaotic); members with ``success`` False are left blank. ``row_label``, ``col_label``, ``col_log`` and
+    ``unit`` name other axes (a driveline's parameters, exponents in 1/s). Returns the axes (saved to ``path``
+    when given, without pyplot)."""
     lam = np.asarray(largest)
     ok = np.asarray(success)
     ax = _axes(ax, (7, 5), path)
     lim = np.nanmax(np.abs(lam[ok])) if ok.any() else 1.0
     data = np.where(ok, lam, np.nan)
     mesh = ax.pcolormesh(np.asarray(zeta), np.asarray(eta), data, cmap="RdBu_r", vmin=-lim, vmax=lim, shading="nearest")
-    ax.set_xscale("log")
-    ax.set(xlabel="damping ratio zeta", ylabel="backlash eta [x_st]", title="Largest Lyapunov exponent (per unit t*)")
+    if col_log:
+        ax.set_xscale("log")
+    ax.set(xlabel=col_label, ylabel=row_label, title=f"Largest Lyapunov exponent ({unit})")
     ax.figure.colorbar(mesh, ax=ax, label="lambda_1 (> 0: chaotic)")
     if path is not None:
         ax.figure.savefig(path, dpi=110)

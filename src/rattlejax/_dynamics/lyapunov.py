@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 import equinox as eqx
 import jax
@@ -52,6 +53,7 @@ from .._solver.solve import (
 from .._typing import Array, Float, ScalarLike
 from .._validation import check_choice, check_int, check_positive, finite_float
 from .lyapunov_affine import lyapunov_affine
+from .lyapunov_driveline import lyapunov_driveline
 from .lyapunov_result import LyapunovResult, estimates
 
 
@@ -290,21 +292,51 @@ def largest_lyapunov_two_trajectory(
 
 
 # --- vectorised layer: a grid of members -------------------------------------------------------------------
-def _grid_members(model, etas, zetas, n_dev: int):
-    """The ``eta x zeta`` members stacked (``eqx.filter_vmap`` of :func:`rattlejax.set_path`), padded with
-    copies of the last member to a multiple of ``n_dev`` (dropped afterwards)."""
-    ee, zz = np.meshgrid(etas, zetas, indexing="ij")
-    points = np.stack([ee.ravel(), zz.ravel()], axis=1)
+def _grid_members(model, paths, axes, n_dev: int):
+    """The members of the grid ``axes`` (one 1-d array per parameter path of ``paths``, outer product in that
+    order) stacked (``eqx.filter_vmap`` of :func:`rattlejax.set_path`), padded with copies of the last member to
+    a multiple of ``n_dev`` (dropped afterwards)."""
+    mesh = np.meshgrid(*axes, indexing="ij")
+    points = np.stack([a.ravel() for a in mesh], axis=1)
     points = pad_rows(points, padded_size(points.shape[0], n_dev))
-    build = lambda e, z: set_path(set_path(model, "eta", e), "zeta", z)
-    return eqx.filter_vmap(build)(jnp.asarray(points[:, 0]), jnp.asarray(points[:, 1]))
+
+    def build(*values):
+        m = model
+        for path, v in zip(paths, values):
+            m = set_path(m, path, v)
+        return m
+
+    return eqx.filter_vmap(build)(*(jnp.asarray(points[:, i]) for i in range(len(paths))))
+
+
+def _map_axes(model, eta, zeta, grid) -> dict:
+    """The map's parameter axes ``{path: 1-d float array}`` (one or two), from ``eta``/``zeta`` or ``grid``."""
+    if grid is None:
+        if eta is None or zeta is None:
+            raise ValueError("lyapunov_map needs eta and zeta (a single-DOF model), or grid = {path: values, ...}")
+        grid = {"eta": eta, "zeta": zeta}
+    elif eta is not None or zeta is not None:
+        raise ValueError("give either eta and zeta, or grid, not both")
+    if not isinstance(grid, Mapping) or not 1 <= len(grid) <= 2:
+        raise ValueError(f"grid = {grid!r} must map one or two parameter paths to 1-d sequences of values")
+    axes = {}
+    for path, values in grid.items():
+        v = np.atleast_1d(np.asarray(values, dtype=float))
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"grid[{path!r}] = {values!r} must be a non-empty 1-d sequence")
+        axes[str(path)] = v
+    # every grid point validated on the host, before compiling (a path the model lacks is named here too)
+    mesh = np.meshgrid(*axes.values(), indexing="ij")
+    check_points(model, tuple(axes), np.stack([a.ravel() for a in mesh], axis=1))
+    return axes
 
 
 def lyapunov_map(
     model: AbstractRattleModel,
     *,
-    eta,
-    zeta,
+    eta=None,
+    zeta=None,
+    grid=None,
     duration: float,
     transient: float = 0.0,
     unit: str = "excitation",
@@ -315,7 +347,8 @@ def lyapunov_map(
     max_steps_per_interval: int | None = None,
     solver: "SolverSettings | str | None" = None,
 ):
-    """Lyapunov exponents of a single-DOF model over an ``eta x zeta`` grid, in one batched call.
+    """Lyapunov exponents over a grid of one or two model parameters, in one batched call: ``eta x zeta`` of a
+    single-DOF model, or any ``grid = {path: values}`` (e.g. a driveline's backlash and clutch hysteresis).
 
     Every grid member starts from rest, integrates ``transient`` (state only), then ``duration`` with ``k``
     tangent vectors re-orthonormalised once per mesh period (QR, ``log|R_ii|``; Benettin et al. 1980).
@@ -327,43 +360,47 @@ def lyapunov_map(
       jvp of the exact step maps (the branch maps' linear parts, across a crossing their product), no tolerance;
       one engine batch per ``zeta``. The transient is rounded to whole mesh periods (the averaging starts at a
       mesh-cycle start).
+    - ``"driveline"``: the driveline engine of Eq. 3 (:func:`rattlejax.lyapunov_driveline`): the tangents are the
+      jvp of its step map (the fixed-grid Runge-Kutta step and its adaptive redo, step sizes held fixed) at the
+      settings' ``rtol``; transient and window rounded to whole mesh periods.
     - ``"diffrax"``: the tangent ODE (``jax.linearize`` of the vector field) integrated with the model's
       breakpoints by diffrax at ``rtol``/``atol`` (:func:`lyapunov_traced`), the members vmapped and sharded over
       the local devices (``jax.shard_map``).
-    - ``"auto"`` (default): affine where the model is in its scope (:class:`rattlejax.GearRattle1DOF` with exact
-      backlash and pitch jumps, a piecewise-linear stiffness, lumped pitch sharing) and the settings name no diffrax
-      method or step limit (``max_steps_per_interval`` given counts as one), diffrax otherwise.
+    - ``"auto"`` (default): the model type's fast engine where every grid member is in its scope
+      (:class:`rattlejax.GearRattle1DOF` with exact backlash and pitch jumps, a piecewise-linear stiffness, lumped
+      pitch sharing: affine; :class:`rattlejax.Driveline3DOF` with a Sato or constant stiffness, exact pitch jumps
+      and the time-only terms shared: driveline) and the settings name no diffrax method or step limit
+      (``max_steps_per_interval`` given counts as one), diffrax otherwise.
 
     Args:
-        model: a single-DOF model with the scalar parameters ``eta`` and ``zeta`` (:class:`rattlejax.GearRattle1DOF`).
-        eta, zeta: 1-d sequences of grid values (validated on the host, before compiling).
+        model: the base model (every grid value is set on it with :func:`rattlejax.set_path`).
+        eta, zeta: 1-d sequences of grid values of a single-DOF model (the map's two axes, in that order).
+        grid: instead of ``eta``/``zeta``, ``{path: values}`` for one or two parameter paths of any model (e.g.
+            ``{"backlash": [...], "clutch.hysteresis": [...]}``); values validated on the host, before compiling.
         duration, transient: averaging time and the state-only time before it, in ``unit`` (``"excitation"``,
             ``"mesh"`` or ``"time"``).
-        k: number of exponents (1 or 2).
+        k: number of exponents (1 to the state size).
         rtol, atol, max_steps_per_interval, solver: :class:`rattlejax.SolverSettings` (or a method name) and
-            overrides, as in :func:`lyapunov_spectrum` (tolerances and step limits apply to the diffrax engine).
+            overrides, as in :func:`lyapunov_spectrum` (tolerances and step limits apply to the diffrax engine;
+            ``rtol`` to the driveline engine too).
         n_blocks: blocks for the standard error (default 10).
 
     Returns:
-        a :class:`LyapunovResult` of numpy arrays with the leading shape ``(len(eta), len(zeta))``; ``success``
-        flags each member on its own; ``engine`` names the engine used and ``engine_reason`` why ``"auto"`` chose
-        diffrax.
+        a :class:`LyapunovResult` of numpy arrays with the leading shape of the grid (``(len(eta), len(zeta))``, or
+        one axis per path of ``grid`` in its order); ``success`` flags each member on its own; ``engine`` names the
+        engine used and ``engine_reason`` why ``"auto"`` chose diffrax.
 
     Raises:
-        ValueError: invalid arguments, or ``engine = "affine"`` for a model out of its scope (naming why), before
-            anything is compiled.
+        ValueError: invalid arguments, or a named engine for a model out of its scope (naming why), before anything
+            is compiled.
     """
     settings = solver_settings(solver, rtol=rtol, atol=atol)
     max_steps = _step_limit(settings, max_steps_per_interval)
-    etas = np.atleast_1d(np.asarray(eta, dtype=float))
-    zetas = np.atleast_1d(np.asarray(zeta, dtype=float))
-    if etas.ndim != 1 or zetas.ndim != 1:
-        raise ValueError("eta and zeta must be 1-d sequences")
-    # every grid point validated on the host, before compiling (a path the model lacks is named here too)
-    ee, zz = np.meshgrid(etas, zetas, indexing="ij")
-    check_points(model, ("eta", "zeta"), np.stack([ee.ravel(), zz.ravel()], axis=1))
+    axes = _map_axes(model, eta, zeta, grid)
+    paths, values = tuple(axes), tuple(axes.values())
     check_choice("unit", unit, ("time", "mesh", "excitation"))
     k = check_int("k", k, lower=1, upper=len(model.state_names))
+    _check_smooth_clutch(model)
     scale = model.time_scale(unit)
     duration = finite_float("duration", duration) * scale
     transient = finite_float("transient", transient) * scale
@@ -374,18 +411,24 @@ def lyapunov_map(
     n_intervals = int(round(duration / interval))
     if n_intervals < n_blocks:
         raise ValueError(f"duration covers {n_intervals} mesh periods, fewer than n_blocks = {n_blocks}")
-    candidates = [model] + [set_path(model, "eta", e) for e in etas] + [set_path(model, "zeta", z) for z in zetas]
-    engine, reason = resolve_engine(settings, candidates)
-    if engine == "affine" and settings.engine == "auto" and max_steps_per_interval is not None:
+    candidates = [model] + [set_path(model, p, v) for p, vs in axes.items() for v in vs]
+    engine, reason = resolve_engine(settings, candidates, engines=("affine", "driveline"))
+    if engine != "diffrax" and settings.engine == "auto" and max_steps_per_interval is not None:
         engine, reason = "diffrax", f"max_steps_per_interval = {max_steps_per_interval} is a diffrax step limit"
-    n_members = etas.size * zetas.size
-    shape = (etas.size, zetas.size)
+    shape = tuple(v.size for v in values)
+    n_members = int(np.prod(shape))
+    reshape = lambda res: jax.tree_util.tree_map(  # noqa: E731
+        lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res)
     if engine == "affine":
-        res = lyapunov_affine(_grid_members(model, etas, zetas, 1), duration=duration, transient=transient,
+        res = lyapunov_affine(_grid_members(model, paths, values, 1), duration=duration, transient=transient,
                               unit="time", k=k, n_blocks=n_blocks)
-        return jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(shape + a.shape[1:]), res)
+        return reshape(res)
+    if engine == "driveline":
+        res = lyapunov_driveline(_grid_members(model, paths, values, 1), duration=duration, transient=transient,
+                                 unit="time", k=k, n_blocks=n_blocks, rtol=settings.rtol)
+        return reshape(res)
     n_dev = len(jax.local_devices())
-    batch = _grid_members(model, etas, zetas, n_dev)
+    batch = _grid_members(model, paths, values, n_dev)
     n_cycles = model.cycles_spanned(0.0, transient + duration, spare=3)
     cfg = SolveConfig(solver=settings.method, n_cycles=n_cycles, save_final=True, max_steps=settings.max_steps)
     f = lambda v: jnp.asarray(v, dtype=float)
@@ -403,12 +446,22 @@ def lyapunov_map(
 
     mapped, place = _sharded(run, n_dev)
     res = mapped(place(batch), f(settings.rtol), f(settings.atol))
-    res = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res)
-    return dataclasses.replace(res, engine="diffrax", engine_reason=reason)
+    return dataclasses.replace(reshape(res), engine="diffrax", engine_reason=reason)
 
 
-def plot_lyapunov_map(result: LyapunovResult, eta, zeta, path=None, ax=None):
-    """Heat map of the largest exponent over ``eta x zeta`` (log-scaled zeta axis); members that failed are left
-    blank (NaN). Returns the matplotlib axes (drawn by :func:`rattlejax.plot_exponent_map`)."""
-    return plot_exponent_map(np.asarray(result.exponents[..., 0]), np.asarray(result.success), eta, zeta,
-                             path=path, ax=ax)
+def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax=None, *, grid=None):
+    """Heat map of the largest exponent of a :func:`lyapunov_map` result: over ``eta x zeta`` (log-scaled zeta
+    axis, per unit ``t*``), or over the two paths of the ``grid`` the map was run on (rows the first path,
+    columns the second, log-scaled when its values are positive and span more than a factor of 10; exponents in
+    the model's time unit, 1/s for a driveline). Members that failed are left blank (NaN). Returns the matplotlib
+    axes (drawn by :func:`rattlejax.plot_exponent_map`)."""
+    largest, ok = np.asarray(result.exponents[..., 0]), np.asarray(result.success)
+    if grid is None:
+        return plot_exponent_map(largest, ok, eta, zeta, path=path, ax=ax)
+    if not isinstance(grid, Mapping) or len(grid) != 2:
+        raise ValueError(f"grid = {grid!r}: a map over two parameter paths can be drawn (one axis per path)")
+    (rows, r_values), (cols, c_values) = ((p, np.asarray(v, dtype=float)) for p, v in grid.items())
+    col_log = bool(np.all(c_values > 0) and c_values.max() > 10 * c_values.min())
+    unit = "1/s" if result.engine == "driveline" else "per model time unit"
+    return plot_exponent_map(largest, ok, r_values, c_values, path=path, ax=ax, row_label=rows, col_label=cols,
+                             col_log=col_log, unit=unit)

@@ -234,9 +234,11 @@ def _rk_rolled(y, t, h, rhs, tab):
 
 
 def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab,
-          poly=None):
+          poly=None, tangents: int = 0):
     """Adaptive steps of the pair ``tab`` over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
-    arrays). The time-only terms are the step's shared polynomials (``poly``, the output of
+    arrays, and with ``tangents = k > 0`` another ``6 k``: tangent component ``i`` of column ``j`` at ``6 + i k + j``,
+    integrated by the variational equation and error-controlled with the state; ``atol`` one entry per component).
+    The time-only terms are the step's shared polynomials (``poly``, the output of
     :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None. Returns
     ``(y_end, steps, unresolved)``."""
     cap = e.shape[0]
@@ -255,7 +257,12 @@ def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, 
         else:
             u = (tc - tm) / half
             k, te = horner(c_k, u), horner(c_te, u)
-        return jnp.stack(field(tuple(yy), k, te, e, m, mode, smooth))
+        f = lambda z: jnp.stack(field(tuple(z), k, te, e, m, mode, smooth))  # noqa: E731
+        if tangents == 0:
+            return f(yy)
+        q = yy[6:].reshape(6, tangents, cap)
+        fy, dq = jax.vmap(lambda qc: jax.jvp(f, (yy[:6],), (qc,)), in_axes=1, out_axes=(None, 1))(q)
+        return jnp.concatenate([fy, dq.reshape(6 * tangents, cap)])
 
     def cond(s):
         t, _, _, n = s
@@ -292,39 +299,98 @@ def tolerances(m: Members, engine, atol_rel, rtol):
     return tuple(atol_rel * rtol * scale[c] for c in range(6))
 
 
+def _tangent_norm(derr, q, q_new, scale, rtol):
+    """RMS error norm ``(B,)`` of the tangents (``q``, ``q_new``, ``derr`` ``(6, k, B)``): component ``i`` of
+    column ``j`` against ``rtol (|q_ij| + scale_i N_j)``, ``N_j = max_i |q_ij| / scale_i`` the column's size in
+    units of the state scale (a column is judged relative to itself, as a state is)."""
+    size = jnp.max(jnp.abs(q) / scale[:, None, :], axis=0)
+    sc = rtol * (jnp.maximum(jnp.abs(q), jnp.abs(q_new)) + scale[:, None, :] * size[None])
+    return jnp.sqrt(jnp.mean((derr / sc) ** 2, axis=(0, 1)))
+
+
 def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mode: str, smooth, tab, capacity: int,
-            max_redo_steps: int, max_passes: int, time_poly=None):
+            max_redo_steps: int, max_passes: int, time_poly=None, tangents: int = 0):
     """The engine's grid step for the members ``m`` (traced coefficients ``(B,)``): a function
     ``advance(carry, t0, h, e, ks, tes) -> carry`` with ``carry = (y, code, redone, redo_steps, grazed, passes_max)`` (``y`` a
     tuple of six ``(B,)`` arrays, the others as in :class:`DrivelineResult`), ``e`` the members' transmission error
     over the step ``(B,)`` and ``ks``, ``tes`` the stiffness and engine torque at the stage times (shared, one value
     per stage). The one step of :func:`solve_driveline_ensemble` and of the streamed statistics
-    (:mod:`rattlejax._solver.driveline_stream`)."""
-    B = m.eta.shape[0]
+    (:mod:`rattlejax._solver.driveline_stream`).
 
-    def advance(carry, t0, h, e, ks, tes):
-        y, code, redone, nsub, grazed, pmax = carry
-        live = code == 0
-        k1 = field(y, ks[0], tes[0], e, m, mode, smooth)
-        z0 = zone(y, e, m)
+    ``tangents = k > 0``: ``y`` also holds ``k`` tangent vectors per member (``6 k`` more ``(B,)`` arrays, component
+    ``i`` of column ``j`` at ``6 + i k + j``), advanced by the same Runge-Kutta steps applied to the variational
+    equation (``jax.jvp`` of the step) and error-controlled with the state, so that a step accepted or redone
+    resolves the tangents too (:mod:`rattlejax._solver.driveline_tangents`)."""
+    B = m.eta.shape[0]
+    n_t = 6 * tangents
+    # the state scale of each component (the absolute tolerances are atol_rel rtol times it)
+    scale = jnp.stack(atol) / rtol if tangents else None
+
+    def main_step(y, h, e, ks, tes, z0):
         inside = []  # stage states in another piece than the start: a crossing inside the step
 
         def rhs_at(i, yi):
             inside.append(zone(yi, e, m) != z0)
             return field(yi, ks[i], tes[i], e, m, mode, smooth)
 
-        y_new, err = _rk(y, h, k1, rhs_at, tab)
-        en = _norm(err, y, y_new, atol, rtol)
+        out = _rk(y, h, field(y, ks[0], tes[0], e, m, mode, smooth), rhs_at, tab)
+        return out, functools.reduce(jnp.logical_or, inside)
+
+    def tangent_step(y, q, h, e, ks, tes, z0):
+        """:func:`main_step` with the tangents ``q`` ``(6, k, B)`` advanced by the same stages (the variational
+        equation, ``jax.jvp`` of each stage's field). Each stage is an optimisation barrier: XLA:CPU otherwise
+        fused the whole tangent step into one loop with every earlier stage's work copied into each later one
+        (about 1000x slower)."""
+        _, a_rows, e_row = tab
+        y0 = jnp.stack(y)
+
+        def stage(i, yi, qi):
+            f = lambda z: jnp.stack(field(tuple(z), ks[i], tes[i], e, m, mode, smooth))  # noqa: E731
+            fy, dq = jax.vmap(lambda qc: jax.jvp(f, (yi,), (qc,)), in_axes=1, out_axes=(None, 1))(qi)
+            return jax.lax.optimization_barrier((fy, dq))
+
+        kk = [stage(0, y0, q)]
+        inside = []
+        for i in range(1, len(a_rows)):
+            terms = [(a, kk[j]) for j, a in enumerate(a_rows[i]) if a != 0.0]
+            yi = y0 + h * sum(a * kj[0] for a, kj in terms)
+            qi = q + h * sum(a * kj[1] for a, kj in terms)
+            inside.append(zone(tuple(yi), e, m) != z0)
+            kk.append(stage(i, yi, qi))
+        err = h * sum(w * kk[j][0] for j, w in enumerate(e_row) if w != 0.0)
+        derr = h * sum(w * kk[j][1] for j, w in enumerate(e_row) if w != 0.0)
+        # the last row of the tableau is the solution (FSAL): the last stage state is the step's end
+        return tuple(yi), tuple(err), qi, derr, functools.reduce(jnp.logical_or, inside)
+
+    def advance(carry, t0, h, e, ks, tes):
+        y_all, code, redone, nsub, grazed, pmax = carry
+        y = y_all[:6]
+        live = code == 0
+        z0 = zone(y, e, m)
+        if tangents == 0:
+            (y_new, err), crossed = main_step(y, h, e, ks, tes, z0)
+            en = _norm(err, y, y_new, atol, rtol)
+            q_new = ()
+        else:
+            q = jnp.stack(y_all[6:]).reshape(6, tangents, B)
+            y_new, err, dq, derr, crossed = tangent_step(y, q, h, e, ks, tes, z0)
+            en = jnp.maximum(_norm(err, y, y_new, atol, rtol), _tangent_norm(derr, q, dq, scale, rtol))
+            q_new = tuple(dq.reshape(n_t, B))
+        y_new = tuple(y_new) + q_new
         finite = jnp.isfinite(en) & jnp.all(jnp.stack([jnp.isfinite(c) for c in y_new]), axis=0)
-        ends = z0 != zone(y_new, e, m)
-        graze = functools.reduce(jnp.logical_or, inside) & ~ends & DETECT_GRAZING
+        ends = z0 != zone(y_new[:6], e, m)
+        graze = crossed & ~ends & DETECT_GRAZING
         need = live & finite & ((en > 1.0) | ends | graze)
         grazed = grazed + (live & finite & graze).astype(grazed.dtype)
         code = code | jnp.where(live & ~finite, CODE_NONFINITE, 0)
         live = code == 0
-        y_new = tuple(jnp.where(live, a, b) for a, b in zip(y_new, y))
+        y_new = tuple(jnp.where(live, a, b) for a, b in zip(y_new, y_all))
         # once per grid step, for every pass and lane of the redo
         poly = None if time_poly is None else step_polynomials(t0, h, stiffness, engine, period, time_poly)
+        atol_all = tuple(atol)
+        if tangents:  # a tangent column's absolute tolerance scales with the column (see _tangent_norm)
+            size = jnp.max(jnp.abs(q) / scale[:, None, :], axis=0)
+            atol_all += tuple((jnp.stack(atol)[:, None, :] * size[None]).reshape(n_t, B))
 
         def pass_(s):
             yn, remaining, code, redone, nsub, p = s
@@ -332,9 +398,9 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
             valid = idx < B
             mb = m.take(idx)
             take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
-            yb, nb, unres = _redo(tuple(take(a) for a in y), take(e), t0, h, mb,
-                                  tuple(take(a) * (redo_rtol / rtol) for a in atol), redo_rtol, stiffness, engine,
-                                  period, mode, smooth, max_redo_steps, tab, poly)
+            yb, nb, unres = _redo(tuple(take(a) for a in y_all), take(e), t0, h, mb,
+                                  tuple(take(a) * (redo_rtol / rtol) for a in atol_all), redo_rtol, stiffness, engine,
+                                  period, mode, smooth, max_redo_steps, tab, poly, tangents)
             unres = unres & valid
             put = lambda a, v: a.at[idx].set(jnp.where(valid, v, jnp.take(a, idx, mode="clip")), mode="drop")  # noqa: E731
             yn = tuple(put(a, b) for a, b in zip(yn, yb))

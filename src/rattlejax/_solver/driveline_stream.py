@@ -45,39 +45,64 @@ def cycle_template(period: float, kink_phases, samples_per_cycle: int, steps_per
     return starts, hs, sample
 
 
-def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, *, n_cycles: int,
-            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None):
+class CycleSetup(eqx.Module):
+    """What every mesh cycle of a streamed run shares: the engine's step (``advance``, from
+    :func:`rattlejax._solver.driveline_engine.stepper`), the mesh period, the stiffness at the template's stage times
+    ``k_tab`` ``(S, stages)`` and step ends ``k_end`` ``(S,)`` (the same every cycle), and the shared time terms."""
+
+    advance: object = eqx.field(static=True)
+    period: jax.Array
+    rel: jax.Array  # (S, stages) stage times within a cycle
+    k_tab: jax.Array
+    k_end: jax.Array
+    engine: object
+
+    def torque_at(self, start):
+        """The engine torque at the stage times of the cycle that starts at ``start`` ``(S, stages)`` (shared)."""
+        e = self.engine
+        return harmonic_sum((start + self.rel)[..., None], 0.0, e.amplitudes, e.phases, e.fundamental)
+
+
+def cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, *, capacity: int, max_redo_steps: int,
+                max_passes: int, smooth, method: str, time_poly=None, tangents: int = 0) -> CycleSetup:
+    """The :class:`CycleSetup` of the stacked ``model`` on the cycle template ``tmpl`` (traced); ``tangents``: see
+    :func:`rattlejax._solver.driveline_engine.stepper`."""
     m = members_of(model)
-    B = y0.shape[0]
     stiffness, engine, period = shared["stiffness"], shared["engine"], shared["period"]
     tab = _tableau(method)
     atol = tolerances(m, engine, atol_rel, rtol)
     advance = stepper(m, atol, rtol, redo_rtol, stiffness=stiffness, engine=engine, period=period,
                       mode=model.params.damping_mode, smooth=smooth, tab=tab, capacity=capacity,
-                      max_redo_steps=max_redo_steps, max_passes=max_passes, time_poly=time_poly)
-    pitch = model.params.pitch
-    c = jnp.asarray(tab[0])
-    rel = tmpl["t0"][:, None] + tmpl["h"][:, None] * c[None, :]  # (S, stages) stage times within a cycle
-    k_tab = stiffness(rel, period)
+                      max_redo_steps=max_redo_steps, max_passes=max_passes, time_poly=time_poly, tangents=tangents)
+    rel = tmpl["t0"][:, None] + tmpl["h"][:, None] * jnp.asarray(tab[0])[None, :]
     ends = tmpl["t0"] + tmpl["h"]
-    k_end = stiffness(ends - 1e-12 * period, period)  # Eq. 8 is continuous: either side of a kink will do
+    # Eq. 8 is continuous: either side of a kink will do
+    return CycleSetup(advance, period, rel, stiffness(rel, period), stiffness(ends - 1e-12 * period, period), engine)
+
+
+def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, *, n_cycles: int,
+            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None):
+    s = cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, capacity=capacity, max_redo_steps=max_redo_steps,
+                    max_passes=max_passes, smooth=smooth, method=method, time_poly=time_poly)
+    B = y0.shape[0]
+    pitch = model.params.pitch
 
     def cycle(carry, n):
         eng, obs = carry
-        start = n * period
-        te_tab = harmonic_sum((start + rel)[..., None], 0.0, engine.amplitudes, engine.phases, engine.fundamental)
+        start = n * s.period
+        te_tab = s.torque_at(start)
         e = pair_error(pitch, n, B)
         e_next = pair_error(pitch, n + 1, B)
 
         def step(carry, x):
             eng, obs = carry
-            eng = advance(eng, start + x["t0"], x["h"], e, x["k"], x["te"])
+            eng = s.advance(eng, start + x["t0"], x["h"], e, x["k"], x["te"])
             j = x["sample"]
             e_end = jnp.where(j == spc, e_next, e)  # the end of the cycle is the next cycle's start
             obs = observer(obs, eng[0], e_end, x["k_end"], n * spc + j, j > 0)
             return (eng, obs), None
 
-        xs = dict(t0=tmpl["t0"], h=tmpl["h"], k=k_tab, te=te_tab, sample=tmpl["sample"], k_end=k_end)
+        xs = dict(t0=tmpl["t0"], h=tmpl["h"], k=s.k_tab, te=te_tab, sample=tmpl["sample"], k_end=s.k_end)
         return jax.lax.scan(step, (eng, obs), xs)[0], None
 
     (eng, obs), _ = jax.lax.scan(cycle, (init_carry(y0), obs0), first + jnp.arange(n_cycles))
@@ -106,6 +131,44 @@ def _stream_sharded(n_dev, observer, obs0, statics, model_static):
                           (0, 0, 0, 0, 0, "max", acc_axes))
 
 
+def stream_settings(model, n_cycles, samples_per_cycle, engine: dict, *, member_split: bool):
+    """Validate a streamed run's settings (host side, naming the bad one) and lay out its cycle template:
+    ``(B, n_dev, statics, tmpl, shared, tolerances)``. ``engine``: ``steps_per_mesh``, ``rtol``, ``redo_rtol``,
+    ``atol``, ``capacity``, ``max_redo_steps``, ``method``, ``devices`` (absent keys take
+    :func:`stream_driveline`'s defaults); ``member_split``: whether the members may be split across devices."""
+    if not isinstance(model, Driveline3DOF):
+        raise ValueError(f"model = {type(model).__name__} is not supported: allowed a stacked Driveline3DOF")
+    unknown = sorted(set(engine) - set(_ENGINE_DEFAULTS))
+    if unknown:
+        raise ValueError(f"engine setting(s) {unknown} unknown: allowed {sorted(_ENGINE_DEFAULTS)}")
+    o = {**_ENGINE_DEFAULTS, **{key: v for key, v in engine.items() if v is not None}}
+    check_int("n_cycles", n_cycles, lower=1)
+    spc = check_int("samples_per_cycle", samples_per_cycle, lower=1)
+    redo_rtol = check_settings(o["steps_per_mesh"], o["rtol"], o["atol"], o["redo_rtol"], o["max_redo_steps"],
+                               o["method"])
+    B = int(model.params.inertia1.shape[0])
+    stiffness, engine_torque, period = shared_terms(model)
+    # every kink and rounding-band edge of k(t) a step end: on each step k is one polynomial
+    starts, hs, sample = cycle_template(float(period), piece_phases(stiffness), spc, o["steps_per_mesh"])
+    tmpl = dict(t0=jnp.asarray(starts), h=jnp.asarray(hs), sample=jnp.asarray(sample, jnp.int32))
+    shared = dict(stiffness=stiffness, engine=engine_torque, period=jnp.asarray(period))
+    n_dev = member_devices(B, o["devices"], equal_shares=True) if member_split else 1
+    b_share = B // n_dev
+    capacity = default_redo_capacity(b_share) if o["capacity"] is None else check_int("capacity", o["capacity"],
+                                                                                      lower=1)
+    capacity = min(capacity, b_share)
+    statics = (("n_cycles", int(n_cycles)), ("capacity", capacity), ("max_redo_steps", int(o["max_redo_steps"])),
+               ("max_passes", max(1, -(-b_share // capacity)) + 1), ("smooth", smoothing_flags(model)),
+               ("method", o["method"]), ("spc", spc),
+               ("time_poly", polynomial_degrees(stiffness, engine_torque, float(np.max(hs)))))
+    tol = lambda v: jnp.asarray(float(v))  # noqa: E731
+    return B, n_dev, statics, tmpl, shared, (tol(o["atol"]), tol(o["rtol"]), tol(redo_rtol))
+
+
+_ENGINE_DEFAULTS = dict(steps_per_mesh=32, rtol=1e-8, redo_rtol=None, atol=1.0, capacity=None, max_redo_steps=4000,
+                        method="dopri8", devices=None)
+
+
 def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
                      first_cycle: int = 0, steps_per_mesh: int = 32, rtol: float = 1e-8,
                      redo_rtol: float | None = None, atol: float = 1.0, capacity: int | None = None,
@@ -131,28 +194,13 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
         failed member's last good state), the engine's per-member bit flags and counters
         (:class:`rattlejax._solver.driveline_engine.DrivelineResult`), and the observer's carry.
     """
-    if not isinstance(model, Driveline3DOF):
-        raise ValueError(f"model = {type(model).__name__} is not supported: allowed a stacked Driveline3DOF")
-    check_int("n_cycles", n_cycles, lower=1)
-    spc = check_int("samples_per_cycle", samples_per_cycle, lower=1)
-    redo_rtol = check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method)
-    B = int(model.params.inertia1.shape[0])
-    stiffness, engine, period = shared_terms(model)
-    # every kink and rounding-band edge of k(t) a step end: on each step k is one polynomial
-    starts, hs, sample = cycle_template(float(period), piece_phases(stiffness), spc, steps_per_mesh)
-    tmpl = dict(t0=jnp.asarray(starts), h=jnp.asarray(hs), sample=jnp.asarray(sample, jnp.int32))
-    shared = dict(stiffness=stiffness, engine=engine, period=jnp.asarray(period))
-    n_dev = member_devices(B, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
-    b_share = B // n_dev
-    capacity = default_redo_capacity(b_share) if capacity is None else check_int("capacity", capacity, lower=1)
-    capacity = min(capacity, b_share)
-    statics = (("n_cycles", int(n_cycles)), ("capacity", capacity), ("max_redo_steps", int(max_redo_steps)),
-               ("max_passes", max(1, -(-b_share // capacity)) + 1), ("smooth", smoothing_flags(model)),
-               ("method", method), ("spc", spc),
-               ("time_poly", polynomial_degrees(stiffness, engine, float(np.max(hs)))))
-    y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
-    tol = lambda v: jnp.asarray(float(v))  # noqa: E731
-    args = (y0, tmpl, shared, observer, obs0, tol(atol), tol(rtol), tol(redo_rtol), jnp.asarray(first_cycle))
+    b, n_dev, statics, tmpl, shared, tol = stream_settings(
+        model, n_cycles, samples_per_cycle, dict(steps_per_mesh=steps_per_mesh, rtol=rtol, redo_rtol=redo_rtol,
+                                                 atol=atol, capacity=capacity, max_redo_steps=max_redo_steps,
+                                                 method=method, devices=devices),
+        member_split=hasattr(observer, "member_axes"))
+    y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (b, 6))
+    args = (y0, tmpl, shared, observer, obs0) + tol + (jnp.asarray(first_cycle),)
     if n_dev == 1:
         ys, code, redone, nsub, grazed, pmax, obs = _stream_jit(model, *args, **dict(statics))
     else:
@@ -162,4 +210,4 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
     return ys, code, redone, nsub, grazed, pmax.reshape(()), obs
 
 
-__all__ = ["cycle_template", "stream_driveline"]
+__all__ = ["CycleSetup", "cycle_setup", "cycle_template", "stream_driveline", "stream_settings"]
