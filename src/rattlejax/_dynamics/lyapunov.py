@@ -360,9 +360,9 @@ def lyapunov_map(
       jvp of the exact step maps (the branch maps' linear parts, across a crossing their product), no tolerance;
       one engine batch per ``zeta``. The transient is rounded to whole mesh periods (the averaging starts at a
       mesh-cycle start).
-    - ``"driveline"``: the driveline engine of Eq. 3 (:func:`rattlejax.lyapunov_driveline`): the tangents are the
-      jvp of its step map (the fixed-grid Runge-Kutta step and its adaptive redo, step sizes held fixed) at the
-      settings' ``rtol``; transient and window rounded to whole mesh periods.
+    - ``"driveline"``: the driveline engine of Eq. 3 (:func:`rattlejax.lyapunov_driveline`): the tangents take the
+      engine's own Runge-Kutta steps (the variational equation, error-controlled with the state in the fixed-grid
+      step and its adaptive redo) at the settings' ``rtol``; transient and window rounded to whole mesh periods.
     - ``"diffrax"``: the tangent ODE (``jax.linearize`` of the vector field) integrated with the model's
       breakpoints by diffrax at ``rtol``/``atol`` (:func:`lyapunov_traced`), the members vmapped and sharded over
       the local devices (``jax.shard_map``).

@@ -1,9 +1,9 @@
 """Lyapunov exponents of Eq. 3 driveline ensembles by tangent propagation through the driveline engine.
 
 Method (issue 16; Benettin et al. 1980 for the QR scheme): every member integrates ``transient`` (state only) from
-its initial state, then ``duration`` with ``k`` tangent vectors propagated by the Jacobian of the engine's step
-map (:mod:`rattlejax._solver.driveline_tangents`: ``jax.jvp`` of the fixed-grid Runge-Kutta step and of its
-adaptive redo, step sizes held fixed), re-orthonormalised by a QR decomposition at every mesh-cycle start
+its initial state, then ``duration`` with ``k`` tangent vectors that take the engine's own Runge-Kutta steps (the
+variational equation, state and tangents under one error control in the fixed-grid step and in its adaptive redo:
+:mod:`rattlejax._solver.driveline_tangents`), re-orthonormalised by a QR decomposition at every mesh-cycle start
 (interval = one mesh period ``T_z``); the exponents are the accumulated ``log R_ii`` over the elapsed time, in
 1/s. The transient and the averaging window are whole mesh cycles (rounded; the averaging starts at a cycle
 start).
@@ -20,6 +20,7 @@ the friction jump).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -106,9 +107,9 @@ def lyapunov_driveline(
     k = check_int("k", k, lower=1, upper=6)
     n_blocks = check_int("n_blocks", n_blocks, lower=2)
     check_positive("rtol", rtol)
-    period = float(models.mesh_period if not was_stacked else np.ravel(np.asarray(stacked.mesh_period))[0])
-    scale = {"time": 1.0, "mesh": period,
-             "excitation": float(np.ravel(np.asarray(stacked.excitation_period))[0])}[unit]
+    # the members share the time-only terms (checked above): member 0's periods are everyone's
+    period = float(np.ravel(stacked.mesh_period)[0])
+    scale = {"time": 1.0, "mesh": period, "excitation": float(np.ravel(stacked.excitation_period)[0])}[unit]
     duration = finite_float("duration", duration) * scale
     transient = finite_float("transient", transient) * scale
     check_positive("duration", duration)
@@ -128,9 +129,7 @@ def lyapunov_driveline(
     ok = ok & (code == 0) & jnp.all(jnp.isfinite(logs), axis=(0, 2))
     member = functools.partial(estimates, interval=period, n_blocks=n_blocks)
     res = jax.vmap(lambda lg, o: member(lg, ok=o), in_axes=(1, 0))(logs, ok)
-    res = jax.tree_util.tree_map(np.asarray, res)
-    res = LyapunovResult(res.exponents, res.stderr, res.running, res.times, res.block_exponents, res.success,
-                         engine="driveline")
+    res = dataclasses.replace(jax.tree_util.tree_map(np.asarray, res), engine="driveline")
     return res if was_stacked else jax.tree_util.tree_map(lambda a: a[0], res)
 
 

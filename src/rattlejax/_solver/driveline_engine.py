@@ -299,11 +299,15 @@ def tolerances(m: Members, engine, atol_rel, rtol):
     return tuple(atol_rel * rtol * scale[c] for c in range(6))
 
 
-def _tangent_norm(derr, q, q_new, scale, rtol):
+def _column_size(q, scale):
+    """``N_j = max_i |q_ij| / scale_i`` ``(k, B)``: each tangent column's size in units of the state scale."""
+    return jnp.max(jnp.abs(q) / scale[:, None, :], axis=0)
+
+
+def _tangent_norm(derr, q, q_new, scale, size, rtol):
     """RMS error norm ``(B,)`` of the tangents (``q``, ``q_new``, ``derr`` ``(6, k, B)``): component ``i`` of
-    column ``j`` against ``rtol (|q_ij| + scale_i N_j)``, ``N_j = max_i |q_ij| / scale_i`` the column's size in
-    units of the state scale (a column is judged relative to itself, as a state is)."""
-    size = jnp.max(jnp.abs(q) / scale[:, None, :], axis=0)
+    column ``j`` against ``rtol (|q_ij| + scale_i N_j)``, ``N_j`` the column's size (:func:`_column_size`; a column
+    is judged relative to itself, as a state is)."""
     sc = rtol * (jnp.maximum(jnp.abs(q), jnp.abs(q_new)) + scale[:, None, :] * size[None])
     return jnp.sqrt(jnp.mean((derr / sc) ** 2, axis=(0, 1)))
 
@@ -373,8 +377,9 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
             q_new = ()
         else:
             q = jnp.stack(y_all[6:]).reshape(6, tangents, B)
+            size = _column_size(q, scale)
             y_new, err, dq, derr, crossed = tangent_step(y, q, h, e, ks, tes, z0)
-            en = jnp.maximum(_norm(err, y, y_new, atol, rtol), _tangent_norm(derr, q, dq, scale, rtol))
+            en = jnp.maximum(_norm(err, y, y_new, atol, rtol), _tangent_norm(derr, q, dq, scale, size, rtol))
             q_new = tuple(dq.reshape(n_t, B))
         y_new = tuple(y_new) + q_new
         finite = jnp.isfinite(en) & jnp.all(jnp.stack([jnp.isfinite(c) for c in y_new]), axis=0)
@@ -389,7 +394,6 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
         poly = None if time_poly is None else step_polynomials(t0, h, stiffness, engine, period, time_poly)
         atol_all = tuple(atol)
         if tangents:  # a tangent column's absolute tolerance scales with the column (see _tangent_norm)
-            size = jnp.max(jnp.abs(q) / scale[:, None, :], axis=0)
             atol_all += tuple((jnp.stack(atol)[:, None, :] * size[None]).reshape(n_t, B))
 
         def pass_(s):
