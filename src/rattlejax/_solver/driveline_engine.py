@@ -330,58 +330,60 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
     # the state scale of each component (the absolute tolerances are atol_rel rtol times it)
     scale = jnp.stack(atol) / rtol if tangents else None
 
-    def main_step(y, h, e, ks, tes, z0):
-        inside = []  # stage states in another piece than the start: a crossing inside the step
+    _, a_tab, e_tab = (jnp.asarray(v) for v in _tableau_arrays(tab))
+    n_stages = a_tab.shape[0]
 
-        def rhs_at(i, yi):
-            inside.append(zone(yi, e, m) != z0)
-            return field(yi, ks[i], tes[i], e, m, mode, smooth)
+    def grid_step(y, q, h, e, ks, tes, z0):
+        """One step of the pair for every member: ``(y_new, err, q_new, q_err, crossed)`` (``y`` ``(6, B)``; the
+        tangents ``q`` ``(6, k, B)``, or None). ``crossed``: a stage state in another smooth piece than the start
+        (a crossing inside the step). The stage loop is rolled (``lax.fori_loop``): one right-hand side to
+        compile instead of one per stage (the first call of ``solve_driveline_ensemble`` at N = 1000 took 7.6 s
+        against 17.3 s unrolled, and the rolled step ran no slower, 2.46 s against 2.64 s; 2026-12-21), and no
+        fusion across stages, which for the tangents copied every earlier stage's work into each later one."""
 
-        out = _rk(y, h, field(y, ks[0], tes[0], e, m, mode, smooth), rhs_at, tab)
-        return out, functools.reduce(jnp.logical_or, inside)
-
-    def tangent_step(y, q, h, e, ks, tes, z0):
-        """:func:`main_step` with the tangents ``q`` ``(6, k, B)`` advanced by the same stages (the variational
-        equation, ``jax.jvp`` of each stage's field). Each stage is an optimisation barrier: XLA:CPU otherwise
-        fused the whole tangent step into one loop with every earlier stage's work copied into each later one
-        (about 1000x slower)."""
-        _, a_rows, e_row = tab
-        y0 = jnp.stack(y)
-
-        def stage(i, yi, qi):
+        def rhs(i, yi, qi):
             f = lambda z: jnp.stack(field(tuple(z), ks[i], tes[i], e, m, mode, smooth))  # noqa: E731
-            fy, dq = jax.vmap(lambda qc: jax.jvp(f, (yi,), (qc,)), in_axes=1, out_axes=(None, 1))(qi)
-            return jax.lax.optimization_barrier((fy, dq))
+            if qi is None:
+                return f(yi), None
+            return jax.vmap(lambda qc: jax.jvp(f, (yi,), (qc,)), in_axes=1, out_axes=(None, 1))(qi)
 
-        kk = [stage(0, y0, q)]
-        inside = []
-        for i in range(1, len(a_rows)):
-            terms = [(a, kk[j]) for j, a in enumerate(a_rows[i]) if a != 0.0]
-            yi = y0 + h * sum(a * kj[0] for a, kj in terms)
-            qi = q + h * sum(a * kj[1] for a, kj in terms)
-            inside.append(zone(tuple(yi), e, m) != z0)
-            kk.append(stage(i, yi, qi))
-        err = h * sum(w * kk[j][0] for j, w in enumerate(e_row) if w != 0.0)
-        derr = h * sum(w * kk[j][1] for j, w in enumerate(e_row) if w != 0.0)
-        # the last row of the tableau is the solution (FSAL): the last stage state is the step's end
-        return tuple(yi), tuple(err), qi, derr, functools.reduce(jnp.logical_or, inside)
+        def combine(row, y_start, kk):
+            return y_start + h * jnp.tensordot(row, kk, axes=1)
+
+        fy, dq = rhs(0, y, q)
+        kk = jnp.zeros((n_stages,) + y.shape, y.dtype).at[0].set(fy)
+        kq = None if q is None else jnp.zeros((n_stages,) + q.shape, q.dtype).at[0].set(dq)
+
+        def stage(i, s):
+            kk, kq, inside = s
+            yi = combine(a_tab[i], y, kk)
+            qi = None if q is None else combine(a_tab[i], q, kq)
+            inside = inside | (zone(tuple(yi), e, m) != z0)
+            fy, dq = rhs(i, yi, qi)
+            return kk.at[i].set(fy), None if q is None else kq.at[i].set(dq), inside
+
+        kk, kq, inside = jax.lax.fori_loop(1, n_stages, stage, (kk, kq, jnp.zeros(z0.shape, bool)))
+        # the last row of the tableau is the solution (FSAL)
+        y_new, err = combine(a_tab[-1], y, kk), h * jnp.tensordot(e_tab, kk, axes=1)
+        if q is None:
+            return y_new, err, None, None, inside
+        return y_new, err, combine(a_tab[-1], q, kq), h * jnp.tensordot(e_tab, kq, axes=1), inside
 
     def advance(carry, t0, h, e, ks, tes):
         y_all, code, redone, nsub, grazed, pmax = carry
         y = y_all[:6]
         live = code == 0
         z0 = zone(y, e, m)
-        if tangents == 0:
-            (y_new, err), crossed = main_step(y, h, e, ks, tes, z0)
-            en = _norm(err, y, y_new, atol, rtol)
-            q_new = ()
-        else:
-            q = jnp.stack(y_all[6:]).reshape(6, tangents, B)
+        q = jnp.stack(y_all[6:]).reshape(6, tangents, B) if tangents else None
+        y_new, err, dq, derr, crossed = grid_step(jnp.stack(y), q, h, e, ks, tes, z0)
+        y_new, err = tuple(y_new), tuple(err)
+        en = _norm(err, y, y_new, atol, rtol)
+        q_new = ()
+        if tangents:
             size = _column_size(q, scale)
-            y_new, err, dq, derr, crossed = tangent_step(y, q, h, e, ks, tes, z0)
-            en = jnp.maximum(_norm(err, y, y_new, atol, rtol), _tangent_norm(derr, q, dq, scale, size, rtol))
+            en = jnp.maximum(en, _tangent_norm(derr, q, dq, scale, size, rtol))
             q_new = tuple(dq.reshape(n_t, B))
-        y_new = tuple(y_new) + q_new
+        y_new = y_new + q_new
         finite = jnp.isfinite(en) & jnp.all(jnp.stack([jnp.isfinite(c) for c in y_new]), axis=0)
         ends = z0 != zone(y_new[:6], e, m)
         graze = crossed & ~ends & DETECT_GRAZING
