@@ -61,16 +61,31 @@ def _accel(models, t, z, v, e, branch):
     return f - k * g - 2.0 * models.zeta * v
 
 
+_A_TABLE = np.array([row + (0.0,) * (6 - len(row)) for row in _A])
+
+
 def _dp5(models, t, h, z, v, e, branch):
-    kz, kv = [], []
-    for i in range(6):
-        zi = z + h * sum(a * kz[j] for j, a in enumerate(_A[i])) if i else z
-        vi = v + h * sum(a * kv[j] for j, a in enumerate(_A[i])) if i else v
-        kz.append(vi)
-        kv.append(_accel(models, t + _C[i] * h, zi, vi, e, branch))
-    z1 = z + h * sum(b * k for b, k in zip(_B, kz))
-    v1 = v + h * sum(b * k for b, k in zip(_B, kv))
-    return z1, v1
+    # the stage loop rolled: one right-hand side to compile instead of six per call (three calls per step; the
+    # per-member stiffness and forcing made each copy large: tests/test_event_rk.py's two grids compiled in 47 s
+    # unrolled)
+    a, c = jnp.asarray(_A_TABLE), jnp.asarray(_C)
+    zero = jnp.zeros((6,) + jnp.shape(z), jnp.result_type(z, h))
+
+    def stage(i, s):
+        kz, kv = s
+        zi = z + h * _weighted(a[i], kz)
+        vi = v + h * _weighted(a[i], kv)
+        return kz.at[i].set(vi), kv.at[i].set(_accel(models, t + c[i] * h, zi, vi, e, branch))
+
+    kz, kv = jax.lax.fori_loop(0, 6, stage, (zero, zero))
+    b = jnp.asarray(_B)
+    return z + h * _weighted(b, kz), v + h * _weighted(b, kv)
+
+
+def _weighted(row, ks):
+    """``sum_j row[j] ks[j]`` element by element (a dot product's summation order may differ between lanes, and
+    a member's result would then depend on its place in the batch)."""
+    return sum(row[j] * ks[j] for j in range(ks.shape[0]))
 
 
 def _crossing_fraction(z0, v0, z1, v1, h, e, threshold):
