@@ -218,12 +218,6 @@ def _tableau_arrays(tab):
     return np.asarray(c), a, np.asarray(e)
 
 
-def weighted(row, ks):
-    """``sum_j row[j] ks[j]`` element by element: a dot product's summation order may differ between lanes, and a
-    member's result would then depend on its place in the batch (or on the device share)."""
-    return sum(row[j] * ks[j] for j in range(ks.shape[0]))
-
-
 def _rk_rolled(y, t, h, rhs, tab):
     """:func:`_rk` with the stage loop rolled (``lax.fori_loop``: one right-hand side to compile, for the rarely
     run buffer). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
@@ -232,11 +226,11 @@ def _rk_rolled(y, t, h, rhs, tab):
     ks = jnp.zeros((n,) + y.shape, y.dtype).at[0].set(rhs(t, y))
 
     def stage(i, ks):
-        yi = y + h * weighted(a[i], ks)
+        yi = y + h * jnp.tensordot(a[i], ks, axes=1)
         return ks.at[i].set(rhs(t + c[i] * h, yi))
 
     ks = jax.lax.fori_loop(1, n, stage, ks)
-    return y + h * weighted(a[n - 1], ks), h * weighted(e, ks)
+    return y + h * jnp.tensordot(a[n - 1], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
 
 
 def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab,
@@ -354,7 +348,9 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
             return jax.vmap(lambda qc: jax.jvp(f, (yi,), (qc,)), in_axes=1, out_axes=(None, 1))(qi)
 
         def combine(row, y_start, kk):
-            return y_start + h * weighted(row, kk)
+            # a dot product: the stage sums written element by element (or as a reduction) made the whole engine
+            # 1.5-5x slower at N = 1000 on two devices (2026-12-21)
+            return y_start + h * jnp.tensordot(row, kk, axes=1)
 
         fy, dq = rhs(0, y, q)
         kk = jnp.zeros((n_stages,) + y.shape, y.dtype).at[0].set(fy)
@@ -370,10 +366,10 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
 
         kk, kq, inside = jax.lax.fori_loop(1, n_stages, stage, (kk, kq, jnp.zeros(z0.shape, bool)))
         # the last row of the tableau is the solution (FSAL)
-        y_new, err = combine(a_tab[-1], y, kk), h * weighted(e_tab, kk)
+        y_new, err = combine(a_tab[-1], y, kk), h * jnp.tensordot(e_tab, kk, axes=1)
         if q is None:
             return y_new, err, None, None, inside
-        return y_new, err, combine(a_tab[-1], q, kq), h * weighted(e_tab, kq), inside
+        return y_new, err, combine(a_tab[-1], q, kq), h * jnp.tensordot(e_tab, kq, axes=1), inside
 
     def advance(carry, t0, h, e, ks, tes):
         y_all, code, redone, nsub, grazed, pmax = carry
