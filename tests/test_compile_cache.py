@@ -31,6 +31,19 @@ def test_a_second_process_reuses_the_compiled_program(tmp_path):
     assert run() == "hit"  # the same program in a fresh process: read back, not compiled
 
 
+def test_an_entry_without_its_access_record_does_not_stop_later_writes(tmp_path):
+    """An entry left by an unbounded process (or one killed between its two files) has no ``-atime`` record; jax's
+    bounded cache then failed every later write (jax issue #39880). enable_compilation_cache adopts it first."""
+    folder = tmp_path / "xla"
+    folder.mkdir()
+    (folder / "jit_foreign-0123-cache").write_bytes(b"not ours")
+    out = subprocess.run([sys.executable, "-c", PROBE, str(folder)], capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-1] == "miss"
+    assert "Error writing persistent compilation cache" not in out.stderr
+    written = [p for p in folder.iterdir() if p.name.endswith("-cache") and "foreign" not in p.name]
+    assert written and all(p.with_name(p.name[: -len("-cache")] + "-atime").exists() for p in written)
+
+
 def test_off_and_unwritable_folders_leave_jax_alone(tmp_path, monkeypatch):
     before = jax.config.jax_compilation_cache_dir
     monkeypatch.setenv("RATTLEJAX_COMPILATION_CACHE", "off")

@@ -38,7 +38,10 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *, max_size_
         path: the cache folder. Default: the ``RATTLEJAX_COMPILATION_CACHE`` environment variable when set (a
             folder, or ``off`` to leave the cache off), else :func:`default_cache_dir`. A folder that jax was
             already told to use (``JAX_COMPILATION_CACHE_DIR`` or ``jax.config``) is kept when ``path`` is None.
-        max_size_gb: most disk the cache takes (GiB); the least recently used entries go first.
+        max_size_gb: most disk the cache takes (GiB); the least recently used entries go first. Every process
+            that writes to the folder should be bounded too (``JAX_COMPILATION_CACHE_MAX_SIZE`` in the
+            environment of one that sets only ``JAX_COMPILATION_CACHE_DIR``): see
+            :func:`adopt_foreign_entries`.
         min_compile_time_s: only programs that took at least this long to compile are kept.
 
     Returns:
@@ -70,6 +73,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *, max_size_
     try:  # the size bound switches on jax's file lock (concurrent processes); it needs the filelock package
         import filelock  # noqa: F401
 
+        adopt_foreign_entries(folder)
         jax.config.update("jax_compilation_cache_max_size", int(max_size_gb * 2**30))
     except ImportError:
         warnings.warn("the filelock package is missing: the compilation cache runs unbounded and unlocked",
@@ -78,3 +82,23 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *, max_size_
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_compilation_cache_dir", str(folder))
     return folder
+
+
+def adopt_foreign_entries(folder: Path) -> int:
+    """Give every entry of ``folder`` that has no access-time record one (the oldest possible); returns how many.
+
+    Why: a bounded cache keeps each entry's last access in a ``KEY-atime`` file beside ``KEY-cache``, and before
+    every write it reads all of them (jax 0.10.2, ``LRUCache._evict_if_needed``). One entry without its record
+    makes every later write of every bounded process fail (a warning each time, nothing more is stored; jax issue
+    #39880). Such entries come from a process that uses the folder unbounded (jax's default: no records) and from
+    one killed between the two files. Adopted entries are the first to be evicted."""
+    adopted = 0
+    for entry in folder.glob("*-cache"):
+        record = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+        if not record.exists():
+            try:
+                record.write_bytes((0).to_bytes(8, "little"))
+                adopted += 1
+            except OSError:
+                pass
+    return adopted
