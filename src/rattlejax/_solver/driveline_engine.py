@@ -59,8 +59,6 @@ from .._models.driveline import Driveline3DOF
 from .._validation import check_choice, check_int, check_positive
 
 CODE_UNRESOLVED = 2
-#: the redo's stage loop rolled (smaller program, slower per sub-step) or unrolled
-ROLLED_REDO = True
 CODE_NONFINITE = 4
 #: the redo's default tolerance relative to ``rtol``. The impacts, stage changes and friction reversals the redo
 #: integrates are where a member's error is amplified: on ``benchmarks/driveline_peers.py`` (N = 1000, 32 steps per
@@ -193,18 +191,6 @@ def _tableau(method: str):
     return c, a, tuple(float(v) for v in t.b_error)
 
 
-def _rk(y, h, k1, rhs_at, tab=(_C, _A, _E)):
-    """One explicit embedded Runge-Kutta step with tableau ``tab`` (see :func:`_tableau`): ``(y_new, err_vector)``;
-    ``rhs_at(i, y)`` evaluates stage ``i`` at state ``y``."""
-    _, a_rows, e_row = tab
-    ks = [k1]
-    for i in range(1, len(a_rows)):
-        yi = tuple(y[c] + h * sum(a * ks[j][c] for j, a in enumerate(a_rows[i]) if a != 0.0) for c in range(6))
-        ks.append(rhs_at(i, yi))
-    err = tuple(h * sum(e * ks[j][c] for j, e in enumerate(e_row) if e != 0.0) for c in range(6))
-    return yi, err
-
-
 def _norm(err, y, y_new, atol, rtol):
     s = sum((err[c] / (atol[c] + rtol * jnp.maximum(jnp.abs(y[c]), jnp.abs(y_new[c])))) ** 2 for c in range(6))
     return jnp.sqrt(s / 6.0)
@@ -219,8 +205,8 @@ def _tableau_arrays(tab):
 
 
 def _rk_rolled(y, t, h, rhs, tab):
-    """:func:`_rk` with the stage loop rolled (``lax.fori_loop``: one right-hand side to compile, for the rarely
-    run buffer). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
+    """One explicit embedded Runge-Kutta step of the pair ``tab`` (:func:`_tableau`) with the stage loop rolled
+    (``lax.fori_loop``: one right-hand side to compile; unrolled, the redo did not finish compiling in 15 min). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
     c, a, e = (jnp.asarray(v) for v in _tableau_arrays(tab))
     n = a.shape[0]
     ks = jnp.zeros((n,) + y.shape, y.dtype).at[0].set(rhs(t, y))
@@ -272,11 +258,7 @@ def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, 
         t, yy, hh, n = s
         active = t < t_end
         hh = jnp.minimum(hh, t_end - t)
-        if ROLLED_REDO:
-            y_new, err = _rk_rolled(yy, t, hh, rhs, tab)
-        else:
-            y_new, err = _rk(tuple(yy), hh, rhs(t, yy), lambda i, yi: rhs(t + tab[0][i] * hh, jnp.stack(yi)), tab)
-            y_new, err = jnp.stack(y_new), jnp.stack(err)
+        y_new, err = _rk_rolled(yy, t, hh, rhs, tab)
         sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
         en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
         ok = (en <= 1.0) & active
