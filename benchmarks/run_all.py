@@ -25,6 +25,7 @@ SCRIPTS = [
                                     "--duration", "2", "--tag", "quick"]),
     ("xla_settings.py", [], None),
     ("scaling.py", [], ["--quick"]),
+    ("horizon_compiles.py", [], ["--tag", "quick"]),
 ]
 
 if __name__ == "__main__":

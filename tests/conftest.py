@@ -16,12 +16,14 @@ import rattlejax  # noqa: E402,F401  (switches float64 on before any test builds
 # names the folder; "off" keeps it off): most of the suite's time is compiling
 rattlejax.enable_compilation_cache()
 
-# The files that take the longest (seconds of one worker, measured on the 2-core CI machine's peer, 2026-12-21),
-# first: under ``--dist loadfile`` the workers take files in collection order as they free up, so a long file
-# collected last (alphabetically test_sensitivity.py is near the end) left one worker running it alone at the end
-HEAVY_FIRST = ("test_sensitivity.py", "test_driveline_ensemble.py", "test_ensemble.py", "test_affine_devices.py",
-               "test_solve_behaviour.py", "test_driveline_engine.py", "test_lyapunov_driveline.py", "test_event_rk.py",
-               "test_cli.py", "test_driveline.py", "test_lyapunov.py", "test_periodic_orbit.py")
+# The files that take the longest (seconds of one worker, measured with ``--durations=0`` on this 2-core machine,
+# 2026-12-21: 153, 87, 71, 63, 63, 55, 51, 50, 49, 43, 41, 34, 32, 32, 29), first: under ``--dist loadfile`` the
+# workers take files in collection order as they free up, so a long file collected last (alphabetically
+# test_sensitivity.py is near the end) left one worker running it alone at the end
+HEAVY_FIRST = ("test_sensitivity.py", "test_affine_devices.py", "test_ensemble.py", "test_driveline_engine.py",
+               "test_member_engine.py", "test_driveline_ensemble.py", "test_solve_closed_form.py", "test_lyapunov.py",
+               "test_solve_behaviour.py", "test_cli_studies.py", "test_lyapunov_driveline.py",
+               "test_ensemble_engine.py", "test_affine_engine.py", "test_analysis.py", "test_cli.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

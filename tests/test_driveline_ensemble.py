@@ -17,6 +17,8 @@ from rattlejax._ensembles.driveline_statistics import DRIVELINE_RESULT_BASE, dri
 from rattlejax._ensembles.ensemble import STAT_NAMES, _stacked_members, failure_reasons, plan_ensemble
 from rattlejax._solver.driveline_engine import CODE_NONFINITE
 
+from horizon import assert_window_split, count_traces
+
 # transient 1 and duration 1 excitation periods (12 mesh cycles each) of rj.periodic_rattle_driveline()
 TRANSIENT, DURATION = 1, 1
 CYCLES = 12
@@ -72,6 +74,19 @@ def test_run_ensemble_picks_the_driveline_engine_and_matches_diffrax(runs):
     assert np.all(ref.drive_losses.values >= 1) and np.all(ref.drive_impacts.values + ref.back_impacts.values >= 1)
     assert np.all(ref.fraction_gap.values > 0.9)
     compare(ds, ref)
+
+
+def test_a_run_of_another_length_reuses_its_program_and_splits_its_window(runs):
+    """The horizon and the averaging window are traced (issue 16): two runs of other lengths trace nothing, and a
+    window of twice the duration is the union of the fixture's window and the next one (the same grid steps)."""
+    base, ds, _ = runs["rattling"]
+    kw = settings(base)
+    with count_traces() as traces:
+        later = rj.run_ensemble(base, rtol=RTOL, **dict(kw, transient=TRANSIENT + DURATION))
+        both = rj.run_ensemble(base, rtol=RTOL, **dict(kw, duration=2 * DURATION))
+    assert len(traces) == 0
+    assert later.attrs["engine"] == both.attrs["engine"] == "driveline"
+    assert_window_split(ds, later, both)
 
 
 def test_the_engine_counters_cover_every_sampled_transition(runs):

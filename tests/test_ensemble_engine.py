@@ -13,6 +13,7 @@ from rattlejax._ensembles.affine_statistics import AFFINE_RESULT_BASE, affine_me
 from rattlejax._ensembles.ensemble import plan_ensemble
 from rattlejax._solver.affine_engine import CODE_OVERFLOW
 
+from horizon import assert_window_split, count_traces
 from reference import reference_solution
 
 GEAR = rj.default_gear_pair()
@@ -50,6 +51,19 @@ def test_auto_picks_the_affine_engine_and_names_it(runs):
     aff, dif = runs[0.5]
     assert aff.attrs["engine"] == "affine" and dif.attrs["engine"] == "diffrax"
     assert '"engine": "auto"' in aff.attrs["solver"]
+
+
+def test_a_run_of_another_length_reuses_its_program_and_splits_its_window(runs):
+    """The horizon and the averaging window are traced (issue 16: a study that changes its transient or duration
+    recompiled, ~5 s): two runs of other lengths trace nothing, and a window of twice the duration is the union of
+    the fixture's window and the next one."""
+    kw = dict(KW, pitch=rj.PitchSampler("uniform", 0.5, 0.5, GEAR.z2), solver=settings("auto"))
+    with count_traces() as traces:
+        later = rj.run_ensemble(BASE, **dict(kw, transient=KW["transient"] + KW["duration"]))
+        both = rj.run_ensemble(BASE, **dict(kw, duration=2 * KW["duration"]))
+    assert len(traces) == 0
+    assert later.attrs["engine"] == both.attrs["engine"] == "affine"
+    assert_window_split(runs[0.5][0], later, both)
 
 
 @pytest.mark.parametrize("bound", [0.5, 2.0])

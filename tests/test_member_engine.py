@@ -8,6 +8,7 @@ import pytest
 import rattlejax as rj
 from rattlejax._solver.affine_engine import CODE_NONFINITE
 
+from horizon import assert_window_split, count_traces
 from reference import reference_solution
 
 GEAR = rj.default_gear_pair()
@@ -103,6 +104,13 @@ def test_ensemble_chunk_over_a_zeta_nu_grid_gives_the_shared_engines_statistics(
     assert np.all(per["drive_impacts"] > 0)  # rattling members: the statistics see impacts
     for k in shared:
         np.testing.assert_allclose(per[k], shared[k], rtol=1e-9, atol=1e-10, err_msg=k)
+    # the horizon and the window are traced: a window two cycles later and one twice as long trace nothing, and
+    # the long one is the union of the two
+    with count_traces() as traces:
+        later = affine_chunk(stacked, 3, 1, 2, per_member=True, **kw)
+        both = affine_chunk(stacked, 1, 2, 2, per_member=True, **kw)
+    assert len(traces) == 0
+    assert_window_split(per, later, both)
 
 
 def test_on_demand_series_continue_the_tabled_nodes_and_their_short_forms_agree():

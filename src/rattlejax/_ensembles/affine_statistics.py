@@ -50,8 +50,9 @@ class StatisticsObserver(eqx.Module):
     eta: jax.Array  # (B,)
     zeta: jax.Array  # scalar
     contact_damping: bool = eqx.field(static=True)
-    start: int = eqx.field(static=True)
-    stop: int = eqx.field(static=True)
+    # the window, traced (int32 scalars): a run with another transient or duration does not recompile
+    start: jax.Array
+    stop: jax.Array
     spc: int = eqx.field(static=True)
     n_poincare: int = eqx.field(static=True)
 
@@ -96,7 +97,8 @@ def _observer(st, transient_cycles: int, window_cycles: int, spc: int, n_poincar
     for either engine's setup (``eta``, ``zeta`` per member or shared, ``gap_damping``), and the run's cycles."""
     n_cycles = transient_cycles + 1 + window_cycles
     obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping,
-                             (transient_cycles + 1) * spc, n_cycles * spc, spc, int(n_poincare))
+                             jnp.asarray((transient_cycles + 1) * spc, jnp.int32),
+                             jnp.asarray(n_cycles * spc, jnp.int32), spc, int(n_poincare))
     return obs, n_cycles
 
 

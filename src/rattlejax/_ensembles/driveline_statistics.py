@@ -48,8 +48,9 @@ class DrivelineObserver(eqx.Module):
     kgl: jax.Array  # (B,) pair stiffness [N/m]
     cg: jax.Array  # (B,) mesh damping [N s/m]
     damping_mode: str = eqx.field(static=True)
-    start: int = eqx.field(static=True)
-    stop: int = eqx.field(static=True)
+    # the window, traced (int32 scalars): a run with another transient or duration does not recompile
+    start: jax.Array
+    stop: jax.Array
     spc: int = eqx.field(static=True)
     n_poincare: int = eqx.field(static=True)
 
@@ -58,7 +59,7 @@ class DrivelineObserver(eqx.Module):
 
     def member_axes(self, acc: dict):
         """The member axis of this observer's array leaves and of ``acc``'s (for splitting across devices)."""
-        mine = jax.tree_util.tree_map(lambda x: 0, self)
+        mine = jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self)
         return mine, {k: (1 if k == "poincare" else 0) for k in acc}
 
     def __call__(self, acc, y, e, k, index, is_sample):
@@ -80,7 +81,8 @@ def driveline_member_statistics(models, transient_cycles: int, n_segments: int, 
     spc = int(samples_per_cycle)
     window = n_segments * cycles_per_segment
     n_cycles = transient_cycles + 1 + window
-    obs = DrivelineObserver(*coef, (transient_cycles + 1) * spc, n_cycles * spc, spc, int(n_poincare))
+    obs = DrivelineObserver(*coef, jnp.asarray((transient_cycles + 1) * spc, jnp.int32),
+                            jnp.asarray(n_cycles * spc, jnp.int32), spc, int(n_poincare))
     _, code, redone, _, grazed, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
                                              samples_per_cycle=spc, rtol=rtol, devices=devices, **engine)
     return outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE,

@@ -73,8 +73,8 @@ def cycle_tables(setup: EngineSetup, samples_per_cycle: int, *, nodes: int = 8, 
     return _cycle_tables(setup.key(), int(samples_per_cycle), int(nodes), int(detect_nodes))
 
 
-def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_passes, max_iterations, first, *,
-            n_cycles: int, steps: int, p: int, spc: int, capacity: int):
+def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_passes, max_iterations, first,
+            n_cycles, *, steps: int, p: int, spc: int, capacity: int):
     z1, z2 = pinion.shape[1], wheel.shape[1]
 
     def error(n):
@@ -94,7 +94,8 @@ def _stream(z0, v0, eta, pinion, wheel, xs, sample, k_end, observer, obs0, max_p
         obs = observer(obs, eng[0], eng[1], e_end, k_end[s], n * spc + j, j > 0)
         return (eng, obs), None
 
-    (eng, obs), _ = jax.lax.scan(step, (init_carry(z0, v0), obs0), jnp.arange(n_cycles * steps))
+    # the horizon is traced (a loop of dynamic length): a run of another length does not recompile
+    eng, obs = jax.lax.fori_loop(0, n_cycles * steps, lambda g, carry: step(carry, g)[0], (init_carry(z0, v0), obs0))
     return eng[:6] + (eng[6][None], eng[7][None]), obs
 
 
@@ -109,15 +110,16 @@ def _stream_sharded(n_dev, observer, obs0, statics):
            str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)),
            str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)), statics)
     return cached_sharded(("stream",) + key, lambda: functools.partial(_stream, **dict(statics)), n_dev,
-                          (0, 0, 0, 0, 0, None, None, None, obs_axes, acc_axes, None, None, None),
+                          (0, 0, 0, 0, 0, None, None, None, obs_axes, acc_axes, None, None, None, None),
                           ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
 
 
 def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
                   first_cycle=0, capacity: int | None = None, max_passes: int = 8, max_iterations: int = 32,
                   nodes: int = 8, detect_nodes: int = 3, devices: int | None = None):
-    """Run ``setup``'s ``B`` members from the start of cycle ``first_cycle`` (time ``first_cycle T_z``; traced, so
-    a continuation does not recompile) over ``n_cycles`` mesh cycles, calling ``observer`` after every step.
+    """Run ``setup``'s ``B`` members from the start of cycle ``first_cycle`` (time ``first_cycle T_z``) over
+    ``n_cycles`` mesh cycles (both traced, so a continuation or a run of another length does not recompile),
+    calling ``observer`` after every step.
 
     Args:
         setup: from :func:`rattlejax._solver.affine_engine.engine_setup`.
@@ -141,11 +143,11 @@ def stream_affine(setup: EngineSetup, y0, n_cycles: int, observer, obs0, *, samp
     y0 = np.asarray(y0, dtype=np.float64)
     # the ensemble layer sends batches of a fixed width; an odd batch runs on one device
     n_dev = member_devices(b, devices, equal_shares=True) if hasattr(observer, "member_axes") else 1
-    statics = (("n_cycles", int(n_cycles)), ("steps", tab.steps), ("p", tab.p), ("spc", tab.samples_per_cycle),
+    statics = (("steps", tab.steps), ("p", tab.p), ("spc", tab.samples_per_cycle),
                ("capacity", default_capacity(b // n_dev, capacity)))
     args = (y0[:, 0], y0[:, 1], np.asarray(setup.eta), np.asarray(pin), np.asarray(whe), tab.xs,
             np.asarray(tab.sample, np.int32), np.asarray(tab.k_end), observer, obs0, np.int32(max_passes),
-            np.int32(max_iterations), np.int32(first_cycle))
+            np.int32(max_iterations), np.int32(first_cycle), np.int32(n_cycles))
     if n_dev == 1:
         eng, obs = _stream_jit(*jax.tree_util.tree_map(jnp.asarray, args[:8]), observer, obs0,
                                *map(jnp.asarray, args[10:]), **dict(statics))

@@ -31,7 +31,7 @@ class PoincareObserver(eqx.Module):
     """Keeps the states at the cycle starts ``first, first + 1, ..., first + n - 1`` (samples ``first * spc``,
     ``(first + 1) * spc``, ...): ``acc["samples"]`` ``(n, B, 6)``."""
 
-    first: int = eqx.field(static=True)
+    first: jax.Array  # scalar int, traced: a run after another transient shares the compilation
     n: int = eqx.field(static=True)
     spc: int = eqx.field(static=True)
 
@@ -39,7 +39,7 @@ class PoincareObserver(eqx.Module):
         return dict(samples=jnp.full((self.n, b, 6), jnp.nan))
 
     def member_axes(self, acc: dict):
-        return jax.tree_util.tree_map(lambda x: 0, self), {"samples": 1}
+        return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self), {"samples": 1}
 
     def __call__(self, acc, y, e, k, index, is_sample):
         m = index - self.first * self.spc
@@ -55,7 +55,8 @@ def driveline_sample_cycles(models, y0, first_cycle: int, transient_cycles: int,
     member) and the engine's bit flags ``code`` ``(B,)``."""
     b = int(np.shape(models.params.inertia1)[0])
     y0 = np.broadcast_to(np.asarray(y0, dtype=float), (b, 6))
-    obs = PoincareObserver(int(first_cycle) + int(transient_cycles), int(n_cycles), int(samples_per_cycle))
+    obs = PoincareObserver(jnp.asarray(int(first_cycle) + int(transient_cycles), jnp.int32), int(n_cycles),
+                           int(samples_per_cycle))
     ys, code, _, _, _, _, acc = stream_driveline(models, y0, transient_cycles + n_cycles, obs, obs.init(b),
                                                  samples_per_cycle=samples_per_cycle, first_cycle=first_cycle,
                                                  rtol=rtol, devices=devices)
@@ -79,7 +80,7 @@ class DrivelineSeries(eqx.Module):
     kgl: jax.Array
     cg: jax.Array
     damping_mode: str = eqx.field(static=True)
-    first: int = eqx.field(static=True)
+    first: jax.Array  # scalar int, traced: a run after another transient shares the compilation
     n: int = eqx.field(static=True)
     spc: int = eqx.field(static=True)
 
@@ -88,7 +89,7 @@ class DrivelineSeries(eqx.Module):
         return dict(d=z, rate=z, f=z, starts=jnp.full((self.n // self.spc + 1, b, 6), jnp.nan))
 
     def member_axes(self, acc: dict):
-        return jax.tree_util.tree_map(lambda x: 0, self), {k: 1 for k in acc}
+        return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self), {k: 1 for k in acc}
 
     def __call__(self, acc, y, e, k, index, is_sample):
         m = index - self.first
@@ -119,7 +120,7 @@ def driveline_series(models, transient_cycles: int, n_cycles: int, *, samples_pe
     b, coef = observer_coefficients(models)
     spc = int(samples_per_cycle)
     n = n_cycles * spc + 1
-    obs = DrivelineSeries(*coef, transient_cycles * spc, n, spc)
+    obs = DrivelineSeries(*coef, jnp.asarray(transient_cycles * spc, jnp.int32), n, spc)
     _, code, _, _, _, _, acc = stream_driveline(models, jnp.zeros((b, 6)), transient_cycles + n_cycles, obs,
                                                 obs.init(b), samples_per_cycle=spc, rtol=rtol, devices=devices)
     out = {k: np.moveaxis(np.array(v), 0, 1) for k, v in acc.items()}

@@ -80,7 +80,7 @@ def cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, *, capacity: int
     return CycleSetup(advance, period, rel, stiffness(rel, period), stiffness(ends - 1e-12 * period, period), engine)
 
 
-def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, *, n_cycles: int,
+def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, n_cycles, *,
             capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None):
     s = cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, capacity=capacity, max_redo_steps=max_redo_steps,
                     max_passes=max_passes, smooth=smooth, method=method, time_poly=time_poly)
@@ -105,7 +105,8 @@ def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, 
         xs = dict(t0=tmpl["t0"], h=tmpl["h"], k=s.k_tab, te=te_tab, sample=tmpl["sample"], k_end=s.k_end)
         return jax.lax.scan(step, (eng, obs), xs)[0], None
 
-    (eng, obs), _ = jax.lax.scan(cycle, (init_carry(y0), obs0), first + jnp.arange(n_cycles))
+    # the horizon is traced (a loop of dynamic length): a run of another length does not recompile
+    eng, obs = jax.lax.fori_loop(0, n_cycles, lambda i, carry: cycle(carry, first + i)[0], (init_carry(y0), obs0))
     y, code, redone, nsub, grazed, pmax = eng
     return jnp.stack(y, axis=-1), code, redone, nsub, grazed, pmax[None], obs
 
@@ -122,12 +123,12 @@ def _stream_sharded(n_dev, observer, obs0, statics, model_static):
            str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)), statics, model_static)
 
     def make():
-        def share(model_arrays, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first):
+        def share(model_arrays, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, n_cycles):
             return _stream(eqx.combine(model_arrays, model_static), y0, tmpl, shared, observer, obs0, atol_rel, rtol,
-                           redo_rtol, first, **dict(statics))
+                           redo_rtol, first, n_cycles, **dict(statics))
         return share
 
-    return cached_sharded(key, make, n_dev, (0, 0, None, None, obs_axes, acc_axes, None, None, None, None),
+    return cached_sharded(key, make, n_dev, (0, 0, None, None, obs_axes, acc_axes, None, None, None, None, None),
                           (0, 0, 0, 0, 0, "max", acc_axes))
 
 
@@ -174,8 +175,8 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
                      redo_rtol: float | None = None, atol: float = 1.0, capacity: int | None = None,
                      max_redo_steps: int = 4000, method: str = "dopri8", devices: int | None = None):
     """Run the ``B`` members of a stacked :class:`rattlejax.Driveline3DOF` from the start of mesh cycle
-    ``first_cycle`` (time ``first_cycle T_z``; traced, a continuation does not recompile) over ``n_cycles`` mesh
-    cycles with the driveline engine, calling ``observer`` after every step.
+    ``first_cycle`` (time ``first_cycle T_z``) over ``n_cycles`` mesh cycles (both traced: a continuation or a
+    run of another length does not recompile) with the driveline engine, calling ``observer`` after every step.
 
     Args:
         model: stacked members (as :func:`rattlejax.solve_driveline_ensemble`); y0: states ``(B, 6)``.
@@ -200,7 +201,8 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
                                                  method=method, devices=devices),
         member_split=hasattr(observer, "member_axes"))
     y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (b, 6))
-    args = (y0, tmpl, shared, observer, obs0) + tol + (jnp.asarray(first_cycle),)
+    statics = tuple(kv for kv in statics if kv[0] != "n_cycles")  # traced here (the tangent stream's is static)
+    args = (y0, tmpl, shared, observer, obs0) + tol + (jnp.asarray(first_cycle), jnp.asarray(n_cycles, jnp.int32))
     if n_dev == 1:
         ys, code, redone, nsub, grazed, pmax, obs = _stream_jit(model, *args, **dict(statics))
     else:

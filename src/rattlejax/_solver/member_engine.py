@@ -277,7 +277,7 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
 
 
 def _stream_members(z0, v0, arr: MemberArrays, pinion, wheel, observer, obs0, sample, k_end, max_passes,
-                    max_iterations, first, *, n_steps: int, steps: int, p: int, spc: int, capacity: int):
+                    max_iterations, first, n_steps, *, steps: int, p: int, spc: int, capacity: int):
     """Run ``n_steps`` grid steps from the start of cycle ``first``, calling ``observer`` after every step as
     :func:`rattlejax._solver.affine_stream.stream_affine` does (``observer`` may be None)."""
     z1, z2 = pinion.shape[1], wheel.shape[1]
@@ -299,7 +299,8 @@ def _stream_members(z0, v0, arr: MemberArrays, pinion, wheel, observer, obs0, sa
             obs = observer(obs, eng[0], eng[1], e_end, k_end[s], n * spc + js, js > 0)
         return (eng, obs), None
 
-    (eng, obs), _ = jax.lax.scan(step, (init_carry(z0, v0), obs0), jnp.arange(n_steps))
+    # the horizon is traced (a loop of dynamic length): a run of another length does not recompile
+    eng, obs = jax.lax.fori_loop(0, n_steps, lambda g, carry: step(carry, g)[0], (init_carry(z0, v0), obs0))
     return eng[:6] + (eng[6][None], eng[7][None]), obs
 
 
@@ -314,7 +315,7 @@ def _sharded_members(n_dev, arr, observer, obs0, statics):
            jax.tree_util.tree_structure(obs0), str(jax.tree_util.tree_leaves(acc_axes, is_leaf=lambda x: x is None)),
            str(jax.tree_util.tree_leaves(obs_axes, is_leaf=lambda x: x is None)), statics)
     return cached_sharded(("members",) + key, lambda: functools.partial(_stream_members, **dict(statics)), n_dev,
-                          (0, 0, arr_axes, 0, 0, obs_axes, acc_axes, None, None, None, None, None),
+                          (0, 0, arr_axes, 0, 0, obs_axes, acc_axes, None, None, None, None, None, None),
                           ((0, 0, 0, 0, 0, 0, "sum", "max"), acc_axes))
 
 
@@ -358,10 +359,11 @@ def run_members(st: MemberSetup, y0, n_cycles, *, steps_per_mesh: int = 16, samp
     arr = member_arrays(st, pattern, nodes=nodes, detect_nodes=detect_nodes, n_dev=n_dev)
     pin = np.zeros((st.b, 1)) if st.pinion is None else st.pinion
     whe = np.zeros((st.b, 1)) if st.wheel is None else st.wheel
-    statics = (("n_steps", n_steps), ("steps", J), ("p", st.p), ("spc", max(spc, 1)),
+    statics = (("steps", J), ("p", st.p), ("spc", max(spc, 1)),
                ("capacity", default_capacity(st.b // n_dev, capacity)))
     args = (y0[:, 0], y0[:, 1], arr, np.asarray(pin), np.asarray(whe), observer, obs0, np.asarray(sample, np.int32),
-            np.asarray(k_end), np.int32(max_passes), np.int32(max_iterations), np.int32(first_cycle))
+            np.asarray(k_end), np.int32(max_passes), np.int32(max_iterations), np.int32(first_cycle),
+            np.int32(n_steps))
     if n_dev == 1:
         eng, obs = stream_members(*(jnp.asarray(a) if isinstance(a, (np.ndarray, np.generic)) else a for a in args),
                                   **dict(statics))
