@@ -30,3 +30,27 @@ def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
     # a stable sort: the tests of one file keep their order
     items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
+
+
+# RATTLEJAX_COMPILE_REPORT=FOLDER: one JSON-lines file per worker with every trace, lowering and compilation (jax's
+# monitoring events: seconds, function, test), to see which tests spend their time compiling and on what
+_REPORT = os.environ.get("RATTLEJAX_COMPILE_REPORT")
+if _REPORT:
+    import json
+
+    from jax import monitoring
+
+    _CURRENT = ["(collection)"]
+    _EVENTS = []
+    monitoring.register_event_duration_secs_listener(
+        lambda name, dur, **kw: _EVENTS.append((_CURRENT[0], name.rsplit("/", 1)[-1], kw.get("fun_name", ""), dur)))
+
+    def pytest_runtest_setup(item):
+        _CURRENT[0] = item.nodeid
+
+    def pytest_sessionfinish(session, exitstatus):
+        os.makedirs(_REPORT, exist_ok=True)
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(os.path.join(_REPORT, f"{worker}.jsonl"), "w") as f:
+            for test, event, fun, dur in _EVENTS:
+                f.write(json.dumps(dict(test=test, event=event, fun=fun, seconds=dur)) + "\n")

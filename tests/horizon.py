@@ -12,7 +12,7 @@ _ACTIVE: list[list[str]] = []
 
 def _listen(name, duration, **kwargs):
     if _ACTIVE and name == _TRACE_EVENT:
-        _ACTIVE[-1].append(name)
+        _ACTIVE[-1].append(kwargs.get("fun_name", ""))
 
 
 monitoring.register_event_duration_secs_listener(_listen)
@@ -20,7 +20,7 @@ monitoring.register_event_duration_secs_listener(_listen)
 
 @contextlib.contextmanager
 def count_traces():
-    """``with count_traces() as traces: ...``; ``len(traces)`` is the number of traces inside."""
+    """``with count_traces() as traces: ...``; ``traces`` lists the names of the functions traced inside."""
     events: list[str] = []
     _ACTIVE.append(events)
     try:

@@ -136,6 +136,31 @@ def test_changing_numbers_does_not_recompile():
         jitted(mm, jnp.zeros(2), jnp.asarray(0.0), jnp.asarray(500.0), jnp.asarray(rtol), jnp.asarray(rtol), None, None, cfg)
 
 
+def test_another_span_or_save_count_reuses_the_compiled_solve_and_pads_nothing_into_the_result():
+    """``rj.solve`` rounds the breakpoint cycles and the save count up to powers of two (breakpoints past the span
+    steer no step; the padded save times are copies of the last one, cut off again), so other spans and save
+    counts share one program; the states are those of the unpadded solve to the last bit."""
+    from horizon import count_traces
+    from rattlejax._solver.solve import SolveConfig, _solve_jit
+
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.05)  # pitch jumps: jump times as well as kinks
+    rj.solve(m, 2.0, unit="excitation", save=3000)
+    with count_traces() as traces:
+        sol = rj.solve(m, 2.4, unit="excitation", save=2100)
+    assert "_solve_jit" not in traces
+    assert sol.ts.shape == (2100,) and sol.ys.shape == (2100, 2)
+    # the same solve unpadded (its own compilation): the exact breakpoint count of the span, and the save times
+    t1 = 2.4 * float(m.excitation_period)
+    needed = m.cycles_spanned(0.0, t1)
+    exact = SolveConfig(n_cycles=needed, save_final=False)
+    assert exact.n_cycles > needed  # the solve above carried spare breakpoints
+    object.__setattr__(exact, "n_cycles", needed)
+    ref = _solve_jit(m, m.rest_state(), jnp.asarray(0.0), jnp.asarray(t1), jnp.asarray(1e-8), jnp.asarray(1e-8),
+                     jnp.asarray(sol.ts), None, exact)
+    np.testing.assert_array_equal(np.asarray(sol.ys), np.asarray(ref.ys))
+    assert int(sol.num_steps) == int(ref.num_steps)
+
+
 @pytest.mark.parametrize(
     "kwargs,match",
     [

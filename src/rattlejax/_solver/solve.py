@@ -127,9 +127,16 @@ class SolverError(RuntimeError):
     """Raised by :func:`solve` with ``on_failure="raise"`` when any member failed."""
 
 
+def cycle_bucket(n: int) -> int:
+    """The number of mesh cycles whose breakpoints a solve carries for a span that needs ``n``: the next power of
+    two. Breakpoints past the end of the span steer no step, so the result is the same, and spans of other lengths
+    share one compiled program (a solve of 20 and one of 30 mesh cycles both carry 32)."""
+    return int(n) if n <= 0 else 1 << (int(n) - 1).bit_length()
+
+
 @dataclasses.dataclass(frozen=True)
 class SolveConfig:
-    """The static part of a solve (changing it recompiles)."""
+    """The static part of a solve (changing it recompiles). ``n_cycles`` is rounded up by :func:`cycle_bucket`."""
 
     solver: str = DEFAULT_SOLVER
     n_cycles: int = 1
@@ -138,6 +145,9 @@ class SolveConfig:
     fixed_grid: bool = False
     #: "recursive" (reverse mode, diffrax's RecursiveCheckpointAdjoint) or "forward" (jvp/jacfwd, ForwardMode)
     adjoint: str = "recursive"
+
+    def __post_init__(self):
+        object.__setattr__(self, "n_cycles", cycle_bucket(self.n_cycles))
 
 
 def _make_solver(name: str, rtol, atol):
@@ -411,8 +421,15 @@ def solve(
     config = SolveConfig(solver=settings.method, n_cycles=model.cycles_spanned(t0_, t1_), save_final=save_final,
                          max_steps=settings.max_steps, fixed_grid=grid is not None)
     f = lambda v: jnp.asarray(v, dtype=float)
+    n_save = None if save_ts is None else save_ts.shape[0]
+    if save_ts is not None:
+        # padded to a power of two by copies of the last time (diffrax saves repeated times), so that other
+        # save counts share one compiled program; the copies are cut off below
+        save_ts = np.concatenate([save_ts, np.full(cycle_bucket(n_save) - n_save, save_ts[-1])])
     sol = _solve_jit(model, y0, f(t0_), f(t1_), f(settings.rtol), f(settings.atol),
                      None if save_ts is None else f(save_ts), grid, config)
+    if n_save is not None and sol.ts.shape[0] != n_save:
+        sol = eqx.tree_at(lambda s: (s.ts, s.ys), sol, (sol.ts[:n_save], sol.ys[:n_save]))
     _report(sol, on_failure)
     return sol
 
