@@ -23,9 +23,15 @@ from jax import monitoring  # noqa: E402
 import rattlejax as rj  # noqa: E402
 from _common import save  # noqa: E402
 
-_TRACES: list[int] = [0]
-monitoring.register_event_duration_secs_listener(
-    lambda name, dur, **kw: _TRACES.__setitem__(0, _TRACES[0] + (name == "/jax/core/compile/jaxpr_trace_duration")))
+_TRACES: list[str] = []  # the functions traced so far, in order
+
+
+def _count(name, duration, **kwargs):
+    if name == "/jax/core/compile/jaxpr_trace_duration":
+        _TRACES.append(kwargs.get("fun_name", ""))
+
+
+monitoring.register_event_duration_secs_listener(_count)
 
 
 def cases():
@@ -43,10 +49,10 @@ def cases():
 
 
 def timed_run(model, kw):
-    before = _TRACES[0]
+    before = len(_TRACES)
     t = time.perf_counter()
     ds = rj.run_ensemble(model, progress=False, **kw)
-    return time.perf_counter() - t, _TRACES[0] - before, ds.attrs["engine"]
+    return time.perf_counter() - t, len(_TRACES) - before, ds.attrs["engine"]
 
 
 def main():

@@ -24,6 +24,7 @@ import numpy as np
 
 from .._solver.affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, engine_setup, shared_groups)
 from .._solver.affine_stream import stream_affine
+from .._solver.member_devices import leaf_member_axes
 from .._solver.member_engine import run_members
 from .._solver.member_setup import member_setup
 from .._kernels.stiffness import SatoStiffness
@@ -62,7 +63,7 @@ class StatisticsObserver(eqx.Module):
     def member_axes(self, acc: dict):
         """The member axis of this observer's array leaves (``eta``; ``zeta`` when per member) and of ``acc``'s,
         for splitting a run across devices (:mod:`rattlejax._solver.member_devices`)."""
-        mine = jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self)
+        mine = leaf_member_axes(self)
         return mine, {k: (1 if k == "poincare" else 0) for k in acc}
 
     def __call__(self, acc, z, v, e, k, index, is_sample):

@@ -26,6 +26,7 @@ import numpy as np
 from .._solver.driveline_engine import CODE_NONFINITE, CODE_UNRESOLVED
 from .._solver.driveline_samples import deflection_and_force, observer_coefficients
 from .._solver.driveline_stream import stream_driveline
+from .._solver.member_devices import leaf_member_axes
 from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
 
 #: offset of the driveline engine's result codes in an ensemble's ``result`` variable (above the affine engine's)
@@ -59,7 +60,7 @@ class DrivelineObserver(eqx.Module):
 
     def member_axes(self, acc: dict):
         """The member axis of this observer's array leaves and of ``acc``'s (for splitting across devices)."""
-        mine = jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self)
+        mine = leaf_member_axes(self)
         return mine, {k: (1 if k == "poincare" else 0) for k in acc}
 
     def __call__(self, acc, y, e, k, index, is_sample):

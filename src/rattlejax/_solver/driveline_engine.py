@@ -206,7 +206,8 @@ def _tableau_arrays(tab):
 
 def _rk_rolled(y, t, h, rhs, tab):
     """One explicit embedded Runge-Kutta step of the pair ``tab`` (:func:`_tableau`) with the stage loop rolled
-    (``lax.fori_loop``: one right-hand side to compile; unrolled, the redo did not finish compiling in 15 min). ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
+    (``lax.fori_loop``: one right-hand side to compile; unrolled, the redo did not finish compiling in 15 min).
+    ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
     c, a, e = (jnp.asarray(v) for v in _tableau_arrays(tab))
     n = a.shape[0]
     ks = jnp.zeros((n,) + y.shape, y.dtype).at[0].set(rhs(t, y))

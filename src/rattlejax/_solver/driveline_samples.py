@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .driveline_stream import stream_driveline
+from .member_devices import leaf_member_axes
 from .._kernels.backlash import backlash, damping_factor
 
 
@@ -39,7 +40,7 @@ class PoincareObserver(eqx.Module):
         return dict(samples=jnp.full((self.n, b, 6), jnp.nan))
 
     def member_axes(self, acc: dict):
-        return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self), {"samples": 1}
+        return leaf_member_axes(self), {"samples": 1}
 
     def __call__(self, acc, y, e, k, index, is_sample):
         m = index - self.first * self.spc
@@ -89,7 +90,7 @@ class DrivelineSeries(eqx.Module):
         return dict(d=z, rate=z, f=z, starts=jnp.full((self.n // self.spc + 1, b, 6), jnp.nan))
 
     def member_axes(self, acc: dict):
-        return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, self), {k: 1 for k in acc}
+        return leaf_member_axes(self), {k: 1 for k in acc}
 
     def __call__(self, acc, y, e, k, index, is_sample):
         m = index - self.first

@@ -158,7 +158,7 @@ def stream_settings(model, n_cycles, samples_per_cycle, engine: dict, *, member_
     capacity = default_redo_capacity(b_share) if o["capacity"] is None else check_int("capacity", o["capacity"],
                                                                                       lower=1)
     capacity = min(capacity, b_share)
-    statics = (("n_cycles", int(n_cycles)), ("capacity", capacity), ("max_redo_steps", int(o["max_redo_steps"])),
+    statics = (("capacity", capacity), ("max_redo_steps", int(o["max_redo_steps"])),
                ("max_passes", max(1, -(-b_share // capacity)) + 1), ("smooth", smoothing_flags(model)),
                ("method", o["method"]), ("spc", spc),
                ("time_poly", polynomial_degrees(stiffness, engine_torque, float(np.max(hs)))))
@@ -201,7 +201,6 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
                                                  method=method, devices=devices),
         member_split=hasattr(observer, "member_axes"))
     y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (b, 6))
-    statics = tuple(kv for kv in statics if kv[0] != "n_cycles")  # traced here (the tangent stream's is static)
     args = (y0, tmpl, shared, observer, obs0) + tol + (jnp.asarray(first_cycle), jnp.asarray(n_cycles, jnp.int32))
     if n_dev == 1:
         ys, code, redone, nsub, grazed, pmax, obs = _stream_jit(model, *args, **dict(statics))

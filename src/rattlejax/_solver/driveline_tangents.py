@@ -95,6 +95,7 @@ def stream_driveline_tangents(model, y0, k: int, n_cycles: int, *, first_cycle: 
         ``logs`` ``(n_cycles, B, k)``, the ``log R_ii`` of each cycle's QR decomposition.
     """
     b, n_dev, statics, tmpl, shared, tol = stream_settings(model, n_cycles, 1, engine, member_split=True)
+    statics = (("n_cycles", int(n_cycles)),) + statics  # static: the logs have one row per cycle
     y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (b, 6))
     k = check_int("k", k, lower=1, upper=6)
     q0 = jnp.broadcast_to(jnp.eye(6, k), (b, 6, k))

@@ -125,6 +125,13 @@ def cached_sharded(key, fn, n_dev: int, in_axes, out_axes, *, keep_sharded: bool
     return runner
 
 
+def leaf_member_axes(tree):
+    """Member axis 0 for every array leaf of ``tree`` with a dimension, None (the same in every share) for 0-d
+    leaves such as an observer's traced window bounds: the ``member_axes`` of an observer whose arrays are per
+    member or scalar."""
+    return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) else None, tree)
+
+
 def pad_members(x, b_pad: int, axis: int = 0):
     """``x`` with its member axis ``axis`` padded to ``b_pad`` by copies of its last member (numpy or jax)."""
     b = x.shape[axis]
@@ -134,4 +141,5 @@ def pad_members(x, b_pad: int, axis: int = 0):
     return x[(slice(None),) * axis + (idx,)]
 
 
-__all__ = ["MIN_SHARE", "cached_sharded", "member_devices", "member_mesh", "pad_members", "sharded", "spec"]
+__all__ = ["MIN_SHARE", "cached_sharded", "leaf_member_axes", "member_devices", "member_mesh", "pad_members",
+           "sharded", "spec"]

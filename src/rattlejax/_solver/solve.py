@@ -127,16 +127,16 @@ class SolverError(RuntimeError):
     """Raised by :func:`solve` with ``on_failure="raise"`` when any member failed."""
 
 
-def cycle_bucket(n: int) -> int:
-    """The number of mesh cycles whose breakpoints a solve carries for a span that needs ``n``: the next power of
-    two. Breakpoints past the end of the span steer no step, so the result is the same, and spans of other lengths
-    share one compiled program (a solve of 20 and one of 30 mesh cycles both carry 32)."""
+def padded_size(n: int) -> int:
+    """``n`` rounded up to a power of two (``n <= 0`` kept): the size a solve gives its breakpoint cycles and its
+    save times, so that spans and save counts of other lengths share one compiled program (a solve of 20 and one of
+    30 mesh cycles both carry the breakpoints of 32; those past the span steer no step)."""
     return int(n) if n <= 0 else 1 << (int(n) - 1).bit_length()
 
 
 @dataclasses.dataclass(frozen=True)
 class SolveConfig:
-    """The static part of a solve (changing it recompiles). ``n_cycles`` is rounded up by :func:`cycle_bucket`."""
+    """The static part of a solve (changing it recompiles). ``n_cycles`` is rounded up by :func:`padded_size`."""
 
     solver: str = DEFAULT_SOLVER
     n_cycles: int = 1
@@ -147,7 +147,7 @@ class SolveConfig:
     adjoint: str = "recursive"
 
     def __post_init__(self):
-        object.__setattr__(self, "n_cycles", cycle_bucket(self.n_cycles))
+        object.__setattr__(self, "n_cycles", padded_size(self.n_cycles))
 
 
 def _make_solver(name: str, rtol, atol):
@@ -425,7 +425,7 @@ def solve(
     if save_ts is not None:
         # padded to a power of two by copies of the last time (diffrax saves repeated times), so that other
         # save counts share one compiled program; the copies are cut off below
-        save_ts = np.concatenate([save_ts, np.full(cycle_bucket(n_save) - n_save, save_ts[-1])])
+        save_ts = np.concatenate([save_ts, np.full(padded_size(n_save) - n_save, save_ts[-1])])
     sol = _solve_jit(model, y0, f(t0_), f(t1_), f(settings.rtol), f(settings.atol),
                      None if save_ts is None else f(save_ts), grid, config)
     if n_save is not None and sol.ts.shape[0] != n_save:
