@@ -3,6 +3,12 @@ import sys
 
 sys.path.insert(0, os.path.dirname(__file__))
 
+# XLA:CPU's classic emitters for the suite (it spends most of its time compiling): tests/xla_flags.py. Before the
+# first jax computation: XLA reads XLA_FLAGS when jax starts its backend; the tests' subprocesses inherit it
+from xla_flags import use_classic_emitters  # noqa: E402
+
+use_classic_emitters()
+
 if os.environ.get("RATTLEJAX_TYPECHECK", "0") == "1":
     # run-time checks of the jaxtyping annotations (shapes and dtypes) of every rattlejax function and
     # dataclass, as diffrax runs its tests: the hook must be installed before rattlejax is first imported
@@ -17,13 +23,14 @@ import rattlejax  # noqa: E402,F401  (switches float64 on before any test builds
 rattlejax.enable_compilation_cache()
 
 # The files that take the longest (seconds of one worker, measured with ``--durations=0`` on this 2-core machine,
-# 2026-12-21: 153, 87, 71, 63, 63, 55, 51, 50, 49, 43, 41, 34, 32, 32, 29), first: under ``--dist loadfile`` the
-# workers take files in collection order as they free up, so a long file collected last (alphabetically
-# test_sensitivity.py is near the end) left one worker running it alone at the end
-HEAVY_FIRST = ("test_sensitivity.py", "test_affine_devices.py", "test_ensemble.py", "test_driveline_engine.py",
-               "test_member_engine.py", "test_driveline_ensemble.py", "test_solve_closed_form.py", "test_lyapunov.py",
-               "test_solve_behaviour.py", "test_cli_studies.py", "test_lyapunov_driveline.py",
-               "test_ensemble_engine.py", "test_affine_engine.py", "test_analysis.py", "test_cli.py")
+# 2026-12-21, classic emitters: 130, 72, 54, 42, 40, 39, 38, 37, 33, 32, 29, 28, 26, 25, 25, 21), first: under
+# ``--dist loadfile`` the workers take files in collection order as they free up, so a long file collected last
+# (alphabetically test_sensitivity.py is near the end) left one worker running it alone at the end
+HEAVY_FIRST = ("test_sensitivity.py", "test_ensemble.py", "test_affine_devices.py", "test_solve_behaviour.py",
+               "test_member_engine.py", "test_driveline_engine.py", "test_lyapunov.py", "test_distributed.py",
+               "test_cli_studies.py", "test_driveline_ensemble.py", "test_solve_closed_form.py",
+               "test_lyapunov_driveline.py", "test_analysis.py", "test_driveline.py", "test_cli_dynamics.py",
+               "test_cli.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

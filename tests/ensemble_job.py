@@ -20,12 +20,25 @@ def run(store, chunk_size, out=None, max_steps=10_000_000, batch_width=1):
         batch_width=batch_width,
     )
     if out:
-        result = {k: np.asarray(ds[k]).tolist() for k in ("force_rms", "deflection_min", "drive_impacts")}
-        result["chunks_computed"] = int(ds.attrs.get("chunks_computed", -1))
-        json.dump(result, open(out, "w"))
+        json.dump(summary(ds), open(out, "w"))
     return ds
 
 
+def summary(ds):
+    """Every statistic as nested lists (JSON keeps float64 exactly) and the chunk count."""
+    result = {k: np.asarray(ds[k]).tolist() for k in rj.STAT_NAMES}
+    result["chunks_computed"] = int(ds.attrs.get("chunks_computed", -1))
+    return result
+
+
 if __name__ == "__main__":
+    # ensemble_job.py STORE|- CHUNK[,CHUNK...] [OUT]: one run per chunk size; OUT gets {chunk: summary}, or the
+    # summary itself for one chunk size
     store = None if sys.argv[1] == "-" else sys.argv[1]
-    run(store, int(sys.argv[2]), sys.argv[3] if len(sys.argv) > 3 else None)
+    chunks = [int(c) for c in sys.argv[2].split(",")]
+    out = sys.argv[3] if len(sys.argv) > 3 else None
+    if len(chunks) == 1:
+        run(store, chunks[0], out)
+    else:
+        result = {str(c): summary(run(store, c)) for c in chunks}
+        json.dump(result, open(out, "w"))

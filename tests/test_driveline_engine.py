@@ -126,7 +126,7 @@ def test_two_device_shares_equal_one_device():
     import sys
     from pathlib import Path
 
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2")
     here = str(Path(__file__).resolve().parent)
     proc = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, here], env=env, capture_output=True, text=True,
                           timeout=900, cwd=here)

@@ -8,13 +8,13 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 import xarray as xr
 
 import rattlejax as rj
 from ensemble_job import run as _run_job
+from xla_flags import default_env
 
 HERE = Path(__file__).parent
 _CACHE = {}
@@ -31,9 +31,26 @@ def run_job(store, chunk_size):
 
 def _env(devices=1):
     env = dict(os.environ)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
     env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
     return env
+
+
+_DEFAULT_RUNS = {}
+
+
+def default_flags_job(tmp_path, chunks, devices=1):
+    """The shared ensemble at each of ``chunks`` in a process compiled with XLA's defaults on ``devices`` devices
+    (tests/xla_flags.py: the bit-identity claims are about one compiler's rounding); once per argument set."""
+    key = (tuple(chunks), devices)
+    if key not in _DEFAULT_RUNS:
+        out = tmp_path / f"default_{devices}.json"
+        env = default_env(devices, PYTHONPATH=str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        subprocess.run([sys.executable, str(HERE / "ensemble_job.py"), "-", ",".join(map(str, chunks)), str(out)],
+                       env=env, check=True)
+        got = json.loads(out.read_text())
+        _DEFAULT_RUNS[key] = got if len(chunks) > 1 else {str(chunks[0]): got}
+    return _DEFAULT_RUNS[key]
 
 
 def test_member_statistics_equal_an_independent_single_solve():
@@ -56,13 +73,17 @@ def test_member_statistics_equal_an_independent_single_solve():
     assert float(member.fraction_gap) == pytest.approx(np.mean((defl <= 0) & (defl >= -16.6666)), abs=2 / defl.size)
 
 
-def test_chunk_size_does_not_change_results():
-    a, b = run_job(None, 1), run_job(None, 4)
+def test_chunk_size_does_not_change_results(tmp_path):
+    # compiled with XLA's defaults (tests/xla_flags.py: under the classic emitters the programs of the two chunk
+    # sizes round differently, and the chaotic members amplify it)
+    runs = default_flags_job(tmp_path, [1, 4])
+    a, b = runs["1"], runs["4"]
     # the members run in groups of a fixed vector width (batch_width), so every member, the chaotic ones
     # (zeta = 1e-2) included, is bit-identical whatever the chunk size
     for k in rj.STAT_NAMES:
-        np.testing.assert_array_equal(a[k].values, b[k].values)
-    assert float(a.force_rms.sel(zeta=1e-2).std()) > 0  # the chaotic members are there, and differ
+        np.testing.assert_array_equal(a[k], b[k])
+    chaotic = np.asarray(a["force_rms"])[:, 0]  # zeta = 1e-2: the grid's first zeta
+    assert float(np.std(chaotic)) > 0  # the chaotic members are there, and differ
 
 
 def test_progress_moves_within_a_chunk():
@@ -78,18 +99,15 @@ def test_progress_moves_within_a_chunk():
 
 
 def test_two_devices_equal_one(tmp_path):
-    out = tmp_path / "d2.json"
-    # two devices with one member each (chunks of 2), against one device with chunks of 4
-    subprocess.run([sys.executable, str(HERE / "ensemble_job.py"), "-", "2", str(out)], env=_env(2), check=True)
-    two = json.loads(out.read_text())
-    one = run_job(None, 4)  # this process has one CPU device
-    assert len(jax.local_devices()) == 1
-    two.pop("chunks_computed")
+    # two devices with one member each (chunks of 2), against one device with chunks of 4, both compiled with
+    # XLA's defaults (tests/xla_flags.py)
+    two = default_flags_job(tmp_path, [2], devices=2)["2"]
+    one = default_flags_job(tmp_path, [1, 4])["4"]
     # the same trajectory for every member, the chaotic ones included (same batch_width): extrema and counts are
     # bit-identical; sums over a segment may differ in the last bit between device layouts (measured: 3.5e-16)
     for k in ("deflection_min", "drive_impacts"):
-        np.testing.assert_array_equal(one[k].values, two[k])
-    np.testing.assert_allclose(one["force_rms"].values, two["force_rms"], rtol=1e-14, atol=0)
+        np.testing.assert_array_equal(one[k], two[k])
+    np.testing.assert_allclose(one["force_rms"], two["force_rms"], rtol=1e-14, atol=0)
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):

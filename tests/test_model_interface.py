@@ -80,6 +80,21 @@ def test_tooth_counts_and_with_pitch_on_every_model():
         np.testing.assert_array_equal(clean.transmission_error(t), np.zeros(7))
 
 
+def test_every_parameter_is_a_strong_float_so_setting_one_keeps_the_compiled_program():
+    """A weakly typed default (``jnp.asarray(0.0)``) beside a value set by set_path (a strong float64) made two
+    compiled programs of one model structure: jit keys on weak types. Every leaf of every model is strong."""
+    pitch = rj.PitchDeviations.uniform(jax.random.key(1), 20, 31, 0.1, 0.1)
+    models = (_eq7(), _eq6(), rj.GearRattle1DOF.paper_fig4(), rj.default_driveline(),
+              rj.default_driveline(relative=False), rj.with_pitch(_eq7(), pitch))
+    for model in models:
+        weak = [jax.tree_util.keystr(p) for p, leaf in jax.tree_util.tree_leaves_with_path(model)
+                if getattr(leaf, "weak_type", False)]
+        assert not weak, (type(model).__name__, weak)
+        for path in rj.scalar_paths(model):
+            moved = rj.set_path(model, path, float(rj.get_path(model, path)) * 1.01 + 0.01)
+            assert jax.tree_util.tree_map(jax.typeof, moved) == jax.tree_util.tree_map(jax.typeof, model), path
+
+
 def test_reference_lines_read_the_declared_members():
     model = _eq7()
     lines = rj.reference_lines(model, n_orders=2)

@@ -61,8 +61,11 @@ def test_multipliers_obey_liouville(orbit):
 
 
 def test_monodromy_matches_central_difference_through_impacts(model, orbit, reference_flow):
-    # the backlash is continuous: the monodromy needs no saltation matrix at the contact changes
-    h = 1e-5
+    # the backlash is continuous: the monodromy needs no saltation matrix at the contact changes. h = 1e-4: the
+    # central difference of two dopri8 1e-12 flows through the impacts is noise-limited below that (its relative
+    # difference to the monodromy, measured: 8e-6 and 1.5e-6 at h = 1e-4 under XLA's default and classic CPU
+    # emitters; 6e-5 and 3.5e-4 at h = 1e-5; 6e-4 and 5e-4 at 1e-6), and its truncation error is O(h^2)
+    h = 1e-4
     cols = []
     for e in np.eye(2):
         plus = np.asarray(reference_flow(orbit.y0 + h * e).ys[-1])
@@ -70,8 +73,7 @@ def test_monodromy_matches_central_difference_through_impacts(model, orbit, refe
         cols.append((plus - minus) / (2 * h))
     fd = np.stack(cols, axis=1)
     scale = np.abs(fd).max()
-    # the default (variational equation, error-controlled with the state): measured 2.8e-6 against a difference
-    # of dopri8 1e-13 flows
+    # the default (variational equation, error-controlled with the state)
     assert np.abs(orbit.monodromy - fd).max() <= 1e-4 * scale
     # jax.jacfwd through rj.solve_traced: through the exact kinks the derivative of the Runge-Kutta steps that
     # straddle a kink is not error-controlled, so it converges slowly with the tolerance (measured 0.3 % at

@@ -3,6 +3,7 @@
 Batch axes, where present, are leading axes; the aliases below name the shape of a single member.
 """
 
+import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 #: A real scalar (a 0-d array) inside traced code.
@@ -22,6 +23,15 @@ Harmonics = Float[Array, " n_harmonics"]
 #: Per-tooth pitch deviations of the pinion / wheel.
 PinionTeeth = Float[Array, " z1"]
 WheelTeeth = Float[Array, " z2"]
+
+
+
+def float_leaf(value) -> Array:
+    """A parameter leaf: ``value`` as a float array of the default float type, never weakly typed (a weakly
+    typed default beside a value set by :func:`rattlejax.set_path` would make two compiled programs of one
+    model structure)."""
+    return jnp.asarray(value, dtype=float)
+
 
 __all__ = [
     "Array",

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from .mesh_cycle import cycle_time
 from .smoothing import smooth_step
-from .._typing import Array, ArrayLike, Float, PinionTeeth, WheelTeeth
+from .._typing import Array, ArrayLike, Float, float_leaf, PinionTeeth, WheelTeeth
 from .._validation import check_finite, check_int, check_nonnegative, check_range
 
 
@@ -39,9 +39,9 @@ class PitchDeviations(eqx.Module):
         width: smoothing width of the jump at cycle boundaries, fraction of the mesh period (0 = exact).
     """
 
-    pinion: PinionTeeth = eqx.field(converter=jnp.asarray)
-    wheel: WheelTeeth = eqx.field(converter=jnp.asarray)
-    width: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.0)
+    pinion: PinionTeeth = eqx.field(converter=float_leaf)
+    wheel: WheelTeeth = eqx.field(converter=float_leaf)
+    width: Float[Array, ""] = eqx.field(converter=float_leaf, default=0.0)
 
     def __check_init__(self):
         check_finite("pinion pitch deviations", self.pinion)

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from .mesh_cycle import cycle_time
 from .smoothing import smooth_ramp
-from .._typing import Array, ArrayLike, Float
+from .._typing import Array, ArrayLike, Float, float_leaf
 from .._validation import check_nonnegative, check_positive, check_range, is_concrete
 
 
@@ -35,7 +35,7 @@ class AbstractMeshStiffness(eqx.Module):
 class ConstantStiffness(AbstractMeshStiffness):
     """``k(t) = value`` (default 1, one tooth pair): for closed-form checks and comparisons."""
 
-    value: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=1.0)
+    value: Float[Array, ""] = eqx.field(converter=float_leaf, default=1.0)
 
     def __check_init__(self):
         check_positive("stiffness value", self.value)
@@ -73,8 +73,8 @@ class SatoStiffness(AbstractMeshStiffness):
     Reference: Sato, Yamamoto, Kawakami, Computational Mechanics 7 (1991) 172-182; the paper's Eq. 8.
     """
 
-    eps_alpha: Float[Array, ""] = eqx.field(converter=jnp.asarray)
-    width: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.0)
+    eps_alpha: Float[Array, ""] = eqx.field(converter=float_leaf)
+    width: Float[Array, ""] = eqx.field(converter=float_leaf, default=0.0)
 
     def __check_init__(self):
         check_range(
