@@ -872,7 +872,8 @@ def run_ensemble(
         batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A
             member's result depends on this width (XLA's vector code rounds differently from its one-member code,
             and chaos amplifies the last bit) but not on ``chunk_size``, the device count or the process count:
-            with the same ``batch_width`` every member is bit-identical however the run is split.
+            with the same ``batch_width`` every member is bit-identical however the run is split (measured under
+            XLA's default CPU flags; the classic emitters, ``--xla_cpu_use_fusion_emitters=false``, broke it).
         store: folder for the finished chunks (``chunk_00000.npz`` ...) and the final ``ensemble.nc``; a rerun
             with the same settings resumes, computing only the missing chunks. Each chunk file carries the
             settings hash, its index and member range; a file that does not prove it belongs to this run
