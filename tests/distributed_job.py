@@ -1,5 +1,6 @@
 """One process of a two-process ensemble run over jax.distributed (CPU, loopback); see test_distributed.py."""
 
+import json
 import sys
 
 import jax
@@ -11,5 +12,6 @@ if __name__ == "__main__":
     import ensemble_job  # noqa: E402  (after initialize: rattlejax imports jax.numpy)
 
     assert jax.process_count() == 2 and jax.process_index() == pid
-    ensemble_job.run(store, 2, out=f"{store}/out{pid}.json")
+    with open(f"{store}/out{pid}.json", "w") as f:
+        json.dump(ensemble_job.summary(ensemble_job.run(store, 2)), f)
     jax.distributed.shutdown()

@@ -12,15 +12,13 @@ GRID = {"eta": [6.0, 16.6666], "zeta": [1e-2, 5e-2]}
 SEED = 3
 
 
-def run(store, chunk_size, out=None, max_steps=10_000_000, batch_width=1):
+def run(store, chunk_size, max_steps=10_000_000, batch_width=1):
     m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     ds = rj.run_ensemble(
         m, grid=GRID, realisations=2, pitch=rj.PitchSampler("uniform", 0.5, 0.6, z2=50), seed=SEED,
         transient=1, duration=1, chunk_size=chunk_size, store=store, progress=False, max_steps=max_steps,
         batch_width=batch_width,
     )
-    if out:
-        json.dump(summary(ds), open(out, "w"))
     return ds
 
 
@@ -32,13 +30,8 @@ def summary(ds):
 
 
 if __name__ == "__main__":
-    # ensemble_job.py STORE|- CHUNK[,CHUNK...] [OUT]: one run per chunk size; OUT gets {chunk: summary}, or the
-    # summary itself for one chunk size
+    # ensemble_job.py STORE|- CHUNK[,CHUNK...] [OUT]: one run per chunk size; OUT gets {chunk: summary}
     store = None if sys.argv[1] == "-" else sys.argv[1]
-    chunks = [int(c) for c in sys.argv[2].split(",")]
-    out = sys.argv[3] if len(sys.argv) > 3 else None
-    if len(chunks) == 1:
-        run(store, chunks[0], out)
-    else:
-        result = {str(c): summary(run(store, c)) for c in chunks}
-        json.dump(result, open(out, "w"))
+    result = {c: summary(run(store, int(c))) for c in sys.argv[2].split(",")}
+    if len(sys.argv) > 3:
+        json.dump(result, open(sys.argv[3], "w"))

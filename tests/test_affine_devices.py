@@ -2,7 +2,6 @@
 gets on one device: run on two host CPU devices in a subprocess (the device count is fixed when jax starts)."""
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
+from xla_flags import subprocess_env
 
 SCRIPT = textwrap.dedent("""
     import json, sys
@@ -52,7 +52,7 @@ SCRIPT = textwrap.dedent("""
 
 @pytest.fixture(scope="module")
 def two_devices():
-    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2")
+    env = subprocess_env(2)
     proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return {k: np.asarray(v, dtype=float) for k, v in json.loads(proc.stdout.splitlines()[-1]).items()}

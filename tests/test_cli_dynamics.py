@@ -13,7 +13,7 @@ import xarray as xr
 
 import rattlejax as rj
 from rattlejax._cli.cli import main
-from xla_flags import default_env
+from xla_flags import subprocess_env
 
 ZETA = 1e-2
 
@@ -62,7 +62,7 @@ def test_orbits_command_satisfies_liouville_and_closes(orbit_run):
 def test_basins_command_fractions_and_the_orbit(tmp_path):
     # in a process compiled with XLA's defaults (tests/xla_flags.py): under the suite's classic emitters the member
     # on the orbit ended 3e-5 from where it ends here and was labelled aperiodic (noticed 2026-12-21, not explained)
-    proc = subprocess.run([sys.executable, "-c", BASINS, str(tmp_path)], env=default_env(), capture_output=True,
+    proc = subprocess.run([sys.executable, "-c", BASINS, str(tmp_path)], env=subprocess_env(xla_defaults=True), capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     orbit = json.loads((tmp_path / "orbits" / "summary.json").read_text())

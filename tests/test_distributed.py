@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from xla_flags import default_env
+from xla_flags import subprocess_env
 
 HERE = Path(__file__).resolve().parent
 
@@ -24,14 +24,14 @@ def test_two_processes_split_the_chunks_and_match_one_process(tmp_path):
     port = str(_free_port())
     # one device per process, XLA's default flags: the results are compared bit for bit with a single process
     # (tests/xla_flags.py)
-    env = default_env(1, JAX_PLATFORMS="cpu", PYTHONPATH=str(HERE))
+    env = subprocess_env(1, xla_defaults=True, JAX_PLATFORMS="cpu", PYTHONPATH=str(HERE))
     procs = [subprocess.Popen([sys.executable, str(HERE / "distributed_job.py"), port, str(i), str(store)], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(2)]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
     alone = tmp_path / "single.json"
     subprocess.run([sys.executable, str(HERE / "ensemble_job.py"), "-", "2", str(alone)], env=env, check=True)
-    single = json.loads(alone.read_text())
+    single = json.loads(alone.read_text())["2"]
     computed = []
     for i in range(2):
         got = json.loads((store / f"out{i}.json").read_text())

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
+from xla_flags import subprocess_env
 from rattlejax._solver.driveline_engine import CODE_NONFINITE
 from rattlejax._solver.driveline_members import field, members_of, shared_terms, smoothing_flags
 
@@ -121,12 +122,11 @@ json.dump({"one": np.asarray(one.ys).tolist(), "two": np.asarray(two.ys).tolist(
 def test_two_device_shares_equal_one_device():
     """The engine split across two host devices (``jax.shard_map``) gives every member its one-device result."""
     import json
-    import os
     import subprocess
     import sys
     from pathlib import Path
 
-    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2")
+    env = subprocess_env(2)
     here = str(Path(__file__).resolve().parent)
     proc = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, here], env=env, capture_output=True, text=True,
                           timeout=900, cwd=here)

@@ -14,7 +14,7 @@ import xarray as xr
 
 import rattlejax as rj
 from ensemble_job import run as _run_job
-from xla_flags import default_env
+from xla_flags import subprocess_env
 
 HERE = Path(__file__).parent
 _CACHE = {}
@@ -29,11 +29,9 @@ def run_job(store, chunk_size):
     return _CACHE[chunk_size]
 
 
-def _env(devices=1):
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
-    env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
-    return env
+def _env(devices=1, xla_defaults=False):
+    return subprocess_env(devices, xla_defaults=xla_defaults,
+                          PYTHONPATH=str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
 _DEFAULT_RUNS = {}
@@ -45,11 +43,9 @@ def default_flags_job(tmp_path, chunks, devices=1):
     key = (tuple(chunks), devices)
     if key not in _DEFAULT_RUNS:
         out = tmp_path / f"default_{devices}.json"
-        env = default_env(devices, PYTHONPATH=str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         subprocess.run([sys.executable, str(HERE / "ensemble_job.py"), "-", ",".join(map(str, chunks)), str(out)],
-                       env=env, check=True)
-        got = json.loads(out.read_text())
-        _DEFAULT_RUNS[key] = got if len(chunks) > 1 else {str(chunks[0]): got}
+                       env=_env(devices, xla_defaults=True), check=True)
+        _DEFAULT_RUNS[key] = json.loads(out.read_text())
     return _DEFAULT_RUNS[key]
 
 

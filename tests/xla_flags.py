@@ -4,7 +4,7 @@ The suite compiles with XLA:CPU's older loop emitters (``--xla_cpu_use_fusion_em
 is compiling, and they compile about a third faster than the default MLIR fusion emitters (the same programs,
 rounded differently: ``benchmarks/xla_settings.py``, setting "classic"). Claims that rest on the rounding being
 the same in two compiled programs (bit-identical results whatever the chunk size or device count) are checked
-under XLA's defaults, in processes started with :func:`default_env`: that is what a user's run compiles with.
+under XLA's defaults, in processes started with :func:`subprocess_env` (``xla_defaults=True``): that is what a user's run compiles with.
 """
 
 import os
@@ -20,9 +20,11 @@ def use_classic_emitters() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {CLASSIC_EMITTERS}".strip()
 
 
-def default_env(devices: int = 1, **extra: str) -> dict:
-    """The environment of a subprocess that compiles with XLA's defaults on ``devices`` host CPU devices."""
+def subprocess_env(devices: int = 1, *, xla_defaults: bool = False, **extra: str) -> dict:
+    """The environment of a subprocess on ``devices`` host CPU devices, with the suite's XLA flags or, with
+    ``xla_defaults``, XLA's defaults (the classic emitters removed); ``extra`` variables added."""
     env = dict(os.environ, **extra)
-    flags = [f for f in env.get("XLA_FLAGS", "").split() if f != CLASSIC_EMITTERS and "device_count" not in f]
+    flags = [f for f in env.get("XLA_FLAGS", "").split()
+             if "device_count" not in f and not (xla_defaults and f == CLASSIC_EMITTERS)]
     env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={devices}"])
     return env

@@ -25,7 +25,6 @@ PinionTeeth = Float[Array, " z1"]
 WheelTeeth = Float[Array, " z2"]
 
 
-
 def float_leaf(value) -> Array:
     """A parameter leaf: ``value`` as a float array of the default float type, never weakly typed (a weakly
     typed default beside a value set by :func:`rattlejax.set_path` would make two compiled programs of one
