@@ -5,7 +5,7 @@ w' + (k0 + k1 t / T) w = f``, gap ``w'' + 2 zeta_g w' = f``, from unit start val
 from rest under a unit load (``Q_0``) and ``sin`` / ``cos`` of each harmonic (``Q_sl``, ``Q_cl``). scipy's DOP853 at
 rtol 1e-13 integrates every one of them on its own; the table's node values and time derivatives must match it,
 and its interpolation bounds must cover the residual of the piecewise-linear interpolant on a dense sample
-(and not exceed the safety factor times it).
+(and not exceed it by more than ``TIGHTNESS``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,12 @@ from scipy.integrate import solve_ivp
 
 import rattlejax as rj
 from rattlejax._solver.member_setup import member_setup
-from rattlejax._solver.member_tables import RHO_SAFETY, cycle_pattern, member_tables
+from rattlejax._solver.member_tables import cycle_pattern, member_tables
+
+#: how much the interpolation bounds may exceed the true residual: the chord bound sum |c_n| mu_n is exact for a
+#: parabola (the residual of a short node interval is nearly one) and the coarse bound adds the node intervals' bound
+#: to the nodes' departure from the coarse line (1.25x for a parabola over two node intervals)
+TIGHTNESS = 1.5
 
 GEAR = rj.default_gear_pair()
 
@@ -81,4 +86,4 @@ def test_tabled_series_match_an_independent_integration_and_their_bounds_cover_i
                         r = rho[j, n, f, s]
                         # (to the integration's rounding: a straight series, B of an undamped gap, has none)
                         assert true <= r + 1e-13 * scale, (name, j, n, f, s, true, r)
-                        assert r <= RHO_SAFETY * true * 1.001 + 1e-13 * scale, (name, j, n, f, s, true, r)
+                        assert r <= TIGHTNESS * true * 1.001 + 1e-13 * scale, (name, j, n, f, s, true, r)

@@ -23,11 +23,15 @@ Built in JAX (vectorised over steps, members and both flows): each step is cut i
 the series are Taylor polynomials in the local variable, from the recurrence of the linear ODE (the method of
 :mod:`rattlejax._solver.affine_maps`, per member), chained interval by interval; the degree ``D`` makes the
 truncation < 1e-18 relative. The recurrence runs as a loop over the order that makes the forcing's coefficients as
-it goes and sums each series' node value, derivative and samples on the way: no coefficient array is stored
+it goes and sums each series' node value, derivative and error bound on the way: no coefficient array is stored
 (storing it, with the forcing's broadcast to every series, took 1.5x the time at N = 1000). Also the
-interpolation bounds: how far each series departs from its piecewise-linear interpolant through the ``K``
-detection nodes (``rho_coarse``) and through the ``M`` nodes (``rho_fine``), sampled on every interval, times
-:data:`RHO_SAFETY`.
+interpolation bounds: how far each series can depart from its piecewise-linear interpolant through the ``M``
+nodes (``rho_fine``) and through the ``K`` detection nodes (``rho_coarse``). They are bounds, not samples: on a
+node interval ``w(phi) - [(1 - phi) w(0) + phi w(1)] = sum_{n >= 2} c_n (phi^n - phi)``, so ``sum_n |c_n| mu_n``
+with ``mu_n = max (phi - phi^n) = (n - 1) n^(-n / (n - 1))`` bounds it (exact for a parabola); a coarse interval's
+bound adds the largest of its node intervals' bounds to the largest departure of its nodes from the coarse line
+(the difference of the two interpolants is linear between nodes). Summing ``|c_n| mu_n`` costs one array per
+order where six samples per interval cost six, and the build took 0.55-0.6x the time (N = 1000, 16 steps/mesh).
 
 Shapes (``J`` steps per cycle, ``N`` members, flow 0 = contact, 1 = gap, ``S = 3 + 2 L`` series
 ``A, B, Q_0, Q_s1, Q_c1, ...``): ``nodes`` ``(J, N, 2, S, M + 1, 2)`` (value, ``t*``-derivative at ``theta = m /
@@ -46,10 +50,6 @@ import numpy as np
 
 from .affine_maps import grid_from_points, kink_phases, taylor_degree
 
-#: safety factor on the sampled interpolation-residual bounds
-RHO_SAFETY = 1.5
-#: samples per node interval when bounding the residuals
-RHO_SAMPLES = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +108,13 @@ def forcing_taylor(amp, alpha, om, H, degree):
     return jnp.stack(terms, -1)
 
 
+def interpolation_weights(degree: int) -> np.ndarray:
+    """``mu_n = max_{0 <= phi <= 1} (phi - phi^n) = (n - 1) n^(-n / (n - 1))`` for ``n = 2 .. degree``: ``sum_n |c_n|
+    mu_n`` bounds how far ``sum_n c_n phi^n`` departs from its chord on ``[0, 1]``."""
+    n = np.arange(2, degree + 1, dtype=np.float64)
+    return (n - 1.0) * n ** (-n / (n - 1.0))
+
+
 @functools.partial(jax.jit, static_argnames=("nodes", "detect_nodes", "degree"))
 def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
     """The tables ``(nodes, rho_coarse, rho_fine)`` (shapes in the module docstring) from :func:`table_inputs`."""
@@ -121,8 +128,7 @@ def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: i
     contact = jnp.array([1.0, 0.0])[None, None, :, None]
     k1t = (k1[:, None] / T)[:, :, None, None] * contact  # per t*
     om = omega_cycle[None, :] / T.T  # (N, L) per t*
-    phi = np.arange(RHO_SAMPLES) / RHO_SAMPLES  # phi = 0: the node (exact on the fine interpolant)
-    inner = phi[1:]
+    mu = jnp.asarray(interpolation_weights(D))
 
     def interval(carry, m):
         val, der = carry  # (J, N, 2, S)
@@ -137,39 +143,41 @@ def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: i
         # H w'(0) = H der: (n + 2)(n + 1) c_{n+2} = -2 zf H (n + 1) c_{n+1} - H^2 k0 c_n - H^3 k1 c_{n-1} + H^2 f_n.
         # The series 3 + 2 l and 4 + 2 l are forced by sin and cos of w_l tau, whose n-th coefficients are
         # (x^n / n!) sin and cos of (alpha + n pi / 2) (pa, pb, made as the orders come); each series' end value,
-        # end derivative and samples are summed on the way
+        # end derivative and chord bound (sum of |c_n| mu_n) are summed on the way
         def order(n, c):
-            cm1, cn, cn1, v, dv, pa, pb, smp, pw = c
+            cm1, cn, cn1, v, dv, pa, pb, bnd = c
             f = jnp.concatenate([zeros2, delta * (n == 0), jnp.stack([pa, pb], -1).reshape((J, N, 2 * L))], -1)
             c2 = (-z2 * (n + 1) * cn1 - Hk0 * cn - Hk1 * cm1 + H2 * f[:, :, None]) / ((n + 2) * (n + 1))
+            # materialised once: XLA:CPU otherwise recomputed it in each of its four consumers' kernels
+            c2 = jax.lax.optimization_barrier(c2)
             xn = x / (n + 1)
-            pw = pw * inner
-            return cn, cn1, c2, v + c2, dv + (n + 2) * c2, xn * pb, -xn * pa, smp + c2[..., None] * pw, pw
+            return cn, cn1, c2, v + c2, dv + (n + 2) * c2, xn * pb, -xn * pa, bnd + jnp.abs(c2) * mu[n]
 
         c1 = H * der
-        init = (jnp.zeros_like(val), val, c1, val + c1, c1, jnp.sin(alpha), jnp.cos(alpha),
-                val[..., None] + c1[..., None] * inner, jnp.asarray(inner))
-        out = jax.lax.fori_loop(0, D - 1, order, init)
+        init = (jnp.zeros_like(val), val, c1, val + c1, c1, jnp.sin(alpha), jnp.cos(alpha), jnp.zeros_like(val))
+        # unrolled by the length of the window (c_{n-1}, c_n, c_{n+1}): rolled, XLA:CPU copied the window's three
+        # arrays on every order to rotate them in the loop's buffers
+        out = jax.lax.fori_loop(0, D - 1, order, init, unroll=3)
         v1, d1 = out[3], out[4] / H
-        # the samples at phi = 0 (the node) and the interior phi
-        samp = jnp.concatenate([val[..., None], out[7]], -1)
-        return (v1, d1), (v1, d1, samp)
+        return (v1, d1), (v1, d1, out[7])
 
     val = jnp.zeros((J, N, 2, S)).at[..., 0].set(1.0)
     der = jnp.zeros((J, N, 2, S)).at[..., 1].set(1.0)
-    _, (vs, ds, sm) = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
-    sm = jnp.moveaxis(sm, 0, -2)  # (J, N, 2, S, M, RS)
+    _, (vs, ds, bs) = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
+    bm = jnp.moveaxis(bs, 0, -1)  # (J, N, 2, S, M): each node interval's bound on |w - its linear interpolant|
     nv = jnp.moveaxis(jnp.concatenate([val[None], vs], 0), 0, -1)  # (J, N, 2, S, M+1)
     nd = jnp.moveaxis(jnp.concatenate([der[None], ds], 0), 0, -1)
-    left, right = nv[..., :-1, None], nv[..., 1:, None]
-    fine = sm - ((1 - phi) * left + phi * right)
-    rho_fine = RHO_SAFETY * jnp.max(jnp.abs(fine), axis=(-1, -2)) + 1e-15
-    # against the coarse line through every stride-th node: the node intervals grouped by coarse interval
+    # (1 + 1e-9) and 1e-15 for the rounding of the sums, which the bound does not cover
+    rho_fine = jnp.max(bm, axis=-1) * (1 + 1e-9) + 1e-15
     stride = M // (K + 1)
-    psi = (np.arange(stride)[:, None] + phi[None, :]) / stride  # (stride, RS): where in its coarse interval
-    left, right = nv[..., 0:M:stride, None, None], nv[..., stride::stride, None, None]  # (..., K+1, 1, 1)
-    sm = sm.reshape(sm.shape[:-2] + (K + 1, stride, RHO_SAMPLES))
-    rho_coarse = RHO_SAFETY * jnp.max(jnp.abs(sm - (1 - psi) * left - psi * right), axis=(-1, -2, -3)) + 1e-15
+    # the coarse line through every stride-th node: the node intervals grouped by coarse interval
+    psi = np.arange(stride + 1) / stride
+    g = nv[..., :M].reshape(nv.shape[:-1] + (K + 1, stride))
+    ends = nv[..., stride::stride]  # (..., K+1)
+    grid = jnp.concatenate([g, ends[..., None]], -1)  # (..., K+1, stride+1) node values of each coarse interval
+    lin = (1 - psi) * grid[..., :1] + psi * grid[..., -1:]
+    dev = jnp.max(jnp.abs(grid - lin), -1) + jnp.max(bm.reshape(bm.shape[:-1] + (K + 1, stride)), -1)
+    rho_coarse = jnp.max(dev, -1) * (1 + 1e-9) + 1e-15
     return jnp.stack([nv, nd], -1), rho_coarse, rho_fine
 
 
@@ -211,5 +219,5 @@ def member_tables(pattern: CyclePattern, zeta, zeta_gap, nu, omega_cycle, *, nod
     return MemberTables(nv, rc, rf, statics["nodes"], statics["detect_nodes"], statics["degree"])
 
 
-__all__ = ["CyclePattern", "MemberTables", "build_tables", "cycle_pattern", "forcing_taylor", "member_tables",
-           "series_degree", "table_inputs"]
+__all__ = ["CyclePattern", "MemberTables", "build_tables", "cycle_pattern", "forcing_taylor", "interpolation_weights",
+           "member_tables", "series_degree", "table_inputs"]
