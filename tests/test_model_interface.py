@@ -95,6 +95,33 @@ def test_every_parameter_is_a_strong_float_so_setting_one_keeps_the_compiled_pro
             assert jax.tree_util.tree_map(jax.typeof, moved) == jax.tree_util.tree_map(jax.typeof, model), path
 
 
+def test_stack_models_stacks_every_leaf_on_the_host_and_under_jit():
+    """A batch of ``B`` models: each leaf is the members' leaves stacked (same dtype, strong), with no XLA compile
+    (jnp.stack of B arrays compiled a B-operand concatenate per batch size: minutes at 10^4), and stacking traced
+    models inside jit still works."""
+    from jax import monitoring
+
+    base = rj.GearRattle1DOF.paper_fig4()
+    models = [rj.set_path(base, "zeta", 0.01 * (i + 1)) for i in range(37)]  # a batch size no other test uses
+    compiles, listening = [], [True]
+    monitoring.register_event_duration_secs_listener(
+        lambda name, d, **kw: compiles.append(name) if listening[0] and name.endswith("backend_compile_duration")
+        else None)
+    try:
+        batch = rj.stack_models(models)
+    finally:
+        listening[0] = False
+    assert not compiles, compiles
+    per_member = [jax.tree_util.tree_leaves(m) for m in models]
+    for i, (path, leaf) in enumerate(jax.tree_util.tree_leaves_with_path(batch)):
+        expect = np.stack([np.asarray(leaves[i]) for leaves in per_member])
+        np.testing.assert_array_equal(np.asarray(leaf), expect, err_msg=jax.tree_util.keystr(path))
+        assert leaf.dtype == per_member[0][i].dtype and not leaf.weak_type, jax.tree_util.keystr(path)
+    np.testing.assert_allclose(np.asarray(batch.zeta), 0.01 * np.arange(1, 38))
+    traced = jax.jit(lambda m: rj.stack_models([m, rj.set_path(m, "zeta", 0.5)]).zeta)(base)
+    np.testing.assert_allclose(np.asarray(traced), [float(base.zeta), 0.5])
+
+
 def test_reference_lines_read_the_declared_members():
     model = _eq7()
     lines = rj.reference_lines(model, n_orders=2)

@@ -15,6 +15,7 @@ from .._paths import check_points, setter as _setter
 from .._models.model_base import AbstractRattleModel
 from .._solver.affine_engine import resolve_engine
 from .._solver.affine_samples import affine_sample_cycles
+from .._solver.batching import stack_trees
 from .._solver.solve import SolverSettings, SolveConfig, solve_traced, solver_settings
 from .._validation import check_choice, check_int
 
@@ -198,7 +199,7 @@ def bifurcation_diagram(
 
 def _stack(models):
     # every array leaf gets the member axis (a vmapped setter leaves the leaves it does not touch unbatched)
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+    return stack_trees(models)
 
 
 def _engine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, engine, sample):

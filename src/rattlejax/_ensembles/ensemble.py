@@ -32,6 +32,7 @@ from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
 from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
 from .driveline_statistics import DRIVELINE_RESULT_BASE, driveline_chunk, driveline_result_message
 from .._solver.affine_engine import resolve_engine
+from .._solver.batching import stack_trees
 from .._solver.driveline_engine import REDO_TOLERANCE_FACTOR
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, setter, tooth_counts, with_pitch
@@ -216,7 +217,7 @@ def stack_models(models):
     models = list(models)
     if not models:
         raise ValueError("models = [] is empty: stack at least one model")
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+    return stack_trees(models)
 
 
 _stack = stack_models
