@@ -55,7 +55,9 @@ def test_rosenstein_on_lorenz(lorenz_x):
 
 
 def test_kantz_on_lorenz(lorenz_x):
-    # the log of the neighbourhood-mean separation weights the large separations: measured +20 % here
+    # the log of the neighbourhood-mean separation weights the large separations: it reads high, measured +8 % to
+    # +24 % over six Lorenz records (initial states (1, 1, 1), (1, 1, 1.001), (2, 1, 20), (-3, 2, 25), (0.5, -1, 10),
+    # (5, 5, 5)); the norm over the whole embedding vector instead of Kantz's scalar distance read +14 % to +37 %
     r = largest_lyapunov_timeseries(lorenz_x, DT, dimension=5, delay=10, horizon=400, method="kantz")
     assert r.exponent == pytest.approx(LORENZ_LAMBDA, rel=0.3)
     assert r.method == "kantz" and r.n_pairs[0] > 100

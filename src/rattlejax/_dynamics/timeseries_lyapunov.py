@@ -145,8 +145,9 @@ def _kantz_curve(points, refs, candidates, theiler, radius, horizon, chunk: int 
                 continue
             steps = np.arange(horizon + 1)
             # |x_{j+i} - x_{k+i}| of the last coordinate (Kantz 1994 uses the scalar distance of the future
-            # value); the mean over the neighbourhood, then its logarithm
-            dist = np.linalg.norm(points[j + steps][None, :, :] - points[ks[:, None] + steps[None, :]], axis=-1)
+            # value); the mean over the neighbourhood, then its logarithm. (The norm over the whole embedding
+            # vector, used here before, read Lorenz's 0.906 as 1.03-1.24 over six records, 0.98-1.12 now.)
+            dist = np.abs(points[j + steps][None, :, -1] - points[ks[:, None] + steps[None, :], -1])
             mean = dist.mean(axis=0)
             good = mean > 0
             sums[good] += np.log(mean[good])
