@@ -41,7 +41,8 @@ def test_delay_embedding_layout():
 
 def test_rosenstein_on_lorenz(lorenz_x):
     r = largest_lyapunov_timeseries(lorenz_x, DT, dimension=5, delay=10, horizon=400)
-    assert r.exponent == pytest.approx(LORENZ_LAMBDA, rel=0.15)  # measured 0.93-0.99 over realisations
+    # measured 0.93-0.99 over realisations, and 0.87-1.03 over six records from other initial states (scipy 1.17.1)
+    assert r.exponent == pytest.approx(LORENZ_LAMBDA, rel=0.15)
     t0, t1 = r.fit_range
     assert 0.0 < t0 < t1 < r.times[-1]
     # the reported exponent is the least-squares slope of the reported curve over the reported range
