@@ -15,6 +15,8 @@ from .._paths import check_points, setter as _setter
 from .._models.model_base import AbstractRattleModel
 from .._solver.affine_engine import resolve_engine
 from .._solver.affine_samples import affine_sample_cycles
+# (stacked, not vmapped: every array leaf gets the member axis, where a vmapped setter leaves the leaves it does not
+# touch unbatched)
 from .._solver.batching import stack_trees
 from .._solver.solve import SolverSettings, SolveConfig, solve_traced, solver_settings
 from .._validation import check_choice, check_int
@@ -197,17 +199,12 @@ def bifurcation_diagram(
     return tuple(out)
 
 
-def _stack(models):
-    # every array leaf gets the member axis (a vmapped setter leaves the leaves it does not touch unbatched)
-    return stack_trees(models)
-
-
 def _engine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, name, period_rtol, engine, sample):
     """:func:`bifurcation_diagram` on a fast engine. ``sample(batch, y0, first_cycle)`` runs a stacked batch from
     the start of cycle ``first_cycle`` over ``transient_cycles`` and ``n_samples`` cycles and returns its states at
     the ``n_samples`` cycle starts ``(B, n_samples, d)``, its final states ``(B, d)`` and its success ``(B,)``."""
     if mode == "independent":
-        samples, final, ok = sample(_stack(models), y_start, 0)
+        samples, final, ok = sample(stack_trees(models), y_start, 0)
         return BifurcationDiagram(vals, samples, final, detect_period(samples, rtol=period_rtol), ok, mode, name,
                                   engine)
     res = []
@@ -215,7 +212,7 @@ def _engine_diagram(models, vals, mode, transient_cycles, n_samples, y_start, na
     for direction, order in (("up", slice(None)), ("down", slice(None, None, -1))):
         samples, final, ok = [], [], []
         for m in models[order]:
-            s, f, o = sample(_stack([m]), y, cycle)
+            s, f, o = sample(stack_trees([m]), y, cycle)
             samples.append(s[0])
             final.append(f[0])
             ok.append(o[0])
@@ -304,7 +301,7 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
     if engine == "driveline":
         from .._solver.driveline_samples import driveline_series
 
-        batch = _stack(grid_models)
+        batch = stack_trees(grid_models)
         out = driveline_series(batch, transient_cycles, n_cycles, samples_per_cycle=SAMPLES_PER_CYCLE, rtol=rtol)
         defl = out["deflection"]
         stats = impact_statistics(np.broadcast_to(out["ts"], defl.shape), defl, out["rate"],
@@ -314,7 +311,7 @@ def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles:
                          r(rms_dynamic_force(out["force"])), r(stats.impact_rate), r(stats.back_impact_rate),
                          r(out["code"] == 0), "driveline")
     if engine == "affine":
-        batch = _stack(grid_models)
+        batch = stack_trees(grid_models)
         out = affine_sample_cycles(batch, np.asarray(y0), 0, transient_cycles, n_cycles,
                                    samples_per_cycle=SAMPLES_PER_CYCLE)
         ts, ys, defl = out["ts"], out["ys"], out["deflection"]

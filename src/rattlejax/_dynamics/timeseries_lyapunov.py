@@ -132,6 +132,8 @@ def _nearest_neighbours(points, refs, candidates, theiler: int, chunk: int = 256
 def _kantz_curve(points, refs, candidates, theiler, radius, horizon, chunk: int = 256):
     cand = points[candidates]
     c2 = np.sum(cand**2, axis=1)
+    last = points[:, -1]  # the future values whose scalar distances are averaged
+    steps = np.arange(horizon + 1)
     sums = np.zeros(horizon + 1)
     counts = np.zeros(horizon + 1, dtype=np.int64)
     for s in range(0, refs.size, chunk):
@@ -143,11 +145,10 @@ def _kantz_curve(points, refs, candidates, theiler, radius, horizon, chunk: int 
             ks = candidates[near[row]]
             if ks.size == 0:
                 continue
-            steps = np.arange(horizon + 1)
             # |x_{j+i} - x_{k+i}| of the last coordinate (Kantz 1994 uses the scalar distance of the future
             # value); the mean over the neighbourhood, then its logarithm. (The norm over the whole embedding
             # vector, used here before, read Lorenz's 0.906 as 1.03-1.24 over six records, 0.98-1.12 now.)
-            dist = np.abs(points[j + steps][None, :, -1] - points[ks[:, None] + steps[None, :], -1])
+            dist = np.abs(last[j + steps][None, :] - last[ks[:, None] + steps[None, :]])
             mean = dist.mean(axis=0)
             good = mean > 0
             sums[good] += np.log(mean[good])

@@ -51,7 +51,6 @@ import numpy as np
 from .affine_maps import grid_from_points, kink_phases, taylor_degree
 
 
-
 @dataclasses.dataclass(frozen=True)
 class CyclePattern:
     """One mesh cycle's steps in cycle units: ``s0``, ``sigma`` ``(J,)`` (start, length), ``k0``, ``k1`` ``(J,)`` (the
