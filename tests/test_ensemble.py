@@ -108,17 +108,21 @@ def test_two_devices_equal_one(tmp_path):
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):
     store = tmp_path / "store"
-    proc = subprocess.Popen([sys.executable, str(HERE / "ensemble_job.py"), str(store), "2"], env=_env(1))
+    # chunks of 4 (two chunks): the resumed run and the uninterrupted one reuse this worker's compiled chunk
+    proc = subprocess.Popen([sys.executable, str(HERE / "ensemble_job.py"), str(store), "4"], env=_env(1))
     for _ in range(4800):  # poll for at most ~4 minutes (not a timing: the kill just has to land mid-run)
-        if (store / "chunk_00001.npz").exists() or proc.poll() is not None:
+        if (store / "chunk_00000.npz").exists() or proc.poll() is not None:
             break
         time.sleep(0.05)
     proc.kill()
     proc.wait()
     done_before = sorted(p.name for p in store.glob("chunk_*.npz"))
-    assert 1 <= len(done_before) < 4 or (store / "ensemble.nc").exists()
-    resumed = run_job(str(store), 2)
-    fresh = run_job(None, 2)
+    finished = (store / "ensemble.nc").exists()
+    assert len(done_before) == 1 or finished
+    resumed = run_job(str(store), 4)
+    if not finished:  # the finished chunk was read back, not recomputed
+        assert resumed.attrs["chunks_computed"] == 1
+    fresh = run_job(None, 4)
     for k in rj.STAT_NAMES:
         np.testing.assert_array_equal(resumed[k].values, fresh[k].values)
     back = xr.open_dataset(store / "ensemble.nc", engine="scipy")
