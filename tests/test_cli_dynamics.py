@@ -3,9 +3,6 @@ with an independent solve; bad configuration exits with code 2 before anything i
 
 import json
 import math
-import subprocess
-import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -13,25 +10,8 @@ import xarray as xr
 
 import rattlejax as rj
 from rattlejax._cli.cli import main
-from xla_flags import subprocess_env
 
 ZETA = 1e-2
-
-# the orbit, then two basins members at phase 0: on the orbit, and at rest (a long chaotic transient at zeta = 1e-2)
-BASINS = textwrap.dedent("""
-    import json, sys
-    from pathlib import Path
-    from rattlejax._cli.cli import main
-    out = Path(sys.argv[1])
-    assert main(["orbits", "--quick", "--no-progress", "--out", str(out / "orbits")]) == 0
-    orbit = json.loads((out / "orbits" / "summary.json").read_text())
-    y = orbit["y0"][0]
-    argv = ["basins", "--quick", "--no-progress", "--out", str(out / "basins"), "--set", f"basins.x=[{y[0]!r}, 0.0]",
-            "--set", f"basins.y=[{y[1]!r}]", "--set", "basins.phases=[0.0]",
-            "--set", "basins.lyapunov_members=0"]  # the exponents per attractor: tests/test_basins.py
-    assert main(argv) == 0
-""")
-
 
 @pytest.fixture(scope="module")
 def orbit_run(tmp_path_factory):
@@ -59,15 +39,18 @@ def test_orbits_command_satisfies_liouville_and_closes(orbit_run):
     assert ds.y0.shape == (1, 2) and int(ds.stable[0]) == 1 and s["impact_class"] == ["double-sided"]
 
 
-def test_basins_command_fractions_and_the_orbit(tmp_path):
-    # in a process compiled with XLA's defaults (tests/xla_flags.py): under the suite's classic emitters the member
-    # on the orbit ended 3e-5 from where it ends here and was labelled aperiodic (noticed 2026-12-21, not explained)
-    proc = subprocess.run([sys.executable, "-c", BASINS, str(tmp_path)], env=subprocess_env(xla_defaults=True), capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    orbit = json.loads((tmp_path / "orbits" / "summary.json").read_text())
+def test_basins_command_fractions_and_the_orbit(orbit_run, tmp_path):
+    # two basins members at phase 0: on the Newton orbit, and at rest (a long chaotic transient at zeta = 1e-2).
+    # Solved at 1e-10: at the study's 1e-8 the member on the orbit ends 5e-5 (classic emitters: 8e-5) from it after
+    # the quick run's 13 excitation periods, and under the suite's classic emitters it was then labelled aperiodic;
+    # at 1e-10 it ends within 6e-7 of the orbit, period 12, under both emitters (measured 2026-12-21)
+    _, _, orbit = orbit_run
     y = orbit["y0"][0]
     out = tmp_path / "basins"
+    assert main(["basins", "--quick", "--no-progress", "--out", str(out), "--set", f"basins.x=[{y[0]!r}, 0.0]",
+                 "--set", f"basins.y=[{y[1]!r}]", "--set", "basins.phases=[0.0]",
+                 "--set", "basins.lyapunov_members=0",  # the exponents per attractor: tests/test_basins.py
+                 "--set", "solver.rtol=1e-10", "--set", "solver.atol=1e-10"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["fractions_sum"] == pytest.approx(1.0) and sum(s["fractions"]) == pytest.approx(1.0)
     np.testing.assert_allclose(np.sum(s["phase_fractions"], axis=1), 1.0)
