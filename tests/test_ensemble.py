@@ -69,17 +69,26 @@ def test_member_statistics_equal_an_independent_single_solve():
     assert float(member.fraction_gap) == pytest.approx(np.mean((defl <= 0) & (defl >= -16.6666)), abs=2 / defl.size)
 
 
-def test_chunk_size_does_not_change_results(tmp_path):
-    # compiled with XLA's defaults (tests/xla_flags.py: under the classic emitters the programs of the two chunk
-    # sizes round differently, and the chaotic members amplify it)
-    runs = default_flags_job(tmp_path, [1, 4])
-    a, b = runs["1"], runs["4"]
-    # the members run in groups of a fixed vector width (batch_width), so every member, the chaotic ones
-    # (zeta = 1e-2) included, is bit-identical whatever the chunk size
+def test_chunk_size_does_not_change_results_and_compiles_nothing_new():
+    from jax import monitoring
+
+    four = run_job(None, 4)
+    # another chunk size (8 members in chunks of 3: a partial last chunk) runs the same compiled group program
+    traced, listening = [], [True]
+    monitoring.register_event_duration_secs_listener(
+        lambda name, d, fun_name="", **kw: traced.append(fun_name)
+        if listening[0] and name.endswith("jaxpr_trace_duration") and "chunk_fn" in fun_name else None)
+    try:
+        three = _run_job(None, 3)
+    finally:
+        listening[0] = False
+    assert not traced, traced
+    # so every member, the chaotic ones (zeta = 1e-2) included, is bit-identical whatever the chunk size
     for k in rj.STAT_NAMES:
-        np.testing.assert_array_equal(a[k], b[k])
-    chaotic = np.asarray(a["force_rms"])[:, 0]  # zeta = 1e-2: the grid's first zeta
+        np.testing.assert_array_equal(four[k].values, three[k].values)
+    chaotic = four["force_rms"].values[:, 0]  # zeta = 1e-2: the grid's first zeta
     assert float(np.std(chaotic)) > 0  # the chaotic members are there, and differ
+    assert three.attrs["chunks_computed"] == 3 and four.attrs["chunks_computed"] == 2
 
 
 def test_progress_moves_within_a_chunk():
@@ -98,7 +107,7 @@ def test_two_devices_equal_one(tmp_path):
     # two devices with one member each (chunks of 2), against one device with chunks of 4, both compiled with
     # XLA's defaults (tests/xla_flags.py)
     two = default_flags_job(tmp_path, [2], devices=2)["2"]
-    one = default_flags_job(tmp_path, [1, 4])["4"]
+    one = default_flags_job(tmp_path, [4])["4"]
     # the same trajectory for every member, the chaotic ones included (same batch_width): extrema and counts are
     # bit-identical; sums over a segment may differ in the last bit between device layouts (measured: 3.5e-16)
     for k in ("deflection_min", "drive_impacts"):

@@ -264,9 +264,10 @@ def _group_done(result) -> None:
 @functools.lru_cache(maxsize=32)
 def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, max_steps, n_dev, method=None,
                   batch_width=1):
-    """The jitted (and sharded) chunk function for one static configuration, built once per process so that
-    repeated runs with the same structure reuse the compiled code; tolerances are traced arguments. Each
-    device's members run in groups of ``batch_width`` (``lax.map`` over groups, ``vmap`` within one)."""
+    """The jitted (and sharded) function of one group for one static configuration, built once per process so that
+    repeated runs with the same structure reuse the compiled code; tolerances are traced arguments. It takes
+    ``n_dev * batch_width`` members (``vmap`` over ``batch_width`` on each device; :func:`_compute_chunk` calls it
+    once per group of a chunk); a batch of several groups per device runs them one after another (``lax.map``)."""
 
     def group_fn(group, rtol, atol):
         return jax.vmap(lambda m: member_statistics(m, m.rest_state(), transient_cycles, n_segments,
@@ -637,9 +638,13 @@ def _compute_chunk(plan: EnsemblePlan, run, place, tol, c: int) -> dict:
         return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
     members = [_build_member(plan.model, plan.setters, *plan.layout.member(i), pitch=plan.pitch, seed=plan.seed)
                for i in range(lo, hi)]
-    members += [members[-1]] * (plan.chunk_size - len(members))  # pad: same shapes, one compilation
-    out = run(place(_stack(members)), *tol)
-    return {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
+    # one call per group of batch_width members on every device: the compiled program does not depend on the chunk
+    # size (another chunk size, a partial last chunk or a resumed run with other chunks compiles nothing new), and
+    # only the last group is padded (by copies of the last member)
+    width = plan.batch_width * plan.n_dev
+    members += [members[-1]] * (-len(members) % width)
+    outs = [run(place(_stack(members[i:i + width])), *tol) for i in range(0, len(members), width)]
+    return {k: np.concatenate([np.asarray(o[k]) for o in outs])[: hi - lo] for k in outs[0]}
 
 
 def execute_ensemble(plan: EnsemblePlan):
@@ -868,13 +873,16 @@ def run_ensemble(
             ``chunk_size >= 256``); its per-member
             arithmetic is element-wise, and members of the chaotic
             paper case came out bit-identical for chunk sizes 32 and 64 (measured, not a guarantee of XLA).
-        chunk_size: members per jitted call (default: about 1/16 of the members, within ``memory_budget_mb``),
-            rounded up to whole groups of ``batch_width`` on every device; the last chunk is padded.
+        chunk_size: members per chunk, the unit of the store, the progress and a resumed run (default: about
+            1/16 of the members, within ``memory_budget_mb``), rounded up to whole groups of ``batch_width`` on
+            every device. On the diffrax path a chunk runs as one jitted call per group (``batch_width`` members on
+            each device), so the chunk size compiles nothing new; the last group is padded.
         batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A
             member's result depends on this width (XLA's vector code rounds differently from its one-member code,
-            and chaos amplifies the last bit) but not on ``chunk_size``, the device count or the process count:
-            with the same ``batch_width`` every member is bit-identical however the run is split (measured under
-            XLA's default CPU flags; the classic emitters, ``--xla_cpu_use_fusion_emitters=false``, broke it).
+            and chaos amplifies the last bit) but not on ``chunk_size`` (every chunk runs the same compiled group
+            program), the device count or the process count: with the same ``batch_width`` every member is
+            bit-identical however the run is split (device and process counts: measured under XLA's default CPU
+            flags; the classic emitters, ``--xla_cpu_use_fusion_emitters=false``, broke it).
         store: folder for the finished chunks (``chunk_00000.npz`` ...) and the final ``ensemble.nc``; a rerun
             with the same settings resumes, computing only the missing chunks. Each chunk file carries the
             settings hash, its index and member range; a file that does not prove it belongs to this run
