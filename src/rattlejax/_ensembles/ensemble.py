@@ -20,6 +20,7 @@ import os
 import socket
 import sys
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -293,6 +294,10 @@ def _chunk_runner(transient_cycles, n_segments, cycles_per_segment, n_poincare, 
 #: A default run is split into about this many chunks (so the progress bar moves, and an interruption keeps work).
 TARGET_CHUNKS = 16
 
+#: Seconds an empty (or unreadable) claim file is taken for a claim still being written before it counts as stale.
+CLAIM_WRITE_GRACE_S = 10.0
+
+
 class EnsembleInterrupted(KeyboardInterrupt):
     """Ctrl-C during :func:`run_ensemble`: every finished chunk is kept in the store (the message says where)."""
 
@@ -562,11 +567,16 @@ class _ChunkStore:
         """A claim is stale when its owner (``host:pid:thread``) is gone: on this host, a process that no longer
         exists, or a thread of this process that has finished. Another host's claim is trusted."""
         try:
-            host, pid, thread = path.read_text().rsplit(":", 2)
+            text = path.read_text()
+            age = time.time() - path.stat().st_mtime
         except FileNotFoundError:
             return True
+        try:
+            host, pid, thread = text.rsplit(":", 2)
         except ValueError:
-            return True  # not a claim we wrote (an empty or foreign file)
+            # empty or foreign: a claim is created empty and written a moment later, so a young one is being
+            # written (taking it over let two runs compute the same chunk); an old one was left half-written
+            return age > CLAIM_WRITE_GRACE_S
         if host != socket.gethostname() or not pid.isdigit() or not thread.isdigit():
             return False  # another host's claim: its owner renames the chunk in, or the wait times out
         if int(pid) == os.getpid():
@@ -649,7 +659,6 @@ def _compute_chunk(plan: EnsemblePlan, run, place, tol, c: int) -> dict:
 
 def execute_ensemble(plan: EnsemblePlan):
     """Compute (or load from the store) every chunk of ``plan`` and assemble the dataset."""
-    import time
 
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
