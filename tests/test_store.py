@@ -7,7 +7,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -192,13 +191,12 @@ def test_a_claim_of_a_dead_process_is_taken_over(tmp_path):
 def test_a_claim_being_written_is_respected_and_a_half_written_old_one_taken_over(tmp_path):
     """A claim file is created empty and its owner written a moment later: another run that read it in between
     took it for stale and computed the same chunk (two threads computed 5 of 4 chunks, seen in CI 2026-12-21)."""
-    from rattlejax._ensembles.ensemble import CLAIM_WRITE_GRACE_S, _ChunkStore
+    from rattlejax._ensembles.ensemble import _ChunkStore
 
     claim = tmp_path / "chunk_00000.claim"
     claim.write_text("")  # created, not yet written
     assert not _ChunkStore(tmp_path, "k", {}).claim(0)
-    old = time.time() - 2 * CLAIM_WRITE_GRACE_S  # left empty by a run that died between the two
-    os.utime(claim, (old, old))
+    os.utime(claim, (0, 0))  # left empty by a run that died between the two (1970: older than the grace period)
     assert _ChunkStore(tmp_path, "k", {}).claim(0)
     assert claim.read_text().count(":") == 2  # now this run's claim
 

@@ -567,16 +567,16 @@ class _ChunkStore:
         """A claim is stale when its owner (``host:pid:thread``) is gone: on this host, a process that no longer
         exists, or a thread of this process that has finished. Another host's claim is trusted."""
         try:
-            text = path.read_text()
-            age = time.time() - path.stat().st_mtime
+            host, pid, thread = path.read_text().rsplit(":", 2)
         except FileNotFoundError:
             return True
-        try:
-            host, pid, thread = text.rsplit(":", 2)
         except ValueError:
             # empty or foreign: a claim is created empty and written a moment later, so a young one is being
             # written (taking it over let two runs compute the same chunk); an old one was left half-written
-            return age > CLAIM_WRITE_GRACE_S
+            try:
+                return time.time() - path.stat().st_mtime > CLAIM_WRITE_GRACE_S
+            except FileNotFoundError:
+                return True
         if host != socket.gethostname() or not pid.isdigit() or not thread.isdigit():
             return False  # another host's claim: its owner renames the chunk in, or the wait times out
         if int(pid) == os.getpid():
