@@ -13,7 +13,14 @@ Every interval is two-sided at ``level`` (default 0.95):
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+
+
+def _stats():
+    # imported on first use: scipy.stats takes ~0.5 s to import, a quarter of what `import rattlejax` (and so
+    # every `rattlejax` command) costs on top of jax
+    from scipy import stats
+
+    return stats
 
 
 def _clean(x) -> np.ndarray:
@@ -35,7 +42,7 @@ def mean_ci(x, level: float = 0.95, *, antithetic: bool = False) -> tuple[float,
     m = float(x.mean())
     if n < 2:
         return m, np.nan, np.nan
-    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
+    half = float(_stats().t.ppf(0.5 + level / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
     return m, m - half, m + half
 
 
@@ -47,7 +54,7 @@ def variance_ci(x, level: float = 0.95) -> tuple[float, float, float]:
         return np.nan, np.nan, np.nan
     s2 = float(x.var(ddof=1))
     a = 1.0 - level
-    return s2, (n - 1) * s2 / stats.chi2.ppf(1 - a / 2, n - 1), (n - 1) * s2 / stats.chi2.ppf(a / 2, n - 1)
+    return s2, (n - 1) * s2 / _stats().chi2.ppf(1 - a / 2, n - 1), (n - 1) * s2 / _stats().chi2.ppf(a / 2, n - 1)
 
 
 def quantile_ci(x, q: float, level: float = 0.95) -> tuple[float, float, float]:
@@ -58,8 +65,8 @@ def quantile_ci(x, q: float, level: float = 0.95) -> tuple[float, float, float]:
     if n == 0:
         return np.nan, np.nan, np.nan
     a = 1.0 - level
-    lo = int(stats.binom.ppf(a / 2, n, q)) - 1
-    hi = int(stats.binom.ppf(1 - a / 2, n, q))
+    lo = int(_stats().binom.ppf(a / 2, n, q)) - 1
+    hi = int(_stats().binom.ppf(1 - a / 2, n, q))
     low = x[lo] if 0 <= lo < n else np.nan
     high = x[hi] if 0 <= hi < n else np.nan
     return float(np.quantile(x, q)), float(low), float(high)
@@ -69,7 +76,7 @@ def wilson_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float
     """``(p_hat, low, high)`` of a binomial proportion (Wilson score interval)."""
     if n == 0:
         return np.nan, np.nan, np.nan
-    z = float(stats.norm.ppf(0.5 + level / 2))
+    z = float(_stats().norm.ppf(0.5 + level / 2))
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
