@@ -27,7 +27,7 @@ rattlejax.enable_compilation_cache()
 # ``--dist loadfile`` the workers take files in collection order as they free up, so a long file collected last
 # (alphabetically test_sensitivity.py is near the end) left one worker running it alone at the end
 HEAVY_FIRST = ("test_sensitivity.py", "test_ensemble.py", "test_affine_devices.py", "test_solve_behaviour.py",
-               "test_member_engine.py", "test_driveline_engine.py", "test_lyapunov.py", "test_distributed.py",
+               "test_member_engine.py", "test_driveline_engine.py", "test_lyapunov.py",
                "test_cli_studies.py", "test_driveline_ensemble.py", "test_solve_closed_form.py",
                "test_lyapunov_driveline.py", "test_analysis.py", "test_driveline.py", "test_cli_dynamics.py",
                "test_cli.py")

@@ -1,4 +1,4 @@
-"""One process of a two-process ensemble run over jax.distributed (CPU, loopback); see test_distributed.py."""
+"""One process of a two-process ensemble run over jax.distributed (CPU, loopback); see test_ensemble.py."""
 
 import json
 import sys

@@ -43,7 +43,7 @@ PYTHON: list[tuple[str, list[tuple[str, str]]]] = [
                                            "rj.solve(model, 3, unit=\"excitation\", save=2048, save_from=2")]),
     ("store=\"my-sweep\",", [("realisations=100", "realisations=2"),
                              ("transient=10, duration=20", "transient=1, duration=1")]),
-    # one process stands in for the cluster (tests/test_distributed.py runs two over loopback)
+    # one process stands in for the cluster (tests/test_ensemble.py runs two over loopback)
     ("jax.distributed.initialize()", [
         ("jax.distributed.initialize()", "jax.distributed.initialize(\"localhost:18765\", num_processes=1, process_id=0)"),
         ("realisations=1000,", "realisations=2, transient=1, duration=1,"), ("\"/shared/my-sweep\"", "\"my-sweep\"")]),

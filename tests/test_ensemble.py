@@ -1,8 +1,10 @@
-"""Ensembles: members equal single solves, chunking and devices do not change results, failures stay local,
-realisations depend only on (seed, index), an interrupted run resumes to the uninterrupted result."""
+"""Ensembles: members equal single solves, chunking, devices and processes (two joined by jax.distributed) do not
+change results, failures stay local, realisations depend only on (seed, index), an interrupted run resumes to the
+uninterrupted result."""
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -113,6 +115,39 @@ def test_two_devices_equal_one(tmp_path):
     for k in ("deflection_min", "drive_impacts"):
         np.testing.assert_array_equal(one[k], two[k])
     np.testing.assert_allclose(one["force_rms"], two["force_rms"], rtol=1e-14, atol=0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_split_the_chunks_and_match_one_process(tmp_path):
+    """Multi-host: two processes joined by jax.distributed on loopback share the members of one ensemble."""
+    store = tmp_path / "shared"
+    store.mkdir()
+    port = str(_free_port())
+    # one device per process, XLA's default flags: compared bit for bit with a single process (tests/xla_flags.py)
+    # in chunks of 4 (the shared one-device run of test_two_devices_equal_one): a chunk is one call of the same
+    # compiled program per member, so the chunk size cannot change a member's result (see the chunk-size test)
+    env = _env(1, xla_defaults=True)
+    env["JAX_PLATFORMS"] = "cpu"
+    procs = [subprocess.Popen([sys.executable, str(HERE / "distributed_job.py"), port, str(i), str(store)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    single = default_flags_job(tmp_path, [4])["4"]
+    computed = []
+    for i in range(2):
+        got = json.loads((store / f"out{i}.json").read_text())
+        computed.append(got.pop("chunks_computed"))
+        for key in rj.STAT_NAMES:
+            np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(single[key]))
+    # both processes computed chunks: 8 members in chunks of 2 -> 4 chunk files, none left as temporaries
+    assert len(list(store.glob("chunk_*.npz"))) == 4 and computed == [2, 2]
+    assert not list(store.glob("*.tmp*"))
+    assert (store / "ensemble.nc").exists()
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(tmp_path):
