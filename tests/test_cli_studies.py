@@ -38,6 +38,41 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):
+    """``rattlejax lyapunov`` with ``[lyapunov] grid``: the map on the affine engine, a 3 x 3 grid at --quick, and
+    in every member the two exponents of Eq. 7 summing to -2 zeta (Liouville's formula, not our computation)."""
+    import xarray as xr
+
+    out = tmp_path / "map"
+    assert main(["lyapunov", "lyapunov_map", "--quick", "--no-progress", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["map"] and summary["engine"] == "affine" and summary["members"] == 9 and summary["success"]
+    with xr.open_dataset(out / "results.nc") as ds:
+        assert ds.exponents.dims == ("eta", "zeta", "exponent") and ds.exponents.shape == (3, 3, 2)
+        assert ds.attrs["engine"] == "affine"
+        zeta = ds.zeta.values[None, :]
+        np.testing.assert_allclose(ds.exponents.sum("exponent").values, -2 * zeta * np.ones((3, 1)), rtol=0,
+                                   atol=1e-10)
+        assert int(ds.chaotic.sum()) == summary["chaotic_members"]
+    assert summary["identity_sum_minus_2zeta_max_abs"] < 1e-10
+    assert (out / "lyapunov_map.png").stat().st_size > 5_000
+
+
+@pytest.mark.parametrize("override, needle", [
+    ("lyapunov.interval=0.1", "lyapunov.interval is not used with lyapunov.grid"),
+    ("lyapunov.grid={zeta_typo=[0.01]}", "zeta_typo"),
+    ("lyapunov.grid={zeta=[-0.01]}", "zeta"),
+    ("lyapunov.duration=0.1", "lyapunov.duration = 0.1 is out of range"),
+    ("lyapunov.k=3", "lyapunov.k = 3"),
+])
+def test_lyapunov_map_bad_input_is_one_line_exit_2(override, needle, tmp_path, capsys):
+    out = tmp_path / "bad"
+    assert main(["lyapunov", "lyapunov_map", "--quick", "--no-progress", "--out", str(out), "--set", override]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not out.exists()
+
+
 def test_cli_leaves_the_matplotlib_backend_alone(tmp_path):
     """The commands draw on bare Figures: the caller's backend stays what it was and no pyplot figure is left
     open (the library once forced "Agg")."""

@@ -417,7 +417,8 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
 
 
 def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
-    """Lyapunov exponents by tangent-linear propagation (QR), with the running estimate plotted."""
+    """Lyapunov exponents by tangent-linear propagation (QR), with the running estimate plotted; with ``[lyapunov]
+    grid``, a map over one or two parameters (:func:`rattlejax._cli.dynamics_commands.run_lyapunov_map`)."""
     from .._analysis.plots import _figure
     import xarray as xr
 
@@ -426,6 +427,10 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
     started = time.perf_counter()
     check_command_keys(data, "lyapunov")
     ly = data.get("lyapunov", {})
+    if "grid" in ly:  # the map form: exponents over one or two parameters
+        from .dynamics_commands import run_lyapunov_map
+
+        return run_lyapunov_map(data, model, label, out, quick=quick, progress=progress)
     settings = _solver(data)
     duration = float(ly.get("duration", 200))
     transient = float(ly.get("transient", 20))

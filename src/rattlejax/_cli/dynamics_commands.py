@@ -403,3 +403,92 @@ def _precheck_basins(model, xs, ys, kwargs) -> None:
 
 
 __all__ = ["run_basins", "run_orbits"]
+
+
+def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dict:
+    """``rattlejax lyapunov`` with ``[lyapunov] grid``: the exponents over a grid of one or two parameters
+    (:func:`rattlejax.lyapunov_map`, on the model's fast engine where it applies), a heat map (two parameters) or a
+    curve (one) of the largest exponent, and per member the Liouville check of Eq. 7 when ``k = 2``."""
+    from .._analysis.plots import _figure
+    import xarray as xr
+
+    from .._dynamics.lyapunov import _check_smooth_clutch, _map_axes, lyapunov_map, plot_lyapunov_map
+    from .._solver.affine_engine import resolve_engine
+    from .._paths import set_path
+
+    started = time.perf_counter()
+    ly = data["lyapunov"]
+    if "interval" in ly:
+        raise StudyError("lyapunov.interval is not used with lyapunov.grid: a map re-orthonormalises once per mesh "
+                         "period; remove one of them")
+    spec = ly["grid"]
+    if not 1 <= len(spec) <= 2:
+        raise StudyError(f"lyapunov.grid = {spec!r}: allowed one or two parameter paths, each with its values")
+    grid = {k: values_of(v, f"lyapunov.grid.{k}") for k, v in spec.items()}
+    settings = _solver(data)
+    duration, transient = float(ly.get("duration", 50)), float(ly.get("transient", 20))
+    if quick:
+        grid = {k: v[:: max(1, len(v) // 3)][:3] for k, v in grid.items()}
+        duration, transient = min(duration, 2.0), min(transient, 0.5)
+    k = int(ly.get("k", 1))
+    names = tuple(grid)
+    with _config():  # every grid point, the exponent count, the window and the engine: on the host
+        if k > len(model.state_names):
+            raise StudyError(f"lyapunov.k = {k} is out of range: allowed 1 <= lyapunov.k <= "
+                             f"{len(model.state_names)} (the state size)")
+        _check_smooth_clutch(model)
+        axes = _map_axes(model, None, None, grid)
+        blocks = round(duration * float(model.excitation_period) / float(model.mesh_period))
+        if blocks < 10:
+            raise StudyError(f"lyapunov.duration = {duration:g} is out of range: allowed lyapunov.duration >= "
+                             f"{10 * float(model.mesh_period / model.excitation_period):.4g} excitation periods "
+                             f"(10 blocks of one mesh period)")
+        resolve_engine(settings, [model] + [set_path(model, p, v) for p, vs in axes.items() for v in vs],
+                       engines=("affine", "driveline"))
+    n_members = int(np.prod([v.size for v in grid.values()]))
+    _check_memory(f"a Lyapunov map of {n_members} members", 8.0 * n_members * (k + 1) * len(model.state_names) * 64)
+    out = _setup(out)
+    res = lyapunov_map(model, grid=grid, duration=duration, transient=transient, unit="excitation", k=k,
+                       solver=settings)
+    exps, ok = np.asarray(res.exponents), np.asarray(res.success, bool)
+    largest = exps[..., 0]
+    dims = names + ("exponent",)
+    coords = {**grid, "exponent": np.arange(1, exps.shape[-1] + 1)}
+    ds = xr.Dataset({"exponents": (dims, exps), "stderr": (dims, np.asarray(res.stderr)), "success": (names, ok)},
+                    coords=coords,
+                    attrs={"solver": json.dumps(settings.asdict()), "engine": res.engine,
+                           "engine_reason": res.engine_reason or "", "time_unit_of_model": model.time_unit,
+                           "duration_excitation_periods": duration, "transient_excitation_periods": transient})
+    summary = {"command": "lyapunov", "map": True, "grid": {n: grid[n] for n in names}, "members": n_members,
+               "engine": res.engine, "success": bool(ok.all())}
+    # chaotic: the largest exponent above zero by more than two standard errors of its block estimate
+    se = np.asarray(res.stderr)[..., 0]
+    chaotic = ok & (largest - 2 * se > 0)
+    summary["largest_exponent"] = {"min": float(np.min(largest[ok])) if ok.any() else None,
+                                   "max": float(np.max(largest[ok])) if ok.any() else None}
+    summary["chaotic_members"] = int(chaotic.sum())
+    ds["chaotic"] = (names, chaotic)
+    zeta = _liouville_zeta(model)
+    if zeta is not None and exps.shape[-1] == 2:
+        # Liouville's formula: the two exponents of Eq. 7 (damping acting always) sum to -2 zeta, per member
+        z = np.broadcast_to(np.meshgrid(*grid.values(), indexing="ij")[names.index("zeta")] if "zeta" in names
+                            else zeta, largest.shape)
+        identity = np.where(ok, exps.sum(-1) + 2 * z, np.nan)
+        ds["identity_sum_minus_2zeta"] = (names, identity)
+        summary["identity_sum_minus_2zeta_max_abs"] = float(np.nanmax(np.abs(identity))) if ok.any() else None
+    fig, ax = _figure(figsize=(7, 5 if len(names) == 2 else 4))
+    if len(names) == 2:
+        plot_lyapunov_map(res, ax=ax, grid=grid)
+    else:
+        values = grid[names[0]]
+        ax.errorbar(values, np.where(ok, largest, np.nan), yerr=np.where(ok, 2 * se, np.nan), fmt="o-", capsize=3)
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set(xlabel=names[0], ylabel=f"largest exponent [1/{model.time_unit}]",
+               title="Largest Lyapunov exponent (> 0: chaotic; bars: 2 standard errors)")
+        if values.size > 2 and np.all(values > 0) and values.max() > 10 * values.min():
+            ax.set_xscale("log")
+    fig.savefig(out / "lyapunov_map.png", dpi=100)
+    summary["files"] = [_save_dataset(ds, out, data), "lyapunov_map.png"]
+    summary["failures"] = _failures(int((~ok).sum()), n_members,
+                                    ["a member's solve failed or gave non-finite values"])
+    return _finish(out, summary, data, label, started, settings)

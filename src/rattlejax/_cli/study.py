@@ -55,7 +55,7 @@ SCHEMA: dict[str, dict[str, tuple] | None] = {
               "cycles_per_segment": (int,), "n_poincare": (int,), "memory_budget_mb": _NUM, "batch_width": (int,)},
     "bifurcation": {"param": (str,), "values": _ANY_NUM_OR_RANGE, "mode": (str,), "transient_cycles": (int,),
                     "samples": (int,)},
-    "lyapunov": {"k": (int,), "duration": _NUM, "transient": _NUM, "interval": _NUM},
+    "lyapunov": {"k": (int,), "duration": _NUM, "transient": _NUM, "interval": _NUM, "grid": (dict,)},
     "montecarlo": {"n": (int,), "level": _NUM},
     "sensitivity": {"params": _LIST, "mode": (str,), "fd_step": _NUM, "sweep_param": (str,),
                     "sweep_values": _ANY_NUM_OR_RANGE, "design_params": _LIST, "design_bounds": _LIST,
