@@ -60,8 +60,8 @@ def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):
 
 @pytest.mark.parametrize("override, needle", [
     ("lyapunov.interval=0.1", "lyapunov.interval is not used with lyapunov.grid"),
-    ("lyapunov.grid={zeta_typo=[0.01]}", "zeta_typo"),
-    ("lyapunov.grid={zeta=[-0.01]}", "zeta"),
+    ("lyapunov.grid={zeta_typo=[0.01]}", "'zeta_typo' is not a scalar parameter"),
+    ("lyapunov.grid={zeta=[-0.01]}", "zeta = -0.01 is out of range"),
     ("lyapunov.duration=0.1", "lyapunov.duration = 0.1 is out of range"),
     ("lyapunov.k=3", "lyapunov.k = 3"),
 ])

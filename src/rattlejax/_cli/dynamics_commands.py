@@ -1,5 +1,6 @@
-"""The ``rattlejax orbits`` and ``rattlejax basins`` subcommands: periodic orbits with their Floquet multipliers
-(a parameter list, or a continued branch), and basins of attraction with the attractors' exponents. Same
+"""The ``rattlejax orbits`` and ``rattlejax basins`` subcommands and the map form of ``rattlejax lyapunov``: periodic
+orbits with their Floquet multipliers (a parameter list, or a continued branch), basins of attraction with the
+attractors' exponents, and Lyapunov exponents over a grid of one or two parameters. Same
 conventions as :mod:`rattlejax._cli.commands`: the study is checked before anything is compiled or written,
 then a dataset, PNG figures and ``summary.json`` go into the output folder."""
 
@@ -402,8 +403,6 @@ def _precheck_basins(model, xs, ys, kwargs) -> None:
         raise ValueError(f"basins.base_state must have {n} entries")
 
 
-__all__ = ["run_basins", "run_orbits"]
-
 
 def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dict:
     """``rattlejax lyapunov`` with ``[lyapunov] grid``: the exponents over a grid of one or two parameters
@@ -492,3 +491,6 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     summary["failures"] = _failures(int((~ok).sum()), n_members,
                                     ["a member's solve failed or gave non-finite values"])
     return _finish(out, summary, data, label, started, settings)
+
+
+__all__ = ["run_basins", "run_lyapunov_map", "run_orbits"]
