@@ -126,6 +126,28 @@ def test_reference_lines_of_the_paper_case():
     assert d["mesh"] == pytest.approx(360.0) and d["E1"] == pytest.approx(30.0) and d["mode1"] == pytest.approx(10.0, rel=1e-3)
 
 
+def test_exponent_map_centres_each_cell_on_its_values_in_any_order():
+    """Unsorted grid values (matplotlib's "nearest" shading misplaced cells and dropped a row) and a one-value axis
+    (it drew nothing): each cell holds its own member, centred on its own values."""
+    from matplotlib.figure import Figure
+
+    lam = np.array([[1.0, 2.0], [3.0, 4.0]])
+    ax = Figure().subplots()
+    rj.plot_exponent_map(lam, np.ones((2, 2), bool), [2.0, 1.0], [1e-2, 1e-3], ax=ax, marked=lam > 3.5)
+    mesh = ax.collections[0]
+    # rows eta = 1, 2 and columns zeta = 1e-3, 1e-2 after sorting
+    np.testing.assert_array_equal(np.asarray(mesh.get_array()).reshape(2, 2), [[4.0, 3.0], [2.0, 1.0]])
+    corners = mesh.get_coordinates()  # (rows + 1, cols + 1, 2): cell edges, geometric midpoints on the log axis
+    np.testing.assert_allclose(corners[0, :, 0], [1e-3 / np.sqrt(10), np.sqrt(1e-5), 1e-2 * np.sqrt(10)])
+    np.testing.assert_allclose(corners[:, 0, 1], [0.5, 1.5, 2.5])
+    dots = ax.lines[0].get_xydata()
+    np.testing.assert_array_equal(dots, [[1e-3, 1.0]])  # the marked member (lam = 4) at its own values
+    ax = Figure().subplots()
+    rj.plot_exponent_map([[0.5]], [[True]], [4.0], [1e-2], ax=ax)
+    corners = ax.collections[0].get_coordinates()
+    assert corners[0, 1, 0] > corners[0, 0, 0] and corners[1, 0, 1] > corners[0, 0, 1]  # a cell, not a line
+
+
 def test_plot_functions_draw_on_the_given_axes_and_never_switch_the_backend(tmp_path):
     import matplotlib
     from matplotlib.figure import Figure

@@ -64,12 +64,29 @@ def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):
     ("lyapunov.grid={zeta=[-0.01]}", "zeta = -0.01 is out of range"),
     ("lyapunov.duration=0.1", "lyapunov.duration = 0.1 is out of range"),
     ("lyapunov.k=3", "lyapunov.k = 3"),
+    ("lyapunov.grid={eta={start=1.0, stop=2.0, num=1000}, zeta={start=0.01, stop=0.02, num=1000}}",
+     "lyapunov.grid has 1e+06 members: allowed at most 100000"),
+    ('lyapunov.grid={stiffness={width=[0.1]}}', 'a dotted parameter path must be quoted in TOML, e.g. "stiffness.width"'),
 ])
 def test_lyapunov_map_bad_input_is_one_line_exit_2(override, needle, tmp_path, capsys):
     out = tmp_path / "bad"
-    assert main(["lyapunov", "lyapunov_map", "--quick", "--no-progress", "--out", str(out), "--set", override]) == 2
+    # not --quick: it would cut the large grid to 3 x 3 before the member count is checked
+    assert main(["lyapunov", "lyapunov_map", "--no-progress", "--out", str(out), "--set", override]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
+    assert not out.exists()
+
+
+def test_lyapunov_map_over_a_clutch_rate_width_refuses_an_exact_member(tmp_path, capsys):
+    """Every grid value is checked before anything is written: a rate_width of 0 (the exact friction sign, whose
+    tangent drops the friction jump) among the values, not only on the base model."""
+    study = tmp_path / "map.toml"
+    study.write_text('[model]\ntype = "driveline3dof"\n[lyapunov]\ngrid = { "clutch.rate_width" = [0.0, 0.1] }\n'
+                     "duration = 5\n")
+    out = tmp_path / "out"
+    assert main(["lyapunov", str(study), "--no-progress", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "rate_width = 0" in err, err
     assert not out.exists()
 
 

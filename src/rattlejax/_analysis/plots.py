@@ -178,23 +178,48 @@ def plot_regime_map(rm, path=None, axes=None):
     return fig
 
 
+def cell_edges(values, log: bool) -> np.ndarray:
+    """Edges ``(n + 1,)`` of the cells centred on the sorted grid ``values`` ``(n,)``: midpoints between neighbours
+    (geometric where ``log``), the outer ones mirrored; a single value gets a cell of +-10 % (+-0.5 at zero)."""
+    values = np.asarray(values, dtype=float)
+    v = np.log(values) if log else values
+    if v.size == 1:
+        return values * np.array([0.9, 1.1]) if log or values[0] != 0 else np.array([-0.5, 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    edges = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    return np.exp(edges) if log else edges
+
+
 def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None, *, row_label: str = "backlash eta [x_st]",
-                      col_label: str = "damping ratio zeta", col_log: bool = True, unit: str = "per unit t*"):
+                      col_label: str = "damping ratio zeta", col_log: bool = True, unit: str = "per unit t*",
+                      marked=None):
     """Heat map of the largest Lyapunov exponent ``largest`` (shape ``(len(eta), len(zeta))``, per unit ``t*``)
     over backlash ``eta`` (rows) and damping ``zeta`` (columns, log-scaled axis), diverging around 0 (> 0:
     chaotic); members with ``success`` False are left blank. ``row_label``, ``col_label``, ``col_log`` and
-    ``unit`` name other axes (a driveline's parameters, exponents in 1/s). Returns the axes (saved to ``path``
-    when given, without pyplot)."""
-    lam = np.asarray(largest)
-    ok = np.asarray(success)
+    ``unit`` name other axes (a driveline's parameters, exponents in 1/s); ``marked`` (bool, the shape of
+    ``largest``) puts a dot on cells, e.g. those chaotic beyond their standard errors. Grid values in any order:
+    each cell is drawn centred on its own value (midpoints between neighbours, geometric on a log axis). Returns
+    the axes (saved to ``path`` when given, without pyplot)."""
+    lam = np.asarray(largest, dtype=float)
+    ok = np.asarray(success, dtype=bool)
+    rows, cols = np.asarray(eta, dtype=float), np.asarray(zeta, dtype=float)
+    col_log = bool(col_log and np.all(cols > 0))
+    ir, ic = np.argsort(rows), np.argsort(cols)
     ax = _axes(ax, (7, 5), path)
     lim = np.nanmax(np.abs(lam[ok])) if ok.any() else 1.0
-    data = np.where(ok, lam, np.nan)
-    mesh = ax.pcolormesh(np.asarray(zeta), np.asarray(eta), data, cmap="RdBu_r", vmin=-lim, vmax=lim, shading="nearest")
+    lim = lim if lim > 0 else 1.0
+    data = np.where(ok, lam, np.nan)[np.ix_(ir, ic)]
+    mesh = ax.pcolormesh(cell_edges(cols[ic], col_log), cell_edges(rows[ir], False), data, cmap="RdBu_r",
+                         vmin=-lim, vmax=lim, shading="flat")
+    label = "lambda_1 (> 0: chaotic)"
+    if marked is not None:
+        r, c = np.nonzero(np.asarray(marked, dtype=bool) & ok)
+        ax.plot(cols[c], rows[r], "k.", ms=4)
+        label = "lambda_1 (dots: > 0 by 2 standard errors)"
     if col_log:
         ax.set_xscale("log")
     ax.set(xlabel=col_label, ylabel=row_label, title=f"Largest Lyapunov exponent ({unit})")
-    ax.figure.colorbar(mesh, ax=ax, label="lambda_1 (> 0: chaotic)")
+    ax.figure.colorbar(mesh, ax=ax, label=label)
     if path is not None:
         ax.figure.savefig(path, dpi=110)
     return ax

@@ -272,14 +272,10 @@ def _ensemble_failures(ds) -> dict | None:
 
 
 def _cell_edges(values, log: bool):
-    """Edges ``(n + 1,)`` of the cells centred on the sorted grid ``values`` ``(n,)``: midpoints between neighbours
-    (geometric where ``log``), the outer ones mirrored; a single value gets a cell of +-10 %."""
-    v = np.log(values) if log else np.asarray(values, dtype=float)
-    if v.size == 1:
-        return np.asarray(values, dtype=float) * np.array([0.9, 1.1]) if log or values[0] != 0 else np.array([-0.5, 0.5])
-    mid = 0.5 * (v[1:] + v[:-1])
-    edges = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
-    return np.exp(edges) if log else edges
+    """:func:`rattlejax._analysis.plots.cell_edges` (the sweep figure's cells)."""
+    from .._analysis.plots import cell_edges
+
+    return cell_edges(values, log)
 
 
 def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:

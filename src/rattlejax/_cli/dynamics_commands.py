@@ -404,6 +404,10 @@ def _precheck_basins(model, xs, ys, kwargs) -> None:
 
 
 
+#: the largest Lyapunov map a study may ask for (every point is validated on the host first; ~1e-4 s each)
+MAX_MAP_MEMBERS = 100_000
+
+
 def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dict:
     """``rattlejax lyapunov`` with ``[lyapunov] grid``: the exponents over a grid of one or two parameters
     (:func:`rattlejax.lyapunov_map`, on the model's fast engine where it applies), a heat map (two parameters) or a
@@ -426,26 +430,31 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     grid = {k: values_of(v, f"lyapunov.grid.{k}") for k, v in spec.items()}
     settings = _solver(data)
     duration, transient = float(ly.get("duration", 50)), float(ly.get("transient", 20))
-    if quick:
-        grid = {k: v[:: max(1, len(v) // 3)][:3] for k, v in grid.items()}
+    if quick:  # three values per path, its first, middle and last
+        grid = {k: v[np.unique(np.round(np.linspace(0, v.size - 1, min(3, v.size))).astype(int))]
+                for k, v in grid.items()}
         duration, transient = min(duration, 2.0), min(transient, 0.5)
     k = int(ly.get("k", 1))
     names = tuple(grid)
+    n_members = int(np.prod([float(v.size) for v in grid.values()]))
+    if n_members > MAX_MAP_MEMBERS:
+        raise StudyError(f"lyapunov.grid has {n_members:.4g} members: allowed at most {MAX_MAP_MEMBERS} (every grid "
+                         f"point is checked on the host before compiling); split the map into several studies")
+    _check_memory(f"a Lyapunov map of {n_members} members", 8.0 * n_members * (k + 1) * len(model.state_names) * 64)
     with _config():  # every grid point, the exponent count, the window and the engine: on the host
         if k > len(model.state_names):
             raise StudyError(f"lyapunov.k = {k} is out of range: allowed 1 <= lyapunov.k <= "
                              f"{len(model.state_names)} (the state size)")
-        _check_smooth_clutch(model)
         axes = _map_axes(model, None, None, grid)
         blocks = round(duration * float(model.excitation_period) / float(model.mesh_period))
         if blocks < 10:
             raise StudyError(f"lyapunov.duration = {duration:g} is out of range: allowed lyapunov.duration >= "
                              f"{10 * float(model.mesh_period / model.excitation_period):.4g} excitation periods "
                              f"(10 blocks of one mesh period)")
-        resolve_engine(settings, [model] + [set_path(model, p, v) for p, vs in axes.items() for v in vs],
-                       engines=("affine", "driveline"))
-    n_members = int(np.prod([v.size for v in grid.values()]))
-    _check_memory(f"a Lyapunov map of {n_members} members", 8.0 * n_members * (k + 1) * len(model.state_names) * 64)
+        candidates = [model] + [set_path(model, p, v) for p, vs in axes.items() for v in vs]
+        for candidate in candidates:  # a grid over a clutch's rate_width must keep every member smooth
+            _check_smooth_clutch(candidate)
+        resolve_engine(settings, candidates, engines=("affine", "driveline"))
     out = _setup(out)
     res = lyapunov_map(model, grid=grid, duration=duration, transient=transient, unit="excitation", k=k,
                        solver=settings)
@@ -453,7 +462,11 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     largest = exps[..., 0]
     dims = names + ("exponent",)
     coords = {**grid, "exponent": np.arange(1, exps.shape[-1] + 1)}
-    ds = xr.Dataset({"exponents": (dims, exps), "stderr": (dims, np.asarray(res.stderr)), "success": (names, ok)},
+    rate = f"1/{model.time_unit}"
+    ds = xr.Dataset({"exponents": (dims, exps, {"units": rate, "long_name": "Lyapunov exponents (largest first)"}),
+                     "stderr": (dims, np.asarray(res.stderr), {"units": rate,
+                                                               "long_name": "standard error of the block means"}),
+                     "success": (names, ok, {"long_name": "the member's solve succeeded"})},
                     coords=coords,
                     attrs={"solver": json.dumps(settings.asdict()), "engine": res.engine,
                            "engine_reason": res.engine_reason or "", "time_unit_of_model": model.time_unit,
@@ -466,14 +479,15 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     summary["largest_exponent"] = {"min": float(np.min(largest[ok])) if ok.any() else None,
                                    "max": float(np.max(largest[ok])) if ok.any() else None}
     summary["chaotic_members"] = int(chaotic.sum())
-    ds["chaotic"] = (names, chaotic)
+    ds["chaotic"] = (names, chaotic, {"long_name": "largest exponent > 0 by more than 2 standard errors"})
     zeta = _liouville_zeta(model)
     if zeta is not None and exps.shape[-1] == 2:
         # Liouville's formula: the two exponents of Eq. 7 (damping acting always) sum to -2 zeta, per member
         z = np.broadcast_to(np.meshgrid(*grid.values(), indexing="ij")[names.index("zeta")] if "zeta" in names
                             else zeta, largest.shape)
         identity = np.where(ok, exps.sum(-1) + 2 * z, np.nan)
-        ds["identity_sum_minus_2zeta"] = (names, identity)
+        ds["identity_sum_minus_2zeta"] = (names, identity, {"units": rate, "long_name": "sum of the exponents + 2 "
+                                                            "zeta (Liouville: zero)"})
         summary["identity_sum_minus_2zeta_max_abs"] = float(np.nanmax(np.abs(identity))) if ok.any() else None
     fig, ax = _figure(figsize=(7, 5 if len(names) == 2 else 4))
     if len(names) == 2:

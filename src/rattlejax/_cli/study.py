@@ -283,7 +283,11 @@ def values_of(spec, name: str, *, distinct: bool = True) -> np.ndarray:
     if isinstance(spec, dict):
         unknown = set(spec) - {"start", "stop", "num", "log"}
         if unknown or not {"start", "stop", "num"} <= set(spec):
-            raise StudyError(f"{name} = {spec!r}: a range needs start, stop, num (and optionally log = true)")
+            # TOML reads an unquoted dotted key (clutch.hysteresis = [...]) as a nested table
+            hint = (f"; a dotted parameter path must be quoted in TOML, e.g. \"{name.rsplit('.', 1)[-1]}."
+                    f"{next(iter(spec))}\" = [...]" if spec and all(isinstance(v, (list, dict)) for v in spec.values())
+                    else "")
+            raise StudyError(f"{name} = {spec!r}: a range needs start, stop, num (and optionally log = true){hint}")
         for key in ("start", "stop"):
             if isinstance(spec[key], bool) or not isinstance(spec[key], _NUM) or not math.isfinite(spec[key]):
                 raise StudyError(f"{name}.{key} = {spec[key]!r} is out of range: allowed a finite number")

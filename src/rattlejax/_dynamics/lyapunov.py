@@ -400,7 +400,6 @@ def lyapunov_map(
     paths, values = tuple(axes), tuple(axes.values())
     check_choice("unit", unit, ("time", "mesh", "excitation"))
     k = check_int("k", k, lower=1, upper=len(model.state_names))
-    _check_smooth_clutch(model)
     scale = model.time_scale(unit)
     duration = finite_float("duration", duration) * scale
     transient = finite_float("transient", transient) * scale
@@ -411,7 +410,10 @@ def lyapunov_map(
     n_intervals = int(round(duration / interval))
     if n_intervals < n_blocks:
         raise ValueError(f"duration covers {n_intervals} mesh periods, fewer than n_blocks = {n_blocks}")
+    # each grid value on the base model: a grid over a clutch's rate_width must keep every member smooth
     candidates = [model] + [set_path(model, p, v) for p, vs in axes.items() for v in vs]
+    for candidate in candidates:
+        _check_smooth_clutch(candidate)
     engine, reason = resolve_engine(settings, candidates, engines=("affine", "driveline"))
     if engine != "diffrax" and settings.engine == "auto" and max_steps_per_interval is not None:
         engine, reason = "diffrax", f"max_steps_per_interval = {max_steps_per_interval} is a diffrax step limit"
@@ -453,15 +455,18 @@ def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax
     """Heat map of the largest exponent of a :func:`lyapunov_map` result: over ``eta x zeta`` (log-scaled zeta
     axis, per unit ``t*``), or over the two paths of the ``grid`` the map was run on (rows the first path,
     columns the second, log-scaled when its values are positive and span more than a factor of 10; exponents in
-    the model's time unit, 1/s for a driveline). Members that failed are left blank (NaN). Returns the matplotlib
-    axes (drawn by :func:`rattlejax.plot_exponent_map`)."""
+    the model's time unit, 1/s for a driveline). Members that failed are left blank (NaN); a dot marks the members
+    whose largest exponent is above zero by more than two standard errors. Returns the matplotlib axes (drawn by
+    :func:`rattlejax.plot_exponent_map`)."""
     largest, ok = np.asarray(result.exponents[..., 0]), np.asarray(result.success)
+    # significant chaos: above zero by more than two standard errors of the block estimate
+    marked = largest - 2 * np.asarray(result.stderr[..., 0]) > 0
     if grid is None:
-        return plot_exponent_map(largest, ok, eta, zeta, path=path, ax=ax)
+        return plot_exponent_map(largest, ok, eta, zeta, path=path, ax=ax, marked=marked)
     if not isinstance(grid, Mapping) or len(grid) != 2:
         raise ValueError(f"grid = {grid!r}: a map over two parameter paths can be drawn (one axis per path)")
     (rows, r_values), (cols, c_values) = ((p, np.asarray(v, dtype=float)) for p, v in grid.items())
     col_log = bool(np.all(c_values > 0) and c_values.max() > 10 * c_values.min())
     unit = "1/s" if result.engine == "driveline" else "per model time unit"
     return plot_exponent_map(largest, ok, r_values, c_values, path=path, ax=ax, row_label=rows, col_label=cols,
-                             col_log=col_log, unit=unit)
+                             col_log=col_log, unit=unit, marked=marked)
