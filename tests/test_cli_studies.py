@@ -210,7 +210,7 @@ def test_every_builtin_study_validates():
 def test_sweep_figure_cells_are_centred_on_the_grid_values():
     """A log grid gets geometric cell edges (each value the geometric mean of its cell's edges), a linear grid
     arithmetic ones."""
-    from rattlejax._cli.commands import _cell_edges
+    from rattlejax._analysis.plots import cell_edges as _cell_edges
 
     edges = _cell_edges(np.array([0.05, 0.5, 5.0]), True)
     np.testing.assert_allclose(np.sqrt(edges[:-1] * edges[1:]), [0.05, 0.5, 5.0], rtol=1e-12)

@@ -107,9 +107,9 @@ def _log_spaced(values) -> bool:
 
 def _grid_axes(ax, rm) -> None:
     """Log axes for the log-spaced parameters of a regime map (horizontal ``y_param``, vertical ``x_param``)."""
-    if _log_spaced(rm.y_values):
+    if _log_spaced(np.sort(rm.y_values)):
         ax.set_xscale("log")
-    if _log_spaced(rm.x_values):
+    if _log_spaced(np.sort(rm.x_values)):
         ax.set_yscale("log")
 
 
@@ -136,7 +136,8 @@ def plot_impact_class(rm, ax=None, *, path=None, title: str = "impact class", xl
     n = len(IMPACT_CLASSES)
     cmap = matplotlib.colormaps["viridis"].resampled(n)
     data = np.where(rm.success, np.asarray(rm.impact_class, dtype=float), np.nan)
-    m = ax.pcolormesh(rm.y_values, rm.x_values, data, shading="nearest", cmap=cmap, vmin=-0.5, vmax=n - 0.5)
+    m = _cells(ax, rm.y_values, rm.x_values, data, col_log=_log_spaced(np.sort(rm.y_values)),
+               row_log=_log_spaced(np.sort(rm.x_values)), cmap=cmap, vmin=-0.5, vmax=n - 0.5)
     _grid_axes(ax, rm)
     ax.set(xlabel=rm.y_param if xlabel is None else xlabel, ylabel=rm.x_param if ylabel is None else ylabel,
            title=title)
@@ -169,7 +170,8 @@ def plot_regime_map(rm, path=None, axes=None):
         (axes[1], rm.period, "period [mesh periods] (0 = aperiodic)", "tab20"),
         (axes[2], rm.rms_force, "RMS dynamic force", "magma"),
     ):
-        m = ax.pcolormesh(rm.y_values, rm.x_values, np.where(rm.success, data, np.nan), shading="nearest", cmap=cmap)
+        m = _cells(ax, rm.y_values, rm.x_values, np.where(rm.success, data, np.nan),
+                   col_log=_log_spaced(np.sort(rm.y_values)), row_log=_log_spaced(np.sort(rm.x_values)), cmap=cmap)
         _grid_axes(ax, rm)
         ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title=title)
         fig.colorbar(m, ax=ax)
@@ -190,6 +192,16 @@ def cell_edges(values, log: bool) -> np.ndarray:
     return np.exp(edges) if log else edges
 
 
+def _cells(ax, cols, rows, data, *, col_log: bool = False, row_log: bool = False, **kwargs):
+    """``pcolormesh`` of ``data`` ``(len(rows), len(cols))`` with every cell centred on its own column and row value,
+    whatever their order (matplotlib's ``"nearest"`` shading misplaces cells of unsorted values and draws nothing
+    for a single one) and with geometric midpoints on a log axis."""
+    cols, rows = np.asarray(cols, dtype=float), np.asarray(rows, dtype=float)
+    ic, ir = np.argsort(cols, kind="stable"), np.argsort(rows, kind="stable")
+    return ax.pcolormesh(cell_edges(cols[ic], col_log), cell_edges(rows[ir], row_log),
+                         np.asarray(data, dtype=float)[np.ix_(ir, ic)], shading="flat", **kwargs)
+
+
 def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None, *, row_label: str = "backlash eta [x_st]",
                       col_label: str = "damping ratio zeta", col_log: bool = True, unit: str = "per unit t*",
                       marked=None):
@@ -204,13 +216,10 @@ def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None, *, row_la
     ok = np.asarray(success, dtype=bool)
     rows, cols = np.asarray(eta, dtype=float), np.asarray(zeta, dtype=float)
     col_log = bool(col_log and np.all(cols > 0))
-    ir, ic = np.argsort(rows), np.argsort(cols)
     ax = _axes(ax, (7, 5), path)
     lim = np.nanmax(np.abs(lam[ok])) if ok.any() else 1.0
     lim = lim if lim > 0 else 1.0
-    data = np.where(ok, lam, np.nan)[np.ix_(ir, ic)]
-    mesh = ax.pcolormesh(cell_edges(cols[ic], col_log), cell_edges(rows[ir], False), data, cmap="RdBu_r",
-                         vmin=-lim, vmax=lim, shading="flat")
+    mesh = _cells(ax, cols, rows, np.where(ok, lam, np.nan), col_log=col_log, cmap="RdBu_r", vmin=-lim, vmax=lim)
     label = "lambda_1 (> 0: chaotic)"
     if marked is not None:
         r, c = np.nonzero(np.asarray(marked, dtype=bool) & ok)
@@ -309,7 +318,7 @@ def plot_basin_map(x_values, y_values, label, names, fractions, xlabel: str, yla
     n = max(len(names), 1)
     colours = matplotlib.colormaps["tab10"](np.arange(n) % 10)
     cmap = ListedColormap(np.vstack([[0.6, 0.6, 0.6, 1.0], colours]))
-    ax.pcolormesh(x_values, y_values, np.asarray(label).T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5, shading="nearest")
+    _cells(ax, x_values, y_values, np.asarray(label).T + 1, cmap=cmap, vmin=-0.5, vmax=n + 0.5)
     for name, fraction, c in zip(names, fractions, colours):
         ax.plot([], [], "s", color=c, label=f"{name} ({100 * fraction:.1f} %)")
     ax.set(xlabel=xlabel, ylabel=ylabel, title=title)

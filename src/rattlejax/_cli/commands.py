@@ -271,16 +271,9 @@ def _ensemble_failures(ds) -> dict | None:
     return _failures(int(ds.attrs["failed_members"]), int(ds.success.size), failure_reasons(ds))
 
 
-def _cell_edges(values, log: bool):
-    """:func:`rattlejax._analysis.plots.cell_edges` (the sweep figure's cells)."""
-    from .._analysis.plots import cell_edges
-
-    return cell_edges(values, log)
-
-
 def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     """An ensemble: the cartesian grid of ``[sweep] grid`` times ``realisations`` pitch realisations."""
-    from .._analysis.plots import _figure
+    from .._analysis.plots import _cells, _figure
 
     from .._ensembles.ensemble import execute_ensemble, plan_ensemble
 
@@ -331,10 +324,10 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
         for extra in names[2:]:
             s2 = s2.mean(extra)
         logs = [log_axis(np.asarray(grid[n])) for n in names[:2]]
-        # cell edges midway between grid values, geometric on a log axis (matplotlib's "auto" shading takes
-        # arithmetic midpoints, which squeezes the first cell of a log axis)
-        im = ax.pcolormesh(_cell_edges(np.asarray(s2[names[1]]), logs[1]), _cell_edges(np.asarray(s2[names[0]]), logs[0]),
-                           np.asarray(s2), shading="flat")
+        # cells centred on their grid values in any order, geometric midpoints on a log axis (matplotlib's "auto"
+        # shading takes arithmetic midpoints, which squeezes the first cell of a log axis)
+        im = _cells(ax, np.asarray(s2[names[1]]), np.asarray(s2[names[0]]), np.asarray(s2), col_log=logs[1],
+                    row_log=logs[0])
         fig.colorbar(im, ax=ax, label=force_label)
         ax.set(xlabel=names[1], ylabel=names[0], title="Sweep")
         if logs[1]:
