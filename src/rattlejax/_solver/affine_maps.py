@@ -20,8 +20,8 @@ derivatives), of a degree ``D`` chosen so that the truncation is below 1e-17, an
 interval. The node values at ``theta = 1`` are the step's affine maps (about 1e-15 relative). Besides the maps:
 
 - the values of ``A, B, P`` at ``K`` equally spaced interior *detection nodes*, and ``rho_coarse``: bounds on how
-  far each of ``A, B, P`` departs from its piecewise-linear interpolant through those nodes (sampled densely, times
-  a safety factor), so that ``|w - L[w]| <= |w0| rho_A + |w0'| rho_B + rho_P`` for any member;
+  far each of ``A, B, P`` departs from its piecewise-linear interpolant through those nodes (from the Taylor
+  coefficients, :func:`chord_bounds`: provable, not sampled), so that ``|w - L[w]| <= |w0| rho_A + |w0'| rho_B + rho_P`` for any member;
 - the same bound ``rho_fine`` for the ``M`` node intervals, and for the time derivatives on them, used when a
   crossing is searched for.
 
@@ -45,10 +45,22 @@ import math
 
 import numpy as np
 
-#: safety factor on the sampled interpolation-residual bounds
-RHO_SAFETY = 1.5
-#: samples per node interval when bounding the residuals
-RHO_SAMPLES = 8
+
+def interpolation_weights(degree: int) -> np.ndarray:
+    """``mu_n = max_{0 <= phi <= 1} (phi - phi^n) = (n - 1) n^(-n / (n - 1))`` for ``n = 2 .. degree``: ``sum_n |c_n|
+    mu_n`` bounds how far ``sum_n c_n phi^n`` departs from its chord on ``[0, 1]``."""
+    n = np.arange(2, degree + 1, dtype=np.float64)
+    return (n - 1.0) * n ** (-n / (n - 1.0))
+
+
+def chord_bounds(coefficients) -> np.ndarray:
+    """Bounds ``(...)`` on ``max |w(phi) - [(1 - phi) w(0) + phi w(1)]|`` over ``[0, 1]`` of the polynomials with
+    ``coefficients`` ``(..., D + 1)`` in ``phi``: ``w - chord = sum_{n >= 2} c_n (phi^n - phi)``, so ``sum_n |c_n|
+    mu_n`` (:func:`interpolation_weights`; exact for a parabola), widened by 1e-9 relative and 1e-15 for the
+    rounding of the sums, which the bound does not cover."""
+    c = np.asarray(coefficients, dtype=np.float64)
+    mu = interpolation_weights(c.shape[-1] - 1)
+    return (np.abs(c[..., 2:]) * mu).sum(-1) * (1 + 1e-9) + 1e-15
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,30 +234,23 @@ def affine_tables(grid: StepGrid, zeta: float, mean: float, amps, omegas, phases
     maps = nodes_arr[..., M]
     stride = M // (K + 1)
     detect = node_val[..., stride:M:stride]  # (T, 2, 3, K)
-    # residual bounds, sampled on every node interval
-    phi = np.arange(RHO_SAMPLES) / RHO_SAMPLES
-    powers = phi[:, None] ** np.arange(D + 1)  # (S, D+1)
-    samp = np.einsum("tfjsd,pd->tfsjp", local, powers)  # (T, 2, 3, M, S)
-    left, right = node_val[..., :-1, None], node_val[..., 1:, None]
-    fine = samp - ((1 - phi) * left + phi * right)
-    rho_fine = RHO_SAFETY * np.abs(fine).max(axis=(-1, -2)) + 1e-15
-    # the same bound for the time derivatives A_t, B_t, P_t: an interval on which the distance to a boundary is
-    # provably monotone cannot hide a crossing, whatever its nodes' distance (fewer grazing checks after a
-    # crossing, where the member starts on the boundary)
-    dpowers = np.zeros_like(powers)
-    dpowers[:, 1:] = np.arange(1, D + 1) * phi[:, None] ** np.arange(D)
-    dsamp = np.einsum("tfjsd,pd->tfsjp", local, dpowers) / hl[:, None, None, None, None]
-    dleft, dright = node_der[..., :-1, None], node_der[..., 1:, None]
-    dfine = dsamp - ((1 - phi) * dleft + phi * dright)
-    rho_fine = np.concatenate([rho_fine, RHO_SAFETY * np.abs(dfine).max(axis=(-1, -2)) + 1e-15], axis=-1)
-    theta = (np.arange(M)[:, None] + phi[None, :]) / M  # (M, S)
-    cq = np.minimum((theta * (K + 1)).astype(int), K)
-    psi = theta * (K + 1) - cq
-    coarse_nodes = node_val[..., ::stride]  # (T, 2, 3, K + 2)
-    lin = (1 - psi) * coarse_nodes[..., cq] + psi * coarse_nodes[..., cq + 1]
-    rho_coarse = RHO_SAFETY * np.abs(samp - lin).max(axis=(-1, -2)) + 1e-15
+    # residual bounds from the coefficients (chord_bounds), per node interval (T, 2, 3, M): of the values, and of the
+    # time derivatives (an interval on which the distance to a boundary is provably monotone cannot hide a
+    # crossing, whatever its nodes' distance: fewer grazing checks after a crossing, where the member starts on
+    # the boundary), whose series in phi has coefficients (n + 1) c_{n+1} / h
+    per_interval = np.moveaxis(chord_bounds(local), 2, -1)
+    dlocal = local[..., 1:] * np.arange(1, D + 1) / hl[:, None, None, None, None]
+    rho_fine = np.concatenate([per_interval.max(-1), np.moveaxis(chord_bounds(dlocal), 2, -1).max(-1)], axis=-1)
+    # the coarse line through every stride-th node departs from the function by at most the fine interpolant's
+    # departure from it (linear between nodes, so largest at a node) plus the largest fine bound of its intervals
+    psi = np.arange(stride + 1) / stride
+    groups = node_val[..., :M].reshape(node_val.shape[:-1] + (K + 1, stride))
+    coarse_grid = np.concatenate([groups, node_val[..., stride::stride][..., None]], -1)  # (T, 2, 3, K+1, stride+1)
+    lin = (1 - psi) * coarse_grid[..., :1] + psi * coarse_grid[..., -1:]
+    dev = np.abs(coarse_grid - lin).max(-1) + per_interval.reshape(per_interval.shape[:-1] + (K + 1, stride)).max(-1)
+    rho_coarse = dev.max(-1) * (1 + 1e-9) + 1e-15
     return AffineTables(maps, detect, rho_coarse, nodes_arr, local, rho_fine, D)
 
 
-__all__ = ["AffineTables", "StepGrid", "affine_tables", "cycle_grid", "grid_from_points", "kink_phases", "step_grid",
-           "taylor_degree"]
+__all__ = ["AffineTables", "StepGrid", "affine_tables", "chord_bounds", "cycle_grid", "grid_from_points",
+           "interpolation_weights", "kink_phases", "step_grid", "taylor_degree"]

@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .affine_maps import grid_from_points, kink_phases, taylor_degree
+from .affine_maps import grid_from_points, interpolation_weights, kink_phases, taylor_degree
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,13 +105,6 @@ def forcing_taylor(amp, alpha, om, H, degree):
         terms.append(p * cyc[n % 4] / fact[n])
         p = p * x
     return jnp.stack(terms, -1)
-
-
-def interpolation_weights(degree: int) -> np.ndarray:
-    """``mu_n = max_{0 <= phi <= 1} (phi - phi^n) = (n - 1) n^(-n / (n - 1))`` for ``n = 2 .. degree``: ``sum_n |c_n|
-    mu_n`` bounds how far ``sum_n c_n phi^n`` departs from its chord on ``[0, 1]``."""
-    n = np.arange(2, degree + 1, dtype=np.float64)
-    return (n - 1.0) * n ** (-n / (n - 1.0))
 
 
 @functools.partial(jax.jit, static_argnames=("nodes", "detect_nodes", "degree"))
