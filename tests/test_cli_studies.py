@@ -67,6 +67,7 @@ def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):
     ("lyapunov.grid={eta={start=1.0, stop=2.0, num=1000}, zeta={start=0.01, stop=0.02, num=1000}}",
      "lyapunov.grid has 1e+06 members: allowed at most 100000"),
     ('lyapunov.grid={stiffness={width=[0.1]}}', 'a dotted parameter path must be quoted in TOML, e.g. "stiffness.width"'),
+    ("parameters.zeta=0.5", "lyapunov.grid.zeta and parameters.zeta both set 'zeta'"),
 ])
 def test_lyapunov_map_bad_input_is_one_line_exit_2(override, needle, tmp_path, capsys):
     out = tmp_path / "bad"

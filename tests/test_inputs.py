@@ -48,6 +48,7 @@ BAD = [
     ("sweep", "sweep.grid.eta={start=1.0, stop=2.0, num=0}", ("sweep.grid.eta.num = 0", "1 <= sweep.grid.eta.num")),
     ("sweep", "sweep.grid.eta=[4.0, 8.0, 4.0]", ("sweep.grid.eta", "repeats 4", "distinct")),
     ("sweep", "sweep.n_poincare=-1", ("sweep.n_poincare = -1", ">= 0")),
+    ("sweep", "parameters.eta=5.0", ("sweep.grid.eta and parameters.eta both set 'eta'", "remove one")),
     ("sweep", "sweep.memory_budget_mb=nan", ("sweep.memory_budget_mb = nan", "> 0")),
     ("sweep", "pitch.seed=9223372036854775808", ("pitch.seed = 9223372036854775808", "<= 9.22337e+18")),
     ("sweep", "sweep.realisations=10000000", ("needs about", "GiB")),

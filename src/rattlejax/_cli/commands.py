@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import StudyError, build_sampler, check_command_keys, values_of
+from .study import StudyError, build_sampler, check_command_keys, check_grid_against_parameters, values_of
 
 
 #: exit code of a run whose members (or solves) failed: results are written, but they are not all results
@@ -281,6 +281,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     check_command_keys(data, "sweep")
     sw = data.get("sweep", {})
     grid = {k: values_of(v, f"sweep.grid.{k}") for k, v in sw.get("grid", {}).items()}
+    check_grid_against_parameters(data, grid, "sweep.grid")
     if quick:
         grid = {k: v[:: max(1, len(v) // 3)][:3] for k, v in grid.items()}
     realisations = int(sw.get("realisations", 0))

@@ -14,7 +14,7 @@ import numpy as np
 
 from .commands import (_check_memory, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
                        _solver, _warn_if_no_rattle)
-from .study import StudyError, check_command_keys, values_of
+from .study import StudyError, check_command_keys, check_grid_against_parameters, values_of
 
 
 def _state_guess(spec, model, key: str, n_values: int | None = None) -> np.ndarray:
@@ -428,6 +428,7 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     if not 1 <= len(spec) <= 2:
         raise StudyError(f"lyapunov.grid = {spec!r}: allowed one or two parameter paths, each with its values")
     grid = {k: values_of(v, f"lyapunov.grid.{k}") for k, v in spec.items()}
+    check_grid_against_parameters(data, grid, "lyapunov.grid")
     settings = _solver(data)
     duration, transient = float(ly.get("duration", 50)), float(ly.get("transient", 20))
     if quick:  # three values per path, its first, middle and last

@@ -278,6 +278,15 @@ def check_command_keys(data: dict, command: str) -> None:
                 raise StudyError(f"{table}.{key} is not used by the {command} command; allowed: {', '.join(keys)}")
 
 
+def check_grid_against_parameters(data: dict, grid, table: str) -> None:
+    """Refuse a grid path that ``[parameters]`` also sets: the grid's values would replace it without a word."""
+    both = [path for path in grid if path in data.get("parameters", {})]
+    if both:
+        path = both[0]
+        raise StudyError(f"{table}.{path} and parameters.{path} both set {path!r}: the grid's values would replace "
+                         f"parameters.{path} = {data['parameters'][path]!r}; remove one of them")
+
+
 def values_of(spec, name: str, *, distinct: bool = True) -> np.ndarray:
     """A list of numbers, or ``{start, stop, num[, log]}`` -> a 1-d array (``distinct``: no value twice)."""
     if isinstance(spec, dict):
