@@ -492,7 +492,7 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
         summary["identity_sum_minus_2zeta_max_abs"] = float(np.nanmax(np.abs(identity))) if ok.any() else None
     fig, ax = _figure(figsize=(7, 5 if len(names) == 2 else 4))
     if len(names) == 2:
-        plot_lyapunov_map(res, ax=ax, grid=grid)
+        plot_lyapunov_map(res, ax=ax, grid=grid, unit=f"1/{model.time_unit}")
     else:
         values = grid[names[0]]
         ax.errorbar(values, np.where(ok, largest, np.nan), yerr=np.where(ok, 2 * se, np.nan), fmt="o-", capsize=3)

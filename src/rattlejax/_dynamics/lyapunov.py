@@ -451,22 +451,27 @@ def lyapunov_map(
     return dataclasses.replace(reshape(res), engine="diffrax", engine_reason=reason)
 
 
-def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax=None, *, grid=None):
+def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax=None, *, grid=None,
+                      unit: str | None = None):
     """Heat map of the largest exponent of a :func:`lyapunov_map` result: over ``eta x zeta`` (log-scaled zeta
     axis, per unit ``t*``), or over the two paths of the ``grid`` the map was run on (rows the first path,
     columns the second, log-scaled when its values are positive and span more than a factor of 10; exponents in
     the model's time unit, 1/s for a driveline). Members that failed are left blank (NaN); a dot marks the members
-    whose largest exponent is above zero by more than two standard errors. Returns the matplotlib axes (drawn by
-    :func:`rattlejax.plot_exponent_map`)."""
+    whose largest exponent is above zero by more than two standard errors; ``unit`` names the exponents' unit in
+    the title (default: per unit ``t*`` over ``eta x zeta``; over a ``grid``, ``1/s`` for the driveline engine, else
+    "per model time unit"). Returns the matplotlib axes
+    (drawn by :func:`rattlejax.plot_exponent_map`)."""
     largest, ok = np.asarray(result.exponents[..., 0]), np.asarray(result.success)
     # significant chaos: above zero by more than two standard errors of the block estimate
     marked = largest - 2 * np.asarray(result.stderr[..., 0]) > 0
     if grid is None:
-        return plot_exponent_map(largest, ok, eta, zeta, path=path, ax=ax, marked=marked)
+        return plot_exponent_map(largest, ok, eta, zeta, path=path, ax=ax, marked=marked,
+                                 **({} if unit is None else {"unit": unit}))
     if not isinstance(grid, Mapping) or len(grid) != 2:
         raise ValueError(f"grid = {grid!r}: a map over two parameter paths can be drawn (one axis per path)")
     (rows, r_values), (cols, c_values) = ((p, np.asarray(v, dtype=float)) for p, v in grid.items())
     col_log = bool(np.all(c_values > 0) and c_values.max() > 10 * c_values.min())
-    unit = "1/s" if result.engine == "driveline" else "per model time unit"
+    if unit is None:
+        unit = "1/s" if result.engine == "driveline" else "per model time unit"
     return plot_exponent_map(largest, ok, r_values, c_values, path=path, ax=ax, row_label=rows, col_label=cols,
                              col_log=col_log, unit=unit, marked=marked)
