@@ -21,7 +21,8 @@ interval. The node values at ``theta = 1`` are the step's affine maps (about 1e-
 
 - the values of ``A, B, P`` at ``K`` equally spaced interior *detection nodes*, and ``rho_coarse``: bounds on how
   far each of ``A, B, P`` departs from its piecewise-linear interpolant through those nodes (from the Taylor
-  coefficients, :func:`chord_bounds`: provable, not sampled), so that ``|w - L[w]| <= |w0| rho_A + |w0'| rho_B + rho_P`` for any member;
+  coefficients, :func:`chord_bounds`: provable, not sampled), so that
+  ``|w - L[w]| <= |w0| rho_A + |w0'| rho_B + rho_P`` for any member;
 - the same bound ``rho_fine`` for the ``M`` node intervals, and for the time derivatives on them, used when a
   crossing is searched for.
 
