@@ -105,11 +105,17 @@ def _log_spaced(values) -> bool:
     return bool(np.allclose(r, r[0], rtol=1e-6) and abs(r[0] - 1) > 1e-6 and not np.allclose(np.diff(v), v[1] - v[0]))
 
 
-def _grid_axes(ax, rm) -> None:
-    """Log axes for the log-spaced parameters of a regime map (horizontal ``y_param``, vertical ``x_param``)."""
-    if _log_spaced(np.sort(rm.y_values)):
+def _grid_logs(rm) -> dict:
+    """Which axes of a regime map are log-spaced: ``col_log`` (horizontal ``y_param``), ``row_log`` (vertical
+    ``x_param``), as :func:`_cells` takes them."""
+    return dict(col_log=_log_spaced(np.sort(rm.y_values)), row_log=_log_spaced(np.sort(rm.x_values)))
+
+
+def _grid_axes(ax, logs: dict) -> None:
+    """Log axes where :func:`_grid_logs` found log-spaced values."""
+    if logs["col_log"]:
         ax.set_xscale("log")
-    if _log_spaced(np.sort(rm.x_values)):
+    if logs["row_log"]:
         ax.set_yscale("log")
 
 
@@ -136,9 +142,9 @@ def plot_impact_class(rm, ax=None, *, path=None, title: str = "impact class", xl
     n = len(IMPACT_CLASSES)
     cmap = matplotlib.colormaps["viridis"].resampled(n)
     data = np.where(rm.success, np.asarray(rm.impact_class, dtype=float), np.nan)
-    m = _cells(ax, rm.y_values, rm.x_values, data, col_log=_log_spaced(np.sort(rm.y_values)),
-               row_log=_log_spaced(np.sort(rm.x_values)), cmap=cmap, vmin=-0.5, vmax=n - 0.5)
-    _grid_axes(ax, rm)
+    logs = _grid_logs(rm)
+    m = _cells(ax, rm.y_values, rm.x_values, data, **logs, cmap=cmap, vmin=-0.5, vmax=n - 0.5)
+    _grid_axes(ax, logs)
     ax.set(xlabel=rm.y_param if xlabel is None else xlabel, ylabel=rm.x_param if ylabel is None else ylabel,
            title=title)
     bar = ax.figure.colorbar(m, ax=ax, ticks=np.arange(n))
@@ -170,9 +176,9 @@ def plot_regime_map(rm, path=None, axes=None):
         (axes[1], rm.period, "period [mesh periods] (0 = aperiodic)", "tab20"),
         (axes[2], rm.rms_force, "RMS dynamic force", "magma"),
     ):
-        m = _cells(ax, rm.y_values, rm.x_values, np.where(rm.success, data, np.nan),
-                   col_log=_log_spaced(np.sort(rm.y_values)), row_log=_log_spaced(np.sort(rm.x_values)), cmap=cmap)
-        _grid_axes(ax, rm)
+        logs = _grid_logs(rm)
+        m = _cells(ax, rm.y_values, rm.x_values, np.where(rm.success, data, np.nan), **logs, cmap=cmap)
+        _grid_axes(ax, logs)
         ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title=title)
         fig.colorbar(m, ax=ax)
     if path is not None:

@@ -403,8 +403,7 @@ def _precheck_basins(model, xs, ys, kwargs) -> None:
         raise ValueError(f"basins.base_state must have {n} entries")
 
 
-
-#: the largest Lyapunov map a study may ask for (every point is validated on the host first; ~1e-4 s each)
+#: the largest Lyapunov map a study may ask for (every grid point is validated on the host before compiling)
 MAX_MAP_MEMBERS = 100_000
 
 
@@ -415,9 +414,7 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     from .._analysis.plots import _figure
     import xarray as xr
 
-    from .._dynamics.lyapunov import _check_smooth_clutch, _map_axes, lyapunov_map, plot_lyapunov_map
-    from .._solver.affine_engine import resolve_engine
-    from .._paths import set_path
+    from .._dynamics.lyapunov import _map_plan, _run_map, plot_lyapunov_map
 
     started = time.perf_counter()
     ly = data["lyapunov"]
@@ -446,19 +443,16 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
         if k > len(model.state_names):
             raise StudyError(f"lyapunov.k = {k} is out of range: allowed 1 <= lyapunov.k <= "
                              f"{len(model.state_names)} (the state size)")
-        axes = _map_axes(model, None, None, grid)
         blocks = round(duration * float(model.excitation_period) / float(model.mesh_period))
         if blocks < 10:
             raise StudyError(f"lyapunov.duration = {duration:g} is out of range: allowed lyapunov.duration >= "
                              f"{10 * float(model.mesh_period / model.excitation_period):.4g} excitation periods "
                              f"(10 blocks of one mesh period)")
-        candidates = [model] + [set_path(model, p, v) for p, vs in axes.items() for v in vs]
-        for candidate in candidates:  # a grid over a clutch's rate_width must keep every member smooth
-            _check_smooth_clutch(candidate)
-        resolve_engine(settings, candidates, engines=("affine", "driveline"))
+        # the library's own checks (grid points, clutch smoothness of every grid value, engine), run once
+        plan = _map_plan(model, grid=grid, duration=duration, transient=transient, unit="excitation", k=k,
+                         solver=settings)
     out = _setup(out)
-    res = lyapunov_map(model, grid=grid, duration=duration, transient=transient, unit="excitation", k=k,
-                       solver=settings)
+    res = _run_map(model, plan)
     exps, ok = np.asarray(res.exponents), np.asarray(res.success, bool)
     largest = exps[..., 0]
     dims = names + ("exponent",)
@@ -492,12 +486,12 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
         summary["identity_sum_minus_2zeta_max_abs"] = float(np.nanmax(np.abs(identity))) if ok.any() else None
     fig, ax = _figure(figsize=(7, 5 if len(names) == 2 else 4))
     if len(names) == 2:
-        plot_lyapunov_map(res, ax=ax, grid=grid, unit=f"1/{model.time_unit}")
+        plot_lyapunov_map(res, ax=ax, grid=grid, unit=rate)
     else:
         values = grid[names[0]]
         ax.errorbar(values, np.where(ok, largest, np.nan), yerr=np.where(ok, 2 * se, np.nan), fmt="o-", capsize=3)
         ax.axhline(0.0, color="0.5", lw=0.8)
-        ax.set(xlabel=names[0], ylabel=f"largest exponent [1/{model.time_unit}]",
+        ax.set(xlabel=names[0], ylabel=f"largest exponent [{rate}]",
                title="Largest Lyapunov exponent (> 0: chaotic; bars: 2 standard errors)")
         if values.size > 2 and np.all(values > 0) and values.max() > 10 * values.min():
             ax.set_xscale("log")

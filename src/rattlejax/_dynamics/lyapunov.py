@@ -394,6 +394,33 @@ def lyapunov_map(
         ValueError: invalid arguments, or a named engine for a model out of its scope (naming why), before anything
             is compiled.
     """
+    return _run_map(model, _map_plan(model, eta=eta, zeta=zeta, grid=grid, duration=duration, transient=transient,
+                                     unit=unit, k=k, rtol=rtol, atol=atol, n_blocks=n_blocks,
+                                     max_steps_per_interval=max_steps_per_interval, solver=solver))
+
+
+@dataclasses.dataclass(frozen=True)
+class _MapPlan:
+    """A :func:`lyapunov_map` call checked on the host: the grid ``paths`` and ``values``, times in model time,
+    the engine and why."""
+
+    settings: SolverSettings
+    max_steps: int
+    paths: tuple
+    values: tuple
+    k: int
+    duration: float
+    transient: float
+    n_intervals: int
+    n_blocks: int
+    engine: str
+    reason: str | None
+
+
+def _map_plan(model, *, eta=None, zeta=None, grid=None, duration, transient=0.0, unit="excitation", k=1, rtol=None,
+              atol=None, n_blocks=10, max_steps_per_interval=None, solver=None) -> _MapPlan:
+    """Every check of :func:`lyapunov_map` (the same arguments), before anything is compiled: raises ``ValueError``
+    naming the argument, else the plan :func:`_run_map` runs (the command line checks a study with it)."""
     settings = solver_settings(solver, rtol=rtol, atol=atol)
     max_steps = _step_limit(settings, max_steps_per_interval)
     axes = _map_axes(model, eta, zeta, grid)
@@ -417,6 +444,15 @@ def lyapunov_map(
     engine, reason = resolve_engine(settings, candidates, engines=("affine", "driveline"))
     if engine != "diffrax" and settings.engine == "auto" and max_steps_per_interval is not None:
         engine, reason = "diffrax", f"max_steps_per_interval = {max_steps_per_interval} is a diffrax step limit"
+    return _MapPlan(settings, max_steps, paths, values, k, duration, transient, n_intervals, n_blocks, engine, reason)
+
+
+def _run_map(model, plan: _MapPlan):
+    """Run a :func:`_map_plan` (see :func:`lyapunov_map`)."""
+    settings, max_steps, paths, values, k = plan.settings, plan.max_steps, plan.paths, plan.values, plan.k
+    duration, transient, n_intervals, n_blocks = plan.duration, plan.transient, plan.n_intervals, plan.n_blocks
+    engine, reason = plan.engine, plan.reason
+    interval = float(model.mesh_period)
     shape = tuple(v.size for v in values)
     n_members = int(np.prod(shape))
     reshape = lambda res: jax.tree_util.tree_map(  # noqa: E731
