@@ -71,14 +71,18 @@ def test_basins_command_fractions_and_the_orbit(orbit_run, tmp_path):
 
 
 def test_orbits_warns_when_the_orbit_does_not_rattle(tmp_path, capsys):
-    # a mean load of 2 P_N against harmonic amplitudes 0.26 + 0.06: the teeth never separate
+    # a mean load of 2 P_N against harmonic amplitudes 0.26 + 0.06: the teeth never separate. Three damping values
+    # with a guess each: --quick keeps the first and the last value and their guesses (the guess rows are checked
+    # against the study's three values)
     out = tmp_path / "quiet"
     assert main(["orbits", "--quick", "--no-progress", "--out", str(out), "--set", "parameters.mean_force=2.0",
-                 "--set", "orbits.guess=[2.0, 0.0]"]) == 0
+                 "--set", "orbits.param=zeta", "--set", "orbits.values=[1e-2, 2e-2, 3e-2]",
+                 "--set", "orbits.guess=[[2.0, 0.0], [2.0, 0.0], [2.0, 0.0]]"]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["impact_class"] == ["none"] and s["converged"] == [True]
-    assert "does not rattle" in s["rattle_warning"]
-    err = [line for line in capsys.readouterr().err.splitlines() if "does not rattle" in line]
+    assert s["values"] == [1e-2, 3e-2]
+    assert s["impact_class"] == ["none", "none"] and s["converged"] == [True, True]
+    assert "2 of 2 members do not rattle" in s["rattle_warning"]
+    err = [line for line in capsys.readouterr().err.splitlines() if "do not rattle" in line]
     assert len(err) == 1
 
 

@@ -34,6 +34,12 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         nc = next(name for name in summary["files"] if name.endswith(".nc"))
         with xr.open_dataset(out / nc) as ds:
             assert summary["engine"] == ds.attrs["engine"] and summary["engine"] in ("affine", "diffrax")
+    if command == "sweep":  # --quick keeps both ends of the study's ranges (eta 2-24 x 12, zeta 1e-3-1e-1 x 8, log)
+        import xarray as xr
+
+        with xr.open_dataset(out / "results.nc") as ds:
+            np.testing.assert_allclose(ds.eta.values[[0, -1]], [2.0, 24.0], rtol=1e-15)
+            np.testing.assert_allclose(ds.zeta.values[[0, -1]], [1e-3, 1e-1], rtol=1e-15)
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
 

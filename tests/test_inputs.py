@@ -62,6 +62,12 @@ BAD = [
     ("bifurcation", "bifurcation.values=[2.0, -1.0]", ("bifurcation.values: eta = -1.0", "out of range")),
     ("lyapunov", "lyapunov.k=3", ("lyapunov.k = 3", "<= 2")),
     ("reproduce", "parameters.zeta=0.1", ("reproduce takes no study file and no --set",)),
+    # a table, list or quoted string that TOML refuses is reported as such, not later as a string of the wrong type
+    ("sweep", "sweep.grid={eta=[1.0], eta=[2.0]}", ("--set 'sweep.grid={eta=[1.0], eta=[2.0]}'", "not valid TOML",
+                                                    "a key given twice")),
+    ("sweep", "sweep.grid={eta=[1.0,}", ("the value '{eta=[1.0,}' is not valid TOML",)),
+    ("simulate", 'solver.name="tsit5', ("the value '\"tsit5' is not valid TOML", "Unterminated string")),
+    ("simulate", "parameters.zeta=0.0x", ("parameters.zeta = '0.0x' must be a number",)),
     ("montecarlo", "model.type=driveline3dof", None),  # valid (see the units test), not run here
 ]
 

@@ -118,6 +118,10 @@ def test_map_members_equal_single_calls_and_keep_their_shape():
     # error); k = 2 also gives Liouville's sum (the same compilation as tests/test_lyapunov_affine.py)
     a = rj.lyapunov_map(base, eta=etas, zeta=zetas, duration=20, unit="mesh", k=2)
     assert a.engine == "affine" and a.engine_reason is None and bool(a.success.all())
+    # both carry Eq. 7's time unit, and a map drawn from the result alone titles its exponents with it
+    assert r.time_unit == a.time_unit == "t*"
+    ax = rj.plot_lyapunov_map(a, grid={"eta": etas, "zeta": zetas})
+    assert ax.get_title() == "Largest Lyapunov exponent (per unit t*)"
     assert np.all(np.abs(a.exponents[..., 0] - r.exponents[..., 0]) <= 0.05 * r.stderr[..., 0] + 1e-8)
     np.testing.assert_allclose(a.exponents.sum(-1), np.broadcast_to(-2 * np.asarray(zetas), (2, 2)), rtol=1e-10)
     for i, e in enumerate(etas):

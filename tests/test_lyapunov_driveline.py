@@ -55,6 +55,7 @@ def test_the_six_exponents_sum_to_the_trace_of_the_jacobian(maps):
 def test_the_engine_matches_the_diffrax_tangent_flow(maps):
     _, engine, diffrax = maps
     assert diffrax.engine == "diffrax" and np.all(diffrax.success)
+    assert engine.time_unit == diffrax.time_unit == "s"  # the driveline's exponents are per second
     # the same finite-time exponents of the same window (measured to 7e-7 relative of the largest)
     scale = np.max(np.abs(diffrax.exponents))
     np.testing.assert_allclose(engine.exponents, diffrax.exponents, rtol=0, atol=1e-5 * scale)

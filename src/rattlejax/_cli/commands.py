@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import StudyError, build_sampler, check_command_keys, check_grid_against_parameters, values_of
+from .study import (StudyError, build_sampler, check_command_keys, check_grid_against_parameters, quick_subset,
+                    values_of)
 
 
 #: exit code of a run whose members (or solves) failed: results are written, but they are not all results
@@ -282,8 +283,10 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     sw = data.get("sweep", {})
     grid = {k: values_of(v, f"sweep.grid.{k}") for k, v in sw.get("grid", {}).items()}
     check_grid_against_parameters(data, grid, "sweep.grid")
+    log_axis = lambda v: len(v) > 2 and np.all(v > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))  # noqa: E731
+    logs = {k: log_axis(v) for k, v in grid.items()}  # of the study's values: --quick's share is not evenly spaced
     if quick:
-        grid = {k: v[:: max(1, len(v) // 3)][:3] for k, v in grid.items()}
+        grid = {k: quick_subset(v, 3) for k, v in grid.items()}
     realisations = int(sw.get("realisations", 0))
     realisations = min(realisations, 2) if quick else realisations
     with _config():
@@ -314,26 +317,24 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     stat = ds.force_rms.mean("realisation") if realisations else ds.force_rms
     fig, ax = _figure(figsize=(7, 4.5))
     force_label = "RMS mesh force " + ("[P_N]" if ds.attrs.get("time_unit_of_model") == "t*" else "[N]")
-    log_axis = lambda v: len(v) > 2 and np.all(np.asarray(v) > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))  # noqa: E731
     if len(names) == 1:
         ax.plot(stat[names[0]], stat, "o-")
         ax.set(xlabel=names[0], ylabel=force_label, title="Sweep")
-        if log_axis(np.asarray(grid[names[0]])):
+        if logs[names[0]]:
             ax.set_xscale("log")
     elif len(names) >= 2:
         s2 = stat
         for extra in names[2:]:
             s2 = s2.mean(extra)
-        logs = [log_axis(np.asarray(grid[n])) for n in names[:2]]
         # cells centred on their grid values in any order, geometric midpoints on a log axis (matplotlib's "auto"
         # shading takes arithmetic midpoints, which squeezes the first cell of a log axis)
-        im = _cells(ax, np.asarray(s2[names[1]]), np.asarray(s2[names[0]]), np.asarray(s2), col_log=logs[1],
-                    row_log=logs[0])
+        im = _cells(ax, np.asarray(s2[names[1]]), np.asarray(s2[names[0]]), np.asarray(s2), col_log=logs[names[1]],
+                    row_log=logs[names[0]])
         fig.colorbar(im, ax=ax, label=force_label)
         ax.set(xlabel=names[1], ylabel=names[0], title="Sweep")
-        if logs[1]:
+        if logs[names[1]]:
             ax.set_xscale("log")
-        if logs[0]:
+        if logs[names[0]]:
             ax.set_yscale("log")
     fig.savefig(out / "sweep.png", dpi=100)
     files.append("sweep.png")
@@ -361,7 +362,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
         raise StudyError("bifurcation needs [bifurcation] param = \"eta\" and values = [...] or {start, stop, num}")
     values = values_of(b["values"], "bifurcation.values")
     if quick:
-        values = values[:: max(1, len(values) // 4)][:4]
+        values = quick_subset(values, 4)
     settings = _solver(data)
     mode = b.get("mode", "independent")
     transient_cycles = int(b.get("transient_cycles", 48 if quick else 240))

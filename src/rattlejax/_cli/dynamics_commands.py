@@ -14,7 +14,8 @@ import numpy as np
 
 from .commands import (_check_memory, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
                        _solver, _warn_if_no_rattle)
-from .study import StudyError, check_command_keys, check_grid_against_parameters, values_of
+from .study import (StudyError, check_command_keys, check_grid_against_parameters, quick_indices, quick_subset,
+                    values_of)
 
 
 def _state_guess(spec, model, key: str, n_values: int | None = None) -> np.ndarray:
@@ -62,15 +63,16 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
     values = None
     if param is not None:
         values = values_of(o["values"], "orbits.values")
-        if quick:
-            values = values[:2]
         with _config():
             _check_values(model, param, values, "orbits.values")
     guess = None
     if "guess" in o:
+        # checked against the study's own values, before --quick keeps two of them (and the guesses that go with them)
         guess = _state_guess(o["guess"], model, "orbits.guess", None if values is None else len(values))
-        if quick and guess.ndim == 2:
-            guess = guess[:2]
+    if quick and values is not None:
+        keep = quick_indices(values.size, 2)
+        values = values[keep]
+        guess = guess[keep] if guess is not None and guess.ndim == 2 else guess
     transient = float(o.get("transient", 2 if quick else 20))
     from .._dynamics.orbit_flanks import orbit_flanks
     from .._dynamics.periodic_orbit import periodic_orbit
@@ -300,7 +302,7 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
         raise StudyError(f"basins.lyapunov_rtols = {rtols!r} is out of range: allowed a non-empty list with "
                          f"0 < rtol < 1")
     if quick:
-        xs, ys = xs[:: max(1, len(xs) // 3)][:3], ys[:: max(1, len(ys) // 3)][:3]
+        xs, ys = quick_subset(xs, 3), quick_subset(ys, 3)
         phases = None if phases is None else phases[:2]
         transient, window = min(transient, 10.0), min(window, 3.0)
         n_lyap, l_dur, rtols = min(n_lyap, 1), min(l_dur, 1.0), rtols[:1]
@@ -429,8 +431,7 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     settings = _solver(data)
     duration, transient = float(ly.get("duration", 50)), float(ly.get("transient", 20))
     if quick:  # three values per path, its first, middle and last
-        grid = {k: v[np.unique(np.round(np.linspace(0, v.size - 1, min(3, v.size))).astype(int))]
-                for k, v in grid.items()}
+        grid = {k: quick_subset(v, 3) for k, v in grid.items()}
         duration, transient = min(duration, 2.0), min(transient, 0.5)
     k = int(ly.get("k", 1))
     names = tuple(grid)

@@ -163,11 +163,17 @@ def read_study(source: str | Path | None, default: str) -> tuple[dict, str]:
         raise StudyError(f"study file {path}: invalid TOML: {exc}") from None
 
 
-def _parse_value(text: str):
+def _parse_value(text: str, item: str):
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # a bare word is a string: --set model.type=driveline3dof
+    except tomllib.TOMLDecodeError as exc:
+        if not text.startswith(("{", "[", '"', "'")) and "=" not in text:
+            return text  # a bare word is a string: --set model.type=driveline3dof, --set output.folder=/tmp/out
+        # a table, a list or a quoted string TOML refused: say why, rather than later that a string has the wrong type
+        why = str(exc).split(" (at ")[0]
+        if "immutable namespace" in why or "overwrite" in why:
+            why = "a key given twice"
+        raise StudyError(f"--set {item!r}: the value {text!r} is not valid TOML ({why})") from None
 
 
 def _unquote(key: str) -> str:
@@ -197,7 +203,7 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
         node = data
         for p in parts[:-1]:
             node = node.setdefault(p, {})
-        node[parts[-1]] = _parse_value(value.strip())
+        node[parts[-1]] = _parse_value(value.strip(), item)
     return data
 
 
@@ -285,6 +291,17 @@ def check_grid_against_parameters(data: dict, grid, table: str) -> None:
         path = both[0]
         raise StudyError(f"{table}.{path} and parameters.{path} both set {path!r}: the grid's values would replace "
                          f"parameters.{path} = {data['parameters'][path]!r}; remove one of them")
+
+
+def quick_subset(values: np.ndarray, n: int) -> np.ndarray:
+    """``--quick``'s share of a value list: at most ``n`` values spread over it, its first and last among them (so a
+    quick run still reaches both ends of a range)."""
+    return values[quick_indices(values.size, n)]
+
+
+def quick_indices(size: int, n: int) -> np.ndarray:
+    """The indices :func:`quick_subset` keeps of ``size`` values (for lists that go with the values, row by row)."""
+    return np.unique(np.round(np.linspace(0, size - 1, min(n, size))).astype(int))
 
 
 def values_of(spec, name: str, *, distinct: bool = True) -> np.ndarray:

@@ -455,8 +455,9 @@ def _run_map(model, plan: _MapPlan):
     interval = float(model.mesh_period)
     shape = tuple(v.size for v in values)
     n_members = int(np.prod(shape))
-    reshape = lambda res: jax.tree_util.tree_map(  # noqa: E731
-        lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res)
+    # labelled with the model's time unit, so a figure of it says what the exponents are per
+    reshape = lambda res: dataclasses.replace(jax.tree_util.tree_map(  # noqa: E731
+        lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res), time_unit=model.time_unit)
     if engine == "affine":
         res = lyapunov_affine(_grid_members(model, paths, values, 1), duration=duration, transient=transient,
                               unit="time", k=k, n_blocks=n_blocks)
@@ -494,8 +495,8 @@ def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax
     columns the second, log-scaled when its values are positive and span more than a factor of 10; exponents in
     the model's time unit, 1/s for a driveline). Members that failed are left blank (NaN); a dot marks the members
     whose largest exponent is above zero by more than two standard errors; ``unit`` names the exponents' unit in
-    the title (default: per unit ``t*`` over ``eta x zeta``; over a ``grid``, ``1/s`` for the driveline engine, else
-    "per model time unit"). Returns the matplotlib axes
+    the title (default: per unit ``t*`` over ``eta x zeta``; over a ``grid``, from the result's ``time_unit``: ``1/s``
+    or per unit ``t*``). Returns the matplotlib axes
     (drawn by :func:`rattlejax.plot_exponent_map`)."""
     largest, ok = np.asarray(result.exponents[..., 0]), np.asarray(result.success)
     # significant chaos: above zero by more than two standard errors of the block estimate
@@ -508,6 +509,7 @@ def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax
     (rows, r_values), (cols, c_values) = ((p, np.asarray(v, dtype=float)) for p, v in grid.items())
     col_log = bool(np.all(c_values > 0) and c_values.max() > 10 * c_values.min())
     if unit is None:
-        unit = "1/s" if result.engine == "driveline" else "per model time unit"
+        unit = {"s": "1/s", "t*": "per unit t*"}.get(result.time_unit,
+                                                   "1/s" if result.engine == "driveline" else "per model time unit")
     return plot_exponent_map(largest, ok, r_values, c_values, path=path, ax=ax, row_label=rows, col_label=cols,
                              col_log=col_log, unit=unit, marked=marked)

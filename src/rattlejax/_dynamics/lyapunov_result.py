@@ -24,6 +24,8 @@ class LyapunovResult(eqx.Module):
         engine: which engine propagated the tangents: ``"diffrax"`` (tangent ODE, adaptive steps) or
             ``"affine"`` (the exact affine engine of Eq. 7, :func:`rattlejax.lyapunov_affine`).
         engine_reason: why :func:`rattlejax.lyapunov_map` with ``engine = "auto"`` used diffrax (None otherwise).
+        time_unit: the model's time unit the exponents are per (``"t*"`` or ``"s"``), set by
+            :func:`rattlejax.lyapunov_map` (None elsewhere: the model says it, ``model.time_unit``).
     """
 
     exponents: Float[Array, "*batch k"]
@@ -34,6 +36,7 @@ class LyapunovResult(eqx.Module):
     success: Bool[Array, "*batch"]
     engine: str = eqx.field(static=True, default="diffrax")
     engine_reason: str | None = eqx.field(static=True, default=None)
+    time_unit: str | None = eqx.field(static=True, default=None)
 
 
 def estimates(logs: Float[Array, "n_intervals k"], interval: ScalarLike, n_blocks: int, ok: Bool[Array, ""]
