@@ -214,6 +214,21 @@ def test_every_builtin_study_validates():
         assert np.isfinite(float(model.mesh_period))
 
 
+@pytest.mark.parametrize("study", ["driveline_periodic", "clutch_sensitivity"])
+def test_periodic_driveline_studies_are_the_librarys_periodic_driveline(study):
+    """The study files spell out rattlejax.periodic_rattle_driveline() (whose regime tests/test_sensitivity.py
+    measures): the same model, leaf by leaf."""
+    import jax
+
+    import rattlejax as rj
+
+    _, model, _ = load(study, study)
+    ref = rj.periodic_rattle_driveline()
+    assert jax.tree.structure(model) == jax.tree.structure(ref)
+    for a, b in zip(jax.tree.leaves(model), jax.tree.leaves(ref)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=0)
+
+
 def test_sweep_figure_cells_are_centred_on_the_grid_values():
     """A log grid gets geometric cell edges (each value the geometric mean of its cell's edges), a linear grid
     arithmetic ones."""

@@ -140,6 +140,7 @@ def periodic_rattle_driveline(relative: bool = True, **overrides):
     Measured (``tests/test_sensitivity.py``): double-sided rattle, two drive-flank and one back-flank impact per
     excitation period, the same every period from about 20 periods after rest; AD and central differences of
     the rattle intensity over periods 20-24 agree to 6e-5 (k_c1), 1.5e-5 (H_c), 1.7e-4 (c_c1) at rtol 1e-10.
+    On the command line: the built-in study ``driveline_periodic`` (``rattlejax simulate driveline_periodic``).
     """
     base = default_driveline_parameters()
     values = dict(
