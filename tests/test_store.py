@@ -258,3 +258,35 @@ def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path, ca
                  "--set", "sweep.realisations=4", "--set", "sweep.chunk_size=1", "--set", "sweep.batch_width=1", "--set", "time.transient=0.5",
                  "--set", "time.duration=1"]) == 0
     assert xr.open_dataset(out / "results.nc", engine="scipy").attrs["chunks_computed"] == 10
+
+
+def test_an_interrupted_monte_carlo_keeps_its_chunks_and_resumes(tmp_path, capsys, monkeypatch):
+    """``rattlejax montecarlo`` with ``[montecarlo] store`` (the built-in study has one): Ctrl-C keeps the finished
+    chunks, the rerun computes only the rest, and the result equals an uninterrupted run's."""
+    import rattlejax._ensembles.ensemble as ensemble
+    from rattlejax._cli.cli import main
+
+    real, calls = ensemble._compute_chunk, []
+
+    def ctrl_c_during_the_third_chunk(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    args = ["--no-progress", "--set", "montecarlo.n=4", "--set", "montecarlo.chunk_size=1", "--set",
+            "montecarlo.batch_width=1", "--set", "time.transient=0.5", "--set", "time.duration=1"]
+    monkeypatch.setattr(ensemble, "_compute_chunk", ctrl_c_during_the_third_chunk)
+    out = tmp_path / "out"
+    assert main(["montecarlo", "--out", str(out), *args]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 of 4 chunks are kept" in err[0], err
+    assert sorted(p.name for p in (out / "chunks").glob("chunk_*.npz")) == ["chunk_00000.npz", "chunk_00001.npz"]
+    monkeypatch.setattr(ensemble, "_compute_chunk", real)
+    assert main(["montecarlo", "--out", str(out), *args]) == 0
+    whole = tmp_path / "whole"
+    assert main(["montecarlo", "--out", str(whole), *args, "--set", "montecarlo.store=other"]) == 0
+    with xr.open_dataset(out / "results.nc", engine="scipy") as a, xr.open_dataset(whole / "results.nc",
+                                                                                     engine="scipy") as b:
+        assert a.attrs["chunks_computed"] == 2 and b.attrs["chunks_computed"] == 4
+        same(a, b)

@@ -486,6 +486,11 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     settings = _solver(data)
     seed = int(data.get("pitch", {}).get("seed", 0))
     level = float(mc.get("level", 0.95))
+    store = mc.get("store")
+    out_path = _check_out(out)
+    # finished chunks land in the store as they are done: an interrupted run keeps them and a rerun resumes
+    chunks = dict(store=None if store is None else out_path / store, chunk_size=mc.get("chunk_size"),
+                  batch_width=mc.get("batch_width"))
     with _config():
         from .._paths import tooth_counts
 
@@ -493,10 +498,10 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
         if z2 is not None and sampler.z2 != z2:
             raise StudyError(f"the pitch sampler's wheel has {sampler.z2} teeth but the model's has {z2}")
         plan_ensemble(model, realisations=n + (n % 2 if sampler.antithetic else 0), pitch=sampler, seed=seed,
-                      transient=tr, duration=du, unit=unit, solver=settings, progress=False)
+                      transient=tr, duration=du, unit=unit, solver=settings, progress=False, **chunks)
     out = _setup(out)
     report = monte_carlo(model, sampler, n, seed=seed, level=level, transient=tr, duration=du, unit=unit,
-                         solver=settings, progress=progress)
+                         solver=settings, progress=progress, **chunks)
     files = [_save_dataset(report.dataset, out, data)]
     report.plot(out / "montecarlo.png")  # drawn on a bare Figure (no pyplot)
     files.append("montecarlo.png")
