@@ -112,11 +112,15 @@ def test_grazing_excursion_inside_one_node_interval_is_found_and_counted():
 
 
 def test_a_member_in_a_batch_equals_the_member_alone(regimes):
+    """Bit for bit, over 2 excitation periods (186-254 crossings each): a member's root searches stop on its own
+    convergence, not on its buffer neighbours' (before, the double-sided member's last bit depended on them, and a
+    chaotic member amplified that into another trajectory: an ensemble's result depended on its chunk size)."""
     ms, _, _ = regimes
-    together = solve_affine(rj.stack_models(ms), SPAN, steps_per_mesh=8)
-    alone = solve_affine(ms[1], SPAN, steps_per_mesh=8)
-    np.testing.assert_allclose(np.asarray(together.ys)[1], np.asarray(alone.ys), rtol=1e-13, atol=1e-14)
-    assert int(together.crossings[1]) == int(alone.crossings)
+    together = solve_affine(rj.stack_models(ms), 2.0, steps_per_mesh=8)
+    for i, m in enumerate(ms):
+        alone = solve_affine(m, 2.0, steps_per_mesh=8)
+        np.testing.assert_array_equal(np.asarray(together.ys)[i], np.asarray(alone.ys))
+        assert int(together.crossings[i]) == int(alone.crossings) > 150
 
 
 def test_a_nan_member_is_flagged_and_does_not_poison_the_others(regimes):

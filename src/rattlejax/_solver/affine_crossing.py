@@ -217,22 +217,23 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             back_start = jnp.clip(phi_a - gp_a / jnp.where(curv < 0, curv, -1.0), phi_a, 1.0)
             phi = jnp.where(just_crossed, back_start, jnp.where(exit_, phi, dip_start))
             def newton(bracket):
-                phi, lo, hi, _, it = bracket
+                phi, lo, hi, going, it = bracket
                 gv, gd = _poly(gc, phi)
                 lo = jnp.where(gv > 0, phi, lo)
                 hi = jnp.where(gv <= 0, phi, hi)
                 nxt = phi - gv / jnp.where(gd != 0, gd, 1.0)
                 new = jnp.where((nxt >= lo) & (nxt <= hi), nxt, 0.5 * (lo + hi))
-                moved = jnp.max(jnp.where(event, jnp.abs(new - phi), 0.0))
-                return new, lo, hi, moved, it + 1
+                # a member whose own root has settled keeps it (its bracket is not read again): updating it while
+                # others converge made its last bits depend on its neighbours in the buffer, i.e. on the batch
+                return jnp.where(going, new, phi), lo, hi, going & (jnp.abs(new - phi) > NEWTON_TOLERANCE), it + 1
 
             # a loop, not unrolled: its carry is materialised between iterations, where XLA:CPU fused each
             # unrolled iteration's bracket into the next ones' (the work grew with the square of the iterations);
-            # it stops once no member's root moves by more than NEWTON_TOLERANCE (of the node interval) or after
+            # each member stops once its root moves by at most NEWTON_TOLERANCE (of the node interval), all after
             # NEWTON_ITERATIONS: Newton converges quadratically, so the step after that one is below rounding
             phi, lo, hi, _, _ = jax.lax.while_loop(
-                lambda b: (b[3] > NEWTON_TOLERANCE) & (b[4] < NEWTON_ITERATIONS), newton,
-                (phi, lo, hi, jnp.asarray(jnp.inf, phi.dtype), jnp.zeros((), jnp.int32)))
+                lambda b: jnp.any(b[3]) & (b[4] < NEWTON_ITERATIONS), newton,
+                (phi, lo, hi, event, jnp.zeros((), jnp.int32)))
             # crossing state and the new branch
             _, wd = _poly(wc, phi)
             vc = wd / hl
