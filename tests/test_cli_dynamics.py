@@ -71,15 +71,15 @@ def test_basins_command_fractions_and_the_orbit(orbit_run, tmp_path):
 
 
 def test_orbits_warns_when_the_orbit_does_not_rattle(tmp_path, capsys):
-    # a mean load of 2 P_N against harmonic amplitudes 0.26 + 0.06: the teeth never separate. Three damping values
+    # a mean load of 2 P_N against harmonic amplitudes 0.26 + 0.06: the teeth never separate. Three backlash values
     # with a guess each: --quick keeps the first and the last value and their guesses (the guess rows are checked
     # against the study's three values)
     out = tmp_path / "quiet"
     assert main(["orbits", "--quick", "--no-progress", "--out", str(out), "--set", "parameters.mean_force=2.0",
-                 "--set", "orbits.param=zeta", "--set", "orbits.values=[1e-2, 2e-2, 3e-2]",
+                 "--set", "orbits.param=eta", "--set", "orbits.values=[10.0, 16.6666, 20.0]",
                  "--set", "orbits.guess=[[2.0, 0.0], [2.0, 0.0], [2.0, 0.0]]"]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["values"] == [1e-2, 3e-2]
+    assert s["values"] == [10.0, 20.0]
     assert s["impact_class"] == ["none", "none"] and s["converged"] == [True, True]
     assert "2 of 2 members do not rattle" in s["rattle_warning"]
     err = [line for line in capsys.readouterr().err.splitlines() if "do not rattle" in line]
@@ -91,7 +91,11 @@ def test_orbits_warns_when_the_orbit_does_not_rattle(tmp_path, capsys):
     ("orbits", ["orbits.guess=[0.0]"], "orbits.guess = [0.0] is out of range"),
     ("orbits", ["orbits.mode=branch"], "orbits.mode = 'branch' is not allowed"),
     ("orbits", ["orbits.param=\"zeta\""], "orbits.param and orbits.values go together"),
-    ("orbits", ["orbits.param=\"zeta\"", "orbits.values=[-1.0]"], "zeta"),
+    ("orbits", ["orbits.param=\"eta\"", "orbits.values=[-1.0]"], "orbits.values: eta = -1.0"),
+    # the study sets parameters.zeta: a list over zeta would replace it without a word
+    ("orbits", ["orbits.param=\"zeta\"", "orbits.values=[1e-2, 2e-2]"],
+     "orbits.param = 'zeta' and parameters.zeta both set 'zeta'"),
+    ("orbits", ["orbits.param=\"etaa\"", "orbits.values=[1.0]"], "orbits.param = 'etaa': parameter 'etaa'"),
     ("orbits", ["orbits.period=0.5"], "is not a period of the model's vector field"),
     ("basins", ["basins.phases=[1.5]"], "basins.phases = [1.5] is out of range"),
     ("basins", ["basins.components=[\"z\", \"v\"]"], "'v' is not a state of this model"),

@@ -115,9 +115,11 @@ def test_a_nan_member_is_flagged_alone_and_the_others_are_untouched(runs):
     base, ds, _ = runs["rattling"]
     plan = plan_ensemble(base, rtol=RTOL, **settings(base))
     members = _stacked_members(plan, 0, 2)  # the run's two members, as run_ensemble built them
-    idx = jnp.asarray(np.arange(32) % 2)  # one chunk, as run_ensemble pads it
+    width = plan.chunk_size  # one chunk, as run_ensemble pads it (8: one vector of members)
+    assert width == 8
+    idx = jnp.asarray(np.arange(width) % 2)
     stacked = jax.tree_util.tree_map(lambda a: a[idx] if eqx.is_array(a) else a, members)
-    bad = np.arange(32) % 3 == 2
+    bad = np.arange(width) % 3 == 2
     stacked = eqx.tree_at(lambda m: m.params.mesh_damping, stacked,
                           stacked.params.mesh_damping * jnp.asarray(np.where(bad, np.nan, 1.0)))
     out = driveline_member_statistics(stacked, CYCLES, 1, CYCLES, samples_per_cycle=32, n_poincare=CYCLES,

@@ -60,6 +60,9 @@ BAD = [
     ("simulate", "pitch.kind=uniform", ("[pitch] is not used by the simulate command",)),
     ("montecarlo", "time.samples_per_period=64", ("time.samples_per_period is not used by the montecarlo",)),
     ("bifurcation", "bifurcation.values=[2.0, -1.0]", ("bifurcation.values: eta = -1.0", "out of range")),
+    ("bifurcation", "bifurcation.param=etaa", ("bifurcation.param = 'etaa'", "did you mean 'eta'")),
+    # the study sets parameters.zeta = 0.01: sweeping zeta would replace it without a word
+    ("bifurcation", "bifurcation.param=zeta", ("bifurcation.param = 'zeta' and parameters.zeta both set 'zeta'",)),
     ("lyapunov", "lyapunov.k=3", ("lyapunov.k = 3", "<= 2")),
     ("reproduce", "parameters.zeta=0.1", ("reproduce takes no study file and no --set",)),
     # a table, list or quoted string that TOML refuses is reported as such, not later as a string of the wrong type

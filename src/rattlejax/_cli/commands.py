@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import (StudyError, build_sampler, check_command_keys, check_grid_against_parameters, quick_subset,
-                    values_of)
+from .study import (StudyError, build_sampler, check_command_keys, check_grid_against_parameters,
+                    check_param_against_parameters, quick_subset, values_of)
 
 
 #: exit code of a run whose members (or solves) failed: results are written, but they are not all results
@@ -240,11 +240,17 @@ def _plot_simulate(sol, f, a, peaks, model, out) -> str:
     return "simulate.png"
 
 
-def _check_values(model, path: str, values, key: str) -> None:
+def _check_values(model, path: str, values, key: str, param_key: str) -> None:
     """``model`` with ``path = v`` must be valid for every ``v`` in ``values`` (raises a :class:`StudyError`
-    naming the study key)."""
+    naming the study key: ``param_key`` for a path the model does not have, ``key`` for a value out of range)."""
     from .._paths import check_points
 
+    from .._paths import get_path
+
+    try:
+        get_path(model, path)  # an unknown path is the parameter's fault, not its values'
+    except (ValueError, TypeError) as exc:
+        raise StudyError(f"{param_key} = {path!r}: {exc}") from None
     try:
         check_points(model, [path], np.reshape(np.asarray(values, dtype=float), (-1, 1)))
     except ValueError as exc:
@@ -360,15 +366,18 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     b = data.get("bifurcation", {})
     if "param" not in b or "values" not in b:
         raise StudyError("bifurcation needs [bifurcation] param = \"eta\" and values = [...] or {start, stop, num}")
+    check_param_against_parameters(data, b["param"], "bifurcation.param")
     values = values_of(b["values"], "bifurcation.values")
     if quick:
         values = quick_subset(values, 4)
     settings = _solver(data)
     mode = b.get("mode", "independent")
-    transient_cycles = int(b.get("transient_cycles", 48 if quick else 240))
-    n_samples = int(b.get("samples", 24 if quick else 96))
+    transient_cycles = int(b.get("transient_cycles", 240))
+    n_samples = int(b.get("samples", 96))
+    if quick:  # a study's own counts are cut too (the built-in one sets both)
+        transient_cycles, n_samples = min(transient_cycles, 48), min(n_samples, 24)
     with _config():
-        _check_values(model, b["param"], values, "bifurcation.values")  # on the host, before compiling
+        _check_values(model, b["param"], values, "bifurcation.values", "bifurcation.param")  # on the host, before compiling
     _check_memory(f"bifurcation with {values.size} values and {n_samples} samples",
                   8.0 * values.size * (n_samples * SAMPLES_PER_CYCLE + 1) * len(model.state_names) * 4)
     out = _setup(out)
@@ -545,7 +554,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         if quick:
             vals = vals[[0, -1]] if len(vals) > 1 else vals
         with _config():
-            _check_values(model, se["sweep_param"], vals, "sensitivity.sweep_values")
+            _check_values(model, se["sweep_param"], vals, "sensitivity.sweep_values", "sensitivity.sweep_param")
     dparams, bounds = (), []
     if "design_params" in se:
         dparams = tuple(se["design_params"])
@@ -558,7 +567,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         bounds = [tuple(float(x) for x in b) for b in raw]
         with _config():
             for p, (lo, hi) in zip(dparams, bounds):
-                _check_values(model, p, [lo, hi], "sensitivity.design_bounds")
+                _check_values(model, p, [lo, hi], "sensitivity.design_bounds", "sensitivity.design_params")
     out = _setup(out)
     s = sensitivity(model, params, objective=objective, mode=se.get("mode", "reverse"), fd_step=float(se.get("fd_step", 1e-4)))
     print(s)

@@ -14,8 +14,8 @@ import numpy as np
 
 from .commands import (_check_memory, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
                        _solver, _warn_if_no_rattle)
-from .study import (StudyError, check_command_keys, check_grid_against_parameters, quick_indices, quick_subset,
-                    values_of)
+from .study import (StudyError, check_command_keys, check_grid_against_parameters, check_param_against_parameters,
+                    quick_indices, quick_subset, values_of)
 
 
 def _state_guess(spec, model, key: str, n_values: int | None = None) -> np.ndarray:
@@ -62,9 +62,10 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
         raise StudyError("orbits.param and orbits.values go together: give both (a parameter list) or neither")
     values = None
     if param is not None:
+        check_param_against_parameters(data, param, "orbits.param")
         values = values_of(o["values"], "orbits.values")
         with _config():
-            _check_values(model, param, values, "orbits.values")
+            _check_values(model, param, values, "orbits.values", "orbits.param")
     guess = None
     if "guess" in o:
         # checked against the study's own values, before --quick keeps two of them (and the guesses that go with them)
@@ -200,6 +201,7 @@ def _run_branch(data, model, label, out, quick) -> dict:
                              f"stop, step, guess, period, unit, t0, tol, max_iter, diagram, mode")
     settings = _solver(data)
     param, start, stop = o["param"], float(o["start"]), float(o["stop"])
+    check_param_against_parameters(data, param, "orbits.param")
     if start == stop:
         raise StudyError(f"orbits.start = orbits.stop = {start!r}: allowed start != stop")
     step = float(o.get("step", abs(stop - start) / 40))

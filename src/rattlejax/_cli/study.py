@@ -294,6 +294,13 @@ def check_grid_against_parameters(data: dict, grid, table: str) -> None:
                          f"parameters.{path} = {data['parameters'][path]!r}; remove one of them")
 
 
+def check_param_against_parameters(data: dict, path: str, key: str) -> None:
+    """Refuse a swept parameter (``key = path``) that ``[parameters]`` also sets: the sweep would replace it."""
+    if isinstance(path, str) and path in data.get("parameters", {}):
+        raise StudyError(f"{key} = {path!r} and parameters.{path} both set {path!r}: the swept values would "
+                         f"replace parameters.{path} = {data['parameters'][path]!r}; remove one of them")
+
+
 def quick_subset(values: np.ndarray, n: int) -> np.ndarray:
     """``--quick``'s share of a value list: at most ``n`` values spread over it, its first and last among them (so a
     quick run still reaches both ends of a range)."""

@@ -399,13 +399,23 @@ def plan_ensemble(
                          f"{n_segments * cycles_per_segment} (mesh cycles in the duration)")
     bytes_per_member = 8 * (SAMPLES_PER_CYCLE * cycles_per_segment + 1) * (n_state + 4) * 4 + 8 * n_poincare * n_state
     n_dev = len(jax.local_devices()) if devices is None else check_int("devices", devices, lower=1)
+    given = chunk_size is not None
     if chunk_size is None:
         by_memory = max(1, int(memory_budget_mb * 2**20 // bytes_per_member))
         chunk_size = int(max(1, min(layout.size, by_memory, math.ceil(layout.size / TARGET_CHUNKS))))
     chunk_size = check_int("chunk_size", chunk_size, lower=1)
     batch_width = DEFAULT_BATCH_WIDTH if batch_width is None else check_int("batch_width", batch_width, lower=1)
-    step = batch_width * n_dev
-    chunk_size = int(math.ceil(chunk_size / step) * step)  # whole groups on every device
+    # diffrax: whole groups of batch_width on every device. The fast engines run a chunk as one batch (padded to
+    # chunk_size: one program), so a chunk size the caller gives only becomes a multiple of the devices (a small
+    # driveline study can then store several chunks); their default keeps the group floor (a batch of a few
+    # members wastes the engine)
+    fast = engine in ("affine", "driveline")
+    step = n_dev if given and fast else batch_width * n_dev
+    chunk_size = int(math.ceil(chunk_size / step) * step)
+    if fast:
+        # but no wider than the run, to whole vectors of 8 per device (a 15-member driveline sweep padded to 64 took
+        # 2.4x the time; narrower than a vector, XLA:CPU's scalar code rounds some last bits differently)
+        chunk_size = min(chunk_size, int(math.ceil(layout.size / (8 * n_dev)) * 8 * n_dev))
     n_chunks = int(math.ceil(layout.size / chunk_size))
     need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
     limit = 0.5 * host_memory_bytes()  # a run may use half the host
@@ -880,12 +890,17 @@ def run_ensemble(
             which the ``rattlejax`` command sets; ``batch_width`` applies to the diffrax path; one engine step
             serves the whole chunk, so large chunks amortise its per-step cost: give large studies
             ``chunk_size >= 256``); its per-member
-            arithmetic is element-wise, and members of the chaotic
-            paper case came out bit-identical for chunk sizes 32 and 64 (measured, not a guarantee of XLA).
+            arithmetic is element-wise and its crossing searches stop per member, so a member does not depend on
+            the others of its chunk (members of the chaotic paper case are bit-identical for chunk sizes 32 and
+            64); across device counts the split program may round some last bits differently, which chaos
+            amplifies (see the ensembles how-to).
         chunk_size: members per chunk, the unit of the store, the progress and a resumed run (default: about
-            1/16 of the members, within ``memory_budget_mb``), rounded up to whole groups of ``batch_width`` on
-            every device. On the diffrax path a chunk runs as one jitted call per group (``batch_width`` members on
-            each device), so the chunk size compiles nothing new; the last group is padded.
+            1/16 of the members, within ``memory_budget_mb``, at least one group of ``batch_width`` per device),
+            rounded up to whole groups of ``batch_width`` on every device on the diffrax path, to a multiple of
+            the devices on the fast engines (which run a chunk as one batch, padded to the chunk size, no wider
+            than the run in vectors of 8 per device). On the diffrax path a chunk runs as one jitted call per
+            group (``batch_width`` members on each device), so the chunk size compiles nothing new; the last group
+            is padded.
         batch_width: members vectorised together (default ``DEFAULT_BATCH_WIDTH`` = 32; a GPU wants more). A
             member's result depends on this width (XLA's vector code rounds differently from its one-member code,
             and chaos amplifies the last bit) but not on ``chunk_size`` (every chunk runs the same compiled group
