@@ -124,6 +124,12 @@ def test_reference_lines_of_the_paper_case():
     assert lines["rot*1"] == pytest.approx(lines["E1"] / 2)
     d = rj.reference_lines(rj.default_driveline())
     assert d["mesh"] == pytest.approx(360.0) and d["E1"] == pytest.approx(30.0) and d["mode1"] == pytest.approx(10.0, rel=1e-3)
+    # four cylinders fire twice per turn: the even rotational harmonics are engine orders and carry their names
+    # (computed by two routes they differed in the last bit, and a 29.88 Hz peak was labelled rot*2, not E1)
+    assert "rot*2" not in d and "rot*4" not in d and d["rot*1"] == pytest.approx(15.0) and "rot*3" in d
+    peaks = rj.find_peaks(np.arange(0.0, 100.0, 0.5), np.exp(-((np.arange(0.0, 100.0, 0.5) - 29.9) / 0.6) ** 2),
+                          lines=d)
+    assert peaks[0].label == "E1"
 
 
 def test_exponent_map_centres_each_cell_on_its_values_in_any_order():

@@ -20,7 +20,7 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
     out = tmp_path / command
     assert main([command, "--quick", "--no-progress", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["command"] == command
+    assert summary["command"] == command and summary["quick"] is True  # settings hold the study, not what ran
     for name in summary["files"]:
         assert (out / name).exists(), name
     if command != "reproduce":  # every study command writes a dataset and records the solver it ran

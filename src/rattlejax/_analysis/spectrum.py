@@ -72,7 +72,10 @@ def reference_lines(model: AbstractRattleModel, n_orders: int = 6) -> dict[str, 
     f_rot = f_mesh / model.tooth_counts[0]  # the pinion turns once per z1 mesh cycles
     lines = {f"E{l}": l * f_exc for l in range(1, n_orders + 1)}
     for k in range(1, 2 * n_orders + 1):
-        lines.setdefault(f"rot*{k}", k * f_rot)
+        # a rotational harmonic that is an engine order is that order (rot*2 = E1 for four cylinders; computed
+        # by two routes they differ in the last bit, and the nearest-line match then picked rot*2)
+        if not any(abs(k * f_rot - v) <= 1e-9 * v for v in lines.values()):
+            lines[f"rot*{k}"] = k * f_rot
     lines["mesh"] = f_mesh
     lines["mesh*2"] = 2 * f_mesh
     lines.update(model.natural_frequencies())
@@ -97,7 +100,6 @@ def find_peaks(f, amplitude, *, lines: dict[str, float] | None = None, n: int = 
     for i in idx:
         label = ""
         if lines:
-            # prefer engine orders, then rotational harmonics, mesh, natural frequencies
             best = min(lines.items(), key=lambda kv: abs(kv[1] - f[i]))
             if abs(best[1] - f[i]) <= tol:
                 label = best[0]

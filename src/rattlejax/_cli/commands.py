@@ -99,12 +99,15 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _finish(out: Path, summary: dict, data: dict, label: str, started: float, solver=None) -> dict:
+def _finish(out: Path, summary: dict, data: dict, label: str, started: float, solver=None, *,
+            quick: bool = False) -> dict:
     import jax
 
     import rattlejax
 
-    summary = {"study": label, "command": summary.pop("command"), **summary,
+    # settings is the study as written; quick says that a small version of it ran (fewer values, members and
+    # periods: the dataset's coordinates and attributes hold what ran)
+    summary = {"study": label, "command": summary.pop("command"), "quick": bool(quick), **summary,
                "wall_s": time.perf_counter() - started,
                "versions": {"rattlejax": rattlejax.__version__, "jax": jax.__version__},
                "machine": platform.platform(), "settings": data}
@@ -174,10 +177,16 @@ def _time(data, quick, transient=10.0, duration=10.0):
 def _solver(data):
     """The study's :class:`rattlejax.SolverSettings` (``[solver] name, rtol, atol, max_steps, engine``; library defaults
     for what it leaves out)."""
-    from .._solver.solve import SolverSettings
+    from .._solver.solve import ENGINES, SOLVERS, SolverSettings
+    from .._validation import check_choice
 
     s = data.get("solver", {})
     with _config():
+        # named by their study keys (SolverSettings calls them solver and engine)
+        if s.get("name") is not None:
+            check_choice("solver.name", s["name"], SOLVERS)
+        if s.get("engine") is not None:
+            check_choice("solver.engine", s["engine"], ENGINES)
         return SolverSettings().replace(method=s.get("name"), rtol=s.get("rtol"), atol=s.get("atol"),
                                         max_steps=s.get("max_steps"), engine=s.get("engine"))
 
@@ -224,7 +233,7 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
                "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label) for p in peaks],
                "files": files, "failures": _failures(0 if ok else 1, 1, [m.split(": ", 1)[-1] for m in sol.messages()])}
     _warn_if_no_rattle(summary, None if metrics is None else int(not metrics["rattles"]), 1)
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def _plot_simulate(sol, f, a, peaks, model, out) -> str:
@@ -350,7 +359,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
                "force_rms_range": [float(valid.min()), float(valid.max())] if valid.size else None,
                **_engine(ds), "failures": _ensemble_failures(ds)}
     _warn_if_no_rattle(summary, _members_without_impacts(ds), int(ds.success.size))
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict:
@@ -413,7 +422,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     if len(diagrams) == 2:
         summary["values_down"], summary["period_down"] = diagrams[1].values, diagrams[1].period
     _warn_if_no_rattle(summary, None, 0)  # Poincare samples once per mesh period cannot see impacts
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
@@ -474,7 +483,7 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
     zeta = _liouville_zeta(model)
     if zeta is not None and exps.size == 2:
         summary["identity_sum_minus_2zeta"] = float(exps.sum() + 2 * zeta)
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
@@ -518,7 +527,7 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     summary = {"command": "montecarlo", **report.summary(), **_engine(report.dataset), "files": files,
                "failures": _ensemble_failures(report.dataset)}
     _warn_if_no_rattle(summary, _members_without_impacts(report.dataset), int(report.dataset.success.size))
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict:
@@ -605,7 +614,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         _warn_if_no_rattle(summary, int(not met["rattles"]), 1)
     finite = math.isfinite(float(s.value))
     summary["failures"] = _failures(0 if finite else 1, 1, ["the rattle intensity is not finite (a solve failed)"])
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def run_reproduce(data, model, label, out, quick=False, progress=True) -> dict:
@@ -616,7 +625,7 @@ def run_reproduce(data, model, label, out, quick=False, progress=True) -> dict:
     out = _setup(out)
     result = reproduce(out, quick=quick)
     summary = {"command": "reproduce", **result}
-    return _finish(out, summary, {}, label, started)
+    return _finish(out, summary, {}, label, started, quick=quick)
 
 
 def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:

@@ -99,7 +99,7 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
                "failures": _failures(int((~conv).sum()), conv.size,
                                      ["Newton did not converge (no periodic orbit near the guess, or a solve failed)"])}
     _warn_if_no_rattle(summary, _no_rattle_count(np.atleast_1d(flanks.impact_class), conv), conv.size)
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def _orbit_numbers(model, orbit, flanks) -> dict:
@@ -260,7 +260,7 @@ def _run_branch(data, model, label, out, quick) -> dict:
     print(branch.summary())
     _warn_if_no_rattle(summary, _no_rattle_count(branch.impact_class, np.ones(len(branch.values), bool)),
                        len(branch.values))
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
@@ -374,7 +374,7 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
                "phase_fractions": bm.phase_fractions(), "attractors": attractors, "t_end": bm.t_end,
                "files": files, "failures": _failures(failed, n_members, ["solver failed (step limit or non-finite)"])}
     _warn_if_no_rattle(summary, _no_rattle_count(bm.impact_class, bm.success), n_members)
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 def _precheck_basins(model, xs, ys, kwargs) -> None:
@@ -502,7 +502,7 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
     summary["files"] = [_save_dataset(ds, out, data), "lyapunov_map.png"]
     summary["failures"] = _failures(int((~ok).sum()), n_members,
                                     ["a member's solve failed or gave non-finite values"])
-    return _finish(out, summary, data, label, started, settings)
+    return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
 __all__ = ["run_basins", "run_lyapunov_map", "run_orbits"]

@@ -321,7 +321,9 @@ def values_of(spec, name: str, *, distinct: bool = True) -> np.ndarray:
             hint = (f"; a dotted parameter path must be quoted in TOML, e.g. \"{name.rsplit('.', 1)[-1]}."
                     f"{next(iter(spec))}\" = [...]" if spec and all(isinstance(v, (list, dict)) for v in spec.values())
                     else "")
-            raise StudyError(f"{name} = {spec!r}: a range needs start, stop, num (and optionally log = true){hint}")
+            extra = f" (unknown key {', '.join(sorted(unknown))})" if unknown and not hint else ""
+            raise StudyError(f"{name} = {spec!r}: a range needs start, stop, num (and optionally log = true)"
+                             f"{extra}{hint}")
         for key in ("start", "stop"):
             if isinstance(spec[key], bool) or not isinstance(spec[key], _NUM) or not math.isfinite(spec[key]):
                 raise StudyError(f"{name}.{key} = {spec[key]!r} is out of range: allowed a finite number")
@@ -330,6 +332,10 @@ def values_of(spec, name: str, *, distinct: bool = True) -> np.ndarray:
             raise StudyError(f"{name}.num = {num!r} is out of range: allowed an integer 1 <= {name}.num <= 1000000")
         if not isinstance(spec.get("log", False), bool):
             raise StudyError(f"{name}.log = {spec['log']!r} has type {type(spec['log']).__name__}; expected bool")
+        if num == 1 and spec["start"] != spec["stop"]:
+            # linspace would keep start and drop stop without a word
+            raise StudyError(f"{name} = {spec!r} has one value between two ends: allowed num >= 2, or one value as "
+                             f"a list ({name} = [{spec['start']!r}])")
         if num > 1 and spec["start"] == spec["stop"]:
             raise StudyError(f"{name} = {spec!r} repeats {spec['start']!r} {num} times: allowed start != stop "
                              f"when num > 1")
