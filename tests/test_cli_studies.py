@@ -40,6 +40,13 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         with xr.open_dataset(out / "results.nc") as ds:
             np.testing.assert_allclose(ds.eta.values[[0, -1]], [2.0, 24.0], rtol=1e-15)
             np.testing.assert_allclose(ds.zeta.values[[0, -1]], [1e-3, 1e-1], rtol=1e-15)
+            # Eq. 7's units on the statistics (the written file keeps them)
+            assert ds.force_rms.attrs["units"] == "P_N" and ds.deflection_rms.attrs["units"] == "x_st"
+    if command == "simulate":  # Eq. 7's units named with the metrics
+        assert summary["units"]["impact_rate"] == "1/t*" and summary["units"]["rms_dynamic_force"] == "P_N"
+    if command == "montecarlo":
+        assert summary["units"] == {"peak_force": "P_N", "rattle_intensity": "P_N", "impact_rate": "1/mesh cycle",
+                                    "double_sided": "1"}
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
 

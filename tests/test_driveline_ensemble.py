@@ -69,6 +69,10 @@ def test_run_ensemble_picks_the_driveline_engine_and_matches_diffrax(runs):
     assert plan.engine == "driveline" and plan.engine_reason is None
     assert ds.attrs["engine"] == "driveline" and ref.attrs["engine"] == "diffrax"
     assert bool(ds.success.all())
+    # SI units on every statistic, whichever engine ran it
+    for d in (ds, ref):
+        assert d.force_rms.attrs["units"] == "N" and d.deflection_min.attrs["units"] == "m"
+        assert d.drive_impacts.attrs["units"] == "1" and "impacts" in d.drive_impacts.attrs["long_name"]
     # rattle in the window, still on the way from rest: the teeth of both members leave the drive flank and hit a
     # flank again, most samples are in the gap
     assert np.all(ref.drive_losses.values >= 1) and np.all(ref.drive_impacts.values + ref.back_impacts.values >= 1)

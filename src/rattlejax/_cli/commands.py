@@ -229,8 +229,14 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
         files.append(_plot_simulate(sol, f, a, peaks, model, out))
     else:
         metrics = None
+    eq7 = model.is_dimensionless
+    rate, force = ("1/t*", "P_N") if eq7 else ("1/s", "N")
+    units = {"impact_rate": rate, "back_impact_rate": rate, "impact_energy_rate": "x_st^2/t*^3" if eq7 else "m^2/s^3",  # sum v^2/2 per time
+             "rms_dynamic_force": force, "rms_elastic_force": force, "rms_damping_force": force,
+             "peak_frequency": "f* (cycles per t*)" if eq7 else "Hz"}
     summary = {"command": "simulate", "success": ok, "num_steps": int(sol.num_steps), "metrics": metrics,
-               "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label) for p in peaks],
+               "units": units, "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label)
+                                         for p in peaks],
                "files": files, "failures": _failures(0 if ok else 1, 1, [m.split(": ", 1)[-1] for m in sol.messages()])}
     _warn_if_no_rattle(summary, None if metrics is None else int(not metrics["rattles"]), 1)
     return _finish(out, summary, data, label, started, settings, quick=quick)

@@ -47,6 +47,23 @@ STAT_NAMES = (
     "force_min", "force_max", "force_mean", "force_rms",
     "drive_losses", "drive_impacts", "back_impacts", "fraction_gap", "fraction_back",
 )
+#: what each statistic is (the dataset variable's ``units`` follow from the kind and the model: x_st and P_N for
+#: Eq. 7, m and N for the SI models): over the averaging window, from 32 samples per mesh cycle
+STAT_MEANINGS = {
+    "deflection_min": ("length", "smallest mesh deflection x + e"),
+    "deflection_max": ("length", "largest mesh deflection x + e"),
+    "deflection_mean": ("length", "mean mesh deflection x + e"),
+    "deflection_rms": ("length", "RMS mesh deflection x + e"),
+    "force_min": ("force", "smallest dynamic mesh force"),
+    "force_max": ("force", "largest dynamic mesh force (peak force)"),
+    "force_mean": ("force", "mean dynamic mesh force"),
+    "force_rms": ("force", "RMS dynamic mesh force"),
+    "drive_losses": ("count", "drive-flank contact losses in the window (samples leaving x + e > 0)"),
+    "drive_impacts": ("count", "drive-flank impacts in the window (samples entering x + e > 0)"),
+    "back_impacts": ("count", "back-flank impacts in the window (samples entering x + e < -backlash)"),
+    "fraction_gap": ("fraction", "fraction of the window's samples in the backlash gap"),
+    "fraction_back": ("fraction", "fraction of the window's samples on the back flank"),
+}
 #: the fast engines' per-member counters over the whole run (transient included), stored with the statistics: name
 #: -> description (the dataset variable's ``description`` attribute). Grazing is counted, never dropped (issue 16).
 ENGINE_COUNTERS = {
@@ -809,9 +826,12 @@ def _assemble(plan: EnsemblePlan, results: dict):
         coords["realisation"] = np.arange(layout.n_real)
     shape = layout.shape
     data = {}
+    units = {"length": "x_st" if model.is_dimensionless else "m", "force": "P_N" if model.is_dimensionless else "N",
+             "count": "1", "fraction": "1"}
     for name in STAT_NAMES:
         arr = np.where(success, merged[name].astype(float), np.nan)
-        data[name] = (dims, arr.reshape(shape))
+        kind, what = STAT_MEANINGS[name]
+        data[name] = (dims, arr.reshape(shape), {"units": units[kind], "long_name": what})
     data["success"] = (dims, success.reshape(shape))
     data["result"] = (dims, merged["result"].reshape(shape))
     for name, description in ENGINE_COUNTERS.get(plan.engine, {}).items():

@@ -121,10 +121,17 @@ class MonteCarloReport:
             out[name] = np.array(rows)
         return out
 
+    @property
+    def units(self) -> dict[str, str]:
+        """The unit of each quantity (force: ``P_N`` for Eq. 7, ``N`` for the SI models)."""
+        force = "P_N" if self.dataset.attrs.get("time_unit_of_model") == "t*" else "N"
+        return {"peak_force": force, "rattle_intensity": force, "impact_rate": "1/mesh cycle", "double_sided": "1"}
+
     def summary(self) -> dict:
-        """JSON-ready summary: settings, counts and :meth:`estimates`."""
+        """JSON-ready summary: settings, counts, :meth:`estimates` and the quantities' ``units``."""
         return {"members": self.n, "failed": self.failed, "level": self.level,
-                "sampler": dataclasses.asdict(self.sampler), **self.info, "estimates": self.estimates()}
+                "sampler": dataclasses.asdict(self.sampler), **self.info, "estimates": self.estimates(),
+                "units": self.units}
 
     def __str__(self) -> str:
         est = self.estimates()
@@ -132,7 +139,8 @@ class MonteCarloReport:
         for name in ("peak_force", "rattle_intensity", "impact_rate"):
             e = est[name]
             lines.append(f"  {name:17s} mean {e['mean']:.5g} [{e['mean_ci'][0]:.5g}, {e['mean_ci'][1]:.5g}]"
-                         f"   q0.95 {e['q0.95']['estimate']:.5g} [{e['q0.95']['ci'][0]:.5g}, {e['q0.95']['ci'][1]:.5g}]")
+                         f"   q0.95 {e['q0.95']['estimate']:.5g} [{e['q0.95']['ci'][0]:.5g}, {e['q0.95']['ci'][1]:.5g}]"
+                         f"   {self.units[name]}")
         p = est["p_double_sided"]
         lines.append(f"  P(double-sided)   {p['estimate']:.4f} [{p['ci'][0]:.4f}, {p['ci'][1]:.4f}]")
         return "\n".join(lines)
