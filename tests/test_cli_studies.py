@@ -121,12 +121,19 @@ def test_cli_leaves_the_matplotlib_backend_alone(tmp_path):
 
 
 def test_zarr_output_reloads_with_labels(tmp_path):
+    """The state names are written as variable-length strings, which Zarr v3 specifies (fixed-width ones made zarr
+    warn that other readers may not read them), and come back as labels."""
+    import warnings
+
     import xarray as xr
 
-    out = tmp_path / "sweep"
-    assert main(["sweep", "--quick", "--no-progress", "--out", str(out), "--set", "output.format=zarr"]) == 0
+    out = tmp_path / "simulate"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(["simulate", "--quick", "--no-progress", "--out", str(out), "--set", "output.format=zarr"]) == 0
+    assert not [w for w in caught if "Zarr V3 specification" in str(w.message)]
     ds = xr.open_zarr(out / "results.zarr", consolidated=False)
-    assert set(ds.force_rms.dims) == {"eta", "zeta", "realisation"}
+    assert list(ds.state_name.values) == ["z", "dz"] and ds.state.dims == ("time", "state_name")
 
 
 def test_sweep_summary_names_the_engine_it_was_told(tmp_path):

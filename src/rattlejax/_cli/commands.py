@@ -153,6 +153,11 @@ def _save_dataset(ds, out: Path, data: dict, name: str = "results") -> str:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         if fmt == "zarr":
+            # fixed-width strings (state names) have no Zarr v3 specification (zarr warns that other readers may
+            # not read them); variable-length strings do
+            fixed = [k for k, v in ds.variables.items() if v.dtype.kind == "U"]
+            ds = ds.assign_coords({k: ds[k].astype(object) for k in fixed if k in ds.coords})
+            ds = ds.assign({k: ds[k].astype(object) for k in fixed if k not in ds.coords})
             ds.to_zarr(tmp, mode="w", consolidated=False)
             if path.exists():
                 shutil.rmtree(path)
@@ -338,9 +343,13 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     stat = ds.force_rms.mean("realisation") if realisations else ds.force_rms
     fig, ax = _figure(figsize=(7, 4.5))
     force_label = "RMS mesh force " + ("[P_N]" if ds.attrs.get("time_unit_of_model") == "t*" else "[N]")
+    # the axes the figure averages over, said in its title (a third grid path is not drawn)
+    averaged = [f"{n} ({len(grid[n])} values)" for n in names[2:]]
+    averaged += [f"{realisations} pitch realisations"] if realisations else []
+    title = "Sweep" + (f": mean over {', '.join(averaged)}" if averaged else "")
     if len(names) == 1:
         ax.plot(stat[names[0]], stat, "o-")
-        ax.set(xlabel=names[0], ylabel=force_label, title="Sweep")
+        ax.set(xlabel=names[0], ylabel=force_label, title=title)
         if logs[names[0]]:
             ax.set_xscale("log")
     elif len(names) >= 2:
@@ -352,7 +361,7 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
         im = _cells(ax, np.asarray(s2[names[1]]), np.asarray(s2[names[0]]), np.asarray(s2), col_log=logs[names[1]],
                     row_log=logs[names[0]])
         fig.colorbar(im, ax=ax, label=force_label)
-        ax.set(xlabel=names[1], ylabel=names[0], title="Sweep")
+        ax.set(xlabel=names[1], ylabel=names[0], title=title)
         if logs[names[1]]:
             ax.set_xscale("log")
         if logs[names[0]]:
