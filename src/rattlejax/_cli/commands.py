@@ -595,8 +595,15 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     out = _setup(out)
     s = sensitivity(model, params, objective=objective, mode=se.get("mode", "reverse"), fd_step=float(se.get("fd_step", 1e-4)))
     print(s)
+    # ok: the solves succeeded and the gradient agrees with the central differences within fd_tolerance (--quick
+    # runs at the library's default tolerances, which leave a few per cent: its check is plumbing only)
+    tol = float(se.get("fd_tolerance", 1e-3))
+    tol = max(tol, 0.1) if quick else tol
+    rel = None if s.relative_error is None else float(np.max(np.abs(np.asarray(s.relative_error))))
+    agrees = rel is not None and math.isfinite(rel) and rel <= tol
     summary = {"command": "sensitivity", "params": list(params), "value": float(s.value), "gradient": s.gradient,
-               "finite_difference": s.finite_difference, "relative_error": s.relative_error, "ok": bool(s.ok)}
+               "finite_difference": s.finite_difference, "relative_error": s.relative_error,
+               "fd_tolerance": tol, "solver_ok": bool(s.ok), "ok": bool(s.ok) and agrees}
     files = []
     if vals is not None:
         sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)
