@@ -57,7 +57,10 @@ def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):
     import xarray as xr
 
     out = tmp_path / "map"
-    assert main(["lyapunov", "lyapunov_map", "--quick", "--no-progress", "--out", str(out)]) == 0
+    # stored: three chunks of one eta row each (tests/test_lyapunov_store.py interrupts and resumes one)
+    assert main(["lyapunov", "lyapunov_map", "--quick", "--no-progress", "--out", str(out), "--set",
+                 "lyapunov.store=chunks"]) == 0
+    assert len(list((out / "chunks").glob("chunk_*.npz"))) == 3
     summary = json.loads((out / "summary.json").read_text())
     assert summary["map"] and summary["engine"] == "affine" and summary["members"] == 9 and summary["success"]
     with xr.open_dataset(out / "results.nc") as ds:

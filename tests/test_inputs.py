@@ -67,6 +67,7 @@ BAD = [
     # the study sets parameters.zeta = 0.01: sweeping zeta would replace it without a word
     ("bifurcation", "bifurcation.param=zeta", ("bifurcation.param = 'zeta' and parameters.zeta both set 'zeta'",)),
     ("lyapunov", "lyapunov.k=3", ("lyapunov.k = 3", "<= 2")),
+    ("lyapunov", "lyapunov.store=chunks", ("lyapunov.store is used with lyapunov.grid",)),
     ("reproduce", "parameters.zeta=0.1", ("reproduce takes no study file and no --set",)),
     # a table, list or quoted string that TOML refuses is reported as such, not later as a string of the wrong type
     ("sweep", "sweep.grid={eta=[1.0], eta=[2.0]}", ("--set 'sweep.grid={eta=[1.0], eta=[2.0]}'", "not valid TOML",

@@ -455,6 +455,10 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
         from .dynamics_commands import run_lyapunov_map
 
         return run_lyapunov_map(data, model, label, out, quick=quick, progress=progress)
+    for key in ("store", "chunk_size"):
+        if key in ly:
+            raise StudyError(f"lyapunov.{key} is used with lyapunov.grid (a map stored in chunks); one spectrum is "
+                             f"one solve: remove lyapunov.{key} or give lyapunov.grid")
     settings = _solver(data)
     duration = float(ly.get("duration", 200))
     transient = float(ly.get("transient", 20))

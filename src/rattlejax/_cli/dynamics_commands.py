@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .commands import (_check_memory, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
+from .commands import (_check_memory, _check_out, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
                        _solver, _warn_if_no_rattle)
 from .study import (StudyError, check_command_keys, check_grid_against_parameters, check_param_against_parameters,
                     quick_indices, quick_subset, values_of)
@@ -452,8 +452,10 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
                              f"{10 * float(model.mesh_period / model.excitation_period):.4g} excitation periods "
                              f"(10 blocks of one mesh period)")
         # the library's own checks (grid points, clutch smoothness of every grid value, engine), run once
+        store = ly.get("store")
         plan = _map_plan(model, grid=grid, duration=duration, transient=transient, unit="excitation", k=k,
-                         solver=settings)
+                         solver=settings, store=None if store is None else _check_out(out) / store,
+                         chunk_size=ly.get("chunk_size"), progress=progress)
     out = _setup(out)
     res = _run_map(model, plan)
     exps, ok = np.asarray(res.exponents), np.asarray(res.success, bool)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -35,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._analysis.plots import plot_exponent_map
-from .._ensembles.ensemble import _sharded  # the ensemble engine's sharding over local devices
+from .._ensembles.ensemble import _ChunkStore, _config_hash, _sharded  # the ensemble store and sharding
 from .._kernels.clutch import DualStageClutch
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, set_path
@@ -51,10 +52,11 @@ from .._solver.solve import (
     solver_settings,
 )
 from .._typing import Array, Float, ScalarLike
-from .._validation import check_choice, check_int, check_positive, finite_float
+from .._validation import check_choice, check_int, check_positive, check_writable_folder, finite_float
 from .lyapunov_affine import lyapunov_affine
 from .lyapunov_driveline import lyapunov_driveline
 from .lyapunov_result import LyapunovResult, estimates
+from .map_chunks import KEYS as MAP_KEYS, default_chunk_size, run_chunks
 
 
 def _field_of(system):
@@ -292,13 +294,17 @@ def largest_lyapunov_two_trajectory(
 
 
 # --- vectorised layer: a grid of members -------------------------------------------------------------------
-def _grid_members(model, paths, axes, n_dev: int):
-    """The members of the grid ``axes`` (one 1-d array per parameter path of ``paths``, outer product in that
-    order) stacked (``eqx.filter_vmap`` of :func:`rattlejax.set_path`), padded with copies of the last member to
-    a multiple of ``n_dev`` (dropped afterwards)."""
+def _grid_points(axes) -> np.ndarray:
+    """The points ``(n, len(axes))`` of the grid ``axes`` (outer product in their order, the last fastest)."""
     mesh = np.meshgrid(*axes, indexing="ij")
-    points = np.stack([a.ravel() for a in mesh], axis=1)
-    points = pad_rows(points, padded_size(points.shape[0], n_dev))
+    return np.stack([a.ravel() for a in mesh], axis=1)
+
+
+def _point_members(model, paths, points, n_dev: int):
+    """The members at ``points`` ``(n, len(paths))`` (one value per parameter path of ``paths``) stacked
+    (``eqx.filter_vmap`` of :func:`rattlejax.set_path`), padded with copies of the last member to a multiple of
+    ``n_dev`` (dropped afterwards)."""
+    points = pad_rows(np.asarray(points), padded_size(points.shape[0], n_dev))
 
     def build(*values):
         m = model
@@ -346,9 +352,12 @@ def lyapunov_map(
     n_blocks: int = 10,
     max_steps_per_interval: int | None = None,
     solver: "SolverSettings | str | None" = None,
+    store=None,
+    chunk_size: int | None = None,
+    progress: bool = False,
 ):
-    """Lyapunov exponents over a grid of one or two model parameters, in one batched call: ``eta x zeta`` of a
-    single-DOF model, or any ``grid = {path: values}`` (e.g. a driveline's backlash and clutch hysteresis).
+    """Lyapunov exponents over a grid of one or two model parameters, batched: ``eta x zeta`` of a single-DOF
+    model, or any ``grid = {path: values}`` (e.g. a driveline's backlash and clutch hysteresis).
 
     Every grid member starts from rest, integrates ``transient`` (state only), then ``duration`` with ``k``
     tangent vectors re-orthonormalised once per mesh period (QR, ``log|R_ii|``; Benettin et al. 1980).
@@ -384,6 +393,15 @@ def lyapunov_map(
             overrides, as in :func:`lyapunov_spectrum` (tolerances and step limits apply to the diffrax engine;
             ``rtol`` to the driveline engine too).
         n_blocks: blocks for the standard error (default 10).
+        store: a folder for the finished chunks of grid points (``chunk_00000.npz`` ...,
+            :mod:`rattlejax._dynamics.map_chunks`): a long map interrupted (Ctrl-C raises ``MapInterrupted``, a
+            ``KeyboardInterrupt``) keeps them, and a rerun with the same arguments computes only the rest; a folder
+            holding another map's chunks is refused before anything runs.
+        chunk_size: grid points per chunk (default without a store: all in one batch; with one: about 1/16 of the
+            points, in whole rows of the last axis; the last chunk is padded to the same size). On the affine
+            engine a member's exponents do not depend on its chunk (on one device count: see the ensembles
+            how-to); on the others the batch width can change last bits, which a chaotic member amplifies.
+        progress: a progress bar over the chunks' members.
 
     Returns:
         a :class:`LyapunovResult` of numpy arrays with the leading shape of the grid (``(len(eta), len(zeta))``, or
@@ -396,7 +414,8 @@ def lyapunov_map(
     """
     return _run_map(model, _map_plan(model, eta=eta, zeta=zeta, grid=grid, duration=duration, transient=transient,
                                      unit=unit, k=k, rtol=rtol, atol=atol, n_blocks=n_blocks,
-                                     max_steps_per_interval=max_steps_per_interval, solver=solver))
+                                     max_steps_per_interval=max_steps_per_interval, solver=solver, store=store,
+                                     chunk_size=chunk_size, progress=progress))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -415,10 +434,16 @@ class _MapPlan:
     n_blocks: int
     engine: str
     reason: str | None
+    store: Path | None = None
+    chunk_size: int | None = None
+    progress: bool = False
+    key: str = ""
+    record: dict | None = None
 
 
 def _map_plan(model, *, eta=None, zeta=None, grid=None, duration, transient=0.0, unit="excitation", k=1, rtol=None,
-              atol=None, n_blocks=10, max_steps_per_interval=None, solver=None) -> _MapPlan:
+              atol=None, n_blocks=10, max_steps_per_interval=None, solver=None, store=None, chunk_size=None,
+              progress=False) -> _MapPlan:
     """Every check of :func:`lyapunov_map` (the same arguments), before anything is compiled: raises ``ValueError``
     naming the argument, else the plan :func:`_run_map` runs (the command line checks a study with it)."""
     settings = solver_settings(solver, rtol=rtol, atol=atol)
@@ -444,33 +469,60 @@ def _map_plan(model, *, eta=None, zeta=None, grid=None, duration, transient=0.0,
     engine, reason = resolve_engine(settings, candidates, engines=("affine", "driveline"))
     if engine != "diffrax" and settings.engine == "auto" and max_steps_per_interval is not None:
         engine, reason = "diffrax", f"max_steps_per_interval = {max_steps_per_interval} is a diffrax step limit"
-    return _MapPlan(settings, max_steps, paths, values, k, duration, transient, n_intervals, n_blocks, engine, reason)
+    n_points = int(np.prod([v.size for v in values]))
+    row = int(values[-1].size)
+    if chunk_size is not None:
+        chunk_size = check_int("chunk_size", chunk_size, lower=1)
+    elif store is not None:
+        chunk_size = default_chunk_size(n_points, row)
+    record = dict(model=type(model).__name__, paths=list(paths), values=[v.tolist() for v in values], k=k,
+                  duration=duration, transient=transient, n_intervals=n_intervals, n_blocks=n_blocks, engine=engine,
+                  solver=settings.asdict(), max_steps=max_steps, chunk_size=chunk_size,
+                  model_leaves=[np.asarray(leaf).tolist() for leaf in jax.tree_util.tree_leaves(model)])
+    key = _config_hash(record)
+    if store is not None:
+        store = Path(store)
+        check_writable_folder("store", store)
+        _ChunkStore(store, key, record).check_settings()
+    return _MapPlan(settings, max_steps, paths, values, k, duration, transient, n_intervals, n_blocks, engine, reason,
+                    store, chunk_size, bool(progress), key, record)
 
 
 def _run_map(model, plan: _MapPlan):
-    """Run a :func:`_map_plan` (see :func:`lyapunov_map`)."""
-    settings, max_steps, paths, values, k = plan.settings, plan.max_steps, plan.paths, plan.values, plan.k
-    duration, transient, n_intervals, n_blocks = plan.duration, plan.transient, plan.n_intervals, plan.n_blocks
-    engine, reason = plan.engine, plan.reason
-    interval = float(model.mesh_period)
-    shape = tuple(v.size for v in values)
-    n_members = int(np.prod(shape))
+    """Run a :func:`_map_plan` (see :func:`lyapunov_map`): in one batch, or in chunks of grid points (stored where
+    the plan has a store, :mod:`rattlejax._dynamics.map_chunks`)."""
+    shape = tuple(v.size for v in plan.values)
+    points = _grid_points(plan.values)
+    if plan.chunk_size is None:
+        flat = _run_points(model, plan, points)
+    else:
+        flat, _ = run_chunks(points, lambda pts: _run_points(model, plan, pts), chunk_size=plan.chunk_size,
+                             row=int(plan.values[-1].size), store=plan.store, key=plan.key, record=plan.record,
+                             progress=plan.progress)
     # labelled with the model's time unit, so a figure of it says what the exponents are per
-    reshape = lambda res: dataclasses.replace(jax.tree_util.tree_map(  # noqa: E731
-        lambda a: np.asarray(a)[:n_members].reshape(shape + a.shape[1:]), res), time_unit=model.time_unit)
-    if engine == "affine":
-        res = lyapunov_affine(_grid_members(model, paths, values, 1), duration=duration, transient=transient,
-                              unit="time", k=k, n_blocks=n_blocks)
-        return reshape(res)
-    if engine == "driveline":
-        res = lyapunov_driveline(_grid_members(model, paths, values, 1), duration=duration, transient=transient,
-                                 unit="time", k=k, n_blocks=n_blocks, rtol=settings.rtol)
-        return reshape(res)
+    return LyapunovResult(*(np.asarray(flat[k]).reshape(shape + np.shape(flat[k])[1:]) for k in MAP_KEYS),
+                          engine=plan.engine, engine_reason=plan.reason if plan.engine == "diffrax" else None,
+                          time_unit=model.time_unit)
+
+
+def _run_points(model, plan: _MapPlan, points) -> dict:
+    """The map's arrays (``MAP_KEYS``, leading axis the points) at ``points`` ``(n, len(plan.paths))``."""
+    settings, max_steps, paths, k = plan.settings, plan.max_steps, plan.paths, plan.k
+    duration, transient, n_intervals, n_blocks = plan.duration, plan.transient, plan.n_intervals, plan.n_blocks
+    interval = float(model.mesh_period)
+    n = points.shape[0]
+    take = lambda res: {key: np.asarray(getattr(res, key))[:n] for key in MAP_KEYS}  # noqa: E731
+    if plan.engine == "affine":
+        return take(lyapunov_affine(_point_members(model, paths, points, 1), duration=duration, transient=transient,
+                                    unit="time", k=k, n_blocks=n_blocks))
+    if plan.engine == "driveline":
+        return take(lyapunov_driveline(_point_members(model, paths, points, 1), duration=duration,
+                                       transient=transient, unit="time", k=k, n_blocks=n_blocks, rtol=settings.rtol))
     n_dev = len(jax.local_devices())
-    batch = _grid_members(model, paths, values, n_dev)
+    batch = _point_members(model, paths, points, n_dev)
     n_cycles = model.cycles_spanned(0.0, transient + duration, spare=3)
     cfg = SolveConfig(solver=settings.method, n_cycles=n_cycles, save_final=True, max_steps=settings.max_steps)
-    f = lambda v: jnp.asarray(v, dtype=float)
+    f = lambda v: jnp.asarray(v, dtype=float)  # noqa: E731
     t_tr, t_int = f(transient), f(interval)
 
     def run(batch, rt, at):
@@ -484,8 +536,7 @@ def _run_map(model, plan: _MapPlan):
         return eqx.filter_vmap(member)(batch)
 
     mapped, place = _sharded(run, n_dev)
-    res = mapped(place(batch), f(settings.rtol), f(settings.atol))
-    return dataclasses.replace(reshape(res), engine="diffrax", engine_reason=reason)
+    return take(mapped(place(batch), f(settings.rtol), f(settings.atol)))
 
 
 def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax=None, *, grid=None,
