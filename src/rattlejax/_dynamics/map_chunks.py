@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._ensembles.ensemble import _ChunkStore
+from .._ensembles.ensemble import _ChunkStore, interrupted_message
 
 #: the result arrays stored per chunk (leading axis: the chunk's grid points)
 KEYS = ("exponents", "stderr", "running", "times", "block_exponents", "success")
@@ -77,9 +77,7 @@ def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store:
             if bar is not None:
                 bar.update(hi - lo)
     except KeyboardInterrupt:
-        kept = "" if store is None else (f"; {len(list(Path(store).glob('chunk_*.npz')))} of {n_chunks} chunks are "
-                                         f"kept in {store}, rerun the same command to resume")
-        raise MapInterrupted(f"interrupted{kept}") from None
+        raise MapInterrupted(interrupted_message(store, n_chunks)) from None
     finally:
         if bar is not None:
             bar.close()

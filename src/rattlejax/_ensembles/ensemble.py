@@ -467,6 +467,14 @@ def _warn(message: str) -> None:
     print(f"rattlejax: {message}", file=sys.stderr, flush=True)
 
 
+def interrupted_message(store: Path | None, n_chunks: int) -> str:
+    """What Ctrl-C during a chunked run says: how many chunks the store keeps, and how to resume."""
+    if store is None:
+        return "interrupted"
+    kept = len(list(Path(store).glob("chunk_*.npz")))
+    return f"interrupted; {kept} of {n_chunks} chunks are kept in {store}, rerun the same command to resume"
+
+
 class _ChunkStore:
     """The store folder: ``settings.json`` (what run it holds), ``chunk_NNNNN.npz`` (each chunk's statistics with
     the settings hash, chunk index and member range inside), ``chunk_NNNNN.claim`` (a run is computing it).
@@ -767,9 +775,7 @@ def execute_ensemble(plan: EnsemblePlan):
                                        f"processes in {plan.store}")
                 time.sleep(0.2)
     except KeyboardInterrupt:
-        kept = "" if store is None else (f"; {len(list(plan.store.glob('chunk_*.npz')))} of {plan.n_chunks} chunks "
-                                         f"are kept in {plan.store}, rerun the same command to resume")
-        raise EnsembleInterrupted(f"interrupted{kept}") from None
+        raise EnsembleInterrupted(interrupted_message(plan.store, plan.n_chunks)) from None
     finally:
         if bar is not None:
             _GROUP_LISTENERS.remove(tick)
