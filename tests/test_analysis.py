@@ -59,7 +59,9 @@ def test_model_regimes_known_from_physics():
     heavy = rj.GearRattle1DOF(**base, eta=2.0, mean_force=3.0, amplitudes=[0.3, 0.05])
     free = rj.GearRattle1DOF(**base, eta=0.5, mean_force=0.0, amplitudes=[2.5, 0.6])
     y_static = jnp.array([3.0 / float(heavy.stiffness.mean()), 0.0])
-    a = rj.solution_metrics(rj.solve(heavy, 10, unit="excitation", y0=y_static, save=4000, save_from=5))
+    # the loaded gear never leaves the drive flank, and the metrics say so (a study that does not rattle says so)
+    with pytest.warns(rj.NoRattleWarning, match="does not rattle"):
+        a = rj.solution_metrics(rj.solve(heavy, 10, unit="excitation", y0=y_static, save=4000, save_from=5))
     b = rj.solution_metrics(rj.solve(free, 10, unit="excitation", save=4000, save_from=5))
     assert int(a["impact_class"]) == 0 and float(a["impact_rate"]) == 0.0
     assert int(b["impact_class"]) == 2 and float(b["back_impact_rate"]) > 0
