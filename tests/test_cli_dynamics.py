@@ -96,6 +96,9 @@ def test_orbits_warns_when_the_orbit_does_not_rattle(tmp_path, capsys):
     ("orbits", ["orbits.param=\"zeta\"", "orbits.values=[1e-2, 2e-2]"],
      "orbits.param = 'zeta' and parameters.zeta both set 'zeta'"),
     ("orbits", ["orbits.param=\"etaa\"", "orbits.values=[1.0]"], "orbits.param = 'etaa': parameter 'etaa'"),
+    # a branch from another zeta than the study's (one from parameters.zeta itself is the tutorial's command)
+    ("orbits", ["orbits.mode=continuation", "orbits.param=zeta", "orbits.start=0.02", "orbits.stop=0.03"],
+     "or start the continuation at it, 0.02 now"),
     ("orbits", ["orbits.period=0.5"], "is not a period of the model's vector field"),
     ("basins", ["basins.phases=[1.5]"], "basins.phases = [1.5] is out of range"),
     ("basins", ["basins.components=[\"z\", \"v\"]"], "'v' is not a state of this model"),

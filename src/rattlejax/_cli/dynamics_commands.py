@@ -201,7 +201,7 @@ def _run_branch(data, model, label, out, quick) -> dict:
                              f"stop, step, guess, period, unit, t0, tol, max_iter, diagram, mode")
     settings = _solver(data)
     param, start, stop = o["param"], float(o["start"]), float(o["stop"])
-    check_param_against_parameters(data, param, "orbits.param")
+    check_param_against_parameters(data, param, "orbits.param", start=start)
     if start == stop:
         raise StudyError(f"orbits.start = orbits.stop = {start!r}: allowed start != stop")
     step = float(o.get("step", abs(stop - start) / 40))

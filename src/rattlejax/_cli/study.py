@@ -295,11 +295,17 @@ def check_grid_against_parameters(data: dict, grid, table: str) -> None:
                          f"parameters.{path} = {data['parameters'][path]!r}; remove one of them")
 
 
-def check_param_against_parameters(data: dict, path: str, key: str) -> None:
-    """Refuse a swept parameter (``key = path``) that ``[parameters]`` also sets: the sweep would replace it."""
-    if isinstance(path, str) and path in data.get("parameters", {}):
-        raise StudyError(f"{key} = {path!r} and parameters.{path} both set {path!r}: the swept values would "
-                         f"replace parameters.{path} = {data['parameters'][path]!r}; remove one of them")
+def check_param_against_parameters(data: dict, path: str, key: str, start=None) -> None:
+    """Refuse a swept parameter (``key = path``) that ``[parameters]`` also sets: the sweep would replace it. A
+    continuation that starts from the ``[parameters]`` value (``start``) continues the study's point: allowed."""
+    if not isinstance(path, str) or path not in data.get("parameters", {}):
+        return
+    held = data["parameters"][path]
+    if start is not None and isinstance(held, (int, float)) and math.isclose(start, held, rel_tol=1e-12):
+        return
+    then = f" (or start the continuation at it, {start!r} now)" if start is not None else ""
+    raise StudyError(f"{key} = {path!r} and parameters.{path} both set {path!r}: the swept values would replace "
+                     f"parameters.{path} = {held!r}; remove one of them{then}")
 
 
 def quick_subset(values: np.ndarray, n: int) -> np.ndarray:
