@@ -57,10 +57,11 @@ def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):
     import xarray as xr
 
     out = tmp_path / "map"
-    # stored: three chunks of one eta row each (tests/test_lyapunov_store.py interrupts and resumes one)
+    # stored: three chunks of one eta row each (tests/test_lyapunov_store.py interrupts and resumes one), apart
+    # from a full run's store (chunks-quick), which the full map into the same --out would otherwise refuse
     assert main(["lyapunov", "lyapunov_map", "--quick", "--no-progress", "--out", str(out), "--set",
                  "lyapunov.store=chunks"]) == 0
-    assert len(list((out / "chunks").glob("chunk_*.npz"))) == 3
+    assert len(list((out / "chunks-quick").glob("chunk_*.npz"))) == 3 and not (out / "chunks").exists()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["map"] and summary["engine"] == "affine" and summary["members"] == 9 and summary["success"]
     with xr.open_dataset(out / "results.nc") as ds:

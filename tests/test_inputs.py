@@ -68,6 +68,8 @@ BAD = [
     ("bifurcation", "bifurcation.param=zeta", ("bifurcation.param = 'zeta' and parameters.zeta both set 'zeta'",)),
     ("lyapunov", "lyapunov.k=3", ("lyapunov.k = 3", "<= 2")),
     ("lyapunov", "lyapunov.store=chunks", ("lyapunov.store is used with lyapunov.grid",)),
+    ("montecarlo", 'montecarlo.store=""', ("montecarlo.store = '' is out of range", "a folder name")),
+    ("sensitivity", "sensitivity.fd_tolerance=0", ("sensitivity.fd_tolerance = 0", "allowed")),
     ("reproduce", "parameters.zeta=0.1", ("reproduce takes no study file and no --set",)),
     # a table, list or quoted string that TOML refuses is reported as such, not later as a string of the wrong type
     ("sweep", "sweep.grid={eta=[1.0], eta=[2.0]}", ("--set 'sweep.grid={eta=[1.0], eta=[2.0]}'", "not valid TOML",
@@ -158,6 +160,22 @@ def test_solver_settings_validate_and_replace():
     assert rj.SolverSettings().replace(rtol=1e-6) == rj.SolverSettings(rtol=1e-6)
     assert rj.SolverSettings().asdict() == {"method": "tsit5", "rtol": 1e-8, "atol": 1e-8, "max_steps": 1_000_000,
                                             "engine": "auto"}
+
+
+def test_a_failed_self_check_exits_3_with_its_reason(tmp_path, capsys, monkeypatch):
+    """A summary with ok = false (sensitivity: the gradient disagrees with its central differences beyond
+    fd_tolerance) is a failed run: one stderr line with the reason, exit code 3."""
+    from rattlejax._cli import commands
+
+    def disagreeing(data, model, label, out, quick=False, progress=True):
+        return {"command": "sensitivity", "ok": False, "files": [],
+                "check": "the gradient disagrees with the central differences: relative error 0.048 > "
+                         "sensitivity.fd_tolerance = 1e-06"}
+
+    monkeypatch.setitem(commands.COMMANDS, "sensitivity", (disagreeing, "clutch_sensitivity"))
+    assert main(["sensitivity", "--out", str(tmp_path / "s")]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the check failed: the gradient disagrees" in err[0] and "exit code 3" in err[0]
 
 
 def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):

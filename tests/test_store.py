@@ -52,14 +52,18 @@ def test_a_chunk_copied_from_another_seed_is_moved_aside_and_recomputed(tmp_path
     assert ds.attrs["chunks_computed"] == 1  # only the foreign one
 
 
-def test_deleted_settings_file_does_not_let_another_seed_reuse_the_chunks(tmp_path, capsys):
+def test_deleted_settings_file_neither_lets_another_seed_in_nor_loses_the_chunks(tmp_path, capsys):
     store = tmp_path / "s"
     run(store, 0)
     (store / "settings.json").unlink()
-    ds = run(store, 1)
-    same(ds, fresh(1))
-    assert ds.attrs["chunks_computed"] == 4
-    assert len(capsys.readouterr().err.strip().splitlines()) == 4  # one line per chunk moved aside
+    # the chunk files' own hashes still say whose they are: another seed is refused before anything runs (it set
+    # them all aside before)
+    with pytest.raises(ValueError, match="holds 4 chunk"):
+        run(store, 1)
+    assert len(list(store.glob("chunk_*.npz"))) == 4 and not list(store.glob("*.rejected-*"))
+    ds = run(store, 0)  # and the run they belong to reads them back
+    same(ds, fresh(0))
+    assert ds.attrs["chunks_computed"] == 0
 
 
 def test_a_chunk_with_the_wrong_index_inside_is_not_used(tmp_path, capsys):

@@ -60,6 +60,10 @@ def _run_study(args) -> int:
         print(f"rattlejax: {failures['failed']} of {failures['total']} members failed ({reasons}); their metrics are "
               f"null in {out}/summary.json (exit code {EXIT_FAILED})", file=sys.stderr)
         return EXIT_FAILED
+    if summary.get("ok") is False:  # a command that checks itself (sensitivity: the gradient against differences)
+        print(f"rattlejax: the check failed: {summary.get('check', 'ok is false')}; see {out}/summary.json "
+              f"(exit code {EXIT_FAILED})", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 

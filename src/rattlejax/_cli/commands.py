@@ -45,6 +45,18 @@ def _check_out(out) -> Path:
     return Path(out)
 
 
+def _store_path(out, store, key: str, quick: bool) -> Path | None:
+    """The store folder a study names (``key``, under ``--out``), normalised (``--out`` may not exist yet, and
+    ``a/../b`` must be checked as ``b``); a ``--quick`` run stores apart (``NAME-quick``), so that the full run
+    into the same ``--out`` afterwards is not refused as another run's store."""
+    if store is None:
+        return None
+    if not store.strip():
+        raise StudyError(f"{key} = {store!r} is out of range: allowed a folder name (under --out), e.g. \"chunks\"")
+    path = Path(os.path.normpath(Path(out) / store))
+    return path.with_name(path.name + "-quick") if quick else path
+
+
 def _setup(out) -> Path:
     out = _check_out(out)
     try:
@@ -325,13 +337,13 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
                          f"sweep.realisations >= 1, or set pitch.kind = \"none\" for a sweep without pitch deviations")
     tr, du, unit = _time(data, quick)
     settings = _solver(data)
-    store = sw.get("store")
-    out_path = _check_out(out)
+    store = _store_path(out, sw.get("store"), "sweep.store", quick)
+    _check_out(out)
     with _config():
         plan = plan_ensemble(model, grid=grid, realisations=realisations, pitch=sampler,
                              seed=int(data.get("pitch", {}).get("seed", 0)), transient=tr, duration=du, unit=unit,
                              solver=settings, chunk_size=sw.get("chunk_size"), progress=progress,
-                             store=None if store is None else out_path / store,
+                             store=store,
                              cycles_per_segment=int(sw.get("cycles_per_segment", 12)),
                              n_poincare=int(sw.get("n_poincare", 0)),
                              memory_budget_mb=float(sw.get("memory_budget_mb", 512.0)),
@@ -523,10 +535,9 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     settings = _solver(data)
     seed = int(data.get("pitch", {}).get("seed", 0))
     level = float(mc.get("level", 0.95))
-    store = mc.get("store")
-    out_path = _check_out(out)
+    _check_out(out)
     # finished chunks land in the store as they are done: an interrupted run keeps them and a rerun resumes
-    chunks = dict(store=None if store is None else out_path / store, chunk_size=mc.get("chunk_size"),
+    chunks = dict(store=_store_path(out, mc.get("store"), "montecarlo.store", quick), chunk_size=mc.get("chunk_size"),
                   batch_width=mc.get("batch_width"))
     with _config():
         from .._paths import tooth_counts
@@ -601,13 +612,16 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     print(s)
     # ok: the solves succeeded and the gradient agrees with the central differences within fd_tolerance (--quick
     # runs at the library's default tolerances, which leave a few per cent: its check is plumbing only)
-    tol = float(se.get("fd_tolerance", 1e-3))
-    tol = max(tol, 0.1) if quick else tol
+    tol = float(se.get("fd_tolerance", 0.1 if quick else 1e-3))
     rel = None if s.relative_error is None else float(np.max(np.abs(np.asarray(s.relative_error))))
     agrees = rel is not None and math.isfinite(rel) and rel <= tol
     summary = {"command": "sensitivity", "params": list(params), "value": float(s.value), "gradient": s.gradient,
                "finite_difference": s.finite_difference, "relative_error": s.relative_error,
                "fd_tolerance": tol, "solver_ok": bool(s.ok), "ok": bool(s.ok) and agrees}
+    if not summary["ok"]:
+        summary["check"] = ("a solve failed" if not s.ok else
+                            f"the gradient disagrees with the central differences: relative error {rel:.3g} > "
+                            f"sensitivity.fd_tolerance = {tol:g}")
     files = []
     if vals is not None:
         sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .commands import (_check_memory, _check_out, _check_values, _config, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
+from .commands import (_check_memory, _check_out, _check_values, _config, _store_path, _failures, _finish, _liouville_zeta, _save_dataset, _setup,
                        _solver, _warn_if_no_rattle)
 from .study import (StudyError, check_command_keys, check_grid_against_parameters, check_param_against_parameters,
                     quick_indices, quick_subset, values_of)
@@ -452,9 +452,9 @@ def run_lyapunov_map(data, model, label, out, quick=False, progress=True) -> dic
                              f"{10 * float(model.mesh_period / model.excitation_period):.4g} excitation periods "
                              f"(10 blocks of one mesh period)")
         # the library's own checks (grid points, clutch smoothness of every grid value, engine), run once
-        store = ly.get("store")
+        _check_out(out)
         plan = _map_plan(model, grid=grid, duration=duration, transient=transient, unit="excitation", k=k,
-                         solver=settings, store=None if store is None else _check_out(out) / store,
+                         solver=settings, store=_store_path(out, ly.get("store"), "lyapunov.store", quick),
                          chunk_size=ly.get("chunk_size"), progress=progress)
     out = _setup(out)
     res = _run_map(model, plan)

@@ -512,14 +512,16 @@ class _ChunkStore:
         """Refuse a folder that holds finished chunks of a run with other settings (a stale ``settings.json`` of a
         run that finished no chunk does not lock the folder)."""
         meta = self.path / "settings.json"
-        if not meta.exists():
-            return
-        try:
-            held = json.loads(meta.read_text()).get("hash")
-        except (OSError, ValueError):
-            held = None
+        held = None
+        if meta.exists():
+            try:
+                held = json.loads(meta.read_text()).get("hash")
+            except (OSError, ValueError):
+                held = None
         if held == self.key:
             return
+        # no (or another, or an unreadable) settings file: the chunk files' own hashes decide (a deleted
+        # settings.json must not let another run set this one's finished chunks aside)
         others = self._other_chunks()
         if others:
             raise ValueError(f"store {self.path} holds {len(others)} chunk(s) of a run with other settings; use "
@@ -838,10 +840,13 @@ def _assemble(plan: EnsemblePlan, results: dict):
         arr = np.where(success, merged[name].astype(float), np.nan)
         kind, what = STAT_MEANINGS[name]
         data[name] = (dims, arr.reshape(shape), {"units": units[kind], "long_name": what})
-    data["success"] = (dims, success.reshape(shape))
-    data["result"] = (dims, merged["result"].reshape(shape))
+    data["success"] = (dims, success.reshape(shape), {"units": "1", "long_name": "the member's run succeeded "
+                                                      "(its statistics are valid; failed members are NaN)"})
+    data["result"] = (dims, merged["result"].reshape(shape), {"units": "1", "long_name": "the member's result code "
+                                                              "(0: success; otherwise the engine and why)"})
     for name, description in ENGINE_COUNTERS.get(plan.engine, {}).items():
-        data[name] = (dims, merged[name].reshape(shape), {"description": description, "units": "1"})
+        data[name] = (dims, merged[name].reshape(shape), {"description": description, "units": "1",
+                                                         "long_name": description.split(" (")[0]})
     if plan.n_poincare:
         pts = np.where(success[:, None, None], merged["poincare"], np.nan)
         data["poincare"] = (dims + ["sample", "state"], pts.reshape(shape + pts.shape[1:]))
