@@ -80,3 +80,29 @@ def test_affine_out_of_scope_raises_before_compiling():
                         solver=rj.SolverSettings(engine="affine"))
     with pytest.raises(ValueError, match="k"):
         rj.lyapunov_affine(m, duration=20, unit="mesh", k=3)
+
+
+LONE_MEMBER = """
+import numpy as np, rattlejax as rj
+from rattlejax._dynamics.lyapunov_affine import lyapunov_affine
+base = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+a, b, c = (rj.set_path(rj.set_path(base, "eta", e), "zeta", z) for e, z in ((4.0, 1e-3), (20.0, 1e-3), (4.0, 1e-2)))
+kw = dict(duration=120, transient=24, unit="mesh", k=2)
+pair = np.asarray(lyapunov_affine(rj.stack_models([a, b]), **kw).exponents)[0]
+lone = np.asarray(lyapunov_affine(rj.stack_models([a, c]), **kw).exponents)[0]  # a alone in its zeta group
+print(repr(float(np.max(np.abs(pair - lone)))))
+"""
+
+
+def test_a_member_alone_in_its_group_has_the_exponents_it_has_with_company():
+    """Under XLA's default flags (a user's run; tests/xla_flags.py) a batch of one compiled into other code whose
+    last bits differ: the chaotic member (zeta = 1e-3) then had other exponents (6e-4 off) when its zeta group of a
+    map, or its chunk, held it alone. A group of one now runs as two copies."""
+    import subprocess
+    import sys
+
+    from xla_flags import subprocess_env
+
+    out = subprocess.run([sys.executable, "-c", LONE_MEMBER], env=subprocess_env(1, xla_defaults=True), check=True,
+                         capture_output=True, text=True).stdout.strip().splitlines()[-1]
+    assert float(out) == 0.0

@@ -1,5 +1,6 @@
 """A Lyapunov map stored in chunks: Ctrl-C keeps the finished chunks, the rerun computes only the rest and gives
-the uninterrupted map bit for bit, and a folder holding another map's chunks is refused before anything runs."""
+the map of one uninterrupted batch bit for bit (the affine engine: a member does not depend on its chunk), and a
+folder holding another map's chunks is refused before anything runs."""
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from rattlejax._dynamics.map_chunks import MapInterrupted, default_chunk_size
 
 BASE = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
 # a chaotic corner (zeta = 1e-3, where the last bit of a member decides its trajectory) and damped members
-MAP = dict(eta=[8.0, 16.6666], zeta=[1e-3, 1e-2, 5e-2], duration=10, unit="mesh", transient=1, k=2)
+MAP = dict(eta=[4.0, 20.0], zeta=[1e-3, 1e-2, 5e-2], duration=120, unit="mesh", transient=24, k=2)
 
 
 def test_default_chunks_are_whole_rows():
@@ -18,9 +19,10 @@ def test_default_chunks_are_whole_rows():
 
 
 def test_an_interrupted_map_keeps_its_chunks_and_resumes_to_the_uninterrupted_map(tmp_path, monkeypatch):
-    # the same chunks without a store (one compilation for all three runs; that a member does not depend on the
-    # others of its batch is tests/test_affine_engine.py's)
-    whole = rj.lyapunov_map(BASE, **MAP, chunk_size=3)
+    # one batch, no store: each zeta group holds both etas, where a chunk's groups hold one member each (a group
+    # of one runs as two copies, so the chaotic zeta = 1e-3 members come out the same bit for bit: they differed
+    # by 6e-4 when a lone member compiled into other code)
+    whole = rj.lyapunov_map(BASE, **MAP)
     store = tmp_path / "chunks"
     real, calls = lyap._run_points, []
 
@@ -46,4 +48,4 @@ def test_an_interrupted_map_keeps_its_chunks_and_resumes_to_the_uninterrupted_ma
     # another map (another duration) in the same folder is refused before anything runs
     monkeypatch.setattr(lyap, "_run_points", lambda *a: pytest.fail("computed"))
     with pytest.raises(ValueError, match="holds 2 chunk"):
-        rj.lyapunov_map(BASE, **{**MAP, "duration": 14}, store=store)
+        rj.lyapunov_map(BASE, **{**MAP, "duration": 132}, store=store)

@@ -266,6 +266,12 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
     code = np.zeros(b, np.int64)
     q0 = np.broadcast_to(np.eye(2, k), (b, 2, k))
     for (idx, st), (tab, xs) in zip(groups, _common_tables([st for _, st in groups], spc)):
+        if idx.size == 1:
+            # a group of one member runs as two copies: XLA compiles a batch of one into other code, whose last
+            # bits differ, and a chaotic member's exponents then depended on whether its group (its chunk of a
+            # map, its zeta) had company (measured: 6e-4 on an eta x zeta map at zeta = 1e-3)
+            idx = np.repeat(idx, 2)
+            st = engine_setup(_take(models, jnp.asarray(idx)))
         nb = idx.size
         n_dev = member_devices(nb, devices, equal_shares=True)
         pin = np.zeros((nb, 1)) if st.pinion is None else st.pinion
