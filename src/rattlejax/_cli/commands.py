@@ -248,7 +248,8 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
         metrics = None
     eq7 = model.is_dimensionless
     rate, force = ("1/t*", "P_N") if eq7 else ("1/s", "N")
-    units = {"impact_rate": rate, "back_impact_rate": rate, "impact_energy_rate": "x_st^2/t*^3" if eq7 else "m^2/s^3",  # sum v^2/2 per time
+    # impact_energy_rate: sum of v^2 / 2 over the impacts per unit time (per unit mass)
+    units = {"impact_rate": rate, "back_impact_rate": rate, "impact_energy_rate": "x_st^2/t*^3" if eq7 else "m^2/s^3",
              "rms_dynamic_force": force, "rms_elastic_force": force, "rms_damping_force": force,
              "peak_frequency": "f* (cycles per t*)" if eq7 else "Hz"}
     summary = {"command": "simulate", "success": ok, "num_steps": int(sol.num_steps), "metrics": metrics,
@@ -275,9 +276,7 @@ def _plot_simulate(sol, f, a, peaks, model, out) -> str:
 def _check_values(model, path: str, values, key: str, param_key: str) -> None:
     """``model`` with ``path = v`` must be valid for every ``v`` in ``values`` (raises a :class:`StudyError`
     naming the study key: ``param_key`` for a path the model does not have, ``key`` for a value out of range)."""
-    from .._paths import check_points
-
-    from .._paths import get_path
+    from .._paths import check_points, get_path
 
     try:
         get_path(model, path)  # an unknown path is the parameter's fault, not its values'
@@ -413,7 +412,8 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     if quick:  # a study's own counts are cut too (the built-in one sets both)
         transient_cycles, n_samples = min(transient_cycles, 48), min(n_samples, 24)
     with _config():
-        _check_values(model, b["param"], values, "bifurcation.values", "bifurcation.param")  # on the host, before compiling
+        # on the host, before compiling
+        _check_values(model, b["param"], values, "bifurcation.values", "bifurcation.param")
     _check_memory(f"bifurcation with {values.size} values and {n_samples} samples",
                   8.0 * values.size * (n_samples * SAMPLES_PER_CYCLE + 1) * len(model.state_names) * 4)
     out = _setup(out)
