@@ -511,7 +511,11 @@ def _run_points(model, plan: _MapPlan, points) -> dict:
     duration, transient, n_intervals, n_blocks = plan.duration, plan.transient, plan.n_intervals, plan.n_blocks
     interval = float(model.mesh_period)
     n = points.shape[0]
-    take = lambda res: {key: np.asarray(getattr(res, key))[:n] for key in MAP_KEYS}  # noqa: E731
+    def take(res: LyapunovResult) -> dict:  # the MAP_KEYS arrays, without the padding
+        arrays = dict(exponents=res.exponents, stderr=res.stderr, running=res.running, times=res.times,
+                      block_exponents=res.block_exponents, success=res.success)
+        return {key: np.asarray(arrays[key])[:n] for key in MAP_KEYS}
+
     if plan.engine == "affine":
         return take(lyapunov_affine(_point_members(model, paths, points, 1), duration=duration, transient=transient,
                                     unit="time", k=k, n_blocks=n_blocks))
