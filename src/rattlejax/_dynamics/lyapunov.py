@@ -511,6 +511,7 @@ def _run_points(model, plan: _MapPlan, points) -> dict:
     duration, transient, n_intervals, n_blocks = plan.duration, plan.transient, plan.n_intervals, plan.n_blocks
     interval = float(model.mesh_period)
     n = points.shape[0]
+
     def take(res: LyapunovResult) -> dict:  # the MAP_KEYS arrays, without the padding
         arrays = dict(exponents=res.exponents, stderr=res.stderr, running=res.running, times=res.times,
                       block_exponents=res.block_exponents, success=res.success)
