@@ -48,6 +48,8 @@ BAD = [
     ("sweep", "sweep.grid.eta={start=1.0, stop=2.0, num=3, lgo=true}", ("sweep.grid.eta", "unknown key lgo",)),
     ("sweep", "sweep.grid.eta={start=1.0, stop=2.0, num=0}", ("sweep.grid.eta.num = 0", "1 <= sweep.grid.eta.num")),
     ("sweep", "sweep.grid.eta=[4.0, 8.0, 4.0]", ("sweep.grid.eta", "repeats 4", "distinct")),
+    ("sweep", "sweep.grid.eta=[-4.0, 8.0]", ("sweep.grid.eta: eta = -4.0 x_st is out of range", "eta > 0")),
+    ("sweep", "sweep.grid.etaa=[4.0]", ("sweep.grid.etaa = 'etaa'", "did you mean 'eta'")),
     ("sweep", "sweep.grid.zeta={start=1e-3, stop=1e-2, num=1, log=true}",
      ("sweep.grid.zeta", "has one value between two ends", "num >= 2")),
     ("sweep", "sweep.n_poincare=-1", ("sweep.n_poincare = -1", ">= 0")),

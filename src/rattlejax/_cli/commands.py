@@ -320,6 +320,9 @@ def run_sweep(data, model, label, out, quick=False, progress=True) -> dict:
     sw = data.get("sweep", {})
     grid = {k: values_of(v, f"sweep.grid.{k}") for k, v in sw.get("grid", {}).items()}
     check_grid_against_parameters(data, grid, "sweep.grid")
+    with _config():  # each path's values under its own key (the ensemble's own check names the parameter only)
+        for k, v in grid.items():
+            _check_values(model, k, v, f"sweep.grid.{k}", f"sweep.grid.{k}")
     log_axis = lambda v: len(v) > 2 and np.all(v > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]))  # noqa: E731
     logs = {k: log_axis(v) for k, v in grid.items()}  # of the study's values: --quick's share is not evenly spaced
     if quick:
