@@ -475,12 +475,13 @@ def _map_plan(model, *, eta=None, zeta=None, grid=None, duration, transient=0.0,
         chunk_size = check_int("chunk_size", chunk_size, lower=1)
     elif store is not None:
         chunk_size = default_chunk_size(n_points, row)
-    record = dict(model=type(model).__name__, paths=list(paths), values=[v.tolist() for v in values], k=k,
-                  duration=duration, transient=transient, n_intervals=n_intervals, n_blocks=n_blocks, engine=engine,
-                  solver=settings.asdict(), max_steps=max_steps, chunk_size=chunk_size,
-                  model_leaves=[np.asarray(leaf).tolist() for leaf in jax.tree_util.tree_leaves(model)])
-    key = _config_hash(record)
-    if store is not None:
+    record, key = None, ""
+    if store is not None:  # what a stored chunk must prove it belongs to (only a store reads it)
+        record = dict(model=type(model).__name__, paths=list(paths), values=[v.tolist() for v in values], k=k,
+                      duration=duration, transient=transient, n_intervals=n_intervals, n_blocks=n_blocks,
+                      engine=engine, solver=settings.asdict(), max_steps=max_steps, chunk_size=chunk_size,
+                      model_leaves=[np.asarray(leaf).tolist() for leaf in jax.tree_util.tree_leaves(model)])
+        key = _config_hash(record)
         store = Path(store)
         check_writable_folder("store", store)
         _ChunkStore(store, key, record).check_settings()
@@ -496,7 +497,7 @@ def _run_map(model, plan: _MapPlan):
     if plan.chunk_size is None:
         flat = _run_points(model, plan, points)
     else:
-        flat, _ = run_chunks(points, lambda pts: _run_points(model, plan, pts), chunk_size=plan.chunk_size,
+        flat = run_chunks(points, lambda pts: _run_points(model, plan, pts), chunk_size=plan.chunk_size,
                              row=int(plan.values[-1].size), store=plan.store, key=plan.key, record=plan.record,
                              progress=plan.progress)
     # labelled with the model's time unit, so a figure of it says what the exponents are per

@@ -39,10 +39,10 @@ def default_chunk_size(n_points: int, row: int) -> int:
 
 
 def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store: Path | None, key: str,
-               record: dict, progress: bool) -> tuple[dict, int]:
+               record: dict | None, progress: bool) -> dict:
     """``compute(points_chunk) -> {name: (c, ...) array}`` (the ``KEYS``) over ``points`` ``(n, n_paths)`` in chunks
     of ``chunk_size`` points (a multiple of ``row`` when ``n`` is), loaded from ``store`` where a chunk is there.
-    Returns the concatenated arrays ``(n, ...)`` and how many chunks were computed."""
+    Returns the concatenated arrays ``(n, ...)``."""
     n = points.shape[0]
     n_chunks = math.ceil(n / chunk_size)
     st = None if store is None else _ChunkStore(store, key, record)
@@ -53,7 +53,7 @@ def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n, unit="member", desc="rattlejax lyapunov map")
-    parts, computed = [], 0
+    parts = []
     try:
         for c in range(n_chunks):
             lo, hi = c * chunk_size, min(n, (c + 1) * chunk_size)
@@ -72,7 +72,6 @@ def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store:
                     # result and finite: what the store reads as results of another run (check_settings)
                     ok = data["success"].astype(bool)
                     st.save(c, lo, hi, {**data, "result": np.where(ok, 0, 1), "finite": ok})
-                computed += 1
             parts.append(data)
             if bar is not None:
                 bar.update(hi - lo)
@@ -81,7 +80,7 @@ def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store:
     finally:
         if bar is not None:
             bar.close()
-    return {k: np.concatenate([p[k] for p in parts]) for k in KEYS}, computed
+    return {k: np.concatenate([p[k] for p in parts]) for k in KEYS}
 
 
 __all__ = ["KEYS", "MapInterrupted", "TARGET_CHUNKS", "default_chunk_size", "run_chunks"]
