@@ -172,3 +172,31 @@ def test_members_of_the_benchmark_match_the_reference_at_long_steps_and_other_no
     assert int(res.code) == 0 and int(res.crossings) == len(crossings)
     err = np.max(np.abs(np.asarray(res.ys) - ref)) / max(np.max(np.abs(ref)), 1.0)
     assert err < 1e-10, err
+
+
+def test_the_quarter_buffer_of_the_late_iterations_changes_no_member():
+    """A buffer of 64 slots or more runs the resolve iterations that have few active slots left on a quarter of
+    them, gathered (``tail_sizes``): every member must get the result of a one-size buffer, bit for bit (a slot
+    gathered from or scattered to the wrong place would change its member or another)."""
+    from rattlejax._solver.affine_crossing import tail_sizes
+
+    assert tail_sizes(64) == (64, 16) and tail_sizes(56) == (56,)
+    base = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    ms = []
+    for r in range(128):  # the members of benchmarks/peers_members.py: ~80 crossings per excitation period each
+        rng = np.random.default_rng([0, r])
+        zeta, nu_f = rng.uniform(0.03, 0.07), rng.uniform(0.95, 1.05)
+        amps = np.asarray(base.amplitudes) * rng.uniform(0.8, 1.2, np.size(base.amplitudes))
+        pitch = rj.PitchDeviations.uniform(rj.realisation_key(0, r), GEAR.z1, GEAR.z2, 0.5, 0.6)
+        ms.append(rj.GearRattle1DOF(zeta=float(zeta), eta=float(base.eta), nu=float(base.nu) * float(nu_f),
+                                    amplitudes=amps, z1=base.z1, stiffness=base.stiffness, pitch=pitch))
+    batch = rj.stack_models(ms)
+    quarter = rj.solve_affine_members(batch, SPAN, steps_per_mesh=8, capacity=64, devices=1)
+    one = rj.solve_affine_members(batch, SPAN, steps_per_mesh=8, capacity=56, devices=1)
+    assert np.all(np.asarray(one.code) == 0) and np.all(np.asarray(quarter.code) == 0)
+    # more members per step than the quarter holds: the first iterations ran on the full buffer
+    assert int(quarter.buffered) / quarter.steps > 16
+    assert np.sum(np.asarray(one.crossings) >= 2) > 100  # from rest, most members rattle within the span
+    np.testing.assert_array_equal(np.asarray(quarter.ys), np.asarray(one.ys))
+    np.testing.assert_array_equal(np.asarray(quarter.crossings), np.asarray(one.crossings))
+    np.testing.assert_array_equal(np.asarray(quarter.grazing), np.asarray(one.grazing))

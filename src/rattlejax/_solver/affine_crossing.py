@@ -21,7 +21,9 @@ Each iteration of a ``while_loop`` (all buffer members together, masked):
    without crossing the member advances to the interval's right node.
 
 A member is finished when no interval is flagged; one that needs more than ``max_iterations`` iterations is
-returned as unresolved (flagged by the caller). Shapes: per-member arrays ``(C,)``; tables as in
+returned as unresolved (flagged by the caller). An iteration costs in proportion to its slots, used or not, and
+most members finish in one or two: with ``sizes`` (:func:`tail_sizes`) an iteration whose active slots fit a
+smaller buffer runs there, gathered and scattered back. Shapes: per-member arrays ``(C,)``; tables as in
 :class:`rattlejax._solver.affine_maps.AffineTables` for one step (leading ``T`` dropped).
 """
 
@@ -29,6 +31,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from .compaction import compact
 
 #: at most this many Newton updates per located root: a near-tangent crossing converges linearly at first, and 6
 #: left one of the peers_members.py members 1e-9 off at 8 steps/mesh (10: 7e-11, the level of the reference)
@@ -62,21 +66,41 @@ def _interval(local, f, q):
     return jnp.take(local.reshape((2 * M,) + local.shape[2:]), f * M + q, axis=0)
 
 
-def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterations: int):
+def tail_sizes(C: int) -> tuple[int, ...]:
+    """The buffer sizes of :func:`resolve_step`'s iterations for a buffer of ``C`` slots: ``(C, C / 4)`` (a multiple
+    of 8) from 64 slots, else ``(C,)``.
+
+    An iteration costs in proportion to its slots, used or not, and after the first one or two few slots are still
+    active (28 % of the slot-iterations did work in ``benchmarks/peers_members.py``), so the later iterations run
+    on the quarter buffer, gathered. Each size is one more compiled copy of the iteration (about 4 s), so there are
+    two, and one below 64 slots, where the saving is small. Measured in one process, interleaved (496 buffer passes
+    of 128 slots, 9 rounds): 1007-1243 us per pass on one size, 713-895 on ``(C, C / 4)``, 691-892 on ``(C, C / 4,
+    C / 16)``, 719-921 on ``(C, C / 8)`` (``benchmarks/README.md``, issue 16)."""
+    if C < 64:
+        return (C,)
+    return (C, max(8, (C // 4 + 7) // 8 * 8))
+
+
+def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterations: int,
+                 sizes: tuple[int, ...] | None = None):
     """Resolve one step exactly for ``C`` members.
 
     Args:
         z, v: states at the step start, ``(C,)``.
         e: transmission error of the step's mesh cycle, ``(C,)``; eta: backlash ``(C,)``.
-        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)`` (or a function ``local(f, q, weights=None, at=None)`` of
-            the flows and node intervals ``(C,)`` that returns their series ``(C, 3, D + 1)``; with ``weights = (yw,
-            yv)`` the trajectory's ``yw A + yv B + P`` ``(C, D + 1)``; with ``at = phi`` ``(C,)`` the series' values
-            and ``phi``-derivatives there, ``(C, 3)`` each), rho_fine ``(2, 3)`` or ``(2, 6)`` (with the bounds
-            of the time derivatives: then node intervals on which ``w`` is provably monotone are not searched):
-            this step's tables.
+        nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)`` (or a pair ``(build, data)``: ``data`` a pytree of
+            per-slot arrays, leading axis ``C``, and ``build(data)`` a function ``local(f, q, weights=None,
+            at=None)`` of the flows and node intervals ``(C,)`` that returns their series ``(C, 3, D + 1)``; with
+            ``weights = (yw, yv)`` the trajectory's ``yw A + yv B + P`` ``(C, D + 1)``; with ``at = phi`` ``(C,)``
+            the series' values and ``phi``-derivatives there, ``(C, 3)`` each), rho_fine ``(2, 3)`` or ``(2, 6)``
+            (with the bounds of the time derivatives: then node intervals on which ``w`` is provably monotone are
+            not searched): this step's tables.
         h: step length (scalar, model time). Per-slot tables (each member its own step, the per-member engine):
-            ``nodes`` ``(C, 2, 6, M + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)`` and ``local`` a function.
+            ``nodes`` ``(C, 2, 6, M + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)`` and ``local`` a pair.
         active: ``(C,)`` bool, the buffer slots holding a member (the others are padding and stay idle).
+        sizes: the buffer sizes an iteration may run on, largest first (default ``(C,)``; see :func:`tail_sizes`):
+            each iteration runs on the smallest that holds the active slots, gathered from the buffer. A member's
+            result does not depend on the size (every operation is per slot).
 
     Returns:
         ``(z1, v1, crossings, grazing, unresolved)``: end states ``(C,)``, branch changes in the step (int),
@@ -97,12 +121,17 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     # nodes (1 or C, 2, 6, M + 1), rho_fine (1 or C, 2, 3 or 6); both broadcast against the (C,) members
     if nodes.ndim == 3:
         nodes, rho_fine = nodes[None], rho_fine[None]
+    if isinstance(local, tuple):
+        build, data = local
+        table = None
+    else:
+        build, data, table = None, (), local
     nodes_w = nodes[:, :, 0::2]
     nodes_d = nodes[:, :, 1::2]
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
-    def flags(b, yw, yv, qs, gs1, gs2):
+    def flags(b, yw, yv, qs, gs1, gs2, t):
         """The first node interval at or after ``theta_s`` that holds a crossing or a possible grazing excursion:
         ``(has, q, w_r)`` per member (any flagged, its index, ``w`` at its right node).
 
@@ -111,6 +140,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         element, and copied the test into each result's kernel; that made it most of a resolve iteration."""
         gap = b == 1
         s1 = jnp.where(b == 0, 1.0, -1.0)
+        eta = t["eta"]
 
         def branch(table):  # the member's branch entry of a (1 or C, 2, n) table, per member
             return lambda i: jnp.where(gap, table[:, 1, i], table[:, 0, i])
@@ -119,10 +149,10 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             pick = lambda k: jnp.where(gap[None, :], table[:, 1, k].T, table[:, 0, k].T)  # noqa: E731
             return yw[None, :] * pick(0) + yv[None, :] * pick(1) + pick(2)
 
-        wn = at_nodes(nodes_w)
+        wn = at_nodes(t["nodes_w"])
         # distance to the nearer boundary at every node (one value for both of the gap's boundaries)
         gn = jnp.where(gap[None, :], jnp.minimum(-wn, wn + eta[None, :]), s1[None, :] * wn)
-        rf = branch(rho_fine)
+        rf = branch(t["rho_fine"])
         rho = jnp.abs(yw) * rf(0) + jnp.abs(yv) * rf(1) + rf(2)
         gs = jnp.minimum(gs1, gs2)
         jj = jnp.arange(M)[:, None]
@@ -137,7 +167,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             # an interval on which the distance to each boundary is provably monotone (its derivative's linear
             # interpolant clears zero by the derivative bound) holds no crossing when both ends are inside:
             # this clears the intervals right after a crossing, where the member starts on the boundary
-            wd = at_nodes(nodes_d)  # w_t at the nodes
+            wd = at_nodes(t["nodes_d"])  # w_t at the nodes
             rho_d = (jnp.abs(yw) * rf(3) + jnp.abs(yv) * rf(4) + rf(5))[None, :]
             lo_d = jnp.minimum(wd[:-1], wd[1:]) - rho_d
             hi_d = jnp.maximum(wd[:-1], wd[1:]) + rho_d
@@ -156,7 +186,8 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             w_r = jnp.where(flagged[j], w_right[j], w_r)
         return has, q, w_r
 
-    def body(s):
+    def body(s, t):
+        eta, hl = t["eta"], t["hl"]
         b, yw, yv, ths, active, q = s["b"], s["yw"], s["yv"], s["ths"], s["active"], s["q"]
         # every member in the loop has a flagged interval q (found by the previous iteration's look-ahead: a member
         # whose rest of the step is clear leaves the loop without another iteration)
@@ -171,10 +202,11 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         # which boundary: in the gap the back flank's when the node lies in its half
         use2 = gap & (w_r < -0.5 * eta)
         # the distance polynomial on interval q, in phi in [0, 1]
-        if callable(local):  # the member's trajectory series directly (one recurrence, not three)
+        if build is not None:  # the member's trajectory series directly (one recurrence, not three)
+            local = build(t["data"])
             wc = local(f, q, (yw, yv))
         else:
-            L = _interval(local, f, q)  # (C, 3, D+1)
+            L = _interval(table, f, q)  # (C, 3, D+1)
             wc = yw[:, None] * L[:, 0] + yv[:, None] * L[:, 1] + L[:, 2]
         sig = jnp.where(use2, 1.0, s1)
         gc = sig[:, None] * wc
@@ -241,11 +273,11 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             b_new = jnp.where(b == 1, jnp.where(up, 0, 2), 1)
             w_new = jnp.where((b == 2) & (b_new == 1), -eta, 0.0)
             f_new = (b_new == 1).astype(jnp.int32)
-            if callable(local):  # the three series' values at phi only, summed as they are generated
+            if build is not None:  # the three series' values at phi only, summed as they are generated
                 val, der = local(f_new, q, at=phi)
                 (A, B, P), (Ad, Bd, Pd) = val.T, der.T
             else:
-                Ln = _interval(local, f_new, q)
+                Ln = _interval(table, f_new, q)
                 A, Ad = _poly(Ln[:, 0], phi)
                 B, Bd = _poly(Ln[:, 1], phi)
                 P, Pd = _poly(Ln[:, 2], phi)
@@ -273,17 +305,48 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         gs1_2 = pick(ev, gs1_new, pick(adv, gr1, s["gs1"]))
         gs2_2 = pick(ev, gs2_new, pick(adv, gr2, s["gs2"]))
         qs2 = pick(ev, q, pick(adv, jnp.minimum(q + 1, M - 1), qs))
-        has2, q2, w_r2 = flags(b2, yw2, yv2, qs2, gs1_2, gs2_2)
+        has2, q2, w_r2 = flags(b2, yw2, yv2, qs2, gs1_2, gs2_2, t)
         done = active & (~has2 | (adv & (q == M - 1)))
         return dict(b=b2, yw=yw2, yv=yv2, ths=ths2, qs=qs2, gs1=gs1_2, gs2=gs2_2, q=q2, w_r=w_r2,
                     active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
                     graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1)
 
+    full = dict(eta=eta, hl=hl, nodes_w=nodes_w, nodes_d=nodes_d, rho_fine=rho_fine, data=data)
+    # the tables with a slot axis (gathered into a smaller buffer); the shared ones are broadcast as they are
+    slot_keys = ("eta", "data") + (("hl",) if jnp.ndim(hl) else ()) + (
+        ("nodes_w", "nodes_d", "rho_fine") if nodes.shape[0] > 1 else ())
     ths0 = jnp.zeros_like(z)
-    has0, q0, w_r0 = flags(b, w, v, zero_i, g1, g2)
+    has0, q0, w_r0 = flags(b, w, v, zero_i, g1, g2, full)
     state = dict(b=b, yw=w, yv=v, ths=ths0, qs=zero_i, gs1=g1, gs2=g2, q=q0, w_r=w_r0,
                  active=active & has0, cross=zero_i, graze=zero_i, it=jnp.zeros((), jnp.int32))
-    s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), body, state)
+    C = z.shape[0]
+    sizes = (C,) if sizes is None else tuple(sizes)
+
+    def at_size(size):
+        """An iteration on the ``size`` lowest active slots, gathered (``size = C``: on the buffer as it is)."""
+        if size == C:
+            return lambda s: body(s, full)
+
+        def run(s):
+            idx = compact(s["active"], size)
+            take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
+            sub = {k: take(a) for k, a in s.items() if k != "it"}
+            sub["active"] = jnp.take(s["active"], idx, mode="fill", fill_value=False)
+            sub["it"] = s["it"]
+            t = {k: (jax.tree_util.tree_map(take, a) if k in slot_keys else a) for k, a in full.items()}
+            out = body(sub, t)
+            new = {k: s[k].at[idx].set(out[k], mode="drop") for k in sub if k != "it"}
+            new["it"] = out["it"]
+            return new
+
+        return run
+
+    def step(s):
+        n = jnp.sum(s["active"])
+        which = sum((n <= size).astype(jnp.int32) for size in sizes[1:])
+        return jax.lax.switch(which, [at_size(size) for size in sizes], s) if len(sizes) > 1 else body(s, full)
+
+    s = jax.lax.while_loop(lambda s: jnp.any(s["active"]) & (s["it"] < max_iterations), step, state)
     f = (s["b"] == 1).astype(jnp.int32)
     nv = jnp.where((f == 1)[:, None], nodes[:, 1, :, -1], nodes[:, 0, :, -1])  # (C, 6)
     w1 = s["yw"] * nv[:, 0] + s["yv"] * nv[:, 2] + nv[:, 4]
@@ -292,4 +355,4 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
     return w1 - c1, v1, s["cross"], s["graze"], s["active"]
 
 
-__all__ = ["resolve_step"]
+__all__ = ["resolve_step", "tail_sizes"]

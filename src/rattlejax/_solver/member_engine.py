@@ -15,7 +15,9 @@ cycle start (periodic over the forcing period, ``p`` cycles). All members advanc
    resolved by :func:`rattlejax._solver.affine_crossing.resolve_step` on the whole buffer, each slot with its own
    tables: every crossing located on the exact local series, double crossings and grazing excursions found and
    counted. The local Taylor series are generated on demand, for the node interval a search iteration looks at, from
-   the member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence).
+   the member's node values and forcing (:func:`_local_series`; the trajectory's series as one recurrence). A
+   buffer of 64 slots or more runs the iterations with few slots still active on a quarter buffer
+   (:func:`rattlejax._solver.affine_crossing.tail_sizes`).
 
 Every step is exact up to the series' truncation and the root search's tolerance, so ``steps_per_mesh`` trades
 speed only: over one excitation period of ``benchmarks/peers_members.py`` (81 crossings per member, 200 members)
@@ -35,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .affine_crossing import resolve_step
+from .affine_crossing import resolve_step, tail_sizes
 from .affine_engine import (CODE_NONFINITE, CODE_OVERFLOW, CODE_UNRESOLVED, AffineResult, branch_coordinates,
                             default_capacity)
 from .affine_maps import stiffness_values
@@ -255,9 +257,12 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
         nodes_b, series_b, fine_b, h_b = _buffer_tables(arr, idx, j, cyc)
         # one search for the whole buffer, each slot with its own tables (vmapped per slot, the search's
         # conditional branches would run for every slot)
-        local = _local_series(nodes_b, series_b, nodes_b.shape[-1] - 1, arr.degree)
+        per_slot, shared = series_b[:6], series_b[6:]
+        M = nodes_b.shape[-1] - 1
+        local = (lambda d: _local_series(d[0], d[1] + shared, M, arr.degree), (nodes_b, per_slot))
         zb, vb, cb, gb, unres = resolve_step(takef(z, 0.0), takef(v, 0.0), takef(e, 0.0), takef(eta, 1.0), nodes_b,
-                                             local, fine_b, h_b, slot, max_iterations=max_iterations)
+                                             local, fine_b, h_b, slot, max_iterations=max_iterations,
+                                             sizes=tail_sizes(capacity))
         put = lambda a, val: a.at[idx].set(val, mode="drop")  # noqa: E731
         zn, vn = put(zn, zb), put(vn, vb)
         nc = nc.at[idx].add(cb, mode="drop")
