@@ -118,8 +118,13 @@ def test_stale_settings_of_a_run_without_results_does_not_lock_the_store(tmp_pat
 def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path):
     store = tmp_path / "s"
     run(store, 0)
-    with pytest.raises(ValueError, match="holds 4 chunk.* other settings"):
+    with pytest.raises(ValueError, match="holds 4 chunk.* other settings") as err:
         rj.run_ensemble(MODEL, seed=1, store=store, **KW)  # refused while planning, before any member runs
+    # the message names what changed, as the store's settings file holds it
+    assert "(seed: 0 in the store, 1 now)" in str(err.value)
+    with pytest.raises(ValueError, match="other settings") as err:
+        rj.run_ensemble(MODEL, seed=0, store=store, **{**KW, "chunk_size": 2})
+    assert "(chunk_size: 1 in the store, 2 now)" in str(err.value), str(err.value)
 
 
 def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monkeypatch):

@@ -475,6 +475,37 @@ def interrupted_message(store: Path | None, n_chunks: int) -> str:
     return f"interrupted; {kept} of {n_chunks} chunks are kept in {store}, rerun the same command to resume"
 
 
+def settings_changes(held, record, limit: int = 4) -> str:
+    """The settings in which ``record`` differs from a store's ``held`` record, as ``"seed: 0 in the store, 1
+    now; ..."`` (at most ``limit``; empty when ``held`` is not a record). Values are compared as the store's JSON
+    holds them; long ones (the model's leaves) are named, not shown."""
+    if not isinstance(held, dict) or not isinstance(record, dict):
+        return ""
+    now = json.loads(json.dumps(record, default=str))
+
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict) and v:
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    a, b = flat(held), flat(now)
+    missing = object()
+    diffs = []
+    for k in list(b) + [k for k in a if k not in b]:
+        x, y = a.get(k, missing), b.get(k, missing)
+        if x == y:
+            continue
+        show = lambda v: ("absent" if v is missing else repr(v) if len(repr(v)) <= 40  # noqa: E731
+                          else "other values")
+        diffs.append(f"{k}: {show(x)} in the store, {show(y)} now")
+    more = f"; and {len(diffs) - limit} more" if len(diffs) > limit else ""
+    return "; ".join(diffs[:limit]) + more
+
+
 class _ChunkStore:
     """The store folder: ``settings.json`` (what run it holds), ``chunk_NNNNN.npz`` (each chunk's statistics with
     the settings hash, chunk index and member range inside), ``chunk_NNNNN.claim`` (a run is computing it).
@@ -512,11 +543,12 @@ class _ChunkStore:
         """Refuse a folder that holds finished chunks of a run with other settings (a stale ``settings.json`` of a
         run that finished no chunk does not lock the folder)."""
         meta = self.path / "settings.json"
-        held = None
+        held, held_record = None, None
         if meta.exists():
             try:
-                held = json.loads(meta.read_text()).get("hash")
-            except (OSError, ValueError):
+                content = json.loads(meta.read_text())
+                held, held_record = content.get("hash"), content.get("settings")
+            except (OSError, ValueError, AttributeError):
                 held = None
         if held == self.key:
             return
@@ -524,8 +556,9 @@ class _ChunkStore:
         # settings.json must not let another run set this one's finished chunks aside)
         others = self._other_chunks()
         if others:
-            raise ValueError(f"store {self.path} holds {len(others)} chunk(s) of a run with other settings; use "
-                             f"another folder or delete it")
+            changed = settings_changes(held_record, self.record)
+            raise ValueError(f"store {self.path} holds {len(others)} chunk(s) of a run with other settings"
+                             f"{' (' + changed + ')' if changed else ''}; use another folder or delete it")
 
     def open(self) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
