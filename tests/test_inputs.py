@@ -39,6 +39,8 @@ def _config_error(argv, capsys, *needles):
 BAD = [
     ("simulate", "time.duration=inf", ("time.duration = inf", "allowed")),
     ("simulate", "time.duration=nan", ("time.duration = nan", "allowed")),
+    # a number too large for a float reads as inf: refused as not finite, not as out of its bounds
+    ("simulate", "parameters.zeta=1e400", ("parameters.zeta = inf", "allowed zeta >= 0, finite")),
     ("simulate", "time.duration=1e7", ("time.duration = 10000000.0", "<= 100000")),
     ("simulate", "time.duration=0", ("time.duration = 0", "> 0")),
     ("simulate", "time.samples_per_period=0", ("time.samples_per_period = 0", ">= 2")),

@@ -58,8 +58,10 @@ def check_range(
             parts.append(f"{name} {'<=' if upper_inclusive else '<'} {upper:g}")
         allowed = " and ".join(parts) if parts else f"{name} finite"
         suffix = f" {unit}" if unit else ""
+        # an inf or nan is refused by the finiteness test, not the bounds: say so (a TOML 1e400 reads as inf)
+        finite = ", finite" if parts and not np.all(np.isfinite(arr[bad])) else ""
         raise ValueError(
-            f"{name} = {_describe(arr, bad)}{suffix} is out of range: allowed {allowed}{suffix}"
+            f"{name} = {_describe(arr, bad)}{suffix} is out of range: allowed {allowed}{suffix}{finite}"
         )
 
 
