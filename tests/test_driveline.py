@@ -229,7 +229,9 @@ def test_equivalent_input_inertia():
 @pytest.mark.parametrize(
     "field,value,match",
     [("inertia2", 0.0, "inertia2"), ("inertia4", -1.0, "inertia4"), ("shaft_stiffness", -5.0, "shaft_stiffness"),
-     ("backlash", -1e-4, "backlash"), ("pair_stiffness", 0.0, "pair_stiffness")],
+     ("backlash", -1e-4, "backlash"), ("pair_stiffness", 0.0, "pair_stiffness"),
+     # 0.1 given for 0.1 mm: wider than a tooth's base pitch, 2 pi r_b3 / z1 = pi m cos(20 deg) = 5.904 mm
+     ("backlash", 0.1, r"backlash = 0.1 m .*base pitch 2 pi base_radius3 / z1 = 0.005904 m")],
 )
 def test_bad_driveline_parameters(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -248,3 +250,13 @@ def test_clutch_smoothing_convergence():
     d1 = abs(rms[1e-1] - rms[1e-3])
     d2 = abs(rms[1e-2] - rms[1e-3])
     assert d2 < 0.5 * d1 and d2 < 1e-2 * rms[1e-3], rms
+
+
+def test_a_backlash_wider_than_a_tooth_is_refused_for_the_dimensional_gear_too():
+    torque = rj.EngineTorque(speed=80.0, amplitudes=[5.0], cylinders=4)
+    kw = dict(mass=0.4, damping=0.0, pair_stiffness=2e8, nominal_load=1e3, torque=torque, base_radius=0.03, z1=20,
+              stiffness=rj.ConstantStiffness(1.0))
+    # base pitch 2 pi 0.03 / 20 = 9.425 mm: 9 mm is allowed (if wide), 1 cm is not
+    rj.GearRattle1DOFDimensional(backlash=9e-3, **kw)
+    with pytest.raises(ValueError, match=r"backlash = 0.01 m .*2 pi base_radius / z1 = 0.009425 m"):
+        rj.GearRattle1DOFDimensional(backlash=1e-2, **kw)

@@ -112,6 +112,22 @@ def check_width(name: str, width, gap, unit: str = "") -> None:
         check_range(name, width, upper=float(np.min(np.asarray(gap, dtype=float))), unit=unit)
 
 
+def check_backlash_below_pitch(name: str, backlash, base_radius, z1: int, radius_name: str) -> None:
+    """A backlash is a fraction of a tooth: it must be smaller than the base pitch ``2 pi r_b / z1`` [m] (a wider
+    gap would let the teeth pass through each other). Catches lengths given in mm or um where metres are meant
+    (skipped for tracers)."""
+    if not is_concrete((backlash, base_radius)):
+        return
+    gap = np.asarray(backlash, dtype=float)
+    pitch = 2.0 * np.pi * np.asarray(base_radius, dtype=float) / z1
+    bad = np.broadcast_to(gap >= pitch, np.broadcast_shapes(gap.shape, pitch.shape))
+    if bad.any():
+        value = float(np.broadcast_to(gap, bad.shape)[bad][0])
+        p = float(np.min(pitch))
+        raise ValueError(f"{name} = {value!r} m is out of range: allowed {name} < the base pitch 2 pi {radius_name} / "
+                         f"z1 = {p:.4g} m (a tooth's pitch; lengths are in metres: 0.1 mm is 1e-4)")
+
+
 def check_int(name: str, value, *, lower: int | None = None, upper: int | None = None) -> int:
     """Return ``value`` as ``int`` or raise ``ValueError`` naming the parameter."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):

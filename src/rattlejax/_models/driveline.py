@@ -16,7 +16,7 @@ from .._kernels.pitch import PitchDeviations
 from .._kernels.smoothing import smooth_ramp
 from .._kernels.stiffness import AbstractMeshStiffness
 from .._typing import Array, Float
-from .._validation import check_choice, check_fields, check_int, check_width, is_concrete
+from .._validation import check_backlash_below_pitch, check_choice, check_fields, check_int, check_width, is_concrete
 
 
 class DrivelineParameters(eqx.Module):
@@ -90,6 +90,7 @@ class DrivelineParameters(eqx.Module):
                             ("base_radius4", "positive", "m"), ("backlash_width", "nonnegative", "m"),
                             ("drag_torque", "nonnegative", "N m"), ("drag_damping", "nonnegative", "N m s/rad")))
         check_width("backlash_width", self.backlash_width, self.backlash, unit="m")
+        check_backlash_below_pitch("backlash", self.backlash, self.base_radius3, self.z1, "base_radius3")
         if not isinstance(self.clutch, DualStageClutch):
             raise ValueError(f"clutch = {self.clutch!r} must be a DualStageClutch")
         if not isinstance(self.engine, EngineTorque):

@@ -15,7 +15,7 @@ from .gear_model import GearRattle1DOF, default_stiffness
 from .._kernels.pitch import PitchDeviations
 from .._kernels.stiffness import AbstractMeshStiffness
 from .._typing import Array, Float, State1DOF
-from .._validation import check_choice, check_fields, check_int, check_width
+from .._validation import check_backlash_below_pitch, check_choice, check_fields, check_int, check_width
 
 
 class GearRattle1DOFDimensional(_AbstractGear):
@@ -113,6 +113,7 @@ class GearRattle1DOFDimensional(_AbstractGear):
                             ("load", "finite", ""), ("nominal_load", "positive", "N"), ("base_radius", "positive", "m"),
                             ("backlash", "positive", "m"), ("backlash_width", "nonnegative", "m")))
         check_width("backlash_width", self.backlash_width, self.backlash, unit="m")
+        check_backlash_below_pitch("backlash", self.backlash, self.base_radius, self.z1, "base_radius")
         if not isinstance(self.torque, EngineTorque):
             raise ValueError(f"torque = {self.torque!r} must be an EngineTorque")
         # the pitch deviations and pitch_sharing are checked by _AbstractGear.__check_init__, after these
