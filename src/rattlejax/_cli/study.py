@@ -78,7 +78,10 @@ RANGES = {
     ("model", "seed"): (0, True, _MAX_SEED, True),
     ("pitch", "seed"): (0, True, _MAX_SEED, True),
     ("pitch", "pinion"): (0, True, _INF, False), ("pitch", "wheel"): (0, True, _INF, False),
-    ("pitch", "grade"): (1, True, 11, True), ("pitch", "length_unit"): (0, False, _INF, False),
+    # length_unit is a static deflection x_st = P_N / k_gl in metres (6e-6 for the default data; 1e-7 to 1e-4 for
+    # real gear pairs): above 1 mm it is a length in another unit (6 for 6 um drew pitch errors a million times too
+    # small, silently)
+    ("pitch", "grade"): (1, True, 11, True), ("pitch", "length_unit"): (0, False, 1e-3, True),
     ("pitch", "sigmas_per_tolerance"): (0, False, _INF, False),
     ("solver", "rtol"): (0, False, 1, False), ("solver", "atol"): (0, False, _INF, False),
     ("solver", "max_steps"): (1, True, 2**31 - 1, True),
