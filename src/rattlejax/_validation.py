@@ -120,7 +120,7 @@ def check_backlash_below_pitch(name: str, backlash, base_radius, z1: int, radius
         return
     gap = np.asarray(backlash, dtype=float)
     pitch = 2.0 * np.pi * np.asarray(base_radius, dtype=float) / z1
-    bad = np.broadcast_to(gap >= pitch, np.broadcast_shapes(gap.shape, pitch.shape))
+    bad = gap >= pitch
     if bad.any():
         value = float(np.broadcast_to(gap, bad.shape)[bad][0])
         p = float(np.min(pitch))

@@ -494,14 +494,12 @@ def settings_changes(held, record, limit: int = 4) -> str:
 
     a, b = flat(held), flat(now)
     missing = object()
-    diffs = []
-    for k in list(b) + [k for k in a if k not in b]:
-        x, y = a.get(k, missing), b.get(k, missing)
-        if x == y:
-            continue
-        show = lambda v: ("absent" if v is missing else repr(v) if len(repr(v)) <= 40  # noqa: E731
-                          else "other values")
-        diffs.append(f"{k}: {show(x)} in the store, {show(y)} now")
+
+    def show(v):
+        return "absent" if v is missing else repr(v) if len(repr(v)) <= 40 else "other values"
+
+    diffs = [f"{k}: {show(a.get(k, missing))} in the store, {show(b.get(k, missing))} now"
+             for k in list(b) + [k for k in a if k not in b] if a.get(k, missing) != b.get(k, missing)]
     more = f"; and {len(diffs) - limit} more" if len(diffs) > limit else ""
     return "; ".join(diffs[:limit]) + more
 

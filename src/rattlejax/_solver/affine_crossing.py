@@ -89,7 +89,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         z, v: states at the step start, ``(C,)``.
         e: transmission error of the step's mesh cycle, ``(C,)``; eta: backlash ``(C,)``.
         nodes ``(2, 6, M + 1)``, local ``(2, M, 3, D + 1)`` (or a pair ``(build, data)``: ``data`` a pytree of
-            per-slot arrays, leading axis ``C``, and ``build(data)`` a function ``local(f, q, weights=None,
+            per-slot arrays, leading axis ``C``, and ``build(nodes, data)`` a function ``local(f, q, weights=None,
             at=None)`` of the flows and node intervals ``(C,)`` that returns their series ``(C, 3, D + 1)``; with
             ``weights = (yw, yv)`` the trajectory's ``yw A + yv B + P`` ``(C, D + 1)``; with ``at = phi`` ``(C,)``
             the series' values and ``phi``-derivatives there, ``(C, 3)`` each), rho_fine ``(2, 3)`` or ``(2, 6)``
@@ -126,8 +126,6 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         table = None
     else:
         build, data, table = None, (), local
-    nodes_w = nodes[:, :, 0::2]
-    nodes_d = nodes[:, :, 1::2]
     # rho_fine (2, 6) carries the bounds of the time derivatives too (affine_maps); (2, 3): values only
     monotone = rho_fine.shape[-1] == 6
 
@@ -149,7 +147,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             pick = lambda k: jnp.where(gap[None, :], table[:, 1, k].T, table[:, 0, k].T)  # noqa: E731
             return yw[None, :] * pick(0) + yv[None, :] * pick(1) + pick(2)
 
-        wn = at_nodes(t["nodes_w"])
+        wn = at_nodes(t["nodes"][:, :, 0::2])
         # distance to the nearer boundary at every node (one value for both of the gap's boundaries)
         gn = jnp.where(gap[None, :], jnp.minimum(-wn, wn + eta[None, :]), s1[None, :] * wn)
         rf = branch(t["rho_fine"])
@@ -167,7 +165,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
             # an interval on which the distance to each boundary is provably monotone (its derivative's linear
             # interpolant clears zero by the derivative bound) holds no crossing when both ends are inside:
             # this clears the intervals right after a crossing, where the member starts on the boundary
-            wd = at_nodes(t["nodes_d"])  # w_t at the nodes
+            wd = at_nodes(t["nodes"][:, :, 1::2])  # w_t at the nodes
             rho_d = (jnp.abs(yw) * rf(3) + jnp.abs(yv) * rf(4) + rf(5))[None, :]
             lo_d = jnp.minimum(wd[:-1], wd[1:]) - rho_d
             hi_d = jnp.maximum(wd[:-1], wd[1:]) + rho_d
@@ -203,7 +201,7 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         use2 = gap & (w_r < -0.5 * eta)
         # the distance polynomial on interval q, in phi in [0, 1]
         if build is not None:  # the member's trajectory series directly (one recurrence, not three)
-            local = build(t["data"])
+            local = build(t["nodes"], t["data"])
             wc = local(f, q, (yw, yv))
         else:
             L = _interval(table, f, q)  # (C, 3, D+1)
@@ -311,10 +309,10 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
                     active=active & ~done, cross=s["cross"] + ev.astype(jnp.int32),
                     graze=s["graze"] + (ev & dip).astype(jnp.int32), it=s["it"] + 1)
 
-    full = dict(eta=eta, hl=hl, nodes_w=nodes_w, nodes_d=nodes_d, rho_fine=rho_fine, data=data)
+    full = dict(eta=eta, hl=hl, nodes=nodes, rho_fine=rho_fine, data=data)
     # the tables with a slot axis (gathered into a smaller buffer); the shared ones are broadcast as they are
     slot_keys = ("eta", "data") + (("hl",) if jnp.ndim(hl) else ()) + (
-        ("nodes_w", "nodes_d", "rho_fine") if nodes.shape[0] > 1 else ())
+        ("nodes", "rho_fine") if nodes.shape[0] > 1 else ())
     ths0 = jnp.zeros_like(z)
     has0, q0, w_r0 = flags(b, w, v, zero_i, g1, g2, full)
     state = dict(b=b, yw=w, yv=v, ths=ths0, qs=zero_i, gs1=g1, gs2=g2, q=q0, w_r=w_r0,
@@ -330,8 +328,8 @@ def resolve_step(z, v, e, eta, nodes, local, rho_fine, h, active, *, max_iterati
         def run(s):
             idx = compact(s["active"], size)
             take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
-            sub = {k: take(a) for k, a in s.items() if k != "it"}
-            sub["active"] = jnp.take(s["active"], idx, mode="fill", fill_value=False)
+            sub = {k: take(a) for k, a in s.items() if k not in ("it", "active")}
+            sub["active"] = jnp.take(s["active"], idx, mode="fill", fill_value=False)  # padding slots stay idle
             sub["it"] = s["it"]
             t = {k: (jax.tree_util.tree_map(take, a) if k in slot_keys else a) for k, a in full.items()}
             out = body(sub, t)

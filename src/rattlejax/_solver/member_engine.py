@@ -126,6 +126,10 @@ def _step_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, W, *, nodes
             rho_fine[..., 2:])
 
 
+#: the leading entries of ``_buffer_tables``' ``series`` that have a slot axis (the rest are the step's shared ones)
+PER_SLOT_SERIES = 6
+
+
 def _buffer_tables(arr: MemberArrays, idx, j, cyc):
     """``resolve_step``'s tables for the members ``idx`` ``(C,)`` at step ``j`` of a cycle with forcing residue
     ``cyc``: ``nodes`` ``(C, 2, 6, M + 1)``, ``rho_fine`` ``(C, 2, 3)``, ``h`` ``(C,)``, and ``series``, what
@@ -257,9 +261,9 @@ def advance_members(carry, arr: MemberArrays, e, j, r, cyc, max_passes, max_iter
         nodes_b, series_b, fine_b, h_b = _buffer_tables(arr, idx, j, cyc)
         # one search for the whole buffer, each slot with its own tables (vmapped per slot, the search's
         # conditional branches would run for every slot)
-        per_slot, shared = series_b[:6], series_b[6:]
+        per_slot, shared = series_b[:PER_SLOT_SERIES], series_b[PER_SLOT_SERIES:]
         M = nodes_b.shape[-1] - 1
-        local = (lambda d: _local_series(d[0], d[1] + shared, M, arr.degree), (nodes_b, per_slot))
+        local = (lambda nodes, per: _local_series(nodes, per + shared, M, arr.degree), per_slot)
         zb, vb, cb, gb, unres = resolve_step(takef(z, 0.0), takef(v, 0.0), takef(e, 0.0), takef(eta, 1.0), nodes_b,
                                              local, fine_b, h_b, slot, max_iterations=max_iterations,
                                              sizes=tail_sizes(capacity))
