@@ -23,8 +23,9 @@ def periodic_gear(width=0.05):
 def test_gear_gradient_matches_central_difference():
     # nu moves the stiffness breakpoints in time: its gradient needs smoothed Eq. 8 kinks (see sensitivity)
     model = rj.set_path(periodic_gear(), "stiffness.width", 0.02)
-    s = rj.sensitivity(model, ("zeta", "eta", "nu"), objective=TIGHT)
-    assert bool(s.ok)
+    # reverse mode against central differences here ("auto" would take forward mode for three parameters)
+    s = rj.sensitivity(model, ("zeta", "eta", "nu"), objective=TIGHT, mode="reverse")
+    assert bool(s.ok) and s.mode == "reverse"
     assert np.all(np.abs(s.finite_difference) > 0)
     assert np.max(s.relative_error[:2]) < 1e-4, str(s)
     # nu moves the breakpoints, which the gradient holds fixed: measured 6e-4 (1e-10), 5e-4 (1e-12)
@@ -34,7 +35,7 @@ def test_gear_gradient_matches_central_difference():
 def test_forward_and_reverse_modes_agree():
     # the model and parameters of the test above: the reverse-mode function is compiled once for both
     model = rj.set_path(periodic_gear(), "stiffness.width", 0.02)
-    rev = rj.sensitivity(model, ("zeta", "eta", "nu"), objective=TIGHT, check=False)
+    rev = rj.sensitivity(model, ("zeta", "eta", "nu"), objective=TIGHT, mode="reverse", check=False)
     fwd = rj.sensitivity(model, ("zeta", "eta", "nu"), objective=TIGHT, mode="forward", check=False)
     assert fwd.finite_difference is None
     np.testing.assert_allclose(fwd.value, rev.value, rtol=1e-8)
@@ -99,6 +100,16 @@ def test_timing_parameter_with_exact_kinks_warns():
         warnings.simplefilter("error")  # smoothed kinks: silent
         with pytest.raises(ValueError, match="values"):
             rj.sensitivity_sweep(rj.set_path(periodic_gear(), "stiffness.width", 0.02), "nu", [])
+
+
+def test_auto_mode_is_forward_up_to_four_parameters_and_reverse_above():
+    from rattlejax._design.sensitivity import FORWARD_MAX_PARAMS, resolve_mode
+
+    assert FORWARD_MAX_PARAMS == 4
+    assert [resolve_mode("auto", n) for n in (1, 4, 5, 26)] == ["forward", "forward", "reverse", "reverse"]
+    assert resolve_mode("reverse", 1) == "reverse" and resolve_mode("forward", 26) == "forward"
+    with pytest.raises(ValueError, match="mode = 'sideways'.*auto"):
+        resolve_mode("sideways", 1)
 
 
 def test_bad_parameter_names_and_modes_fail_before_compiling():

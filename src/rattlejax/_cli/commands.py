@@ -611,14 +611,16 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
             for p, (lo, hi) in zip(dparams, bounds):
                 _check_values(model, p, [lo, hi], "sensitivity.design_bounds", "sensitivity.design_params")
     out = _setup(out)
-    s = sensitivity(model, params, objective=objective, mode=se.get("mode", "reverse"), fd_step=float(se.get("fd_step", 1e-4)))
+    mode = se.get("mode", "auto")
+    s = sensitivity(model, params, objective=objective, mode=mode, fd_step=float(se.get("fd_step", 1e-4)))
     print(s)
     # ok: the solves succeeded and the gradient agrees with the central differences within fd_tolerance (--quick
     # runs at the library's default tolerances, which leave a few per cent: its check is plumbing only)
     tol = float(se.get("fd_tolerance", 0.1 if quick else 1e-3))
     rel = None if s.relative_error is None else float(np.max(np.abs(np.asarray(s.relative_error))))
     agrees = rel is not None and math.isfinite(rel) and rel <= tol
-    summary = {"command": "sensitivity", "params": list(params), "value": float(s.value), "gradient": s.gradient,
+    summary = {"command": "sensitivity", "params": list(params), "mode": s.mode, "value": float(s.value),
+               "gradient": s.gradient,
                "finite_difference": s.finite_difference, "relative_error": s.relative_error,
                "fd_tolerance": tol, "solver_ok": bool(s.ok), "ok": bool(s.ok) and agrees}
     if not summary["ok"]:
@@ -634,7 +636,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         files += [_save_dataset(sw.to_dataset(), out, data, "sensitivity_sweep"), "sensitivity_sweep.png"]
         summary["sweep"] = {"param": sw.param, "values": sw.values, "intensity": sw.intensity, "gradient": sw.gradient}
     if dparams:
-        opt = minimise_rattle(model, dparams, bounds, objective=objective,
+        opt = minimise_rattle(model, dparams, bounds, objective=objective, mode=mode,
                               max_iterations=2 if quick else int(se.get("max_iterations", 30)))
         n_grid = 2 if quick else int(se.get("design_grid", 11))
         grid = grid_search(model, dparams, [np.linspace(lo, hi, n_grid) for lo, hi in bounds], objective=objective)

@@ -127,7 +127,7 @@ CHOICES = {
     ("pitch", "kind"): ("none", "uniform", "gaussian", "iso"),
     ("time", "unit"): ("excitation", "mesh"),
     ("bifurcation", "mode"): ("independent", "continuation"),
-    ("sensitivity", "mode"): ("reverse", "forward"),
+    ("sensitivity", "mode"): ("auto", "reverse", "forward"),
     ("output", "format"): ("netcdf", "zarr"),
     ("orbits", "mode"): ("independent", "continuation"),
     ("orbits", "unit"): ("excitation", "mesh", "time"),

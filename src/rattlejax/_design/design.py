@@ -18,7 +18,7 @@ from .objective import RattleObjective
 from .._paths import check_points
 from .._solver.batching import pad_rows
 from .._solver.solve import SolverSettings
-from .sensitivity import _check_params, _value_and_grad, _values
+from .sensitivity import _check_params, _value_and_grad, _values, resolve_mode
 from .._validation import check_int
 
 
@@ -61,7 +61,7 @@ def _check_bounds(params, bounds):
 
 def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjective | None = None,
                     max_iterations: int = 30, tolerance: float = 1e-6,
-                    settings: SolverSettings | None = None) -> DesignResult:
+                    settings: SolverSettings | None = None, mode: str = "auto") -> DesignResult:
     """Minimise the rattle intensity over ``params`` within box ``bounds`` (L-BFGS-B with AD gradients).
 
     Args:
@@ -72,6 +72,8 @@ def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjectiv
         objective: :class:`RattleObjective`.
         max_iterations: L-BFGS-B iterations; tolerance: its relative decrease tolerance (``ftol``).
         settings: :class:`rattlejax.SolverSettings` of the solves (given, it replaces ``objective``'s).
+        mode: how the gradients are taken, as in :func:`rattlejax.sensitivity` (``"auto"``: forward mode for up
+            to four parameters, three times faster per evaluation there and half the compile time).
 
     A gradient optimiser finds a local minimum; compare with :func:`grid_search` (the gear/NVH tutorial
     and the sensitivity notebook do).
@@ -80,18 +82,20 @@ def minimise_rattle(model, params, bounds, *, x0=None, objective: RattleObjectiv
 
     objective = (RattleObjective() if objective is None else objective).with_settings(settings)
     params, current = _check_params(model, params)
+    mode = resolve_mode(mode, len(params))
     bounds = _check_bounds(params, bounds)
     max_iterations = check_int("max_iterations", max_iterations, lower=1)
     check_points(model, params, np.array(list(itertools.product(*bounds))))
     lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     start = np.clip(current if x0 is None else np.asarray(x0, dtype=float), lo, hi)
-    static, numbers = objective.static(model), objective.numbers()
+    static = objective.static(model, adjoint="forward" if mode == "forward" else "recursive")
+    numbers = objective.numbers()
     scale = hi - lo  # optimise in unit-box coordinates: the parameters differ by orders of magnitude
     history, gradients = [], []
 
     def fun(u):
         x = lo + scale * u
-        value, grad, ok = _value_and_grad(model, params, jnp.asarray(x), static, numbers, "reverse")
+        value, grad, ok = _value_and_grad(model, params, jnp.asarray(x), static, numbers, mode)
         value, grad = float(value), np.asarray(grad)
         gradients.append(grad)
         if not bool(ok):

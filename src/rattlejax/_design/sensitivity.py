@@ -22,7 +22,22 @@ from .._paths import check_points, check_tree, get_path, set_path
 from .._solver.solve import SolverSettings
 from .._validation import check_choice, check_int, check_positive
 
-MODES = ("reverse", "forward")
+MODES = ("auto", "reverse", "forward")
+#: ``mode = "auto"`` differentiates in forward mode up to this many parameters and in reverse mode above. Measured
+#: (2-core CPU, tolerance 1e-9, best of 2 after the first call; first calls in brackets): Eq. 7, one parameter
+#: 0.12 s forward (7 s) against 0.44 s reverse (19 s), three 0.16 s (7 s) against 0.56 s (22 s), seven (smoothed
+#: kinks) 0.97 s (12 s) against 0.61 s (25 s); Eq. 3, two parameters 0.42 s (11 s) against 0.56 s (27 s), twelve
+#: 0.91 s (15 s) against 0.82 s (31 s). Forward mode compiles in half the time at every size
+FORWARD_MAX_PARAMS = 4
+
+
+def resolve_mode(mode: str, n_params: int) -> str:
+    """The differentiation mode of ``mode`` (``"auto"``, ``"reverse"`` or ``"forward"``) for ``n_params``
+    parameters: ``"auto"`` is forward for at most :data:`FORWARD_MAX_PARAMS` parameters, reverse above."""
+    check_choice("mode", mode, MODES)
+    if mode != "auto":
+        return mode
+    return "forward" if n_params <= FORWARD_MAX_PARAMS else "reverse"
 
 
 def _with_values(model, paths, values):
@@ -191,7 +206,7 @@ def sensitivity(
     params,
     *,
     objective: RattleObjective | None = None,
-    mode: str = "reverse",
+    mode: str = "auto",
     check: bool = True,
     fd_step: float = 1e-4,
     realisations: int = 0,
@@ -203,7 +218,10 @@ def sensitivity(
 
     Method: the objective is differentiated through the diffrax solve, in reverse mode (diffrax's
     ``RecursiveCheckpointAdjoint``: one backward pass for all parameters) or forward mode (one ``jvp`` per
-    parameter, diffrax's ``ForwardMode``; cheaper for one or two parameters). With ``check`` (default), every
+    parameter, diffrax's ``ForwardMode``). Forward mode is faster up to about four parameters (three times at one
+    to three on Eq. 7) and compiles in half the time; ``mode = "auto"`` (default) takes it for up to
+    :data:`FORWARD_MAX_PARAMS` parameters and reverse mode above (the result's ``mode`` says which). With
+    ``check`` (default), every
     gradient is compared with a central difference ``(R(p + h) - R(p - h)) / 2h``, ``h = fd_step |p|``
     (``fd_step`` if ``p = 0``). The integration is adaptive: both are accurate to about ``tol / h``; with the
     defaults (tolerance 1e-9, ``fd_step`` 1e-4) they agree to ~1e-4 relative in periodic regimes.
@@ -223,7 +241,7 @@ def sensitivity(
         model: any rattlejax model.
         params: a path or paths, e.g. ``"clutch.k1"`` or ``("clutch.k1", "clutch.hysteresis", "zeta")``.
         objective: :class:`RattleObjective` (default settings if ``None``).
-        mode: ``"reverse"`` or ``"forward"``.
+        mode: ``"auto"`` (default), ``"reverse"`` or ``"forward"``.
         check: also compute the central differences.
         fd_step: relative finite-difference step.
         settings: :class:`rattlejax.SolverSettings` of the solves (given, it replaces ``objective``'s).
@@ -236,6 +254,7 @@ def sensitivity(
     check_positive("fd_step", fd_step)
     check_tree(model)
     params, values = _check_params(model, params)
+    mode = resolve_mode(mode, len(params))
     realisations = check_int("realisations", realisations, lower=0)
     if realisations and pitch is None:
         raise ValueError("realisations > 0 needs a pitch sampler (pitch=PitchSampler(...))")
@@ -286,12 +305,13 @@ class SensitivitySweep:
 
 
 def sensitivity_sweep(model, param: str, values, *, objective: RattleObjective | None = None,
-                      mode: str = "forward", settings: SolverSettings | None = None) -> SensitivitySweep:
+                      mode: str = "auto", settings: SolverSettings | None = None) -> SensitivitySweep:
     """Rattle intensity and d(intensity)/d(param) at each of ``values`` (one vmapped call; ``mode`` as in
-    :func:`sensitivity`, forward by default since there is one parameter; ``settings`` as there)."""
+    :func:`sensitivity`: forward for one parameter under ``"auto"``; ``settings`` as there)."""
     objective = (RattleObjective() if objective is None else objective).with_settings(settings)
     check_choice("mode", mode, MODES)
     params, _ = _check_params(model, param)
+    mode = resolve_mode(mode, len(params))
     _warn_timing(model, params)
     vals = np.atleast_1d(np.asarray(values, dtype=float))
     if vals.ndim != 1 or vals.size == 0 or not np.all(np.isfinite(vals)):
