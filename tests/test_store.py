@@ -127,6 +127,20 @@ def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path
     assert "(chunk_size: 1 in the store, 2 now)" in str(err.value), str(err.value)
 
 
+def test_a_refusal_names_what_the_user_set_and_each_solver_setting_once():
+    from rattlejax._ensembles.ensemble import settings_changes
+
+    held = {"n_segments": 4, "transient_cycles": 48, "rtol": 1e-8, "solver": {"rtol": 1e-8, "method": "tsit5"},
+            "pitch": {"kind": "gaussian", "pinion": 0.86}, "seed": 0}
+    now = {"n_segments": 5, "transient_cycles": 60, "rtol": 1e-9, "solver": {"rtol": 1e-9, "method": "tsit5"},
+           "pitch": {"kind": "gaussian", "pinion": 0.61}, "seed": 0}
+    msg = settings_changes(held, now, limit=10)
+    assert msg.split("; ") == ["duration (n_segments): 4 in the store, 5 now",
+                               "transient (transient_cycles, mesh cycles): 48 in the store, 60 now",
+                               "solver.rtol: 1e-08 in the store, 1e-09 now",
+                               "pitch deviations (pitch.pinion, which pitch.grade sets): 0.86 in the store, 0.61 now"]
+
+
 def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monkeypatch):
     store = tmp_path / "s"
     run(store, 0)

@@ -475,10 +475,34 @@ def interrupted_message(store: Path | None, n_chunks: int) -> str:
     return f"interrupted; {kept} of {n_chunks} chunks are kept in {store}, rerun the same command to resume"
 
 
+#: what a user sets, for the store record's derived entries (a refusal names the argument or study key changed)
+RECORD_LABELS = {
+    "transient_cycles": "transient (transient_cycles, mesh cycles)",
+    "n_segments": "duration (n_segments)",
+    "cycles_per_segment": "duration (cycles_per_segment)",
+    "realisations": "realisations (montecarlo.n)",
+    "model_leaves": "the model's parameters",
+    "grid": "the grid",
+}
+#: top-level copies of the solver settings: named once, as ``solver.*``
+_SOLVER_COPIES = ("rtol", "atol", "max_steps")
+
+
+def _record_label(key: str) -> str:
+    if key in RECORD_LABELS:
+        return RECORD_LABELS[key]
+    if key.startswith("grid."):
+        return f"the grid of {key[5:]}"
+    if key.startswith("pitch."):  # the sampler's fields, which pitch.grade sets too
+        return f"pitch deviations ({key}, which pitch.grade sets)"
+    return key
+
+
 def settings_changes(held, record, limit: int = 4) -> str:
     """The settings in which ``record`` differs from a store's ``held`` record, as ``"seed: 0 in the store, 1
-    now; ..."`` (at most ``limit``; empty when ``held`` is not a record). Values are compared as the store's JSON
-    holds them; long ones (the model's leaves) are named, not shown."""
+    now; ..."`` (at most ``limit``; empty when ``held`` is not a record). Derived entries are named by what sets
+    them (``RECORD_LABELS``: ``"duration (n_segments): 4 in the store, 5 now"``). Values are compared as the
+    store's JSON holds them; long ones (the model's leaves) are named, not shown."""
     if not isinstance(held, dict) or not isinstance(record, dict):
         return ""
     now = json.loads(json.dumps(record, default=str))
@@ -498,8 +522,10 @@ def settings_changes(held, record, limit: int = 4) -> str:
     def show(v):
         return "absent" if v is missing else repr(v) if len(repr(v)) <= 40 else "other values"
 
-    diffs = [f"{k}: {show(a.get(k, missing))} in the store, {show(b.get(k, missing))} now"
-             for k in list(b) + [k for k in a if k not in b] if a.get(k, missing) != b.get(k, missing)]
+    changed = [k for k in list(b) + [k for k in a if k not in b] if a.get(k, missing) != b.get(k, missing)]
+    changed = [k for k in changed if not (k in _SOLVER_COPIES and f"solver.{k}" in changed)]
+    diffs = [f"{_record_label(k)}: {show(a.get(k, missing))} in the store, {show(b.get(k, missing))} now"
+             for k in changed]
     more = f"; and {len(diffs) - limit} more" if len(diffs) > limit else ""
     return "; ".join(diffs[:limit]) + more
 
