@@ -5,6 +5,7 @@ keys per model type, and datasets for every study command."""
 import json
 import math
 import os
+import re
 
 import numpy as np
 import pytest
@@ -129,6 +130,29 @@ def test_units_and_keys_per_model_type(tmp_path, capsys):
     _config_error(["simulate", "--out", str(tmp_path / "o"), "--set", "model.type=driveline3dof",
                    "--set", "model.seed=3"], capsys, "model.seed = 3", "gear1dof")
     assert not (tmp_path / "o").exists()
+
+
+def test_quick_says_which_time_span_it_replaced(capsys):
+    from rattlejax._cli.commands import _time
+
+    assert _time({"time": {"transient": 30.0, "duration": 1.5}}, quick=True)[:2] == (2.0, 1.5)
+    err = capsys.readouterr().err
+    assert "time.transient = 30 runs as 2" in err and "duration" not in err, err
+    _time({"time": {"transient": 30.0}}, quick=False)
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    (dict(transient=3, periods=3), "periods = 3.0 excitation periods is out of range: allowed periods >= 4"),
+    (dict(periods=12, shown=4), "allowed shown > 0 and shown <= 2"),
+    (dict(transient=-1), "allowed transient >= 0"),
+])
+def test_driveline_rattle_figure_refuses_a_window_that_does_not_fit(kwargs, needle, monkeypatch):
+    import rattlejax._analysis.reproduce as reproduce
+
+    monkeypatch.setattr(reproduce, "solve", lambda *a, **k: pytest.fail("solved before the check"))
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        rj.driveline_rattle_figure(**kwargs)
 
 
 class _Traced(Exception):

@@ -47,11 +47,21 @@ def driveline_rattle_figure(model=None, *, transient: float = 10, periods: float
     ``shown`` excitation periods after ``transient`` with both flanks and every impact marked, and the spectrum of
     the deflection over ``transient .. periods`` (Hann window, log scale over four decades, engine orders, modes
     and the mesh frequency marked). Returns ``(figure, results)``; ``results`` holds the metrics of the window
-    (:func:`rattlejax.solution_metrics`), the impacts per excitation period and the spectrum's peaks."""
+    (:func:`rattlejax.solution_metrics`), the impacts per excitation period and the spectrum's peaks.
+
+    ``transient`` and ``periods`` are times in excitation periods from rest: the solve ends at ``periods``, so the
+    default window is 40 periods long (10 .. 50); ``shown`` must fit into it."""
     from matplotlib.figure import Figure
 
     from .._models.driveline_defaults import default_driveline
+    from .._validation import check_nonnegative, check_range
     from .impacts import IMPACT_CLASSES, impacts_per_cycle
+
+    check_nonnegative("transient", transient, "excitation periods")
+    # the spectrum needs a window of at least one period, and shown must fit into it
+    check_range("periods", periods, lower=float(transient) + 1.0, unit="excitation periods")
+    check_range("shown", shown, lower=0.0, lower_inclusive=False, upper=float(periods) - float(transient),
+                unit="excitation periods")
 
     m = default_driveline() if model is None else model
     n = int(round((periods - transient) * 2048))

@@ -187,6 +187,9 @@ def _time(data, quick, transient=10.0, duration=10.0):
     t = data.get("time", {})
     tr, du = float(t.get("transient", transient)), float(t.get("duration", duration))
     if quick:
+        cut = [f"time.{k} = {v:g} runs as 2" for k, v in (("transient", tr), ("duration", du)) if v > 2.0]
+        if cut:  # the study's or a --set value: either way the user should see that --quick replaced it
+            print(f"--quick: {', '.join(cut)} (the quick span; drop --quick for the study's)", file=sys.stderr)
         tr, du = min(tr, 2.0), min(du, 2.0)
     return tr, du, t.get("unit", "excitation")
 

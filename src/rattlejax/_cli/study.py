@@ -252,10 +252,10 @@ def validate(data: dict) -> dict:
         raise StudyError(f"model.pitch_errors = true is not available for model.type = {kind!r} (its preset has no "
                          f"pitch deviations; draw them with [pitch]): allowed model.pitch_errors = false")
     unit = data.get("pitch", {}).get("length_unit")
-    if unit is not None and kind != "gear1dof" and unit != 1.0:
+    if unit is not None and kind != "gear1dof":
         raise StudyError(f"pitch.length_unit = {unit!r} does not fit model.type = {kind!r}, which works in SI "
-                         f"metres: allowed pitch.length_unit = 1 (or leave it out); {unit!r} m per unit is the "
-                         f"gear1dof x_st")
+                         f"metres: leave pitch.length_unit out (it is read for model.type = 'gear1dof' only, "
+                         f"where the default is x_st = {gear1dof_length_unit():.3g} m)")
     return data
 
 
