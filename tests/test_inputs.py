@@ -104,6 +104,19 @@ def test_out_that_is_a_file_or_lies_under_one_is_refused(tmp_path, capsys):
     assert f.read_text() == "keep me"
 
 
+def test_quick_into_the_folder_of_a_full_run_is_refused(tmp_path, capsys):
+    out = tmp_path / "full"
+    out.mkdir()
+    full = json.dumps({"command": "sweep", "quick": False, "metrics": [1.0]})
+    (out / "summary.json").write_text(full)
+    _config_error(["sweep", "--quick", "--out", str(out)], capsys, "--out", "quick = false", "another --out")
+    assert (out / "summary.json").read_text() == full and sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    (out / "summary.json").write_text(json.dumps({"quick": True}))  # a quick run's folder is a quick run's to reuse
+    from rattlejax._cli.cli import _refuse_to_replace_a_full_run
+
+    _refuse_to_replace_a_full_run(out)
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_read_only_store_is_refused_before_compute(tmp_path, capsys):
     out = tmp_path / "out"
@@ -133,12 +146,13 @@ def test_units_and_keys_per_model_type(tmp_path, capsys):
 
 
 def test_quick_says_which_time_span_it_replaced(capsys):
-    from rattlejax._cli.commands import _time
+    from rattlejax._cli.cli import _note_quick_spans
 
-    assert _time({"time": {"transient": 30.0, "duration": 1.5}}, quick=True)[:2] == (2.0, 1.5)
-    err = capsys.readouterr().err
-    assert "time.transient = 30 runs as 2" in err and "duration" not in err, err
-    _time({"time": {"transient": 30.0}}, quick=False)
+    _note_quick_spans(["time.duration=30", "time.transient = 1.5"], {"time": {"duration": 30.0, "transient": 1.5}})
+    assert capsys.readouterr().err == ("rattlejax: --quick: time.duration = 30 runs as 2 (the quick span; drop --quick "
+                                       "for the span you set)\n")
+    # the study's own spans (not set on the command line) are cut without a word: --quick says it runs short
+    _note_quick_spans(["parameters.zeta=0.01"], {"time": {"duration": 30.0}})
     assert capsys.readouterr().err == ""
 
 

@@ -46,7 +46,9 @@ def test_a_chunk_copied_from_another_seed_is_moved_aside_and_recomputed(tmp_path
     capsys.readouterr()
     ds = run(a, 0)
     same(ds, fresh(0))
-    err = capsys.readouterr().err.strip().splitlines()
+    resumed, *err = capsys.readouterr().err.strip().splitlines()
+    assert resumed == f"rattlejax: resuming: the store {a} holds 4 of 4 chunks (each checked before use); the " \
+                      "others are computed"
     assert len(err) == 1 and "chunk_00001.npz" in err[0] and "other settings" in err[0]
     assert len(list(a.glob("chunk_00001.npz.rejected-*"))) == 1
     assert ds.attrs["chunks_computed"] == 1  # only the foreign one
@@ -93,7 +95,8 @@ def test_corrupt_chunks_are_named_moved_aside_and_recomputed(damage, tmp_path, c
     capsys.readouterr()
     ds = run(store, 0)
     same(ds, fresh(0))
-    err = capsys.readouterr().err.strip().splitlines()
+    resumed, *err = capsys.readouterr().err.strip().splitlines()
+    assert "holds 4 of 4 chunks" in resumed
     assert len(err) == 1 and str(path) in err[0] and "recomputing" in err[0]
     assert "Traceback" not in "\n".join(err)
     assert ds.attrs["chunks_computed"] == 1
@@ -307,6 +310,9 @@ def test_an_interrupted_monte_carlo_keeps_its_chunks_and_resumes(tmp_path, capsy
     assert sorted(p.name for p in (out / "chunks").glob("chunk_*.npz")) == ["chunk_00000.npz", "chunk_00001.npz"]
     monkeypatch.setattr(ensemble, "_compute_chunk", real)
     assert main(["montecarlo", "--out", str(out), *args]) == 0
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"rattlejax: resuming: the store {out / 'chunks'} holds 2 of 4 chunks (each checked before use); the others "
+        "are computed"]
     whole = tmp_path / "whole"
     assert main(["montecarlo", "--out", str(whole), *args, "--set", "montecarlo.store=other"]) == 0
     with xr.open_dataset(out / "results.nc", engine="scipy") as a, xr.open_dataset(whole / "results.nc",

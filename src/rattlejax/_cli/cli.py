@@ -39,6 +39,35 @@ EXAMPLES = {
 }
 
 
+def _refuse_to_replace_a_full_run(out) -> None:
+    """A --quick run into a folder that holds a full run's results would replace them (its store is kept apart, its
+    summary and dataset are not): refused, before anything is computed."""
+    from pathlib import Path
+
+    from .study import StudyError
+
+    held = Path(out) / "summary.json"
+    try:
+        full = held.is_file() and json.loads(held.read_text()).get("quick") is False
+    except (OSError, ValueError, AttributeError):
+        full = False  # not a summary of ours: the output checks name it, if it is in the way
+    if full:
+        raise StudyError(f"--out = {str(out)!r} holds the results of a full run ({held} says quick = false), which "
+                         f"--quick would replace: allowed another --out for the --quick run")
+
+
+def _note_quick_spans(overrides, data) -> None:
+    """One stderr line when --quick cuts a time span the user set with --set (it would be silent otherwise)."""
+    from .commands import QUICK_SPAN
+
+    asked = {item.split("=", 1)[0].strip() for item in overrides}
+    cut = [f"{key} = {data['time'][key[5:]]:g} runs as {QUICK_SPAN:g}" for key in ("time.transient", "time.duration")
+           if key in asked and float(data.get("time", {}).get(key[5:], 0.0)) > QUICK_SPAN]
+    if cut:
+        print(f"rattlejax: --quick: {', '.join(cut)} (the quick span; drop --quick for the span you set)",
+              file=sys.stderr)
+
+
 def _run_study(args) -> int:
     from .commands import COMMANDS, EXIT_FAILED
     from .study import StudyError, load
@@ -52,6 +81,9 @@ def _run_study(args) -> int:
     else:
         data, model, label = load(args.study, default, args.set)
     out = args.out or data.get("output", {}).get("folder") or f"rattlejax-{args.command}"
+    if args.quick:
+        _refuse_to_replace_a_full_run(out)
+        _note_quick_spans(args.set, data)
     summary = run(data, model, label, out, quick=args.quick, progress=not args.no_progress)
     print(f"wrote {', '.join(['summary.json'] + list(summary.get('files', [])))} to {out}/")
     failures = summary.get("failures")

@@ -183,14 +183,15 @@ def _save_dataset(ds, out: Path, data: dict, name: str = "results") -> str:
     return path.name
 
 
+#: the longest transient and duration of a --quick run (in the study's time unit)
+QUICK_SPAN = 2.0
+
+
 def _time(data, quick, transient=10.0, duration=10.0):
     t = data.get("time", {})
     tr, du = float(t.get("transient", transient)), float(t.get("duration", duration))
     if quick:
-        cut = [f"time.{k} = {v:g} runs as 2" for k, v in (("transient", tr), ("duration", du)) if v > 2.0]
-        if cut:  # the study's or a --set value: either way the user should see that --quick replaced it
-            print(f"--quick: {', '.join(cut)} (the quick span; drop --quick for the study's)", file=sys.stderr)
-        tr, du = min(tr, 2.0), min(du, 2.0)
+        tr, du = min(tr, QUICK_SPAN), min(du, QUICK_SPAN)
     return tr, du, t.get("unit", "excitation")
 
 

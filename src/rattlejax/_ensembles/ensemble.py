@@ -757,6 +757,10 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
+        held = sum(store.chunk(c).exists() for c in range(plan.n_chunks))
+        if held and plan.p_index == 0:  # a resumed run says so before it computes (one line, also without a bar)
+            _warn(f"resuming: the store {plan.store} holds {held} of {plan.n_chunks} chunks (each checked before "
+                  f"use); the others are computed")
     run, place = (None, None) if plan.engine in ("affine", "driveline") else _chunk_runner(
         plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare, plan.solver.max_steps,
         plan.n_dev, plan.solver.method, plan.batch_width)
@@ -841,6 +845,7 @@ def execute_ensemble(plan: EnsemblePlan):
             bar.close()
     ds = _assemble(plan, results)
     ds.attrs["chunks_computed"] = computed
+    ds.attrs["chunks_total"] = plan.n_chunks
     if plan.store is not None and plan.p_index == 0:
         write_netcdf_atomic(ds, plan.store / "ensemble.nc")
     return ds
