@@ -28,6 +28,23 @@ def test_mean_and_quantile_intervals_cover_at_their_level():
     assert cover_var / trials > 0.93
 
 
+@pytest.mark.parametrize("q, level", [(0.5, 0.95), (0.95, 0.95), (0.99, 0.95), (0.05, 0.9), (0.9, 0.99)])
+def test_a_quantile_interval_has_both_bounds_from_the_smallest_n_it_names(q, level):
+    from scipy.stats import binom
+
+    from rattlejax._ensembles.estimators import quantile_ci_min_n
+
+    a = 1.0 - level
+    # the order-statistic ranks, from scipy's binomial quantiles: the first n with both ranks inside 0 .. n - 1
+    searched = next(n for n in range(1, 2000)
+                    if binom.ppf(a / 2, n, q) >= 1 and binom.ppf(1 - a / 2, n, q) <= n - 1)
+    need = quantile_ci_min_n(q, level)
+    assert need == searched
+    x = np.random.default_rng(0).normal(size=need)
+    assert np.all(np.isfinite(rj.quantile_ci(x, q, level)))
+    assert np.isnan(rj.quantile_ci(x[:-1], q, level)[1:]).any()
+
+
 def test_wilson_interval_matches_its_closed_form():
     # 0 successes in 10: upper bound z^2 / (n + z^2) with z = 1.959964
     p, lo, hi = rj.wilson_ci(0, 10)
@@ -139,6 +156,10 @@ def test_monte_carlo_is_reproducible_by_seed_and_reports_intervals():
     json.dumps(summary)  # JSON-ready
     e = summary["estimates"]["rattle_intensity"]
     assert e["mean_ci"][0] <= e["mean"] <= e["mean_ci"][1]
+    # 6 members: a median interval (n >= 6) but no upper bound of the 0.95 quantile (n >= 72), and it says so
+    assert "ci_note" not in e["q0.5"] and np.isnan(e["q0.95"]["ci"][1])
+    assert e["q0.95"]["ci_note"].endswith("needs n >= 72 members (here 6)")
+    assert "(nan bounds: a distribution-free 95% interval of the 0.95 quantile needs n >= 72" in str(a)
     conv = a.convergence()
     assert conv["n"][-1] == 6 and conv["rattle_intensity"].shape == (len(conv["n"]), 3)
     with pytest.raises(ValueError, match="level"):

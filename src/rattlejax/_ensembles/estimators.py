@@ -59,7 +59,8 @@ def variance_ci(x, level: float = 0.95) -> tuple[float, float, float]:
 
 def quantile_ci(x, q: float, level: float = 0.95) -> tuple[float, float, float]:
     """``(quantile, low, high)``: the sample quantile and order statistics ``x_(l) <= x_q <= x_(u)`` with
-    ranks from the binomial(n, q) quantiles (NaN bounds where n is too small for the level)."""
+    ranks from the binomial(n, q) quantiles (NaN bounds where n is too small for the level: fewer than
+    :func:`quantile_ci_min_n` samples)."""
     x = np.sort(_clean(x))
     n = x.size
     if n == 0:
@@ -70,6 +71,16 @@ def quantile_ci(x, q: float, level: float = 0.95) -> tuple[float, float, float]:
     low = x[lo] if 0 <= lo < n else np.nan
     high = x[hi] if 0 <= hi < n else np.nan
     return float(np.quantile(x, q)), float(low), float(high)
+
+
+def quantile_ci_min_n(q: float, level: float = 0.95) -> int:
+    """The fewest samples for which :func:`quantile_ci` has both bounds: the upper rank exists when
+    ``q^n <= a / 2`` and the lower one when ``(1 - q)^n < a / 2`` (``a = 1 - level``); 72 for the 95 % interval of
+    the 0.95 quantile, 368 for the 0.99 quantile, 6 for the median."""
+    half = np.log((1.0 - level) / 2.0)
+    upper = int(np.ceil(half / np.log(q) - 1e-12))
+    lower = int(np.floor(half / np.log1p(-q))) + 1
+    return max(upper, lower)
 
 
 def wilson_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float, float]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from .ensemble import PitchSampler, run_ensemble
 from .._analysis.plots import plot_distributions
-from .estimators import exceedance, mean_ci, quantile_ci, wilson_ci
+from .estimators import exceedance, mean_ci, quantile_ci, quantile_ci_min_n, wilson_ci
 from .._kernels.iso1328 import DEFAULT_SIGMAS_PER_TOLERANCE, ISO1328_EDITION, pitch_sigma
 from .._validation import check_int, check_positive
 
@@ -106,6 +106,10 @@ class MonteCarloReport:
             for q in QUANTILES:
                 v, ql, qh = quantile_ci(x, q, self.level)
                 entry[f"q{q:g}"] = {"estimate": v, "ci": [ql, qh]}
+                need = quantile_ci_min_n(q, self.level)
+                if np.isfinite(x).sum() < need:  # a NaN bound is not a failure: say what it takes
+                    entry[f"q{q:g}"]["ci_note"] = (f"a distribution-free {self.level:.0%} interval of the {q:g} "
+                                                   f"quantile needs n >= {need} members (here {int(np.isfinite(x).sum())})")
             out[name] = entry
         return out
 
@@ -141,6 +145,8 @@ class MonteCarloReport:
             lines.append(f"  {name:17s} mean {e['mean']:.5g} [{e['mean_ci'][0]:.5g}, {e['mean_ci'][1]:.5g}]"
                          f"   q0.95 {e['q0.95']['estimate']:.5g} [{e['q0.95']['ci'][0]:.5g}, {e['q0.95']['ci'][1]:.5g}]"
                          f"   {self.units[name]}")
+        notes = {est[name]["q0.95"].get("ci_note") for name in ("peak_force", "rattle_intensity", "impact_rate")}
+        lines += [f"  (nan bounds: {note})" for note in sorted(notes - {None})]
         p = est["p_double_sided"]
         lines.append(f"  P(double-sided)   {p['estimate']:.4f} [{p['ci'][0]:.4f}, {p['ci'][1]:.4f}]")
         return "\n".join(lines)
