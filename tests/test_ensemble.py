@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -228,3 +229,28 @@ def test_bad_ensemble_arguments(kwargs, match):
     m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     with pytest.raises(ValueError, match=match):
         rj.run_ensemble(m, **kwargs, progress=False)
+
+
+def test_pitch_deviations_larger_than_the_backlash_warn_before_compute():
+    from rattlejax._ensembles.ensemble import plan_ensemble
+
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)  # eta = 16.6666 x_st
+    z2 = rj.default_gear_pair().z2
+    # 3 sigma of the difference: 3 sqrt(2) 4 = 16.97 > eta; a uniform 8 + 8 = 16 < eta is no unit mistake
+    with pytest.warns(UserWarning, match=r"pitch deviations up to 16\.97 \(3 sigma\) exceed the backlash gap 16\.67"):
+        plan_ensemble(m, realisations=2, pitch=rj.PitchSampler("gaussian", 4.0, 4.0, z2), progress=False)
+    with pytest.warns(UserWarning, match="exceed the backlash gap 6"):  # the smallest gap of a grid
+        plan_ensemble(m, grid={"eta": [6.0, 20.0]}, realisations=2, pitch=rj.PitchSampler("uniform", 4.0, 4.0, z2),
+                      progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plan_ensemble(m, realisations=2, pitch=rj.PitchSampler("uniform", 8.0, 8.0, z2), progress=False)
+
+
+def test_a_module_given_in_millimetres_warns():
+    with pytest.warns(UserWarning, match=r"module = 2\.0 m is larger than 0\.1 m .* module = 0\.002 for 2\.0 mm"):
+        rj.SpurGearPair(20, 50, 2.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rj.SpurGearPair(20, 50, 2e-3)
+

@@ -137,6 +137,29 @@ class PitchSampler:
         return p if r % 2 == 0 else PitchDeviations(-p.pinion, -p.wheel, width=p.width)
 
 
+def pitch_deviation_scale(pitch: PitchSampler) -> float:
+    """The largest mesh error ``e = x_p - x_w`` a sampler draws in practice: ``pinion + wheel`` (uniform), three
+    standard deviations of the difference (gaussian)."""
+    if pitch.kind == "uniform":
+        return float(pitch.pinion + pitch.wheel)
+    return 3.0 * math.hypot(pitch.pinion, pitch.wheel)
+
+
+def warn_if_pitch_exceeds_backlash(pitch: PitchSampler, models) -> None:
+    """A ``UserWarning`` when the sampler's deviations (:func:`pitch_deviation_scale`) exceed the smallest backlash
+    gap of ``models``: real pitch errors are microns against a backlash of a tenth of a millimetre, so this is most
+    often a unit mistake (metres for ``x_st``, microns for metres)."""
+    import warnings
+
+    scale = pitch_deviation_scale(pitch)
+    gap = min(float(np.min(np.asarray(m.backlash_gap))) for m in models)
+    if scale > gap:
+        what = "pinion + wheel" if pitch.kind == "uniform" else "3 sigma"
+        warnings.warn(f"pitch deviations up to {scale:.4g} ({what}) exceed the backlash gap {gap:.4g} (both in the "
+                      f"model's length unit: x_st for Eq. 7, m for the SI models): pitch errors alone would close "
+                      f"the gap; check their unit", UserWarning, stacklevel=4)
+
+
 def realisation_key(seed: int, r):
     return jax.random.fold_in(jax.random.key(seed), r)
 
@@ -406,6 +429,8 @@ def plan_ensemble(
         candidates += [setters[name](model, v) for v in vals]  # the engine is chosen for every value
     if pitch is not None:
         candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
+    if pitch is not None:
+        warn_if_pitch_exceeds_backlash(pitch, candidates)
     engine, engine_reason = resolve_engine(settings_, candidates, engines=("affine", "driveline"))
     per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
     transient_cycles = int(round(transient * per_exc))

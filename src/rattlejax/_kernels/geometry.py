@@ -76,6 +76,11 @@ class SpurGearPair:
         m = finite_float("module", self.module)
         if m <= 0:
             raise ValueError(f"module = {m!r} is out of range: allowed module > 0 [m]")
+        if m > 0.1:  # a module in millimetres given as metres builds a gear a thousand times too large, silently
+            import warnings
+
+            warnings.warn(f"module = {m!r} m is larger than 0.1 m (vehicle gears: 1e-3 to 1e-2 m); the module is in "
+                          f"metres: module = {m * 1e-3!r} for {m!r} mm", UserWarning, stacklevel=3)
         alpha = finite_float("pressure_angle", self.pressure_angle)
         if not (math.radians(5) <= alpha <= math.radians(35)):
             raise ValueError(
