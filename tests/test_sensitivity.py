@@ -92,6 +92,15 @@ def test_sweep_gradient_matches_slope_of_the_curve():
     assert list(sw.to_dataset().dims) == ["clutch.k1"]
 
 
+def test_the_text_flags_a_gradient_that_disagrees_with_its_differences():
+    s = rj.Sensitivity(params=("zeta", "eta"), at=np.array([0.05, 6.0]), value=np.array(1.0),
+                       gradient=np.array([2.0, 1.0]), finite_difference=np.array([2.001, 1.5]),
+                       ok=np.array(True), mode="forward", fd_step=1e-4)
+    zeta, eta = str(s).splitlines()[2:]
+    assert "rel. diff 5.0e-04" in zeta and "DISAGREE" not in zeta  # 5e-4 <= 1e-3
+    assert "rel. diff 3.3e-01  DISAGREE (> 0.001" in eta
+
+
 def test_timing_parameter_with_exact_kinks_warns():
     # the warning comes before the values are checked: an empty sweep stops right after it, nothing compiles
     with pytest.warns(UserWarning, match="stiffness.width"), pytest.raises(ValueError, match="values"):

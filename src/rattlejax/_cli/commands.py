@@ -574,7 +574,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     from .._design.design import grid_search, minimise_rattle
     from .._design.objective import RattleObjective
     from .._paths import get_path
-    from .._design.sensitivity import plot_sensitivity_sweep, sensitivity, sensitivity_sweep
+    from .._design.sensitivity import AGREEMENT, plot_sensitivity_sweep, sensitivity, sensitivity_sweep
 
     started = time.perf_counter()
     check_command_keys(data, "sensitivity")
@@ -620,7 +620,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     print(s)
     # ok: the solves succeeded and the gradient agrees with the central differences within fd_tolerance (--quick
     # runs at the library's default tolerances, which leave a few per cent: its check is plumbing only)
-    tol = float(se.get("fd_tolerance", 0.1 if quick else 1e-3))
+    tol = float(se.get("fd_tolerance", 0.1 if quick else AGREEMENT))
     rel = None if s.relative_error is None else float(np.max(np.abs(np.asarray(s.relative_error))))
     agrees = rel is not None and math.isfinite(rel) and rel <= tol
     summary = {"command": "sensitivity", "params": list(params), "mode": s.mode, "value": float(s.value),

@@ -162,7 +162,9 @@ class Sensitivity:
             lines.append(f"  value = {float(self.value):.6g}")
             for i, p in enumerate(self.params):
                 fd = "" if self.finite_difference is None else (
-                    f"   fd {self.finite_difference[i]: .6e}   rel. diff {self.relative_error[i]:.1e}")
+                    f"   fd {self.finite_difference[i]: .6e}   rel. diff {self.relative_error[i]:.1e}"
+                    + ("" if self.relative_error[i] <= AGREEMENT else
+                       f"  DISAGREE (> {AGREEMENT:g}: a kink the parameter moves, chaos, or the difference step)"))
                 lines.append(f"  d/d {p:<20s} = {self.gradient[i]: .6e}{fd}")
         else:
             s = self.ensemble_summary()
@@ -176,6 +178,10 @@ class Sensitivity:
                 lines.append(line)
         return "\n".join(lines)
 
+
+#: the relative difference between AD and central differences above which the text flags a gradient (the CLI's
+#: default ``sensitivity.fd_tolerance``)
+AGREEMENT = 1e-3
 
 TIMING_PARAMS = ("nu", "engine.speed", "params.engine.speed", "stiffness.eps_alpha", "params.stiffness.eps_alpha")
 
