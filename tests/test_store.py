@@ -144,6 +144,32 @@ def test_a_refusal_names_what_the_user_set_and_each_solver_setting_once():
                                "pitch deviations (pitch.pinion, which pitch.grade sets): 0.86 in the store, 0.61 now"]
 
 
+def test_a_store_of_realisations_extends_to_more_and_serves_fewer(tmp_path, capsys):
+    """Member r is realisation r whatever the count: a run of 7 reuses the 5-member store's full chunks (the last,
+    partial one is computed whole and replaced), a default chunk size is the store's, and the merged result is the
+    fresh run's; a grid of several values is another run at another count (its members move)."""
+    store = tmp_path / "s"
+    kw = {**KW, "chunk_size": 2}
+
+    def runs(n, where, **extra):
+        return rj.run_ensemble(MODEL, seed=0, store=where, **{**kw, "realisations": n, **extra})
+
+    five = runs(5, store)
+    assert five.attrs["chunks_computed"] == 3  # members 0-1, 2-3, 4
+    seven = runs(7, store, chunk_size=None)  # the default chunk size would be 1 (4 chunks per run at 7): 2 is kept
+    assert seven.attrs["chunks_computed"] == 2 and seven.attrs["chunks_total"] == 4  # 4-5 (was 4 alone) and 6
+    same(seven, runs(7, None))
+    assert not list(store.glob("*.rejected-*"))
+    capsys.readouterr()
+    three = runs(3, store)
+    assert three.attrs["chunks_computed"] == 0
+    np.testing.assert_array_equal(three.force_rms.values, seven.force_rms.values[..., :3])
+    two_values = {"eta": [6.0, 7.0]}
+    runs(7, tmp_path / "g", grid=two_values)
+    with pytest.raises(ValueError, match=r"realisations \(montecarlo.n\): 7 in the store, 8 now"):
+        runs(8, tmp_path / "g", grid=two_values)
+
+
 def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monkeypatch):
     store = tmp_path / "s"
     run(store, 0)

@@ -458,12 +458,11 @@ def plan_ensemble(
         # but no wider than the run, to whole vectors of 8 per device (a 15-member driveline sweep padded to 64 took
         # 2.4x the time; narrower than a vector, XLA:CPU's scalar code rounds some last bits differently)
         chunk_size = min(chunk_size, int(math.ceil(layout.size / (8 * n_dev)) * 8 * n_dev))
-    n_chunks = int(math.ceil(layout.size / chunk_size))
-    need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
-    limit = 0.5 * host_memory_bytes()  # a run may use half the host
-    if need > limit:
-        raise ValueError(f"the run needs about {need / 2**30:.3g} GiB (chunk_size = {chunk_size}, {layout.size} members, "
-                         f"n_poincare = {n_poincare}); allowed at most {limit / 2**30:.3g} GiB (half this host's memory)")
+    # a run whose members are realisations 0 .. n - 1 alone (no grid, or one value per grid path) is the same run
+    # at any n: member r is realisation r whatever the count, so a store of n members extends to more (or serves
+    # fewer). Its hash leaves the count out, and a default chunk size is the store's (the chunk files hold the
+    # members they were computed for; a count of other chunks is a run of other settings)
+    extendable = bool(layout.n_real) and all(v.size == 1 for v in values)
     record = dict(
         model=type(model).__name__, grid={k: v.tolist() for k, v in zip(layout.names, values)}, realisations=realisations,
         pitch=dataclasses.asdict(pitch) if pitch else None, seed=seed, transient_cycles=transient_cycles,
@@ -473,7 +472,17 @@ def plan_ensemble(
         solver=settings_.asdict(), engine=engine,
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
     )
-    key = _config_hash(record)
+    if extendable and not given and store is not None:
+        held = _held_chunk_size(Path(store), record)
+        if held is not None and held <= by_memory:  # the chunks were cut by this run's own rules
+            chunk_size = record["chunk_size"] = held
+    n_chunks = int(math.ceil(layout.size / chunk_size))
+    need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
+    limit = 0.5 * host_memory_bytes()  # a run may use half the host
+    if need > limit:
+        raise ValueError(f"the run needs about {need / 2**30:.3g} GiB (chunk_size = {chunk_size}, {layout.size} members, "
+                         f"n_poincare = {n_poincare}); allowed at most {limit / 2**30:.3g} GiB (half this host's memory)")
+    key = _config_hash({k: v for k, v in record.items() if not (extendable and k == "realisations")})
     p_count = jax.process_count() if process_count is None else check_int("process_count", process_count, lower=1)
     p_index = jax.process_index() if process_index is None else check_int("process_index", process_index, lower=0,
                                                                            upper=p_count - 1)
@@ -486,6 +495,24 @@ def plan_ensemble(
     return EnsemblePlan(model, setters, layout, pitch, seed, settings_, transient_cycles, n_segments, cycles_per_segment,
                         n_poincare, chunk_size, n_chunks, n_dev, record, key, store_path, p_index, p_count,
                         float(wait_timeout), bool(progress), batch_width, engine, engine_reason)
+
+
+#: record entries in which a run of realisations alone may differ from its store and still use its chunks
+_EXTENSION_KEYS = ("realisations", "chunk_size")
+
+
+def _held_chunk_size(store: Path, record: dict) -> int | None:
+    """The chunk size of the run ``store`` holds, when that run differs from ``record`` in the realisation count and
+    chunk size alone (None otherwise, or when there is no readable settings file)."""
+    try:
+        held = json.loads((store / "settings.json").read_text()).get("settings")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(held, dict) or not isinstance(held.get("chunk_size"), int):
+        return None
+    now = json.loads(json.dumps(record, default=str))
+    strip = lambda r: {k: v for k, v in r.items() if k not in _EXTENSION_KEYS}  # noqa: E731
+    return int(held["chunk_size"]) if strip(held) == strip(now) else None
 
 
 def _warn(message: str) -> None:
@@ -640,6 +667,13 @@ class _ChunkStore:
         meta = {k: data.pop(k, None) for k in ("_hash", "_chunk", "_lo", "_hi")}
         if meta["_hash"] is None or str(meta["_hash"]) != self.key:
             return None, "belongs to a run with other settings"
+        if meta["_chunk"] is not None and int(meta["_chunk"]) == c and int(meta["_lo"]) == lo:
+            # the same hash with another range: this run of realisations at another count (its last chunk)
+            if int(meta["_hi"]) < hi:
+                return None, None  # computed whole and replaced
+            if int(meta["_hi"]) > hi:
+                data = {k: v[: hi - lo] if k in keys else v for k, v in data.items()}
+                meta["_hi"] = hi
         if meta["_chunk"] is None or int(meta["_chunk"]) != c or int(meta["_lo"]) != lo or int(meta["_hi"]) != hi:
             return None, f"holds another chunk (index {meta['_chunk']}, members {meta['_lo']}-{meta['_hi']})"
         missing = [k for k in keys if k not in data]
