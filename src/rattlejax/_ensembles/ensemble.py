@@ -429,7 +429,6 @@ def plan_ensemble(
         candidates += [setters[name](model, v) for v in vals]  # the engine is chosen for every value
     if pitch is not None:
         candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
-    if pitch is not None:
         warn_if_pitch_exceeds_backlash(pitch, candidates)
     engine, engine_reason = resolve_engine(settings_, candidates, engines=("affine", "driveline"))
     per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
