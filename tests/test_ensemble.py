@@ -248,9 +248,12 @@ def test_pitch_deviations_larger_than_the_backlash_warn_before_compute():
 
 
 def test_a_module_given_in_millimetres_warns():
-    with pytest.warns(UserWarning, match=r"module = 2\.0 m is larger than 0\.1 m .* module = 0\.002 for 2\.0 mm"):
+    with pytest.warns(UserWarning, match=r"module = 2\.0 m is larger than 0\.1 m .* takes metres \(SpurGearPair.from_mm"):
         rj.SpurGearPair(20, 50, 2.0)
+    with pytest.warns(UserWarning, match=r"module_mm = 0\.002 mm is below 0\.05 mm"):
+        rj.SpurGearPair.from_mm(20, 50, 0.002)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         rj.SpurGearPair(20, 50, 2e-3)
+        rj.SpurGearPair.from_mm(20, 50, 2.0)
 

@@ -5,6 +5,8 @@ reference (``tests/reference.py``), and the per-member failure report.
 The two engines compute the statistics from the same samples (32 per mesh cycle): at zeta = 0.05 (periodic, no
 error amplification) they agree to the diffrax path's integration error (rtol = atol = 1e-10 here)."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -35,8 +37,10 @@ def runs():
     out = {}
     for bound in (0.5, 2.0):  # 2.0: pitch jumps that switch the branch at cycle starts
         sampler = rj.PitchSampler("uniform", bound, bound, GEAR.z2)
-        out[bound] = tuple(rj.run_ensemble(BASE, pitch=sampler, solver=settings(e), **KW)
-                           for e in ("auto", "diffrax"))
+        with warnings.catch_warnings():  # deviations beyond the eta = 1 gap on purpose: no unit mistake here
+            warnings.filterwarnings("ignore", "pitch deviations up to", UserWarning)
+            out[bound] = tuple(rj.run_ensemble(BASE, pitch=sampler, solver=settings(e), **KW)
+                               for e in ("auto", "diffrax"))
     return out
 
 

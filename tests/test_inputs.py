@@ -76,6 +76,9 @@ BAD = [
     ("lyapunov", "lyapunov.k=3", ("lyapunov.k = 3", "<= 2")),
     ("lyapunov", "lyapunov.store=chunks", ("lyapunov.store is used with lyapunov.grid",)),
     ("montecarlo", 'montecarlo.store=""', ("montecarlo.store = '' is out of range", "a folder name")),
+    # the store must lie under --out: "." is --out itself (and its --quick twin NAME-quick a sibling of --out)
+    ("montecarlo", 'montecarlo.store="."', ("montecarlo.store = '.' is out of range", "not --out itself")),
+    ("sweep", 'sweep.store="../elsewhere"', ("sweep.store = '../elsewhere' is out of range", "outside it")),
     ("sensitivity", "sensitivity.fd_tolerance=0", ("sensitivity.fd_tolerance = 0", "allowed")),
     ("reproduce", "parameters.zeta=0.1", ("reproduce takes no study file and no --set",)),
     # a table, list or quoted string that TOML refuses is reported as such, not later as a string of the wrong type

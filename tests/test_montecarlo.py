@@ -45,6 +45,27 @@ def test_a_quantile_interval_has_both_bounds_from_the_smallest_n_it_names(q, lev
     assert np.isnan(rj.quantile_ci(x[:-1], q, level)[1:]).any()
 
 
+def test_intervals_of_antithetic_pairs_cover_at_their_level():
+    """Pairs are not independent samples: the extreme case, each pair two equal values (a response even in the
+    deviations), made the order-statistic interval of the median over all 200 members cover 0.86 of the time;
+    taken over the pairs' first members it covers at least the level."""
+    rng = np.random.default_rng(2)
+    sampler = rj.PitchSampler("gaussian", 1.0, 1.0, 50, antithetic=True)
+    trials, pairs, cover_median, cover_p = 1000, 100, 0, 0
+    for _ in range(trials):
+        x = np.repeat(rng.normal(size=pairs), 2)
+        q = {"peak_force": x, "rattle_intensity": x, "impact_rate": x, "double_sided": (x > 1.0).astype(float)}
+        est = rj.MonteCarloReport(None, q, sampler).estimates()
+        lo, hi = est["peak_force"]["q0.5"]["ci"]
+        cover_median += lo <= 0.0 <= hi
+        lo, hi = est["p_double_sided"]["ci"]
+        cover_p += lo <= 0.15865525393145707 <= hi  # P(N(0, 1) > 1)
+    # binomial(1000, 0.95) has sd 0.007: 0.93 is 3 sd below the nominal level
+    assert cover_median / trials > 0.93 and cover_p / trials > 0.93
+    note = rj.MonteCarloReport(None, q, sampler).estimates()["peak_force"]["q0.99"]["ci_note"]
+    assert note.endswith("needs n >= 368 antithetic pairs (here 100)")
+
+
 def test_wilson_interval_matches_its_closed_form():
     # 0 successes in 10: upper bound z^2 / (n + z^2) with z = 1.959964
     p, lo, hi = rj.wilson_ci(0, 10)

@@ -47,8 +47,7 @@ def test_a_chunk_copied_from_another_seed_is_moved_aside_and_recomputed(tmp_path
     ds = run(a, 0)
     same(ds, fresh(0))
     resumed, *err = capsys.readouterr().err.strip().splitlines()
-    assert resumed == f"rattlejax: resuming: the store {a} holds 4 of 4 chunks (each checked before use); the " \
-                      "others are computed"
+    assert resumed == f"rattlejax: resuming: the store {a} holds 3 of 4 chunks; computing the other 1"
     assert len(err) == 1 and "chunk_00001.npz" in err[0] and "other settings" in err[0]
     assert len(list(a.glob("chunk_00001.npz.rejected-*"))) == 1
     assert ds.attrs["chunks_computed"] == 1  # only the foreign one
@@ -96,7 +95,7 @@ def test_corrupt_chunks_are_named_moved_aside_and_recomputed(damage, tmp_path, c
     ds = run(store, 0)
     same(ds, fresh(0))
     resumed, *err = capsys.readouterr().err.strip().splitlines()
-    assert "holds 4 of 4 chunks" in resumed
+    assert "holds 3 of 4 chunks; computing the other 1" in resumed
     assert len(err) == 1 and str(path) in err[0] and "recomputing" in err[0]
     assert "Traceback" not in "\n".join(err)
     assert ds.attrs["chunks_computed"] == 1
@@ -147,27 +146,53 @@ def test_a_refusal_names_what_the_user_set_and_each_solver_setting_once():
 def test_a_store_of_realisations_extends_to_more_and_serves_fewer(tmp_path, capsys):
     """Member r is realisation r whatever the count: a run of 7 reuses the 5-member store's full chunks (the last,
     partial one is computed whole and replaced), a default chunk size is the store's, and the merged result is the
-    fresh run's; a grid of several values is another run at another count (its members move)."""
+    fresh run's; a run of 3 reads its members and leaves the store's record and dataset those of the 7."""
     store = tmp_path / "s"
-    kw = {**KW, "chunk_size": 2}
 
     def runs(n, where, **extra):
-        return rj.run_ensemble(MODEL, seed=0, store=where, **{**kw, "realisations": n, **extra})
+        return rj.run_ensemble(MODEL, seed=0, store=where, **{**KW, "chunk_size": 2, "realisations": n, **extra})
 
     five = runs(5, store)
     assert five.attrs["chunks_computed"] == 3  # members 0-1, 2-3, 4
-    seven = runs(7, store, chunk_size=None)  # the default chunk size would be 1 (4 chunks per run at 7): 2 is kept
+    capsys.readouterr()
+    # the default chunk size would be 1 at 7 members (4 chunks per run); the store's 2 is kept, with a small memory
+    # budget too (a soft target; the host limit still holds)
+    seven = runs(7, store, chunk_size=None, memory_budget_mb=1e-3)
     assert seven.attrs["chunks_computed"] == 2 and seven.attrs["chunks_total"] == 4  # 4-5 (was 4 alone) and 6
+    assert capsys.readouterr().err.strip() == f"rattlejax: resuming: the store {store} holds 2 of 4 chunks; " \
+                                             "computing the other 2"
     same(seven, runs(7, None))
     assert not list(store.glob("*.rejected-*"))
-    capsys.readouterr()
     three = runs(3, store)
     assert three.attrs["chunks_computed"] == 0
+    assert capsys.readouterr().err.strip() == f"rattlejax: reading all 2 chunks from the store {store}"
     np.testing.assert_array_equal(three.force_rms.values, seven.force_rms.values[..., :3])
-    two_values = {"eta": [6.0, 7.0]}
-    runs(7, tmp_path / "g", grid=two_values)
-    with pytest.raises(ValueError, match=r"realisations \(montecarlo.n\): 7 in the store, 8 now"):
-        runs(8, tmp_path / "g", grid=two_values)
+    assert json.loads((store / "settings.json").read_text())["settings"]["realisations"] == 7
+    assert xr.open_dataset(store / "ensemble.nc", engine="scipy").sizes["realisation"] == 7
+    # without settings.json the chunk files' ranges and hashes say the chunk size
+    (store / "settings.json").unlink()
+    nine = runs(9, store, chunk_size=None)
+    assert nine.attrs["chunks_computed"] == 2  # 6-7 (was 6 alone) and 8
+    same(nine, runs(9, None))
+
+
+def test_an_extendable_store_keeps_the_given_chunk_size_and_names_only_real_differences(tmp_path):
+    store = tmp_path / "s"
+
+    def runs(n, **extra):
+        return rj.run_ensemble(MODEL, store=store, **{**KW, "realisations": n, "chunk_size": 16, **extra})
+
+    runs(5)  # the fast engine would cut a chunk of 16 to the run's 8: the boundaries would move with the count
+    assert json.loads((store / "settings.json").read_text())["settings"]["chunk_size"] == 16
+    assert runs(20).attrs["chunks_computed"] == 2  # 0-15 (was 0-4) and 16-19
+    with pytest.raises(ValueError) as err:
+        runs(30, seed=1)
+    assert "(seed: 0 in the store, 1 now)" in str(err.value), str(err.value)  # not the count, which may change
+    # a grid of several values: the members move with the count, so another count is another run
+    grid = {"eta": [6.0, 7.0]}
+    rj.run_ensemble(MODEL, store=tmp_path / "g", **{**KW, "grid": grid, "realisations": 3})
+    with pytest.raises(ValueError, match=r"realisations: 3 in the store, 4 now"):
+        rj.run_ensemble(MODEL, store=tmp_path / "g", **{**KW, "grid": grid, "realisations": 4})
 
 
 def test_ensemble_nc_is_written_to_a_temporary_name_then_renamed(tmp_path, monkeypatch):
@@ -337,8 +362,7 @@ def test_an_interrupted_monte_carlo_keeps_its_chunks_and_resumes(tmp_path, capsy
     monkeypatch.setattr(ensemble, "_compute_chunk", real)
     assert main(["montecarlo", "--out", str(out), *args]) == 0
     assert capsys.readouterr().err.strip().splitlines() == [
-        f"rattlejax: resuming: the store {out / 'chunks'} holds 2 of 4 chunks (each checked before use); the others "
-        "are computed"]
+        f"rattlejax: resuming: the store {out / 'chunks'} holds 2 of 4 chunks; computing the other 2"]
     whole = tmp_path / "whole"
     assert main(["montecarlo", "--out", str(whole), *args, "--set", "montecarlo.store=other"]) == 0
     with xr.open_dataset(out / "results.nc", engine="scipy") as a, xr.open_dataset(whole / "results.nc",

@@ -11,6 +11,8 @@ import sys
 def _demo(args) -> int:
     from .demo import run_demo
 
+    if args.quick:
+        _refuse_to_replace_a_full_run(args.out)
     summary = run_demo(args.out, quick=args.quick, periods=args.periods)
     print(json.dumps({k: summary[k] for k in ("impact_class", "contact_fractions", "mesh_force", "spectrum", "num_steps", "success")}, indent=2))
     print(f"wrote {', '.join(summary['outputs'])}")
@@ -48,7 +50,7 @@ def _refuse_to_replace_a_full_run(out) -> None:
 
     held = Path(out) / "summary.json"
     try:
-        full = held.is_file() and json.loads(held.read_text()).get("quick") is False
+        full = held.is_file() and json.loads(held.read_text()).get("quick") in (False, "false")
     except (OSError, ValueError, AttributeError):
         full = False  # not a summary of ours: the output checks name it, if it is in the way
     if full:
@@ -83,8 +85,9 @@ def _run_study(args) -> int:
     out = args.out or data.get("output", {}).get("folder") or f"rattlejax-{args.command}"
     if args.quick:
         _refuse_to_replace_a_full_run(out)
-        _note_quick_spans(args.set, data)
     summary = run(data, model, label, out, quick=args.quick, progress=not args.no_progress)
+    if args.quick:  # after the run: a study the command refuses says why first, and only that
+        _note_quick_spans(args.set, data)
     print(f"wrote {', '.join(['summary.json'] + list(summary.get('files', [])))} to {out}/")
     failures = summary.get("failures")
     if failures:

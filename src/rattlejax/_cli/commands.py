@@ -54,6 +54,10 @@ def _store_path(out, store, key: str, quick: bool) -> Path | None:
     if not store.strip():
         raise StudyError(f"{key} = {store!r} is out of range: allowed a folder name (under --out), e.g. \"chunks\"")
     path = Path(os.path.normpath(Path(out) / store))
+    root = Path(os.path.normpath(out))
+    if path == root or root not in path.parents:  # "." or "..": the store would be --out itself, or lie outside it
+        raise StudyError(f"{key} = {store!r} is out of range: allowed a folder name under --out (not --out itself "
+                         f"or outside it), e.g. \"chunks\"")
     return path.with_name(path.name + "-quick") if quick else path
 
 

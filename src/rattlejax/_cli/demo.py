@@ -44,6 +44,7 @@ def run_demo(out: str | Path = "rattlejax-demo", *, quick: bool = False, periods
             "zeta": float(model.zeta), "eta": float(model.eta), "nu": float(model.nu), "z1": model.z1,
             "eps_alpha": float(model.stiffness.eps_alpha), "B": np.asarray(model.amplitudes).tolist(),
         },
+        "quick": bool(quick),
         "span_excitation_periods": n_periods,
         "transient_excitation_periods": transient,
         "solver": DEFAULT_SOLVER,

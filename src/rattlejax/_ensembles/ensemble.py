@@ -148,7 +148,9 @@ def pitch_deviation_scale(pitch: PitchSampler) -> float:
 def warn_if_pitch_exceeds_backlash(pitch: PitchSampler, models) -> None:
     """A ``UserWarning`` when the sampler's deviations (:func:`pitch_deviation_scale`) exceed the smallest backlash
     gap of ``models``: real pitch errors are microns against a backlash of a tenth of a millimetre, so this is most
-    often a unit mistake (metres for ``x_st``, microns for metres)."""
+    often a length in another unit (micrometres given as metres to an SI model, or as ``x_st`` multiples to Eq. 7;
+    a deviation too small by a unit mistake is not caught). Attributed to this function's caller inside rattlejax
+    (one location), so a run that plans twice (the CLI checks first) warns once."""
     import warnings
 
     scale = pitch_deviation_scale(pitch)
@@ -157,7 +159,7 @@ def warn_if_pitch_exceeds_backlash(pitch: PitchSampler, models) -> None:
         what = "pinion + wheel" if pitch.kind == "uniform" else "3 sigma"
         warnings.warn(f"pitch deviations up to {scale:.4g} ({what}) exceed the backlash gap {gap:.4g} (both in the "
                       f"model's length unit: x_st for Eq. 7, m for the SI models): pitch errors alone would close "
-                      f"the gap; check their unit", UserWarning, stacklevel=4)
+                      f"the gap; check their unit", UserWarning, stacklevel=2)
 
 
 def realisation_key(seed: int, r):
@@ -453,15 +455,15 @@ def plan_ensemble(
     fast = engine in ("affine", "driveline")
     step = n_dev if given and fast else batch_width * n_dev
     chunk_size = int(math.ceil(chunk_size / step) * step)
-    if fast:
+    # a run whose members are realisations 0 .. n - 1 alone (no grid, or one value per grid path) is the same run
+    # at any n: member r is realisation r whatever the count, so a store of n members extends to more (or serves
+    # fewer). Its hash leaves the count out, its chunk boundaries must not depend on it (a chunk size the caller
+    # gives is not cut to the run), and a default chunk size is the store's
+    extendable = bool(layout.n_real) and all(v.size == 1 for v in values)
+    if fast and not (extendable and given and store is not None):
         # but no wider than the run, to whole vectors of 8 per device (a 15-member driveline sweep padded to 64 took
         # 2.4x the time; narrower than a vector, XLA:CPU's scalar code rounds some last bits differently)
         chunk_size = min(chunk_size, int(math.ceil(layout.size / (8 * n_dev)) * 8 * n_dev))
-    # a run whose members are realisations 0 .. n - 1 alone (no grid, or one value per grid path) is the same run
-    # at any n: member r is realisation r whatever the count, so a store of n members extends to more (or serves
-    # fewer). Its hash leaves the count out, and a default chunk size is the store's (the chunk files hold the
-    # members they were computed for; a count of other chunks is a run of other settings)
-    extendable = bool(layout.n_real) and all(v.size == 1 for v in values)
     record = dict(
         model=type(model).__name__, grid={k: v.tolist() for k, v in zip(layout.names, values)}, realisations=realisations,
         pitch=dataclasses.asdict(pitch) if pitch else None, seed=seed, transient_cycles=transient_cycles,
@@ -471,9 +473,12 @@ def plan_ensemble(
         solver=settings_.asdict(), engine=engine,
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
     )
+    def key_of(rec):
+        return _config_hash({k: v for k, v in rec.items() if not (extendable and k == "realisations")})
+
     if extendable and not given and store is not None:
-        held = _held_chunk_size(Path(store), record)
-        if held is not None and held <= by_memory:  # the chunks were cut by this run's own rules
+        held = _held_chunk_size(Path(store), record, key_of)
+        if held is not None:  # (the memory check below still holds it to the host's limit)
             chunk_size = record["chunk_size"] = held
     n_chunks = int(math.ceil(layout.size / chunk_size))
     need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
@@ -481,7 +486,7 @@ def plan_ensemble(
     if need > limit:
         raise ValueError(f"the run needs about {need / 2**30:.3g} GiB (chunk_size = {chunk_size}, {layout.size} members, "
                          f"n_poincare = {n_poincare}); allowed at most {limit / 2**30:.3g} GiB (half this host's memory)")
-    key = _config_hash({k: v for k, v in record.items() if not (extendable and k == "realisations")})
+    key = key_of(record)
     p_count = jax.process_count() if process_count is None else check_int("process_count", process_count, lower=1)
     p_index = jax.process_index() if process_index is None else check_int("process_index", process_index, lower=0,
                                                                            upper=p_count - 1)
@@ -490,28 +495,37 @@ def plan_ensemble(
         raise ValueError(f"process_count = {p_count}: a multi-process run needs a shared store folder (store=...)")
     if store_path is not None:
         _check_store_writable(store_path)
-        _ChunkStore(store_path, key, record).check_settings()
+        _ChunkStore(store_path, key, record, extendable=extendable).check_settings()
     return EnsemblePlan(model, setters, layout, pitch, seed, settings_, transient_cycles, n_segments, cycles_per_segment,
                         n_poincare, chunk_size, n_chunks, n_dev, record, key, store_path, p_index, p_count,
                         float(wait_timeout), bool(progress), batch_width, engine, engine_reason)
 
 
-#: record entries in which a run of realisations alone may differ from its store and still use its chunks
-_EXTENSION_KEYS = ("realisations", "chunk_size")
-
-
-def _held_chunk_size(store: Path, record: dict) -> int | None:
-    """The chunk size of the run ``store`` holds, when that run differs from ``record`` in the realisation count and
-    chunk size alone (None otherwise, or when there is no readable settings file)."""
+def _held_chunk_size(store: Path, record: dict, key_of) -> int | None:
+    """The chunk size of this run's chunks in ``store`` (a run of realisations at another count): a candidate, from
+    ``settings.json`` or from a chunk file's member range, is taken when the run's hash at that chunk size
+    (``key_of``) is the hash the store or that chunk file carries. None when there is none."""
+    candidates = []
     try:
-        held = json.loads((store / "settings.json").read_text()).get("settings")
+        meta = json.loads((store / "settings.json").read_text())
+        cs = meta.get("settings", {}).get("chunk_size")
+        if isinstance(cs, int) and cs > 0:
+            candidates.append((cs, str(meta.get("hash"))))
     except (OSError, ValueError, AttributeError):
-        return None
-    if not isinstance(held, dict) or not isinstance(held.get("chunk_size"), int):
-        return None
-    now = json.loads(json.dumps(record, default=str))
-    strip = lambda r: {k: v for k, v in r.items() if k not in _EXTENSION_KEYS}  # noqa: E731
-    return int(held["chunk_size"]) if strip(held) == strip(now) else None
+        pass  # deleted or damaged: the chunk files say it too
+    for path in sorted(store.glob("chunk_*.npz"))[:4]:
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                c, lo, hi, h = int(z["_chunk"]), int(z["_lo"]), int(z["_hi"]), str(z["_hash"])
+        except Exception:  # unreadable or not a chunk: no evidence
+            continue
+        cs = lo // c if c > 0 and lo % c == 0 else hi - lo if c == 0 else 0
+        if cs > 0:
+            candidates.append((cs, h))
+    for cs, h in candidates:
+        if key_of({**record, "chunk_size": cs}) == h:
+            return cs
+    return None
 
 
 def _warn(message: str) -> None:
@@ -531,7 +545,7 @@ RECORD_LABELS = {
     "transient_cycles": "transient (transient_cycles, mesh cycles)",
     "n_segments": "duration (n_segments)",
     "cycles_per_segment": "duration (cycles_per_segment)",
-    "realisations": "realisations (montecarlo.n)",
+    "realisations": "realisations",
     "model_leaves": "the model's parameters",
     "grid": "the grid",
 }
@@ -544,16 +558,19 @@ def _record_label(key: str) -> str:
         return RECORD_LABELS[key]
     if key.startswith("grid."):
         return f"the grid of {key[5:]}"
-    if key.startswith("pitch."):  # the sampler's fields, which pitch.grade sets too
+    if key in ("pitch.pinion", "pitch.wheel"):  # the sampler's scales, which a study's pitch.grade sets
         return f"pitch deviations ({key}, which pitch.grade sets)"
+    if key.startswith("pitch."):
+        return f"pitch deviations ({key})"
     return key
 
 
-def settings_changes(held, record, limit: int = 4) -> str:
+def settings_changes(held, record, limit: int = 4, ignore=()) -> str:
     """The settings in which ``record`` differs from a store's ``held`` record, as ``"seed: 0 in the store, 1
     now; ..."`` (at most ``limit``; empty when ``held`` is not a record). Derived entries are named by what sets
-    them (``RECORD_LABELS``: ``"duration (n_segments): 4 in the store, 5 now"``). Values are compared as the
-    store's JSON holds them; long ones (the model's leaves) are named, not shown."""
+    them (``RECORD_LABELS``: ``"duration (n_segments): 4 in the store, 5 now"``); the keys in ``ignore`` are not
+    named (a count a run may change). Values are compared as the store's JSON holds them; long ones (the model's
+    leaves) are named, not shown."""
     if not isinstance(held, dict) or not isinstance(record, dict):
         return ""
     now = json.loads(json.dumps(record, default=str))
@@ -574,7 +591,7 @@ def settings_changes(held, record, limit: int = 4) -> str:
         return "absent" if v is missing else repr(v) if len(repr(v)) <= 40 else "other values"
 
     changed = [k for k in list(b) + [k for k in a if k not in b] if a.get(k, missing) != b.get(k, missing)]
-    changed = [k for k in changed if not (k in _SOLVER_COPIES and f"solver.{k}" in changed)]
+    changed = [k for k in changed if not (k in _SOLVER_COPIES and f"solver.{k}" in changed) and k not in ignore]
     diffs = [f"{_record_label(k)}: {show(a.get(k, missing))} in the store, {show(b.get(k, missing))} now"
              for k in changed]
     more = f"; and {len(diffs) - limit} more" if len(diffs) > limit else ""
@@ -591,8 +608,9 @@ class _ChunkStore:
     so a chunk file is complete or absent. A claim (created exclusively) makes concurrent runs on one store compute
     each chunk once; a claim whose process died (same host) is stale and taken over."""
 
-    def __init__(self, path: Path, key: str, record: dict):
-        self.path, self.key, self.record = Path(path), key, record
+    def __init__(self, path: Path, key: str, record: dict, extendable: bool = False):
+        self.path, self.key, self.record, self.extendable = Path(path), key, record, extendable
+        self.subset = False  # this run reads fewer realisations than the store holds (open)
         self.me = f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}"
 
     def chunk(self, c: int) -> Path:
@@ -631,12 +649,21 @@ class _ChunkStore:
         # settings.json must not let another run set this one's finished chunks aside)
         others = self._other_chunks()
         if others:
-            changed = settings_changes(held_record, self.record)
+            changed = settings_changes(held_record, self.record, ignore=("realisations",) if self.extendable else ())
             raise ValueError(f"store {self.path} holds {len(others)} chunk(s) of a run with other settings"
                              f"{' (' + changed + ')' if changed else ''}; use another folder or delete it")
 
     def open(self) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
+        try:
+            held = json.loads((self.path / "settings.json").read_text())
+            more = held.get("hash") == self.key and int(held["settings"]["realisations"]) > int(
+                self.record["realisations"])
+        except (OSError, ValueError, AttributeError, KeyError, TypeError):
+            more = False
+        if more:  # a smaller run of the store's realisations: the store's record and dataset stay the larger run's
+            self.subset = True
+            return
         self._write_atomic(self.path / "settings.json",
                            json.dumps({"hash": self.key, "settings": self.record}, default=str).encode())
 
@@ -649,6 +676,16 @@ class _ChunkStore:
         finally:
             if tmp.exists():
                 tmp.unlink()
+
+    def usable(self, c: int, lo: int, hi: int) -> bool:
+        """Whether chunk ``c``'s file is this run's members ``lo .. hi`` (or more, of a larger count) by its
+        metadata (the data are checked when read)."""
+        try:
+            with np.load(self.chunk(c), allow_pickle=False) as z:
+                return (str(z["_hash"]) == self.key and int(z["_chunk"]) == c and int(z["_lo"]) == lo
+                        and int(z["_hi"]) >= hi)
+        except Exception:  # absent, unreadable, not a chunk
+            return False
 
     def read(self, c: int, lo: int, hi: int, keys) -> tuple[dict | None, str | None]:
         """``(data, None)`` for a valid chunk file, ``(None, None)`` when absent, ``(None, reason)`` when the file
@@ -815,10 +852,11 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
-        held = sum(store.chunk(c).exists() for c in range(plan.n_chunks))
+        held = sum(store.usable(c, *plan.chunk_range(c)) for c in range(plan.n_chunks))
         if held and plan.p_index == 0:  # a resumed run says so before it computes (one line, also without a bar)
-            _warn(f"resuming: the store {plan.store} holds {held} of {plan.n_chunks} chunks (each checked before "
-                  f"use); the others are computed")
+            _warn(f"reading all {held} chunks from the store {plan.store}" if held == plan.n_chunks else
+                  f"resuming: the store {plan.store} holds {held} of {plan.n_chunks} chunks; computing the other "
+                  f"{plan.n_chunks - held}")
     run, place = (None, None) if plan.engine in ("affine", "driveline") else _chunk_runner(
         plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare, plan.solver.max_steps,
         plan.n_dev, plan.solver.method, plan.batch_width)
@@ -904,7 +942,7 @@ def execute_ensemble(plan: EnsemblePlan):
     ds = _assemble(plan, results)
     ds.attrs["chunks_computed"] = computed
     ds.attrs["chunks_total"] = plan.n_chunks
-    if plan.store is not None and plan.p_index == 0:
+    if plan.store is not None and plan.p_index == 0 and not store.subset:
         write_netcdf_atomic(ds, plan.store / "ensemble.nc")
     return ds
 

@@ -90,26 +90,36 @@ class MonteCarloReport:
 
     def estimates(self, n: int | None = None) -> dict:
         """Estimates from the first ``n`` members (default all): mean with CI for each quantity, quantiles
-        with CIs for the continuous ones, and the probability of double-sided impacts (Wilson)."""
+        with CIs for the continuous ones, and the probability of double-sided impacts (Wilson).
+
+        The intervals assume independent samples. Antithetic pairs are not: the mean's interval treats each pair's
+        mean as one sample, and the quantile and probability intervals are taken over the first member of each pair
+        (independent draws of the same distribution; the estimates themselves use every member). A quantile bound
+        the sample is too small for is NaN, with a ``ci_note`` saying how many independent draws it needs."""
         n = self.n if n is None else n
         anti = self.sampler.antithetic
+        draws = "antithetic pairs" if anti else "members"
         out = {}
         for name, x in self.quantities.items():
             x = x[:n]
+            indep = x[0::2] if anti else x  # the first of each pair: independent draws
             if name == "double_sided":
-                ok = np.isfinite(x)
-                p, lo, hi = wilson_ci(int(x[ok].sum()), int(ok.sum()), self.level)
+                ok, oki = np.isfinite(x), np.isfinite(indep)
+                _, lo, hi = wilson_ci(int(indep[oki].sum()), int(oki.sum()), self.level)
+                p = float(x[ok].mean()) if ok.any() else np.nan
                 out["p_double_sided"] = {"estimate": p, "ci": [lo, hi]}
                 continue
             m, lo, hi = mean_ci(x, self.level, antithetic=anti)
             entry = {"mean": m, "mean_ci": [lo, hi]}
+            k = int(np.isfinite(indep).sum())
             for q in QUANTILES:
-                v, ql, qh = quantile_ci(x, q, self.level)
+                _, ql, qh = quantile_ci(indep, q, self.level)
+                v = quantile_ci(x, q, self.level)[0]
                 entry[f"q{q:g}"] = {"estimate": v, "ci": [ql, qh]}
                 need = quantile_ci_min_n(q, self.level)
-                if np.isfinite(x).sum() < need:  # a NaN bound is not a failure: say what it takes
+                if k < need:  # a NaN bound is not a failure: say what it takes
                     entry[f"q{q:g}"]["ci_note"] = (f"a distribution-free {self.level:.0%} interval of the {q:g} "
-                                                   f"quantile needs n >= {need} members (here {int(np.isfinite(x).sum())})")
+                                                   f"quantile needs n >= {need} {draws} (here {k})")
             out[name] = entry
         return out
 

@@ -79,8 +79,8 @@ class SpurGearPair:
         if m > 0.1:  # a module in millimetres given as metres builds a gear a thousand times too large, silently
             import warnings
 
-            warnings.warn(f"module = {m!r} m is larger than 0.1 m (vehicle gears: 1e-3 to 1e-2 m); the module is in "
-                          f"metres: module = {m * 1e-3!r} for {m!r} mm", UserWarning, stacklevel=3)
+            warnings.warn(f"module = {m!r} m is larger than 0.1 m (vehicle gears: 1e-3 to 1e-2 m): SpurGearPair takes "
+                          f"metres (SpurGearPair.from_mm millimetres)", UserWarning, stacklevel=3)
         alpha = finite_float("pressure_angle", self.pressure_angle)
         if not (math.radians(5) <= alpha <= math.radians(35)):
             raise ValueError(
@@ -116,6 +116,12 @@ class SpurGearPair:
     @classmethod
     def from_mm(cls, z1, z2, module_mm, x1=0.0, x2=0.0, pressure_angle_deg=20.0, addendum=1.0) -> "SpurGearPair":
         """Construct from the module in millimetres and the pressure angle in degrees."""
+        mm = finite_float("module_mm", module_mm)
+        if 0 < mm < 0.05:  # metres given as millimetres: a gear a thousand times too small, silently
+            import warnings
+
+            warnings.warn(f"module_mm = {mm!r} mm is below 0.05 mm (vehicle gears: 1 to 10 mm): from_mm takes "
+                          f"millimetres (SpurGearPair metres)", UserWarning, stacklevel=2)
         return cls(z1, z2, finite_float("module_mm", module_mm) * 1e-3, x1, x2, math.radians(pressure_angle_deg), addendum)
 
     # --- radii -------------------------------------------------------------------------------------------
