@@ -245,6 +245,12 @@ def test_pitch_deviations_larger_than_the_backlash_warn_before_compute():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         plan_ensemble(m, realisations=2, pitch=rj.PitchSampler("uniform", 8.0, 8.0, z2), progress=False)
+        plan_ensemble(rj.GearRattle1DOF.paper_fig4(), grid={"zeta": [0.01, 0.02]}, progress=False)  # its own 0.5, 0.6
+    # a model's own deviations: the paper's uniform draw scaled 40 times (max |x_p| + max |x_w| near 40 > eta)
+    own = rj.GearRattle1DOF.paper_fig4()
+    own = own.with_pitch(rj.PitchDeviations(40 * own.pitch.pinion, 40 * own.pitch.wheel, width=own.pitch.width))
+    with pytest.warns(UserWarning, match=r"the model's max \|x_p\| \+ max \|x_w\|\) exceed the backlash gap 16\.67"):
+        plan_ensemble(own, grid={"zeta": [0.01, 0.02]}, progress=False)
 
 
 def test_a_module_given_in_millimetres_warns():

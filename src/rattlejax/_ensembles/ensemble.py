@@ -145,18 +145,25 @@ def pitch_deviation_scale(pitch: PitchSampler) -> float:
     return 3.0 * math.hypot(pitch.pinion, pitch.wheel)
 
 
-def warn_if_pitch_exceeds_backlash(pitch: PitchSampler, models) -> None:
-    """A ``UserWarning`` when the sampler's deviations (:func:`pitch_deviation_scale`) exceed the smallest backlash
-    gap of ``models``: real pitch errors are microns against a backlash of a tenth of a millimetre, so this is most
-    often a length in another unit (micrometres given as metres to an SI model, or as ``x_st`` multiples to Eq. 7;
-    a deviation too small by a unit mistake is not caught). Attributed to this function's caller inside rattlejax
-    (one location), so a run that plans twice (the CLI checks first) warns once."""
+def warn_if_pitch_exceeds_backlash(pitch: PitchSampler | None, models) -> None:
+    """A ``UserWarning`` when the pitch deviations exceed the smallest backlash gap of ``models``: the sampler's
+    (:func:`pitch_deviation_scale`) or a model's own (``max |x_p| + max |x_w|``). Real pitch errors are microns
+    against a backlash of a tenth of a millimetre, so this is most often a length in another unit (micrometres given
+    as metres to an SI model, or as ``x_st`` multiples to Eq. 7; a deviation too small by a unit mistake is not
+    caught). Attributed to this function's caller inside rattlejax (one location), so a run that plans twice (the
+    CLI checks first) warns once."""
     import warnings
 
-    scale = pitch_deviation_scale(pitch)
     gap = min(float(np.min(np.asarray(m.backlash_gap))) for m in models)
+    found = []
+    if pitch is not None:
+        found.append((pitch_deviation_scale(pitch), "pinion + wheel" if pitch.kind == "uniform" else "3 sigma"))
+    own = [float(np.max(np.abs(np.asarray(m.pitch.pinion))) + np.max(np.abs(np.asarray(m.pitch.wheel))))
+           for m in models if m.pitch is not None]
+    if own:
+        found.append((max(own), "the model's max |x_p| + max |x_w|"))
+    scale, what = max(found, default=(0.0, ""))
     if scale > gap:
-        what = "pinion + wheel" if pitch.kind == "uniform" else "3 sigma"
         warnings.warn(f"pitch deviations up to {scale:.4g} ({what}) exceed the backlash gap {gap:.4g} (both in the "
                       f"model's length unit: x_st for Eq. 7, m for the SI models): pitch errors alone would close "
                       f"the gap; check their unit", UserWarning, stacklevel=2)
@@ -431,7 +438,7 @@ def plan_ensemble(
         candidates += [setters[name](model, v) for v in vals]  # the engine is chosen for every value
     if pitch is not None:
         candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
-        warn_if_pitch_exceeds_backlash(pitch, candidates)
+    warn_if_pitch_exceeds_backlash(pitch, candidates)
     engine, engine_reason = resolve_engine(settings_, candidates, engines=("affine", "driveline"))
     per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
     transient_cycles = int(round(transient * per_exc))
