@@ -46,7 +46,8 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         assert summary["units"]["impact_rate"] == "1/t*" and summary["units"]["rms_dynamic_force"] == "P_N"
     if command == "montecarlo":
         assert summary["units"] == {"peak_force": "P_N", "rattle_intensity": "P_N", "impact_rate": "1/mesh cycle",
-                                    "double_sided": "1"}
+                                    "double_sided": "1",
+                                    "sampler": "x_st (uniform: half-widths; gaussian: standard deviations)"}
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
 

@@ -98,7 +98,10 @@ def test_the_text_flags_a_gradient_that_disagrees_with_its_differences():
                        ok=np.array(True), mode="forward", fd_step=1e-4)
     zeta, eta = str(s).splitlines()[2:]
     assert "rel. diff 5.0e-04" in zeta and "DISAGREE" not in zeta  # 5e-4 <= 1e-3
-    assert "rel. diff 3.3e-01  DISAGREE (> 0.001" in eta
+    assert "rel. diff 3.3e-01  DISAGREE (> 0.001: loose solver tolerances" in eta
+    # the CLI's own fd_tolerance (0.1 at --quick) is the one its text applies, and the value carries its unit
+    value, _, eta = s.text(tolerance=0.5, unit="N").splitlines()[1:]
+    assert value == "  value = 1 N" and "DISAGREE" not in eta
 
 
 def test_timing_parameter_with_exact_kinks_warns():

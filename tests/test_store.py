@@ -188,6 +188,12 @@ def test_an_extendable_store_keeps_the_given_chunk_size_and_names_only_real_diff
     with pytest.raises(ValueError) as err:
         runs(30, seed=1)
     assert "(seed: 0 in the store, 1 now)" in str(err.value), str(err.value)  # not the count, which may change
+    # nor a default chunk size, which follows the count
+    other = tmp_path / "default"
+    rj.run_ensemble(MODEL, store=other, **{**KW, "realisations": 3, "chunk_size": None})
+    with pytest.raises(ValueError) as err:
+        rj.run_ensemble(MODEL, store=other, seed=1, **{**KW, "realisations": 40, "chunk_size": None})
+    assert "(seed: 0 in the store, 1 now)" in str(err.value), str(err.value)
     # a grid of several values: the members move with the count, so another count is another run
     grid = {"eta": [6.0, 7.0]}
     rj.run_ensemble(MODEL, store=tmp_path / "g", **{**KW, "grid": grid, "realisations": 3})

@@ -240,22 +240,28 @@ def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None, *, row_la
     return ax
 
 
-def plot_sensitivity_curve(param: str, values, intensity, gradient, ok, ax=None, unit: str = ""):
+def plot_sensitivity_curve(param: str, values, intensity, gradient, ok, ax=None, unit: str = "",
+                           force_unit: str = ""):
     """Rattle intensity (left axis) and its AD gradient (right axis) against the swept parameter ``param``
     (arrays of shape ``(n,)``; members with ``ok`` False are left out), with ``np.gradient`` of the intensity
-    curve as a visual cross-check. Returns the left axes (the gradient's twin axes share its figure)."""
+    curve as a visual cross-check; ``unit``: the parameter's, ``force_unit``: the intensity's (``N``, ``P_N``).
+    Returns the left axes (the gradient's twin axes share its figure)."""
     ok = np.asarray(ok, dtype=bool)
     x, y, g = np.asarray(values)[ok], np.asarray(intensity)[ok], np.asarray(gradient)[ok]
     ax = _axes(ax, (6.4, 3.8))
     ax.plot(x, y, "o-", color="C0", label="rattle intensity")
     ax.set_xlabel(f"{param} {unit}".strip())
-    ax.set_ylabel("rattle intensity (RMS alternating mesh force)", color="C0")
+    fu = f" [{force_unit}]" if force_unit else ""
+    ax.set_ylabel(f"rattle intensity (RMS alternating mesh force){fu}", color="C0")
     ax2 = ax.twinx()
     ax2.plot(x, g, "s--", color="C1", label="gradient (AD)")
     if ok.sum() > 2:
         ax2.plot(x, np.gradient(y, x), ":", color="C2", label="np.gradient of the curve")
-    ax2.set_ylabel(f"d intensity / d {param}", color="C1")
-    ax2.legend(loc="upper left", fontsize=8)
+    per = f" [{force_unit} per {unit}]" if force_unit and unit else ""
+    ax2.set_ylabel(f"d intensity / d {param}{per}", color="C1")
+    # one legend for both axes (the intensity's line is on the left one)
+    lines = ax.get_lines() + ax2.get_lines()
+    ax2.legend(lines, [line.get_label() for line in lines], loc="upper left", fontsize=8)
     return ax
 
 

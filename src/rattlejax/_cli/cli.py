@@ -55,7 +55,7 @@ def _refuse_to_replace_a_full_run(out) -> None:
         full = False  # not a summary of ours: the output checks name it, if it is in the way
     if full:
         raise StudyError(f"--out = {str(out)!r} holds the results of a full run ({held} says quick = false), which "
-                         f"--quick would replace: allowed another --out for the --quick run")
+                         f"--quick would replace: use another --out for the --quick run")
 
 
 def _note_quick_spans(overrides, data) -> None:

@@ -621,16 +621,21 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     out = _setup(out)
     mode = se.get("mode", "auto")
     s = sensitivity(model, params, objective=objective, mode=mode, fd_step=float(se.get("fd_step", 1e-4)))
-    print(s)
     # ok: the solves succeeded and the gradient agrees with the central differences within fd_tolerance (--quick
     # runs at the library's default tolerances, which leave a few per cent: its check is plumbing only)
     tol = float(se.get("fd_tolerance", 0.1 if quick else AGREEMENT))
+    force = "P_N" if model.is_dimensionless else "N"
+    print(s.text(tolerance=tol, unit=force))
     rel = None if s.relative_error is None else float(np.max(np.abs(np.asarray(s.relative_error))))
     agrees = rel is not None and math.isfinite(rel) and rel <= tol
     summary = {"command": "sensitivity", "params": list(params), "mode": s.mode, "value": float(s.value),
                "gradient": s.gradient,
                "finite_difference": s.finite_difference, "relative_error": s.relative_error,
-               "fd_tolerance": tol, "solver_ok": bool(s.ok), "ok": bool(s.ok) and agrees}
+               "fd_tolerance": tol, "solver_ok": bool(s.ok), "ok": bool(s.ok) and agrees,
+               "units": {"value": force, "gradient": f"{force} per unit of each parameter (the model's units)"},
+               # what ran (settings holds the study as written; --quick shortens the window and loosens the solver)
+               "ran": {"transient_excitation_periods": tr, "duration_excitation_periods": du,
+                       "rtol": settings.rtol, "atol": settings.atol}}
     if not summary["ok"]:
         summary["check"] = ("a solve failed" if not s.ok else
                             f"the gradient disagrees with the central differences: relative error {rel:.3g} > "
@@ -639,9 +644,13 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     if vals is not None:
         sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)
         fig, ax = _figure(figsize=(7, 4.2))
-        plot_sensitivity_sweep(sw, ax=ax)
+        plot_sensitivity_sweep(sw, ax=ax, force_unit=force)
         fig.savefig(out / "sensitivity_sweep.png", dpi=100)
-        files += [_save_dataset(sw.to_dataset(), out, data, "sensitivity_sweep"), "sensitivity_sweep.png"]
+        ds = sw.to_dataset()
+        # what ran (the study's settings are in summary.json): the window, the solver, the units
+        ds.attrs.update(transient_excitation_periods=tr, duration_excitation_periods=du, rtol=settings.rtol,
+                        atol=settings.atol, quick=int(bool(quick)), intensity_units=force)
+        files += [_save_dataset(ds, out, data, "sensitivity_sweep"), "sensitivity_sweep.png"]
         summary["sweep"] = {"param": sw.param, "values": sw.values, "intensity": sw.intensity, "gradient": sw.gradient}
     if dparams:
         opt = minimise_rattle(model, dparams, bounds, objective=objective, mode=mode,

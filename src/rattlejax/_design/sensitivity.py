@@ -157,14 +157,23 @@ class Sensitivity:
         return out
 
     def __str__(self) -> str:
+        return self.text()
+
+    def text(self, tolerance: float = None, unit: str = "") -> str:
+        """The printed form: value, gradient, central difference and their relative difference per parameter,
+        flagged ``DISAGREE`` above ``tolerance`` (default ``AGREEMENT``, 1e-3; the CLI passes its
+        ``fd_tolerance``); ``unit``: the rattle intensity's unit, shown after the value."""
+        tolerance = AGREEMENT if tolerance is None else float(tolerance)
+        u = f" {unit}" if unit else ""
         lines = [f"rattle intensity sensitivity ({self.mode} mode, central differences at {self.fd_step:g} relative)"]
         if np.ndim(self.value) == 0:
-            lines.append(f"  value = {float(self.value):.6g}")
+            lines.append(f"  value = {float(self.value):.6g}{u}")
             for i, p in enumerate(self.params):
                 fd = "" if self.finite_difference is None else (
                     f"   fd {self.finite_difference[i]: .6e}   rel. diff {self.relative_error[i]:.1e}"
-                    + ("" if self.relative_error[i] <= AGREEMENT else
-                       f"  DISAGREE (> {AGREEMENT:g}: a kink the parameter moves, chaos, or the difference step)"))
+                    + ("" if self.relative_error[i] <= tolerance else
+                       f"  DISAGREE (> {tolerance:g}: loose solver tolerances, a kink the parameter moves, chaos, "
+                       f"or the difference step)"))
                 lines.append(f"  d/d {p:<20s} = {self.gradient[i]: .6e}{fd}")
         else:
             s = self.ensemble_summary()
@@ -328,8 +337,8 @@ def sensitivity_sweep(model, param: str, values, *, objective: RattleObjective |
     return SensitivitySweep(params[0], vals, np.asarray(value), np.asarray(grad)[:, 0], np.asarray(ok))
 
 
-def plot_sensitivity_sweep(sweep: SensitivitySweep, ax=None, unit: str = ""):
+def plot_sensitivity_sweep(sweep: SensitivitySweep, ax=None, unit: str = "", force_unit: str = ""):
     """Rattle intensity (left axis) and its gradient (right axis) against the swept parameter: the figure is
     drawn by :func:`rattlejax.plot_sensitivity_curve` (returns the left axes)."""
     return plot_sensitivity_curve(sweep.param, sweep.values, sweep.intensity, sweep.gradient, sweep.ok, ax=ax,
-                                  unit=unit)
+                                  unit=unit, force_unit=force_unit)

@@ -502,7 +502,10 @@ def plan_ensemble(
         raise ValueError(f"process_count = {p_count}: a multi-process run needs a shared store folder (store=...)")
     if store_path is not None:
         _check_store_writable(store_path)
-        _ChunkStore(store_path, key, record, extendable=extendable).check_settings()
+        # a refusal names what the caller changed: not the count of an extendable run, nor a default chunk size
+        # that followed it
+        unnamed = ("realisations",) + (() if given else ("chunk_size",)) if extendable else ()
+        _ChunkStore(store_path, key, record, unnamed=unnamed).check_settings()
     return EnsemblePlan(model, setters, layout, pitch, seed, settings_, transient_cycles, n_segments, cycles_per_segment,
                         n_poincare, chunk_size, n_chunks, n_dev, record, key, store_path, p_index, p_count,
                         float(wait_timeout), bool(progress), batch_width, engine, engine_reason)
@@ -615,8 +618,8 @@ class _ChunkStore:
     so a chunk file is complete or absent. A claim (created exclusively) makes concurrent runs on one store compute
     each chunk once; a claim whose process died (same host) is stale and taken over."""
 
-    def __init__(self, path: Path, key: str, record: dict, extendable: bool = False):
-        self.path, self.key, self.record, self.extendable = Path(path), key, record, extendable
+    def __init__(self, path: Path, key: str, record: dict, unnamed=()):
+        self.path, self.key, self.record, self.unnamed = Path(path), key, record, tuple(unnamed)
         self.subset = False  # this run reads fewer realisations than the store holds (open)
         self.me = f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}"
 
@@ -656,7 +659,7 @@ class _ChunkStore:
         # settings.json must not let another run set this one's finished chunks aside)
         others = self._other_chunks()
         if others:
-            changed = settings_changes(held_record, self.record, ignore=("realisations",) if self.extendable else ())
+            changed = settings_changes(held_record, self.record, ignore=self.unnamed)
             raise ValueError(f"store {self.path} holds {len(others)} chunk(s) of a run with other settings"
                              f"{' (' + changed + ')' if changed else ''}; use another folder or delete it")
 
@@ -861,7 +864,8 @@ def execute_ensemble(plan: EnsemblePlan):
         store.open()
         held = sum(store.usable(c, *plan.chunk_range(c)) for c in range(plan.n_chunks))
         if held and plan.p_index == 0:  # a resumed run says so before it computes (one line, also without a bar)
-            _warn(f"reading all {held} chunks from the store {plan.store}" if held == plan.n_chunks else
+            _warn(f"reading {'the chunk' if held == 1 else f'all {held} chunks'} from the store {plan.store}"
+                  if held == plan.n_chunks else
                   f"resuming: the store {plan.store} holds {held} of {plan.n_chunks} chunks; computing the other "
                   f"{plan.n_chunks - held}")
     run, place = (None, None) if plan.engine in ("affine", "driveline") else _chunk_runner(

@@ -139,7 +139,9 @@ class MonteCarloReport:
     def units(self) -> dict[str, str]:
         """The unit of each quantity (force: ``P_N`` for Eq. 7, ``N`` for the SI models)."""
         force = "P_N" if self.dataset.attrs.get("time_unit_of_model") == "t*" else "N"
-        return {"peak_force": force, "rattle_intensity": force, "impact_rate": "1/mesh cycle", "double_sided": "1"}
+        length = "x_st" if force == "P_N" else "m"
+        return {"peak_force": force, "rattle_intensity": force, "impact_rate": "1/mesh cycle", "double_sided": "1",
+                "sampler": f"{length} (uniform: half-widths; gaussian: standard deviations)"}
 
     def summary(self) -> dict:
         """JSON-ready summary: settings, counts, :meth:`estimates` and the quantities' ``units``."""
