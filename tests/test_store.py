@@ -160,7 +160,7 @@ def test_a_store_of_realisations_extends_to_more_and_serves_fewer(tmp_path, caps
     seven = runs(7, store, chunk_size=None, memory_budget_mb=1e-3)
     assert seven.attrs["chunks_computed"] == 2 and seven.attrs["chunks_total"] == 4  # 4-5 (was 4 alone) and 6
     assert capsys.readouterr().err.strip() == f"rattlejax: resuming: the store {store} holds 2 of 4 chunks; " \
-                                             "computing the other 2"
+                                             "computing the other 2 (1 partial, of fewer realisations, computed whole)"
     same(seven, runs(7, None))
     assert not list(store.glob("*.rejected-*"))
     three = runs(3, store)

@@ -687,15 +687,17 @@ class _ChunkStore:
             if tmp.exists():
                 tmp.unlink()
 
-    def usable(self, c: int, lo: int, hi: int) -> bool:
-        """Whether chunk ``c``'s file is this run's members ``lo .. hi`` (or more, of a larger count) by its
-        metadata (the data are checked when read)."""
+    def usable(self, c: int, lo: int, hi: int) -> str | None:
+        """``"whole"`` when chunk ``c``'s file is this run's members ``lo .. hi`` (or more, of a larger count) by
+        its metadata (the data are checked when read), ``"partial"`` when it holds fewer (this run at a smaller
+        count: recomputed), None otherwise."""
         try:
             with np.load(self.chunk(c), allow_pickle=False) as z:
-                return (str(z["_hash"]) == self.key and int(z["_chunk"]) == c and int(z["_lo"]) == lo
-                        and int(z["_hi"]) >= hi)
+                if str(z["_hash"]) != self.key or int(z["_chunk"]) != c or int(z["_lo"]) != lo:
+                    return None
+                return "whole" if int(z["_hi"]) >= hi else "partial"
         except Exception:  # absent, unreadable, not a chunk
-            return False
+            return None
 
     def read(self, c: int, lo: int, hi: int, keys) -> tuple[dict | None, str | None]:
         """``(data, None)`` for a valid chunk file, ``(None, None)`` when absent, ``(None, reason)`` when the file
@@ -862,12 +864,14 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
-        held = sum(store.usable(c, *plan.chunk_range(c)) for c in range(plan.n_chunks))
-        if held and plan.p_index == 0:  # a resumed run says so before it computes (one line, also without a bar)
+        found = [store.usable(c, *plan.chunk_range(c)) for c in range(plan.n_chunks)]
+        held, partial = found.count("whole"), found.count("partial")
+        again = f" ({partial} partial, of fewer realisations, computed whole)" if partial else ""
+        if (held or partial) and plan.p_index == 0:  # a resumed run says so before it computes (one line)
             _warn(f"reading {'the chunk' if held == 1 else f'all {held} chunks'} from the store {plan.store}"
                   if held == plan.n_chunks else
                   f"resuming: the store {plan.store} holds {held} of {plan.n_chunks} chunks; computing the other "
-                  f"{plan.n_chunks - held}")
+                  f"{plan.n_chunks - held}{again}")
     run, place = (None, None) if plan.engine in ("affine", "driveline") else _chunk_runner(
         plan.transient_cycles, plan.n_segments, plan.cycles_per_segment, plan.n_poincare, plan.solver.max_steps,
         plan.n_dev, plan.solver.method, plan.batch_width)
