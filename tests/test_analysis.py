@@ -180,3 +180,11 @@ def test_plot_functions_draw_on_the_given_axes_and_never_switch_the_backend(tmp_
     counts = [p.get_height() for p in fig.axes[0].patches]
     assert sum(counts) == x.size and (tmp_path / "mc.png").stat().st_size > 0
     assert matplotlib.get_backend() == backend
+
+
+def test_a_period_needs_more_than_twice_its_samples():
+    # a sequence of period 12 (one forcing period of the paper's data): found from 25 samples, not from 24
+    rng = np.random.default_rng(0)
+    orbit = rng.normal(size=(12, 2))
+    points = np.tile(orbit, (3, 1))
+    assert rj.detect_period(points[:25]) == 12 and rj.detect_period(points[:24]) == 0

@@ -161,3 +161,20 @@ def test_multistability_per_parameter_point(bistable):
     assert "multistable" in r.summary()
     ax = r.plot()
     assert ax[0].get_title().startswith("Coexisting attractors")
+
+
+def test_attractor_exponent_text_says_when_a_spread_or_a_sign_cannot_be_known():
+    from rattlejax._dynamics.attractor_lyapunov import AttractorLyapunov
+
+    one = AttractorLyapunov(names=("period 12",), members=np.zeros((1, 1, 2), int), rtols=np.array([1e-8]),
+                            exponents=np.array([[[0.004]]]), block_stderr=np.array([[[0.0094]]]),
+                            mean=np.array([0.004]), spread_members=np.array([0.0]), spread_tolerance=np.array([0.0]),
+                            duration=1.0)
+    assert one.summary() == ("period 12: lambda_1 = 0.004 (spread over members n/a (1 member), over tolerance n/a "
+                             "(1 tolerance), block stderr 0.0094; within 2 block stderr of 0: sign not resolved)")
+    two = AttractorLyapunov(names=("chaos",), members=np.zeros((1, 2, 2), int), rtols=np.array([1e-8, 1e-10]),
+                            exponents=np.array([[[0.0040, 0.0041], [0.0038, 0.0039]]]),
+                            block_stderr=np.full((1, 2, 2), 1e-4), mean=np.array([0.00395]),
+                            spread_members=np.array([1.4e-4]), spread_tolerance=np.array([1e-4]), duration=1.0)
+    assert two.summary() == ("chaos: lambda_1 = 0.00395 (spread over members 0.00014, over tolerance 0.0001, block "
+                             "stderr 0.0001)")

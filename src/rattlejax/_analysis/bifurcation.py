@@ -53,7 +53,8 @@ def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, 
 
 def detect_period(points, *, max_period: int = 64, rtol: float = 1e-4) -> np.ndarray:
     """Smallest ``p <= max_period`` with ``points[n + p] == points[n]`` (to ``rtol`` of the points' spread or size)
-    over the last half of the samples; 0 when none (quasi-periodic or chaotic).
+    over the last half of the samples; 0 when none (quasi-periodic or chaotic). A period ``p`` needs ``n > 2 p``
+    samples (24 samples see periods up to 11; the forcing period of the paper's data is 12 mesh periods).
 
     Args:
         points: Poincare samples, shape ``(..., n, d)`` (``n`` samples of a ``d``-dimensional state).

@@ -420,8 +420,8 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     mode = b.get("mode", "independent")
     transient_cycles = int(b.get("transient_cycles", 240))
     n_samples = int(b.get("samples", 96))
-    if quick:  # a study's own counts are cut too (the built-in one sets both)
-        transient_cycles, n_samples = min(transient_cycles, 48), min(n_samples, 24)
+    if quick:  # a study's own counts are cut too (the built-in one sets both); 48 samples see periods up to 23
+        transient_cycles, n_samples = min(transient_cycles, 48), min(n_samples, 48)
     with _config():
         # on the host, before compiling
         _check_values(model, b["param"], values, "bifurcation.values", "bifurcation.param")

@@ -53,11 +53,18 @@ class AttractorLyapunov:
     duration: float
 
     def summary(self) -> str:
+        """One line per attractor. A spread needs two runs to compare: with one member (or one tolerance) it reads
+        ``n/a``, not 0; an exponent within two block standard errors of zero is marked as not resolved."""
         lines = []
+        n_tol = len(self.rtols)
         for a, name in enumerate(self.names):
-            lines.append(f"{name}: lambda_1 = {self.mean[a]:.5g} (spread over members {self.spread_members[a]:.2g}, "
-                         f"over tolerance {self.spread_tolerance[a]:.2g}, block stderr "
-                         f"{np.nanmean(self.block_stderr[a]):.2g})")
+            n_mem = int(np.sum(np.isfinite(self.exponents[a, :, -1])))
+            members = f"{self.spread_members[a]:.2g}" if n_mem > 1 else f"n/a ({n_mem} member)"
+            tolerance = f"{self.spread_tolerance[a]:.2g}" if n_tol > 1 else "n/a (1 tolerance)"
+            err = float(np.nanmean(self.block_stderr[a]))
+            unresolved = "; within 2 block stderr of 0: sign not resolved" if abs(self.mean[a]) <= 2 * err else ""
+            lines.append(f"{name}: lambda_1 = {self.mean[a]:.5g} (spread over members {members}, over tolerance "
+                         f"{tolerance}, block stderr {err:.2g}{unresolved})")
         return "\n".join(lines)
 
 

@@ -559,6 +559,11 @@ def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax
     # significant chaos: above zero by more than two standard errors of the block estimate
     marked = largest - 2 * np.asarray(result.stderr[..., 0]) > 0
     if grid is None:
+        if eta is None or zeta is None or np.ndim(largest) != 2:
+            raise ValueError(f"plot_lyapunov_map: give the map's axes, eta = ... and zeta = ... (the eta x zeta map "
+                             f"of lyapunov_map(model, etas, zeta=zetas)), or grid = the grid of "
+                             f"lyapunov_map(model, grid=...); got eta = {eta!r}, zeta = {zeta!r} and a map of shape "
+                             f"{np.shape(largest)}")
         return plot_exponent_map(largest, ok, eta, zeta, path=path, ax=ax, marked=marked,
                                  **({} if unit is None else {"unit": unit}))
     if not isinstance(grid, Mapping) or len(grid) != 2:
