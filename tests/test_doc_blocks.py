@@ -50,8 +50,8 @@ PYTHON: list[tuple[str, list[tuple[str, str]]]] = [
     ("r = rj.solve_affine(batch, 1, unit=\"excitation\")", []),
     ("bd = rj.bifurcation_diagram(m, \"eta\", etas", [
         ("np.linspace(1.0, 25.0, 5)", "np.linspace(1.0, 25.0, 2)"), ("transient_cycles=48", "transient_cycles=4"),
-        ("n_samples=24", "n_samples=4"), ("np.geomspace(1e-3, 1e-1, 3)", "np.geomspace(1e-3, 1e-1, 2)"),
-        ("n_cycles=24", "n_cycles=4")]),
+        ("n_samples=48", "n_samples=4"), ("np.geomspace(1e-3, 1e-1, 3)", "np.geomspace(1e-3, 1e-1, 2)"),
+        ("n_cycles=48", "n_cycles=4")]),
     ("for a in b.attractors:", [("np.linspace(-19.0, 2.0, 6), np.linspace(-2.0, 2.0, 6), transient=20",
                                  "np.linspace(-19.0, 2.0, 2), np.linspace(-2.0, 2.0, 2), transient=2")]),
     ("rj.plot_divergence(est", [("np.arange(0.0, 20000.0, 2.0)", "np.arange(0.0, 3000.0, 2.0)")]),
