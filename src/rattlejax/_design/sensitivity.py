@@ -159,7 +159,7 @@ class Sensitivity:
     def __str__(self) -> str:
         return self.text()
 
-    def text(self, tolerance: float = None, unit: str = "") -> str:
+    def text(self, tolerance: float | None = None, unit: str = "") -> str:
         """The printed form: value, gradient, central difference and their relative difference per parameter,
         flagged ``DISAGREE`` above ``tolerance`` (default ``AGREEMENT``, 1e-3; the CLI passes its
         ``fd_tolerance``); ``unit``: the rattle intensity's unit, shown after the value."""

@@ -511,6 +511,16 @@ def plan_ensemble(
                         float(wait_timeout), bool(progress), batch_width, engine, engine_reason)
 
 
+def _chunk_meta(path: Path) -> tuple[str, int, int, int] | None:
+    """A chunk file's ``(hash, index, lo, hi)`` (its metadata alone), or None when it is absent, unreadable or
+    not a chunk."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return str(z["_hash"]), int(z["_chunk"]), int(z["_lo"]), int(z["_hi"])
+    except Exception:
+        return None
+
+
 def _held_chunk_size(store: Path, record: dict, key_of) -> int | None:
     """The chunk size of this run's chunks in ``store`` (a run of realisations at another count): a candidate, from
     ``settings.json`` or from a chunk file's member range, is taken when the run's hash at that chunk size
@@ -524,11 +534,10 @@ def _held_chunk_size(store: Path, record: dict, key_of) -> int | None:
     except (OSError, ValueError, AttributeError):
         pass  # deleted or damaged: the chunk files say it too
     for path in sorted(store.glob("chunk_*.npz"))[:4]:
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                c, lo, hi, h = int(z["_chunk"]), int(z["_lo"]), int(z["_hi"]), str(z["_hash"])
-        except Exception:  # unreadable or not a chunk: no evidence
+        meta = _chunk_meta(path)
+        if meta is None:  # unreadable or not a chunk: no evidence
             continue
+        h, c, lo, hi = meta
         cs = lo // c if c > 0 and lo % c == 0 else hi - lo if c == 0 else 0
         if cs > 0:
             candidates.append((cs, h))
@@ -691,13 +700,10 @@ class _ChunkStore:
         """``"whole"`` when chunk ``c``'s file is this run's members ``lo .. hi`` (or more, of a larger count) by
         its metadata (the data are checked when read), ``"partial"`` when it holds fewer (this run at a smaller
         count: recomputed), None otherwise."""
-        try:
-            with np.load(self.chunk(c), allow_pickle=False) as z:
-                if str(z["_hash"]) != self.key or int(z["_chunk"]) != c or int(z["_lo"]) != lo:
-                    return None
-                return "whole" if int(z["_hi"]) >= hi else "partial"
-        except Exception:  # absent, unreadable, not a chunk
+        meta = _chunk_meta(self.chunk(c))
+        if meta is None or meta[:3] != (self.key, c, lo):
             return None
+        return "whole" if meta[3] >= hi else "partial"
 
     def read(self, c: int, lo: int, hi: int, keys) -> tuple[dict | None, str | None]:
         """``(data, None)`` for a valid chunk file, ``(None, None)`` when absent, ``(None, reason)`` when the file
@@ -864,10 +870,11 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
+    if store is not None and plan.p_index == 0:  # a resumed run says so before it computes (one line)
         found = [store.usable(c, *plan.chunk_range(c)) for c in range(plan.n_chunks)]
         held, partial = found.count("whole"), found.count("partial")
         again = f" ({partial} partial, of fewer realisations, computed whole)" if partial else ""
-        if (held or partial) and plan.p_index == 0:  # a resumed run says so before it computes (one line)
+        if held or partial:
             _warn(f"reading {'the chunk' if held == 1 else f'all {held} chunks'} from the store {plan.store}"
                   if held == plan.n_chunks else
                   f"resuming: the store {plan.store} holds {held} of {plan.n_chunks} chunks; computing the other "

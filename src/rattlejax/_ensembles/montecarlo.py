@@ -113,8 +113,10 @@ class MonteCarloReport:
             entry = {"mean": m, "mean_ci": [lo, hi]}
             k = int(np.isfinite(indep).sum())
             for q in QUANTILES:
-                _, ql, qh = quantile_ci(indep, q, self.level)
-                v = quantile_ci(x, q, self.level)[0]
+                v, ql, qh = quantile_ci(indep, q, self.level)
+                if anti:  # the estimate from every member, the interval from the independent draws
+                    fin = x[np.isfinite(x)]
+                    v = float(np.quantile(fin, q)) if fin.size else np.nan
                 entry[f"q{q:g}"] = {"estimate": v, "ci": [ql, qh]}
                 need = quantile_ci_min_n(q, self.level)
                 if k < need:  # a NaN bound is not a failure: say what it takes

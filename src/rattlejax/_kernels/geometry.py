@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 from .._validation import check_int, finite_float
 
@@ -77,8 +78,6 @@ class SpurGearPair:
         if m <= 0:
             raise ValueError(f"module = {m!r} is out of range: allowed module > 0 [m]")
         if m > 0.1:  # a module in millimetres given as metres builds a gear a thousand times too large, silently
-            import warnings
-
             warnings.warn(f"module = {m!r} m is larger than 0.1 m (vehicle gears: 1e-3 to 1e-2 m): SpurGearPair takes "
                           f"metres (SpurGearPair.from_mm millimetres)", UserWarning, stacklevel=3)
         alpha = finite_float("pressure_angle", self.pressure_angle)
@@ -118,11 +117,9 @@ class SpurGearPair:
         """Construct from the module in millimetres and the pressure angle in degrees."""
         mm = finite_float("module_mm", module_mm)
         if 0 < mm < 0.05:  # metres given as millimetres: a gear a thousand times too small, silently
-            import warnings
-
             warnings.warn(f"module_mm = {mm!r} mm is below 0.05 mm (vehicle gears: 1 to 10 mm): from_mm takes "
                           f"millimetres (SpurGearPair metres)", UserWarning, stacklevel=2)
-        return cls(z1, z2, finite_float("module_mm", module_mm) * 1e-3, x1, x2, math.radians(pressure_angle_deg), addendum)
+        return cls(z1, z2, mm * 1e-3, x1, x2, math.radians(pressure_angle_deg), addendum)
 
     # --- radii -------------------------------------------------------------------------------------------
     @property
