@@ -213,7 +213,9 @@ def _local_series(nodes, series, M: int, D: int):
                 return cn, cn1, c2, pw * x1, val + c2 * pw * x1 * x1, der + (n + 2) * c2 * pw * x1
 
             init = (jnp.zeros_like(v0), v0, c1, jnp.ones_like(x1), v0 + c1 * x1, c1 + jnp.zeros_like(v0))
-            out = jax.lax.fori_loop(0, D - 1, order, init)
+            # unrolled by four: rolled, each order was a loop iteration of six small kernels, which on a buffer of
+            # a hundred slots cost more than their arithmetic (a quarter of the crossing passes' time)
+            out = jax.lax.fori_loop(0, D - 1, order, init, unroll=4)
             return out[4], out[5]
         c = [jnp.zeros_like(v0), v0, c1]  # c_{-1} = 0, c_0, c_1
         for n in range(D - 1):

@@ -99,63 +99,54 @@ def forcing_taylor(amp, alpha, om, H, degree):
     fact = np.array([math.factorial(int(i)) for i in range(degree + 1)], dtype=np.float64)
     x = om * H
     s, c = amp * jnp.sin(alpha), amp * jnp.cos(alpha)
-    cyc = [s, c, -s, -c]
-    terms, p = [], jnp.ones_like(x)
-    for n in range(degree + 1):
-        terms.append(p * cyc[n % 4] / fact[n])
-        p = p * x
-    return jnp.stack(terms, -1)
+    # the powers stacked first and the signs as constant vectors: written as one product per order, XLA:CPU
+    # fused sin and cos into every order's kernel (16 of each per entry, most of a crossing search's time)
+    pw = [jnp.ones_like(x)]
+    for _ in range(degree):
+        pw.append(pw[-1] * x)
+    scaled = jnp.stack(pw, -1) / fact
+    n = np.arange(degree + 1) % 4
+    sel_s = np.where(n == 0, 1.0, np.where(n == 2, -1.0, 0.0))
+    sel_c = np.where(n == 1, 1.0, np.where(n == 3, -1.0, 0.0))
+    return (s[..., None] * sel_s + c[..., None] * sel_c) * scaled
+
+
+#: members per block of the table build: the recurrence's dozen arrays of a block stay in cache (all members at
+#: once streamed them through memory at every order: 1000 members took 1.5x the time)
+TABLE_BLOCK = 32
 
 
 @functools.partial(jax.jit, static_argnames=("nodes", "detect_nodes", "degree"))
 def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
-    """The tables ``(nodes, rho_coarse, rho_fine)`` (shapes in the module docstring) from :func:`table_inputs`."""
+    """The tables ``(nodes, rho_coarse, rho_fine)`` (shapes in the module docstring) from :func:`table_inputs`,
+    built in blocks of :data:`TABLE_BLOCK` members (a ``lax.map``; the last block padded with copies of the last
+    member)."""
+    N = zeta.shape[0]
+    block = TABLE_BLOCK
+    if N <= block:
+        return _build_block(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, nodes=nodes,
+                            detect_nodes=detect_nodes, degree=degree)
+    nb = -(-N // block)
+    pad = nb * block - N
+    per = [jnp.concatenate([a, jnp.broadcast_to(a[-1:], (pad,))]).reshape((nb, block)) for a in (zeta, zgap, period)]
+
+    def one(args):
+        return _build_block(*args, s0, sigma, k0, k1, omega_cycle, nodes=nodes, detect_nodes=detect_nodes,
+                            degree=degree)
+
+    outs = jax.lax.map(one, tuple(per))
+    # (nb, J, block, ...) -> (J, nb * block, ...), the padding sliced off
+    return tuple(jnp.moveaxis(o, 0, 1).reshape((o.shape[1], nb * block) + o.shape[3:])[:, :N] for o in outs)
+
+
+def _build_block(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
+    """:func:`build_tables` for one block of members."""
     M, K, D = nodes, detect_nodes, degree
     L = omega_cycle.shape[0]
-    S = 3 + 2 * L
-    J, N = s0.shape[0], zeta.shape[0]
-    T = period[None, :]  # (1, N)
-    H = (sigma[:, None] * T / M)[:, :, None, None]  # (J, N, 1, 1)
-    zf = jnp.stack([zeta, zgap], -1)[None, :, :, None]  # (1, N, 2, 1): flow 0 contact, 1 gap
-    contact = jnp.array([1.0, 0.0])[None, None, :, None]
-    k1t = (k1[:, None] / T)[:, :, None, None] * contact  # per t*
-    om = omega_cycle[None, :] / T.T  # (N, L) per t*
-    mu = jnp.asarray(interpolation_weights(D))
-
-    def interval(carry, m):
-        val, der = carry  # (J, N, 2, S)
-        tau = (s0 + m * sigma / M)[:, None] * T  # (J, N), time since the cycle start
-        k0n = (k0 + k1 * m * sigma / M)[:, None, None, None] * contact
-        alpha = om[None] * tau[..., None]  # (J, N, L)
-        x = om[None] * H[..., 0]  # (J, N, L): the harmonics' phase advance over the interval
-        zeros2, delta = jnp.zeros((J, N, 2)), jnp.ones((J, N, 1))
-        z2, Hk0, Hk1, H2 = 2.0 * zf * H, H * H * k0n, H**3 * k1t, H * H
-
-        # the Taylor coefficients in phi (t = H phi) of w'' + 2 zf w' + (k0 + k1 t) w = f, with w(0) = val and
-        # H w'(0) = H der: (n + 2)(n + 1) c_{n+2} = -2 zf H (n + 1) c_{n+1} - H^2 k0 c_n - H^3 k1 c_{n-1} + H^2 f_n.
-        # The series 3 + 2 l and 4 + 2 l are forced by sin and cos of w_l tau, whose n-th coefficients are
-        # (x^n / n!) sin and cos of (alpha + n pi / 2) (pa, pb, made as the orders come); each series' end value,
-        # end derivative and chord bound (sum of |c_n| mu_n) are summed on the way
-        def order(n, c):
-            cm1, cn, cn1, v, dv, pa, pb, bnd = c
-            f = jnp.concatenate([zeros2, delta * (n == 0), jnp.stack([pa, pb], -1).reshape((J, N, 2 * L))], -1)
-            c2 = (-z2 * (n + 1) * cn1 - Hk0 * cn - Hk1 * cm1 + H2 * f[:, :, None]) / ((n + 2) * (n + 1))
-            # materialised once: XLA:CPU otherwise recomputed it in each of its four consumers' kernels
-            c2 = jax.lax.optimization_barrier(c2)
-            xn = x / (n + 1)
-            return cn, cn1, c2, v + c2, dv + (n + 2) * c2, xn * pb, -xn * pa, bnd + jnp.abs(c2) * mu[n]
-
-        c1 = H * der
-        init = (jnp.zeros_like(val), val, c1, val + c1, c1, jnp.sin(alpha), jnp.cos(alpha), jnp.zeros_like(val))
-        # unrolled by the length of the window (c_{n-1}, c_n, c_{n+1}): rolled, XLA:CPU copied the window's three
-        # arrays on every order to rotate them in the loop's buffers
-        out = jax.lax.fori_loop(0, D - 1, order, init, unroll=3)
-        v1, d1 = out[3], out[4] / H
-        return (v1, d1), (v1, d1, out[7])
-
+    J, N, S = s0.shape[0], zeta.shape[0], 3 + 2 * L
+    vs, ds, bs = _node_series(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, M=M, D=D)
     val = jnp.zeros((J, N, 2, S)).at[..., 0].set(1.0)
     der = jnp.zeros((J, N, 2, S)).at[..., 1].set(1.0)
-    _, (vs, ds, bs) = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
     bm = jnp.moveaxis(bs, 0, -1)  # (J, N, 2, S, M): each node interval's bound on |w - its linear interpolant|
     nv = jnp.moveaxis(jnp.concatenate([val[None], vs], 0), 0, -1)  # (J, N, 2, S, M+1)
     nd = jnp.moveaxis(jnp.concatenate([der[None], ds], 0), 0, -1)
@@ -171,6 +162,65 @@ def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: i
     dev = jnp.max(jnp.abs(grid - lin), -1) + jnp.max(bm.reshape(bm.shape[:-1] + (K + 1, stride)), -1)
     rho_coarse = jnp.max(dev, -1) * (1 + 1e-9) + 1e-15
     return jnp.stack([nv, nd], -1), rho_coarse, rho_fine
+
+
+def _node_series(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, M: int, D: int):
+    """Each series' value, ``t*``-derivative and chord bound at the end of each node interval, ``(M, J, N, 2, S)``
+    each: the Taylor recurrence chained over the ``M`` node intervals.
+
+    Computed with the member axis minor, ``(J, 2, S, N)``: with ``S = 7`` series minor, XLA:CPU's vectors of eight
+    straddled the series and the flows' broadcasts (the build took 1.8x the time)."""
+    L = omega_cycle.shape[0]
+    S = 3 + 2 * L
+    J, N = s0.shape[0], zeta.shape[0]
+    T = period  # (N,)
+    H = (sigma[:, None] * T[None, :] / M)[:, None, None, :]  # (J, 1, 1, N)
+    zf = jnp.stack([zeta, zgap], 0)[None, :, None, :]  # (1, 2, 1, N)
+    contact = jnp.array([1.0, 0.0])[None, :, None, None]
+    k1t = (k1[:, None] / T[None, :])[:, None, None, :] * contact  # (J, 2, 1, N)
+    om = omega_cycle[:, None] / T[None, :]  # (L, N)
+    mu = jnp.asarray(interpolation_weights(D))
+    recip = jnp.asarray(1.0 / ((np.arange(D - 1) + 2.0) * (np.arange(D - 1) + 1.0)))
+    H2 = H * H
+    z2 = 2.0 * zf * H
+    Hk1 = H2 * H * k1t
+    x = om[None] * H[:, 0]  # (J, L, N)
+
+    def interval(carry, m):
+        val, der = carry  # (J, 2, S, N)
+        # the Taylor coefficients in phi (t = H phi) of w'' + 2 zf w' + (k0 + k1 t) w = f, with w(0) = val and
+        # H w'(0) = H der: (n + 2)(n + 1) c_{n+2} = -2 zf H (n + 1) c_{n+1} - H^2 k0 c_n - H^3 k1 c_{n-1} + H^2 f_n.
+        # The series 3 + 2 l and 4 + 2 l are forced by sin and cos of w_l tau, whose n-th coefficients are
+        # (x^n / n!) sin and cos of (alpha + n pi / 2) (pa, pb, made as the orders come); each series' end value,
+        # end derivative and chord bound (sum of |c_n| mu_n) are summed on the way
+        tau = (s0 + m * sigma / M)[:, None] * T[None, :]  # (J, N)
+        k0n = (k0 + k1 * m * sigma / M)[:, None, None, None] * contact
+        alpha = om[None] * tau[:, None, :]  # (J, L, N)
+        Hk0 = H2 * k0n
+        zeros2 = jnp.zeros((J, 2, N))
+
+        def order(n, c):
+            cm1, cn, cn1, v, dv, pa, pb, bnd = c
+            f = jnp.concatenate([zeros2, jnp.ones((J, 1, N)) * (n == 0),
+                                 jnp.stack([pa, pb], 2).reshape((J, 2 * L, N))], 1)  # (J, S, N)
+            c2 = (-z2 * (n + 1) * cn1 - Hk0 * cn - Hk1 * cm1 + H2 * f[:, None]) * recip[n]
+            # materialised once: XLA:CPU otherwise recomputed it in each of its four consumers' kernels
+            c2 = jax.lax.optimization_barrier(c2)
+            xn = x / (n + 1)
+            return cn, cn1, c2, v + c2, dv + (n + 2) * c2, xn * pb, -xn * pa, bnd + jnp.abs(c2) * mu[n]
+
+        c1 = H * der
+        init = (jnp.zeros_like(val), val, c1, val + c1, c1, jnp.sin(alpha), jnp.cos(alpha), jnp.zeros_like(val))
+        # unrolled by the length of the window (c_{n-1}, c_n, c_{n+1}): rolled, XLA:CPU copied the window's three
+        # arrays on every order to rotate them in the loop's buffers
+        out = jax.lax.fori_loop(0, D - 1, order, init, unroll=3)
+        v1, d1 = out[3], out[4] / H
+        return (v1, d1), (v1, d1, out[7])
+
+    val = jnp.zeros((J, 2, S, N)).at[:, :, 0].set(1.0)
+    der = jnp.zeros((J, 2, S, N)).at[:, :, 1].set(1.0)
+    _, outs = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
+    return tuple(jnp.transpose(o, (0, 1, 4, 2, 3)) for o in outs)
 
 
 @dataclasses.dataclass(frozen=True)
