@@ -87,3 +87,25 @@ def test_tabled_series_match_an_independent_integration_and_their_bounds_cover_i
                         # (to the integration's rounding: a straight series, B of an undamped gap, has none)
                         assert true <= r + 1e-13 * scale, (name, j, n, f, s, true, r)
                         assert r <= TIGHTNESS * true * 1.001 + 1e-13 * scale, (name, j, n, f, s, true, r)
+
+
+def test_a_member_s_tables_do_not_depend_on_its_block_or_its_neighbours():
+    """The build runs in blocks of ``TABLE_BLOCK`` members (the last one padded): 2.5 blocks of members with their
+    own zeta and nu must give each member the tables it gets alone (a block or axis mixed up in the reshapes
+    hands a member another's series or bounds)."""
+    from rattlejax._solver.member_tables import TABLE_BLOCK, build_tables, table_inputs
+
+    n = 2 * TABLE_BLOCK + TABLE_BLOCK // 2
+    rng = np.random.default_rng(3)
+    base = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    ms = [rj.GearRattle1DOF(zeta=float(rng.uniform(0.03, 0.07)), eta=float(base.eta),
+                            nu=float(base.nu) * float(rng.uniform(0.9, 1.1)), amplitudes=np.asarray(base.amplitudes),
+                            z1=base.z1, stiffness=base.stiffness) for _ in range(n)]
+    st = member_setup(rj.stack_models(ms))
+    pattern = cycle_pattern(st.stiffness, 8)
+    arrays, statics = table_inputs(pattern, st.zeta, st.zeta, st.nu, st.omega_cycle)
+    full = build_tables(*arrays, **statics)
+    for i in (0, TABLE_BLOCK - 1, TABLE_BLOCK, 2 * TABLE_BLOCK + 3, n - 1):
+        alone = build_tables(*(a[i:i + 1] for a in arrays[:3]), *arrays[3:], **statics)  # at the full build's degree
+        for a, b in zip(full, alone):
+            np.testing.assert_allclose(np.asarray(a)[:, i], np.asarray(b)[:, 0], rtol=1e-13, atol=1e-15)
