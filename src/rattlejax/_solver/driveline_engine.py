@@ -16,10 +16,10 @@ Per step:
    its smoothing band) at both ends of the step and at every Runge-Kutta stage state (a step whose ends are in one
    piece but a stage in another holds a double crossing: an impact that starts and ends inside the step, a graze;
    it is counted, ``grazed``, and redone, never accepted at the pair's order lost to the kinks);
-3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) are
-   compacted into a fixed-capacity buffer (:func:`rattlejax._solver.compaction.compact`, gather, scatter; further
-   passes while any remain) and redo the step with the same pair, adaptive, at ``redo_rtol`` (default ``rtol /
-   100``: the crossings are where a member's error is amplified; standard step-size control; kinks inside the step
+3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) redo
+   the step through a fixed-capacity buffer run as a queue (:func:`_redo_queue`: a lane whose member is done takes
+   the next waiting one, :func:`rattlejax._solver.compaction.compact`), with the same pair, adaptive, at
+   ``redo_rtol`` (default ``rtol / 100``: the crossings are where a member's error is amplified; standard step-size control; kinks inside the step
    are resolved by the controller, as diffrax's adaptive path does, not located), at most ``max_redo_steps``
    sub-steps. The redo's time-only terms are polynomials over the grid step shared by the whole buffer
    (:mod:`rattlejax._solver.driveline_time_terms`; the grid lands on every kink and rounding-band edge of ``k``).
@@ -89,7 +89,7 @@ class DrivelineResult(eqx.Module):
         grazed: grid steps ``(B,)`` whose two ends lie in the same smooth piece of the model but with a Runge-Kutta
             stage state in another (a double crossing inside the step: a graze of a flank, a clutch stage or a
             friction reversal entered and left); they are redone like every other crossing, never accepted.
-        passes_max: most buffer passes in one grid step (scalar).
+        passes_max: most buffer loads in one grid step, ``ceil(members redone / capacity)`` (scalar).
         steps: grid steps of the run.
     """
 
@@ -151,9 +151,10 @@ def check_settings(steps_per_mesh, rtol, atol, redo_rtol, max_redo_steps, method
 
 def default_redo_capacity(share: int) -> int:
     """Default redo buffer size for a device share of ``share`` members: ``share / 64`` rounded down to a multiple of
-    8, at least 8. About 2.5 % of the member-steps of the rattling default need a redo, so this holds one grid
-    step's redo members in one or two passes. At N = 1000 on two devices (12 redo members per share and step) a
-    buffer of 8 took 3.1-3.2 s, one of 31 (the old ``share // 16``) 4.1-4.9 s and one of 128 13.5 s."""
+    8, at least 8. A sub-step costs in proportion to the buffer's lanes, and the queue keeps the lanes busy until
+    the step's last members: on ``benchmarks/driveline_peers.py``'s problem (500 members on one device, 4 % of the
+    member-steps redone) 8 lanes took 0.61 s, 16 0.67 s and 32 0.82 s (2026-12-25; before the queue, at N = 1000 on
+    two devices, 8 took 3.1-3.2 s, 31 4.1-4.9 s and 128 13.5 s)."""
     return max(8, share // 64 // 8 * 8)
 
 
@@ -220,18 +221,17 @@ def _rk_rolled(y, t, h, rhs, tab):
     return y + h * jnp.tensordot(a[n - 1], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
 
 
-def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps, tab,
-          poly=None, tangents: int = 0):
-    """Adaptive steps of the pair ``tab`` over ``[t0, t0 + h]`` for a buffer of members (``y`` a tuple of six ``(capacity,)``
-    arrays, and with ``tangents = k > 0`` another ``6 k``: tangent component ``i`` of column ``j`` at ``6 + i k + j``,
-    integrated by the variational equation and error-controlled with the state; ``atol`` one entry per component).
-    The time-only terms are the step's shared polynomials (``poly``, the output of
-    :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None. Returns
-    ``(y_end, steps, unresolved)``."""
+def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, tab, poly=None,
+             tangents: int = 0):
+    """One adaptive sub-step of the pair ``tab`` for a buffer of members, towards ``t_end``: a function of the
+    buffer's state ``(t, y, h, n)`` (times ``(cap,)``, states ``(6 + 6 k, cap)``, step sizes, sub-steps so far) that
+    returns the next state; a lane with ``t >= t_end`` stays as it is. ``e``, ``m``: the lanes' transmission errors
+    and coefficients; ``atol`` ``(6 + 6 k, cap)`` one entry per component (with ``tangents = k > 0`` the state holds
+    ``k`` tangent columns, component ``i`` of column ``j`` at ``6 + i k + j``, integrated by the variational
+    equation and error-controlled with the state). The time-only terms are the step's shared polynomials (``poly``,
+    the output of :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None."""
     cap = e.shape[0]
     amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
-    t_end = t0 + h
-    atol = jnp.stack(atol)
     expo = 1.0 / (5.0 if len(tab[0]) == len(_C) else 8.0)  # 1 / (order of the error estimate + 1)
     if poly is not None:
         tm, half, c_k, c_te = poly
@@ -251,10 +251,6 @@ def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, 
         fy, dq = jax.vmap(lambda qc: jax.jvp(f, (yy[:6],), (qc,)), in_axes=1, out_axes=(None, 1))(q)
         return jnp.concatenate([fy, dq.reshape(6 * tangents, cap)])
 
-    def cond(s):
-        t, _, _, n = s
-        return jnp.any(t < t_end) & (jnp.max(n) < max_steps)
-
     def body(s):
         t, yy, hh, n = s
         active = t < t_end
@@ -271,9 +267,78 @@ def _redo(y, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, 
         hh = jnp.where(active, hh * fac, hh)
         return t, yy, hh, n + active.astype(n.dtype)
 
-    s = (jnp.full((cap,), t0), jnp.stack(y), jnp.full((cap,), 0.5 * h), jnp.zeros((cap,), jnp.int32))
-    t, yy, _, n = jax.lax.while_loop(cond, body, s)
-    return tuple(yy), n, t < t_end
+    return body
+
+
+def _redo_queue(y_all, need, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps,
+                tab, poly, tangents, *, capacity: int, max_iterations: int):
+    """The redo of the members ``need`` ``(B,)`` as a queue through one buffer of ``capacity`` lanes: a lane whose
+    member is done (at ``t0 + h``, or after ``max_steps`` sub-steps: unresolved) takes the next member at once, so
+    the loop runs about ``sum(sub-steps) / capacity`` sub-steps instead of, per pass of ``capacity`` members, the
+    slowest one's. Returns ``(y_end, redone, unresolved, steps)`` over all members ``(B,)`` (``y_end`` the
+    members' redone states where ``redone``)."""
+    B = need.shape[0]
+    cap = capacity
+    t_end = t0 + h
+    atol = jnp.stack(atol)  # (n_c, B)
+    ya = jnp.stack(y_all)
+
+    def load(slot):
+        c = jnp.minimum(slot, B - 1)
+        return (jnp.take(e, c), m.take(c), jnp.take(atol, c, axis=1))
+
+    slot = compact(need, cap)
+    remaining = left_after(need, slot)
+    state = (jnp.full((cap,), t0), jnp.take(ya, jnp.minimum(slot, B - 1), axis=1), jnp.full((cap,), 0.5 * h),
+             jnp.zeros((cap,), jnp.int32))
+    out = (ya, jnp.zeros((B,), bool), jnp.zeros((B,), bool), jnp.zeros((B,), jnp.int32))
+
+    def refill(c):
+        """Write back the lanes whose member is done and give each free lane the next waiting member."""
+        slot, remaining, lanes, state, out, done = c
+        t, yy, hh, n = state
+        valid = slot < B
+        yo, redone, unres, steps = out
+        put = jnp.where(done, slot, B)
+        yo = yo.at[:, put].set(yy, mode="drop")
+        redone = redone.at[put].set(True, mode="drop")
+        unres = unres.at[put].set(t < t_end, mode="drop")
+        steps = steps.at[put].set(n, mode="drop")
+        free = ~valid | done
+        nxt = compact(remaining, cap)
+        rank = jnp.clip(jnp.cumsum(free.astype(jnp.int32)) - 1, 0, cap - 1)
+        new = jnp.where(free, jnp.take(nxt, rank), slot)
+        taken = jnp.where(free & (new < B), new, B)
+        remaining = remaining.at[taken].set(False, mode="drop")
+        fresh = load(new)
+        lanes = jax.tree_util.tree_map(lambda f, o: jnp.where(free.reshape((1,) * (f.ndim - 1) + (cap,))
+                                                              if f.ndim > 1 else free, f, o) if f.ndim else f,
+                                       fresh, lanes)
+        fy = jnp.take(ya, jnp.minimum(new, B - 1), axis=1)
+        state = (jnp.where(free, t0, t), jnp.where(free[None], fy, yy), jnp.where(free, 0.5 * h, hh),
+                 jnp.where(free, 0, n))
+        return new, remaining, lanes, state, (yo, redone, unres, steps), done
+
+    def body(c):
+        slot, remaining, lanes, state, out, it = c
+        valid = slot < B
+        eb, mb, ab = lanes
+        t, yy, hh, n = _substep(t_end, eb, mb, ab, rtol, stiffness, engine, period, mode, smooth, tab, poly,
+                                tangents)(state)
+        t = jnp.where(valid, t, t_end)
+        done = valid & ((t >= t_end) | (n >= max_steps))
+        # the write-back and refill only when a lane's member is done (a member takes tens of sub-steps)
+        c2 = (slot, remaining, lanes, (t, yy, hh, n), out, done)
+        slot, remaining, lanes, state, out, _ = jax.lax.cond(jnp.any(done), refill, lambda c: c, c2)
+        return slot, remaining, lanes, state, out, it + 1
+
+    def cond(c):
+        return jnp.any(c[0] < B) & (c[5] < max_iterations)
+
+    _, _, _, _, out, _ = jax.lax.while_loop(cond, body, (slot, remaining, load(slot), state, out,
+                                                         jnp.zeros((), jnp.int32)))
+    yo, redone, unres, steps = out
+    return tuple(yo), redone, unres, steps
 
 
 def tolerances(m: Members, engine, atol_rel, rtol):
@@ -383,31 +448,15 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
         if tangents:  # a tangent column's absolute tolerance scales with the column (see _tangent_norm)
             atol_all += tuple((jnp.stack(atol)[:, None, :] * size[None]).reshape(n_t, B))
 
-        def pass_(s):
-            yn, remaining, code, redone, nsub, p = s
-            idx = compact(remaining, capacity)
-            valid = idx < B
-            mb = m.take(idx)
-            take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
-            yb, nb, unres = _redo(tuple(take(a) for a in y_all), take(e), t0, h, mb,
-                                  tuple(take(a) * (redo_rtol / rtol) for a in atol_all), redo_rtol, stiffness, engine,
-                                  period, mode, smooth, max_redo_steps, tab, poly, tangents)
-            unres = unres & valid
-            put = lambda a, v: a.at[idx].set(jnp.where(valid, v, jnp.take(a, idx, mode="clip")), mode="drop")  # noqa: E731
-            yn = tuple(put(a, b) for a, b in zip(yn, yb))
-            code = code.at[idx].set(jnp.take(code, idx, mode="clip") | jnp.where(unres, CODE_UNRESOLVED, 0),
-                                    mode="drop")
-            redone = redone.at[idx].add(valid.astype(redone.dtype), mode="drop")
-            nsub = nsub.at[idx].add(jnp.where(valid, nb, 0), mode="drop")
-            remaining = left_after(remaining, idx)
-            return yn, remaining, code, redone, nsub, p + 1
-
-        def cond(s):
-            return jnp.any(s[1]) & (s[5] < max_passes)
-
-        yn, _, code, redone, nsub, p = jax.lax.while_loop(
-            cond, pass_, (y_new, need, code, redone, nsub, jnp.zeros((), jnp.int32)))
-        return yn, code, redone, nsub, grazed, jnp.maximum(pmax, p)
+        factor = redo_rtol / rtol
+        yb, did, unres, nb = _redo_queue(y_all, need, e, t0, h, m, tuple(a * factor for a in atol_all), redo_rtol,
+                                         stiffness, engine, period, mode, smooth, max_redo_steps, tab, poly, tangents,
+                                         capacity=capacity, max_iterations=max_passes * max_redo_steps)
+        yn = tuple(jnp.where(did, a, b) for a, b in zip(yb, y_new))
+        code = code | jnp.where(unres, CODE_UNRESOLVED, 0)
+        # the buffer loads the step needed (what the passes of a buffer without a queue would have been)
+        p = (jnp.sum(need).astype(jnp.int32) + capacity - 1) // capacity
+        return yn, code, redone + did.astype(redone.dtype), nsub + nb, grazed, jnp.maximum(pmax, p)
 
     return advance
 
