@@ -311,9 +311,8 @@ def _redo_queue(y_all, need, e, t0, h, m: Members, atol, rtol, stiffness, engine
         taken = jnp.where(free & (new < B), new, B)
         remaining = remaining.at[taken].set(False, mode="drop")
         fresh = load(new)
-        lanes = jax.tree_util.tree_map(lambda f, o: jnp.where(free.reshape((1,) * (f.ndim - 1) + (cap,))
-                                                              if f.ndim > 1 else free, f, o) if f.ndim else f,
-                                       fresh, lanes)
+        # every lane array has its lanes last: (cap,) coefficients and errors, (n_c, cap) tolerances
+        lanes = jax.tree_util.tree_map(lambda f, o: jnp.where(free, f, o), fresh, lanes)
         fy = jnp.take(ya, jnp.minimum(new, B - 1), axis=1)
         state = (jnp.where(free, t0, t), jnp.where(free[None], fy, yy), jnp.where(free, 0.5 * h, hh),
                  jnp.where(free, 0, n))
