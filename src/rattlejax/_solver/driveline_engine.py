@@ -544,8 +544,8 @@ def solve_driveline_ensemble(
             frequency; see :func:`rattlejax._solver.driveline_members.state_scale`).
         redo_rtol: tolerance of the adaptive redo (default ``rtol / 100``, ``REDO_TOLERANCE_FACTOR``: the crossings
             it integrates are where errors are amplified); atol: see ``rtol`` (> 0, default 1).
-        capacity: buffer size (default :func:`default_redo_capacity` of the share); more passes run while
-            members remain.
+        capacity: lanes of the redo buffer (default :func:`default_redo_capacity` of the share), run as a queue:
+            a lane whose member is done takes the next one.
         max_redo_steps: adaptive sub-steps per redo before the member is flagged (code 2).
         method: the fixed grid step, ``"dopri8"`` (Prince-Dormand 8(7), 14 stages; default) or ``"dopri5"``
             (Dormand-Prince 5(4), 7 stages); the redo is the same pair, adaptive.
@@ -567,8 +567,8 @@ def solve_driveline_ensemble(
     B = int(model.params.inertia1.shape[0])
     n_dev = member_devices(B, devices, equal_shares=True)
     b_share = B // n_dev
-    # a redo pass runs until its slowest member is done and costs in proportion to its slots, used or not: a small
-    # buffer, more passes (benchmarks/README.md, the driveline engine's buffer size)
+    # a redo sub-step costs in proportion to the buffer's lanes, and the queue keeps them busy: a small buffer
+    # (benchmarks/README.md, the redo as a queue)
     capacity = default_redo_capacity(b_share) if capacity is None else check_int("capacity", capacity, lower=1)
     capacity = min(capacity, b_share)
     y0 = jnp.zeros((B, 6)) if y0 is None else jnp.broadcast_to(jnp.asarray(y0, dtype=float), (B, 6))
