@@ -62,10 +62,6 @@ def test_lean_field_is_the_model_vector_field():
                 np.testing.assert_allclose(np.stack([np.asarray(a[i]) for a in f]), ref, rtol=1e-12)
 
 
-def ref_scale(ref):
-    return np.abs(ref).max(axis=0)
-
-
 def test_engine_matches_tight_diffrax_and_flags_a_nan_member_alone():
     ms = members()
     t1 = 0.55 * float(ms[0].excitation_period)
@@ -95,8 +91,8 @@ def test_engine_matches_tight_diffrax_and_flags_a_nan_member_alone():
     one = rj.solve_driveline_ensemble(stacked, t1, y0=y0, steps_per_mesh=96, rtol=1e-10, method="dopri5", capacity=1)
     assert one.code.tolist() == out.code.tolist() and one.redone.tolist() == out.redone.tolist()
     np.testing.assert_allclose(np.asarray(one.redo_steps), np.asarray(out.redo_steps), rtol=1e-3)
-    np.testing.assert_allclose(np.asarray(one.ys[:2]) / ref_scale(ref), np.asarray(out.ys[:2]) / ref_scale(ref),
-                               rtol=0, atol=1e-9)
+    scale = np.abs(ref).max(axis=0)
+    np.testing.assert_allclose(np.asarray(one.ys[:2]) / scale, np.asarray(out.ys[:2]) / scale, rtol=0, atol=1e-9)
 
 
 def test_bad_input_is_refused_before_compiling():

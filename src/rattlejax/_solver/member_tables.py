@@ -142,14 +142,10 @@ def build_tables(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: i
 def _build_block(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: int, detect_nodes: int, degree: int):
     """:func:`build_tables` for one block of members."""
     M, K, D = nodes, detect_nodes, degree
-    L = omega_cycle.shape[0]
-    J, N, S = s0.shape[0], zeta.shape[0], 3 + 2 * L
     vs, ds, bs = _node_series(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, M=M, D=D)
-    val = jnp.zeros((J, N, 2, S)).at[..., 0].set(1.0)
-    der = jnp.zeros((J, N, 2, S)).at[..., 1].set(1.0)
     bm = jnp.moveaxis(bs, 0, -1)  # (J, N, 2, S, M): each node interval's bound on |w - its linear interpolant|
-    nv = jnp.moveaxis(jnp.concatenate([val[None], vs], 0), 0, -1)  # (J, N, 2, S, M+1)
-    nd = jnp.moveaxis(jnp.concatenate([der[None], ds], 0), 0, -1)
+    nv = jnp.moveaxis(vs, 0, -1)  # (J, N, 2, S, M+1)
+    nd = jnp.moveaxis(ds, 0, -1)
     # (1 + 1e-9) and 1e-15 for the rounding of the sums, which the bound does not cover
     rho_fine = jnp.max(bm, axis=-1) * (1 + 1e-9) + 1e-15
     stride = M // (K + 1)
@@ -165,8 +161,9 @@ def _build_block(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, nodes: i
 
 
 def _node_series(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, M: int, D: int):
-    """Each series' value, ``t*``-derivative and chord bound at the end of each node interval, ``(M, J, N, 2, S)``
-    each: the Taylor recurrence chained over the ``M`` node intervals.
+    """Each series' value and ``t*``-derivative at the ``M + 1`` nodes, ``(M + 1, J, N, 2, S)`` (the start values
+    the identity: ``A = 1``, ``B' = 1``), and each node interval's chord bound ``(M, J, N, 2, S)``: the Taylor
+    recurrence chained over the ``M`` node intervals.
 
     Computed with the member axis minor, ``(J, 2, S, N)``: with ``S = 7`` series minor, XLA:CPU's vectors of eight
     straddled the series and the flows' broadcasts (the build took 1.8x the time)."""
@@ -219,8 +216,9 @@ def _node_series(zeta, zgap, period, s0, sigma, k0, k1, omega_cycle, *, M: int, 
 
     val = jnp.zeros((J, 2, S, N)).at[:, :, 0].set(1.0)
     der = jnp.zeros((J, 2, S, N)).at[:, :, 1].set(1.0)
-    _, outs = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
-    return tuple(jnp.transpose(o, (0, 1, 4, 2, 3)) for o in outs)
+    _, (vs, ds, bs) = jax.lax.scan(interval, (val, der), jnp.arange(M, dtype=jnp.float64))
+    vs, ds = jnp.concatenate([val[None], vs], 0), jnp.concatenate([der[None], ds], 0)
+    return tuple(jnp.transpose(o, (0, 1, 4, 2, 3)) for o in (vs, ds, bs))
 
 
 @dataclasses.dataclass(frozen=True)
