@@ -19,14 +19,20 @@ Per step:
 3. the other members (contact changes, clutch stage changes, friction reversals, a stiff sticking phase) redo
    the step through a fixed-capacity buffer run as a queue (:func:`_redo_queue`: a lane whose member is done takes
    the next waiting one, :func:`rattlejax._solver.compaction.compact`), with the same pair, adaptive, at
-   ``redo_rtol`` (default ``rtol / 100``: the crossings are where a member's error is amplified; standard step-size control; kinks inside the step
-   are resolved by the controller, as diffrax's adaptive path does, not located), at most ``max_redo_steps``
-   sub-steps. The redo's time-only terms are polynomials over the grid step shared by the whole buffer
-   (:mod:`rattlejax._solver.driveline_time_terms`; the grid lands on every kink and rounding-band edge of ``k``).
+   ``redo_rtol`` (default ``rtol / 100``: the crossings are where a member's error is amplified), at most
+   ``max_redo_steps`` sub-steps, standard step-size control. A sub-step that enters another smooth piece is
+   retried up to the boundary, located on the step's cubic Hermite interpolants
+   (:mod:`rattlejax._solver.driveline_crossing`), so the redo's sub-steps do not straddle the contact, stage and
+   friction boundaries; the error controller still decides every sub-step (the location is an estimate, and
+   boundaries met and left inside one sub-step are found by the error test only). The redo's time-only terms are
+   polynomials over the grid step shared by the whole buffer (:mod:`rattlejax._solver.driveline_time_terms`; the
+   grid lands on every kink and rounding-band edge of ``k``).
 
-Accuracy is "handled to a measured accuracy": the kinks are not located, the tolerance is what controls the
-error (``tests/test_driveline_engine.py``; ``benchmarks/driveline_peers.py`` measures the worst error over 1000
-members against tight diffrax).
+Accuracy is "handled to a measured accuracy": the tolerance is what controls the error
+(``tests/test_driveline_engine.py``; ``benchmarks/driveline_peers.py`` measures the worst error over 1000
+members against tight diffrax). Locating the boundaries in the redo cut the worst error there at the same
+settings from 2.2e-7 to 1.5e-8 (rtol 1e-9) and the redo's sub-steps by 40 %, at about the same run time
+(benchmarks/README.md, "Located boundaries in the redo").
 
 Result codes (bit flags, per member, sticky): 2 = a redo did not finish in ``max_redo_steps`` sub-steps;
 4 = non-finite state (e.g. a NaN parameter). A failed member is frozen and excluded from the buffer, so it never
@@ -50,6 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .compaction import compact, left_after
+from .driveline_crossing import first_crossing
 from .member_devices import cached_sharded, member_devices
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .driveline_time_terms import horner, piece_phases, polynomial_degrees, step_polynomials
@@ -68,6 +75,16 @@ REDO_TOLERANCE_FACTOR = 0.01
 #: redo the steps with a Runge-Kutta stage state in another smooth piece than both ends (a double crossing inside
 #: the step; see :class:`DrivelineResult`'s ``grazed``); False only to measure what the check catches
 DETECT_GRAZING = True
+#: the redo steps to the piece boundaries it meets (:mod:`rattlejax._solver.driveline_crossing`) instead of leaving
+#: them to its error controller; False only to measure what the location changes (benchmarks/README.md)
+LOCATE_CROSSINGS = True
+#: a boundary located within this fraction of a sub-step's end is taken as at the end (the error test decides):
+#: the located retry lands on the boundary to about 1e-4 of its size, and each further retry would cost a sub-step
+#: (1e-2, 1e-3 and 1e-4 gave the same sub-steps and errors to 2 %, 2026-12-25)
+CROSSING_END = 1e-3
+#: a boundary within this fraction of the grid step from a sub-step's start is not located (the start is on it):
+#: without this floor a retry could shrink below the resolution of ``t`` and never advance
+CROSSING_START = 1e-9
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table II.5.2); E = b5 - b4 (error estimate)
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
@@ -208,7 +225,8 @@ def _tableau_arrays(tab):
 def _rk_rolled(y, t, h, rhs, tab):
     """One explicit embedded Runge-Kutta step of the pair ``tab`` (:func:`_tableau`) with the stage loop rolled
     (``lax.fori_loop``: one right-hand side to compile; unrolled, the redo did not finish compiling in 15 min).
-    ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err)`` ``(6, cap)``."""
+    ``y`` ``(6, cap)``, ``t``, ``h`` ``(cap,)``; returns ``(y_new, err, f_start, f_end)`` ``(6, cap)`` each, the
+    last two the field at the step's ends (its first and last stage)."""
     c, a, e = (jnp.asarray(v) for v in _tableau_arrays(tab))
     n = a.shape[0]
     ks = jnp.zeros((n,) + y.shape, y.dtype).at[0].set(rhs(t, y))
@@ -218,14 +236,20 @@ def _rk_rolled(y, t, h, rhs, tab):
         return ks.at[i].set(rhs(t + c[i] * h, yi))
 
     ks = jax.lax.fori_loop(1, n, stage, ks)
-    return y + h * jnp.tensordot(a[n - 1], ks, axes=1), h * jnp.tensordot(e, ks, axes=1)
+    # the pair is FSAL: the last stage is the field at (t + h, y_new)
+    return y + h * jnp.tensordot(a[n - 1], ks, axes=1), h * jnp.tensordot(e, ks, axes=1), ks[0], ks[n - 1]
 
 
-def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, tab, poly=None,
-             tangents: int = 0):
-    """One adaptive sub-step of the pair ``tab`` for a buffer of members, towards ``t_end``: a function of the
-    buffer's state ``(t, y, h, n)`` (times ``(cap,)``, states ``(6 + 6 k, cap)``, step sizes, sub-steps so far) that
-    returns the next state; a lane with ``t >= t_end`` stays as it is. ``e``, ``m``: the lanes' transmission errors
+def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, tab, poly, tangents: int,
+             h_grid):
+    """One adaptive sub-step of the pair ``tab`` for a buffer of members, towards ``t_end`` (the end of a grid step
+    of size ``h_grid``): a function of the buffer's state ``(t, y, h, n, lim)`` (times ``(cap,)``, states
+    ``(6 + 6 k, cap)``, the controller's step sizes, sub-steps so far, and the time of a located piece boundary the
+    next sub-step must not pass, ``t_end`` where none) that returns the next state; a lane with ``t >= t_end`` stays
+    as it is. A sub-step whose end lies in another smooth piece of Eq. 3 than its start is retried up to the
+    boundary, located on the step's Hermite interpolants (:func:`rattlejax._solver.driveline_crossing.first_crossing`),
+    unless the boundary is within ``CROSSING_END`` of its end; the retry keeps the controller's step size, which
+    the sub-step after the boundary starts from. ``e``, ``m``: the lanes' transmission errors
     and coefficients; ``atol`` ``(6 + 6 k, cap)`` one entry per component (with ``tangents = k > 0`` the state holds
     ``k`` tangent columns, component ``i`` of column ``j`` at ``6 + i k + j``, integrated by the variational
     equation and error-controlled with the state). The time-only terms are the step's shared polynomials (``poly``,
@@ -252,20 +276,31 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         return jnp.concatenate([fy, dq.reshape(6 * tangents, cap)])
 
     def body(s):
-        t, yy, hh, n = s
+        t, yy, hh, n, lim = s
         active = t < t_end
-        hh = jnp.minimum(hh, t_end - t)
-        y_new, err = _rk_rolled(yy, t, hh, rhs, tab)
+        h_try = jnp.minimum(jnp.minimum(hh, t_end - t), lim - t)
+        limited = h_try < jnp.minimum(hh, t_end - t)
+        y_new, err, f0, f1 = _rk_rolled(yy, t, h_try, rhs, tab)
         sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
         en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
-        ok = (en <= 1.0) & active
-        last = hh >= t_end - t
-        t = jnp.where(ok, jnp.where(last, t_end, t + hh), t)
+        if LOCATE_CROSSINGS:
+            theta = first_crossing(yy, f0, y_new, f1, h_try, e, m)
+            # a piece boundary inside the step (not within its last CROSSING_END): step to it instead
+            inside = (theta < 1.0 - CROSSING_END) & (theta * h_try > CROSSING_START * h_grid)
+        else:
+            theta = jnp.full(t.shape, jnp.inf)
+            inside = jnp.zeros(t.shape, bool)
+        ok = (en <= 1.0) & active & ~inside
+        last = h_try >= t_end - t
+        t_new = jnp.where(ok, jnp.where(last, t_end, t + h_try), t)
         yy = jnp.where(ok, y_new, yy)
         fac = jnp.where(en == 0.0, 5.0, jnp.clip(0.9 * en ** -expo, 0.2, 5.0))
         fac = jnp.where(jnp.isfinite(fac), fac, 0.2)
-        hh = jnp.where(active, hh * fac, hh)
-        return t, yy, hh, n + active.astype(n.dtype)
+        # a step cut short at a crossing keeps the controller's step for the next one
+        grown = jnp.where(limited & ok, jnp.maximum(hh, h_try * fac), h_try * fac)
+        hh = jnp.where(active & ~inside, grown, hh)
+        lim = jnp.where(inside & active, t + theta * h_try, jnp.where(ok, t_end, lim))
+        return t_new, yy, hh, n + active.astype(n.dtype), lim
 
     return body
 
@@ -290,13 +325,13 @@ def _redo_queue(y_all, need, e, t0, h, m: Members, atol, rtol, stiffness, engine
     slot = compact(need, cap)
     remaining = left_after(need, slot)
     state = (jnp.full((cap,), t0), jnp.take(ya, jnp.minimum(slot, B - 1), axis=1), jnp.full((cap,), 0.5 * h),
-             jnp.zeros((cap,), jnp.int32))
+             jnp.zeros((cap,), jnp.int32), jnp.full((cap,), t_end))
     out = (ya, jnp.zeros((B,), bool), jnp.zeros((B,), bool), jnp.zeros((B,), jnp.int32))
 
     def refill(c):
         """Write back the lanes whose member is done and give each free lane the next waiting member."""
         slot, remaining, lanes, state, out, done = c
-        t, yy, hh, n = state
+        t, yy, hh, n, lim = state
         valid = slot < B
         yo, redone, unres, steps = out
         put = jnp.where(done, slot, B)
@@ -315,19 +350,19 @@ def _redo_queue(y_all, need, e, t0, h, m: Members, atol, rtol, stiffness, engine
         lanes = jax.tree_util.tree_map(lambda f, o: jnp.where(free, f, o), fresh, lanes)
         fy = jnp.take(ya, jnp.minimum(new, B - 1), axis=1)
         state = (jnp.where(free, t0, t), jnp.where(free[None], fy, yy), jnp.where(free, 0.5 * h, hh),
-                 jnp.where(free, 0, n))
+                 jnp.where(free, 0, n), jnp.where(free, t_end, lim))
         return new, remaining, lanes, state, (yo, redone, unres, steps), done
 
     def body(c):
         slot, remaining, lanes, state, out, it = c
         valid = slot < B
         eb, mb, ab = lanes
-        t, yy, hh, n = _substep(t_end, eb, mb, ab, rtol, stiffness, engine, period, mode, smooth, tab, poly,
-                                tangents)(state)
+        t, yy, hh, n, lim = _substep(t_end, eb, mb, ab, rtol, stiffness, engine, period, mode, smooth, tab, poly,
+                                     tangents, h)(state)
         t = jnp.where(valid, t, t_end)
         done = valid & ((t >= t_end) | (n >= max_steps))
         # the write-back and refill only when a lane's member is done (a member takes tens of sub-steps)
-        c2 = (slot, remaining, lanes, (t, yy, hh, n), out, done)
+        c2 = (slot, remaining, lanes, (t, yy, hh, n, lim), out, done)
         slot, remaining, lanes, state, out, _ = jax.lax.cond(jnp.any(done), refill, lambda c: c, c2)
         return slot, remaining, lanes, state, out, it + 1
 
