@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import rattlejax as rj
-from rattlejax._solver.driveline_crossing import first_crossing
+from rattlejax._solver.driveline_crossing import first_crossing, next_crossing
 from rattlejax._solver.driveline_members import members_of
 
 H = 2e-5  # step [s]
@@ -27,10 +27,10 @@ def cubic(c, th):
     return c[0] + c[1] * th + c[2] * th**2 + c[3] * th**3, (c[1] + 2 * c[2] * th + 3 * c[3] * th**2) / H
 
 
-def first_root(c, b):
-    """The first root in (0, 1] of ``x(th) = b`` (numpy, independent of the Newton iteration under test)."""
+def first_root(c, b, lo=0.0, hi=1.0):
+    """The first root in (lo, hi] of ``x(th) = b`` (numpy, independent of the Newton iteration under test)."""
     r = np.roots([c[3], c[2], c[1], c[0] - b])
-    r = np.real(r[(np.abs(np.imag(r)) < 1e-12) & (np.real(r) > 0) & (np.real(r) <= 1)])
+    r = np.real(r[(np.abs(np.imag(r)) < 1e-12) & (np.real(r) > lo) & (np.real(r) <= hi)])
     return float(np.min(r))
 
 
@@ -55,9 +55,9 @@ def states(m, d_coef, psi1_coef, w1_coef):
     return tuple(jnp.asarray(a) for a in (y0, f0, y1, f1))
 
 
-def locate(m, d_coef, psi1_coef, w1_coef):
+def locate(m, d_coef, psi1_coef, w1_coef, where=first_crossing):
     y0, f0, y1, f1 = states(m, d_coef, psi1_coef, w1_coef)
-    return np.asarray(first_crossing(y0, f0, y1, f1, jnp.full((2,), H), jnp.zeros(2), m))
+    return np.asarray(where(y0, f0, y1, f1, jnp.full((2,), H), jnp.zeros(2), m))
 
 
 def test_a_contact_entered_on_a_cubic_is_located_at_the_cubic_s_root(lanes):
@@ -108,3 +108,18 @@ def test_no_boundary_between_the_ends_gives_inf(lanes):
     eta = float(m.eta[0])
     theta = locate(m, [-0.5 * eta, 0.1 * eta, -0.1 * eta, 0.0], [0.01, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])
     assert np.all(np.isinf(theta))
+
+
+def test_a_step_that_ended_short_is_continued_to_the_boundary_beyond_its_end(lanes):
+    m = lanes
+    hw = 0.5 * float(m.width[0])
+    # the wheel approaches the drive flank and stops just short of the band's near edge (d = -hw) at the step's end
+    d_coef = [-3e-7, 1.2e-7, 4e-8, -1e-8]  # d(1) = -1.5e-7 < -hw = -1e-7: still in the gap
+    assert cubic(d_coef, 1.0)[0] < -hw
+    theta = locate(m, d_coef, [0.01, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], where=next_crossing)
+    want = first_root(d_coef, -hw, 1.0, 1.5)
+    assert theta == pytest.approx(np.full(2, want), rel=1e-12)
+    assert 1.0 < want < 1.5
+    # slowly towards the back flank from the middle of the gap: its band is 500 steps away, beyond the reach
+    away = [-0.5 * float(m.eta[0]), -1e-3 * float(m.eta[0]), 0.0, 0.0]
+    assert np.all(np.isinf(locate(m, away, [0.01, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], where=next_crossing)))

@@ -22,8 +22,8 @@ Per step:
    ``redo_rtol`` (default ``rtol / 100``: the crossings are where a member's error is amplified), at most
    ``max_redo_steps`` sub-steps, standard step-size control. A sub-step that enters another smooth piece is
    retried up to the boundary, located on the step's cubic Hermite interpolants
-   (:mod:`rattlejax._solver.driveline_crossing`), so the redo's sub-steps do not straddle the contact, stage and
-   friction boundaries; the error controller still decides every sub-step (the location is an estimate, and
+   (:mod:`rattlejax._solver.driveline_crossing`; a retry that lands short is continued to the boundary on its own
+   interpolant), so the redo's sub-steps do not straddle the contact, stage and friction boundaries; the error controller still decides every sub-step (the location is an estimate, and
    boundaries met and left inside one sub-step are found by the error test only). The redo's time-only terms are
    polynomials over the grid step shared by the whole buffer (:mod:`rattlejax._solver.driveline_time_terms`; the
    grid lands on every kink and rounding-band edge of ``k``).
@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .compaction import compact, left_after
-from .driveline_crossing import first_crossing
+from .driveline_crossing import first_crossing, next_crossing
 from .member_devices import cached_sharded, member_devices
 from .driveline_members import Members, field, members_of, shared_terms, smoothing_flags, state_scale, zone
 from .driveline_time_terms import horner, piece_phases, polynomial_degrees, step_polynomials
@@ -249,7 +249,10 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
     as it is. A sub-step whose end lies in another smooth piece of Eq. 3 than its start is retried up to the
     boundary, located on the step's Hermite interpolants (:func:`rattlejax._solver.driveline_crossing.first_crossing`),
     unless the boundary is within ``CROSSING_END`` of its end; the retry keeps the controller's step size, which
-    the sub-step after the boundary starts from. ``e``, ``m``: the lanes' transmission errors
+    the sub-step after the boundary starts from. A retry that ends short of the boundary is followed by a sub-step
+    to where the retry's own interpolant, continued, meets it
+    (:func:`rattlejax._solver.driveline_crossing.next_crossing`); a retry that fails the error test with the
+    boundary at its end (a jump of the field: an exact kernel) is retried up to just short of it. ``e``, ``m``: the lanes' transmission errors
     and coefficients; ``atol`` ``(6 + 6 k, cap)`` one entry per component (with ``tangents = k > 0`` the state holds
     ``k`` tangent columns, component ``i`` of column ``j`` at ``6 + i k + j``, integrated by the variational
     equation and error-controlled with the state). The time-only terms are the step's shared polynomials (``poly``,
@@ -283,13 +286,19 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         y_new, err, f0, f1 = _rk_rolled(yy, t, h_try, rhs, tab)
         sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
         en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
+        inf = jnp.full(t.shape, jnp.inf)
         if LOCATE_CROSSINGS:
             theta = first_crossing(yy, f0, y_new, f1, h_try, e, m)
-            # a piece boundary inside the step (not within its last CROSSING_END): step to it instead
-            inside = (theta < 1.0 - CROSSING_END) & (theta * h_try > CROSSING_START * h_grid)
+            far = theta * h_try > CROSSING_START * h_grid
+            # a piece boundary inside the step (not within its last CROSSING_END): step to it instead; and a
+            # located retry that failed the error test with its boundary at its end (the field jumps there: an
+            # exact kernel): retry up to the boundary from this side
+            inside = far & ((theta < 1.0 - CROSSING_END) | (limited & (en > 1.0) & jnp.isfinite(theta)))
+            # a located retry that ended short of its boundary: where its own interpolant, continued, meets it
+            short = limited & ~jnp.isfinite(theta)
+            ahead = jnp.where(short, next_crossing(yy, f0, y_new, f1, h_try, e, m), inf)
         else:
-            theta = jnp.full(t.shape, jnp.inf)
-            inside = jnp.zeros(t.shape, bool)
+            theta, inside, ahead = inf, jnp.zeros(t.shape, bool), inf
         ok = (en <= 1.0) & active & ~inside
         last = h_try >= t_end - t
         t_new = jnp.where(ok, jnp.where(last, t_end, t + h_try), t)
@@ -299,7 +308,12 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         # a step cut short at a crossing keeps the controller's step for the next one
         grown = jnp.where(limited & ok, jnp.maximum(hh, h_try * fac), h_try * fac)
         hh = jnp.where(active & ~inside, grown, hh)
-        lim = jnp.where(inside & active, t + theta * h_try, jnp.where(ok, t_end, lim))
+        to_ahead = ok & jnp.isfinite(ahead)
+        # (a retry after a jump aims CROSSING_END short of the boundary: it must shorten the sub-step, and end on
+        # this side; the next sub-step then goes to the boundary by the retry's own interpolant)
+        aim = jnp.where(theta < 1.0 - CROSSING_END, theta, theta * (1.0 - CROSSING_END))
+        lim = jnp.where(inside & active, t + aim * h_try,
+                        jnp.where(ok, jnp.where(to_ahead, jnp.minimum(t + ahead * h_try, t_end), t_end), lim))
         return t_new, yy, hh, n + active.astype(n.dtype), lim
 
     return body
