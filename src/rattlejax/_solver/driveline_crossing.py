@@ -86,10 +86,11 @@ def _next_root(x0, v0, x1, v1, bounds, h, newton, reach):
 
 
 def next_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON, reach: float = 0.5):
-    """Where a step that ended just short of a piece boundary would reach it: the fraction ``theta`` in
+    """Where a step in one piece, continued, would reach the next piece boundary: the fraction ``theta`` in
     ``(1, 1 + reach]`` ``(cap,)`` of the step ``h`` at which the step's cubic Hermite interpolants, continued past
     its end, first meet the boundary next to the end's pieces (in the direction each scalar moves), ``inf`` where
-    none is met within ``reach``. Arguments as :func:`first_crossing`. A located retry lands on the boundary to
+    none is met within ``reach`` (a prediction: the continued cubic is an extrapolation, good over a short gap).
+    Arguments as :func:`first_crossing`. A located retry lands on the boundary to
     about 1e-3 of its size (its interpolant comes from a step that straddled the boundary); the retry's own
     interpolant comes from a step in one piece, and its continuation over the short gap lands much closer (the
     sub-steps after a landing fell by 15 % on ``benchmarks/driveline_peers.py``, 2026-12-25)."""

@@ -22,8 +22,8 @@ Per step:
    ``redo_rtol`` (default ``rtol / 100``: the crossings are where a member's error is amplified), at most
    ``max_redo_steps`` sub-steps, standard step-size control. A sub-step that enters another smooth piece is
    retried up to the boundary, located on the step's cubic Hermite interpolants
-   (:mod:`rattlejax._solver.driveline_crossing`; a retry that lands short is continued to the boundary on its own
-   interpolant), so the redo's sub-steps do not straddle the contact, stage and friction boundaries; the error controller still decides every sub-step (the location is an estimate, and
+   (:mod:`rattlejax._solver.driveline_crossing`; a sub-step's own interpolant, continued, also predicts where the
+   next one meets a boundary, and a retry that lands short is continued to it), so the redo's sub-steps do not straddle the contact, stage and friction boundaries; the error controller still decides every sub-step (the location is an estimate, and
    boundaries met and left inside one sub-step are found by the error test only). The redo's time-only terms are
    polynomials over the grid step shared by the whole buffer (:mod:`rattlejax._solver.driveline_time_terms`; the
    grid lands on every kink and rounding-band edge of ``k``).
@@ -85,6 +85,12 @@ CROSSING_END = 1e-3
 #: a boundary within this fraction of the grid step from a sub-step's start is not located (the start is on it):
 #: without this floor a retry could shrink below the resolution of ``t`` and never advance
 CROSSING_START = 1e-9
+#: how far past a sub-step's end (in sub-steps) its interpolant is continued to find the next boundary: after a
+#: located retry that ended short, the boundary it was aimed at; after any other sub-step in one piece, a prediction
+#: at which the next sub-step stops (a sub-step that then ends short goes on as after a retry). On
+#: benchmarks/driveline_peers.py's problem at rtol 1e-9 the redo took 295 sub-steps per member with the
+#: continuation after retries only, 288 with predictions half a sub-step ahead and 280 with 3 (2026-12-25)
+AHEAD = 3.0
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table II.5.2); E = b5 - b4 (error estimate)
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
@@ -249,9 +255,10 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
     as it is. A sub-step whose end lies in another smooth piece of Eq. 3 than its start is retried up to the
     boundary, located on the step's Hermite interpolants (:func:`rattlejax._solver.driveline_crossing.first_crossing`),
     unless the boundary is within ``CROSSING_END`` of its end; the retry keeps the controller's step size, which
-    the sub-step after the boundary starts from. A retry that ends short of the boundary is followed by a sub-step
-    to where the retry's own interpolant, continued, meets it
-    (:func:`rattlejax._solver.driveline_crossing.next_crossing`); a retry that fails the error test with the
+    the sub-step after the boundary starts from. After a sub-step in one piece, its own interpolant is continued
+    to the next boundary (:func:`rattlejax._solver.driveline_crossing.next_crossing`, up to ``AHEAD`` sub-steps
+    on), and the next sub-step stops there: a retry that ended short of its boundary goes on to it, and a boundary
+    the interpolant predicts is met without a straddled attempt first. A retry that fails the error test with the
     boundary at its end (a jump of the field: an exact kernel) is retried up to just short of it. ``e``, ``m``: the lanes' transmission errors
     and coefficients; ``atol`` ``(6 + 6 k, cap)`` one entry per component (with ``tangents = k > 0`` the state holds
     ``k`` tangent columns, component ``i`` of column ``j`` at ``6 + i k + j``, integrated by the variational
@@ -294,9 +301,9 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
             # located retry that failed the error test with its boundary at its end (the field jumps there: an
             # exact kernel): retry up to the boundary from this side
             inside = far & ((theta < 1.0 - CROSSING_END) | (limited & (en > 1.0) & jnp.isfinite(theta)))
-            # a located retry that ended short of its boundary: where its own interpolant, continued, meets it
-            short = limited & ~jnp.isfinite(theta)
-            ahead = jnp.where(short, next_crossing(yy, f0, y_new, f1, h_try, e, m), inf)
+            # a sub-step in one piece: where its own interpolant, continued, meets the next boundary (after a located
+            # retry that ended short of its boundary, that boundary; else a prediction the next sub-step stops at)
+            ahead = jnp.where(jnp.isfinite(theta), inf, next_crossing(yy, f0, y_new, f1, h_try, e, m, reach=AHEAD))
         else:
             theta, inside, ahead = inf, jnp.zeros(t.shape, bool), inf
         ok = (en <= 1.0) & active & ~inside
@@ -308,7 +315,8 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         # a step cut short at a crossing keeps the controller's step for the next one
         grown = jnp.where(limited & ok, jnp.maximum(hh, h_try * fac), h_try * fac)
         hh = jnp.where(active & ~inside, grown, hh)
-        to_ahead = ok & jnp.isfinite(ahead)
+        # (not a boundary closer than CROSSING_START: the next sub-step could not advance past it)
+        to_ahead = ok & jnp.isfinite(ahead) & ((ahead - 1.0) * h_try > CROSSING_START * h_grid)
         # (a retry after a jump aims CROSSING_END short of the boundary: it must shorten the sub-step, and end on
         # this side; the next sub-step then goes to the boundary by the retry's own interpolant)
         aim = jnp.where(theta < 1.0 - CROSSING_END, theta, theta * (1.0 - CROSSING_END))
