@@ -13,9 +13,10 @@ Hermite polynomials from the step's end values and derivatives (``d' = r3 psi3'`
 between the step's ends, the boundary next to the start's piece in the direction of motion is found on its cubic
 by Newton's method from the secant; the earliest of the three is the step's crossing. The redo then steps to it.
 A retry that lands short of the boundary (its interpolant came from the step that straddled it) is continued
-by :func:`next_crossing`, the retry's own interpolant extended past its end (Hairer,
-Norsett and Wanner, Solving ODEs I, II.6, "dense output" event location; Shampine and Thompson, "Event location
-for ordinary differential equations", Comput. Math. Appl. 39 (2000) 43-54).
+by :func:`next_crossing`, the retry's own interpolant extended past its end, which after any sub-step in one piece
+also predicts where the next one meets a boundary (Hairer, Norsett and Wanner, Solving ODEs I, II.6, dense output
+and event location; Shampine and Thompson, "Event location for ordinary differential equations", Comput. Math.
+Appl. 39 (2000) 43-54).
 """
 
 from __future__ import annotations
@@ -89,11 +90,12 @@ def next_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON, reach: float
     """Where a step in one piece, continued, would reach the next piece boundary: the fraction ``theta`` in
     ``(1, 1 + reach]`` ``(cap,)`` of the step ``h`` at which the step's cubic Hermite interpolants, continued past
     its end, first meet the boundary next to the end's pieces (in the direction each scalar moves), ``inf`` where
-    none is met within ``reach`` (a prediction: the continued cubic is an extrapolation, good over a short gap).
-    Arguments as :func:`first_crossing`. A located retry lands on the boundary to
-    about 1e-3 of its size (its interpolant comes from a step that straddled the boundary); the retry's own
-    interpolant comes from a step in one piece, and its continuation over the short gap lands much closer (the
-    sub-steps after a landing fell by 15 % on ``benchmarks/driveline_peers.py``, 2026-12-25)."""
+    none is met within ``reach``. Arguments as :func:`first_crossing`.
+
+    This is an extrapolation, good over a short gap. A located retry lands on its boundary to about 1e-3 of its size
+    (its interpolant comes from the step that straddled the boundary); the retry's own interpolant comes from a step
+    in one piece, and its continuation over the remaining gap lands much closer. The redo uses it after every
+    sub-step in one piece, as a prediction of where the next one must stop."""
     theta = jnp.full(h.shape, jnp.inf, h.dtype)
     for (x0, v0, bounds), (x1, v1, _) in zip(_scalars(y0, f0, e, m), _scalars(y1, f1, e, m)):
         theta = jnp.minimum(theta, _next_root(x0, v0, x1, v1, bounds, h, newton, reach))
@@ -105,8 +107,8 @@ def first_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON):
     arrays of six ``(cap,)`` rows) where the state first reaches a boundary of its start's smooth piece of Eq. 3
     (on the cubic Hermite interpolants of the backlash coordinate, the clutch angle and the clutch rate; ``f0``,
     ``f1`` the field at the ends), ``inf`` where both ends lie in the same pieces (a boundary entered and left
-    inside the step is not seen here). ``e``, ``m``: the lanes' transmission
-    errors and coefficients (:class:`rattlejax._solver.driveline_members.Members`)."""
+    inside the step is not seen here). ``e``, ``m``: the lanes' transmission errors and coefficients
+    (:class:`rattlejax._solver.driveline_members.Members`)."""
     theta = jnp.full(h.shape, jnp.inf, h.dtype)
     for (x0, v0, bounds), (x1, v1, _) in zip(_scalars(y0, f0, e, m), _scalars(y1, f1, e, m)):
         theta = jnp.minimum(theta, _first_root(x0, v0, x1, v1, bounds, h, newton))
