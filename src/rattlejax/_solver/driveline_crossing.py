@@ -92,7 +92,7 @@ def next_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON, reach: float
     its end, first meet the boundary next to the end's pieces (in the direction each scalar moves), ``inf`` where
     none is met within ``reach``. Arguments as :func:`first_crossing`.
 
-    This is an extrapolation, good over a short gap. A located retry lands on its boundary to about 1e-3 of its size
+    This is an extrapolation, good over a short gap. A located retry lands on its boundary to 1e-4 to 1e-2 of its size
     (its interpolant comes from the step that straddled the boundary); the retry's own interpolant comes from a step
     in one piece, and its continuation over the remaining gap lands much closer. The redo uses it after every
     sub-step in one piece, as a prediction of where the next one must stop."""

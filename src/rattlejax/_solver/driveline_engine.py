@@ -23,16 +23,18 @@ Per step:
    ``max_redo_steps`` sub-steps, standard step-size control. A sub-step that enters another smooth piece is
    retried up to the boundary, located on the step's cubic Hermite interpolants
    (:mod:`rattlejax._solver.driveline_crossing`; a sub-step's own interpolant, continued, also predicts where the
-   next one meets a boundary, and a retry that lands short is continued to it), so the redo's sub-steps do not straddle the contact, stage and friction boundaries; the error controller still decides every sub-step (the location is an estimate, and
-   boundaries met and left inside one sub-step are found by the error test only). The redo's time-only terms are
-   polynomials over the grid step shared by the whole buffer (:mod:`rattlejax._solver.driveline_time_terms`; the
-   grid lands on every kink and rounding-band edge of ``k``).
+   next one meets a boundary, and a retry that lands short is continued to it), so the redo's sub-steps do not
+   straddle the contact, stage and friction boundaries; the error controller still decides every sub-step (the
+   location is an estimate, and boundaries met and left inside one sub-step are found by the error test only).
+   The redo's time-only terms are polynomials over the grid step shared by the whole buffer
+   (:mod:`rattlejax._solver.driveline_time_terms`; the grid lands on every kink and rounding-band edge of ``k``).
 
 Accuracy is "handled to a measured accuracy": the tolerance is what controls the error
 (``tests/test_driveline_engine.py``; ``benchmarks/driveline_peers.py`` measures the worst error over 1000
 members against tight diffrax). Locating the boundaries in the redo cut the worst error there at the same
-settings from 2.2e-7 to 1.5e-8 (rtol 1e-9) and the redo's sub-steps by 40 %, at about the same run time
-(benchmarks/README.md, "Located boundaries in the redo").
+settings from 2.2e-7 to 1.5e-8 (rtol 1e-9) and the redo's sub-steps by about half (577 to 278 per member), and
+the fastest setting within 1e-6 ran 1.2-1.5x faster (benchmarks/README.md, "Located boundaries in the redo" and
+"Landing on the boundary").
 
 Result codes (bit flags, per member, sticky): 2 = a redo did not finish in ``max_redo_steps`` sub-steps;
 4 = non-finite state (e.g. a NaN parameter). A failed member is frozen and excluded from the buffer, so it never
@@ -79,7 +81,7 @@ DETECT_GRAZING = True
 #: them to its error controller; False only to measure what the location changes (benchmarks/README.md)
 LOCATE_CROSSINGS = True
 #: a boundary located within this fraction of a sub-step's end is taken as at the end (the error test decides):
-#: the located retry lands on the boundary to about 1e-4 of its size, and each further retry would cost a sub-step
+#: the located retry lands on the boundary to 1e-4 to 1e-2 of its size, and each further retry costs a sub-step
 #: (1e-2, 1e-3 and 1e-4 gave the same sub-steps and errors to 2 %, 2026-12-25)
 CROSSING_END = 1e-3
 #: a boundary within this fraction of the grid step from a sub-step's start is not located (the start is on it):
@@ -89,7 +91,7 @@ CROSSING_START = 1e-9
 #: located retry that ended short, the boundary it was aimed at; after any other sub-step in one piece, a prediction
 #: at which the next sub-step stops (a sub-step that then ends short goes on as after a retry). On
 #: benchmarks/driveline_peers.py's problem at rtol 1e-9 the redo took 295 sub-steps per member with the
-#: continuation after retries only, 288 with predictions half a sub-step ahead and 280 with 3 (2026-12-25)
+#: continuation after retries only, 288 with predictions half a sub-step ahead and 278 with 3 (2026-12-25)
 AHEAD = 3.0
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, Table II.5.2); E = b5 - b4 (error estimate)
