@@ -261,11 +261,13 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
     to the next boundary (:func:`rattlejax._solver.driveline_crossing.next_crossing`, up to ``AHEAD`` sub-steps
     on), and the next sub-step stops there: a retry that ended short of its boundary goes on to it, and a boundary
     the interpolant predicts is met without a straddled attempt first. A retry that fails the error test with the
-    boundary at its end (a jump of the field: an exact kernel) is retried up to just short of it. ``e``, ``m``: the lanes' transmission errors
-    and coefficients; ``atol`` ``(6 + 6 k, cap)`` one entry per component (with ``tangents = k > 0`` the state holds
-    ``k`` tangent columns, component ``i`` of column ``j`` at ``6 + i k + j``, integrated by the variational
-    equation and error-controlled with the state). The time-only terms are the step's shared polynomials (``poly``,
-    the output of :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None."""
+    boundary at its end (a jump of the field: an exact kernel) is retried up to just short of it.
+
+    ``e``, ``m``: the lanes' transmission errors and coefficients; ``atol`` ``(6 + 6 k, cap)`` one entry per
+    component (with ``tangents = k > 0`` the state holds ``k`` tangent columns, component ``i`` of column ``j`` at
+    ``6 + i k + j``, integrated by the variational equation and error-controlled with the state). The time-only
+    terms are the step's shared polynomials (``poly``, the output of
+    :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None."""
     cap = e.shape[0]
     amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
     expo = 1.0 / (5.0 if len(tab[0]) == len(_C) else 8.0)  # 1 / (order of the error estimate + 1)
