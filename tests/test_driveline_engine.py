@@ -178,3 +178,22 @@ def test_an_impact_inside_one_step_is_counted_and_redone():
     assert out.grazed.tolist() == [1, 0] and int(out.redone[0]) == 1
     err = np.abs(np.asarray(out.ys[0]) - np.asarray(ref.ys[-1])) / np.abs(np.asarray(ref.ys)).max(axis=0)
     assert err.max() <= 1e-7, err  # the redo at rtol 1e-10 (measured 1.4e-8 of the step's largest values)
+
+
+def test_a_member_that_changes_clutch_stage_matches_diffrax():
+    """The exact clutch-stage kernel (``angle_width = 0``) switches the hysteresis torque at ``|psi1| = Psi_lim``: the
+    field jumps there, which the redo's boundary location must handle (a sub-step straddling a jump fails the error
+    test at any length). With ``Psi_lim = 16 mrad`` the orbit's clutch swing (about +-20 mrad) crosses both stage
+    boundaries; the engine must match a tight diffrax solve through them."""
+    m = eqx.tree_at(lambda m: m.params.clutch.psi_lim, rj.periodic_rattle_driveline(), jnp.asarray(0.016))
+    t1 = 0.55 * float(m.excitation_period)
+    ref = reference(m, Y_ORBIT, t1)
+    lim = float(m.params.clutch.psi_lim)
+    assert float(m.params.clutch.angle_width) == 0.0
+    stage = np.abs(ref[:, 0]) > lim
+    assert stage.any() and (~stage).any() and np.abs(np.diff(stage.astype(int))).sum() >= 2  # in and out of stage 2
+    out = rj.solve_driveline_ensemble(rj.stack_models([m, m]), t1, y0=Y_ORBIT, steps_per_mesh=96, rtol=1e-10,
+                                      method="dopri5")
+    assert out.code.tolist() == [0, 0]
+    err = np.abs(np.asarray(out.ys[0]) - ref[-1]) / np.abs(ref).max(axis=0)
+    assert err.max() <= 1e-6, err  # measured 1.3e-9
