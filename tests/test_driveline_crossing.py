@@ -42,7 +42,7 @@ def states(m, d_coef, psi1_coef, w1_coef):
     out = []
     for th in (0.0, 1.0):
         d, dd = cubic(d_coef, th)
-        p, dp = cubic(psi1_coef, th)
+        p, _ = cubic(psi1_coef, th)
         w, dw = cubic(w1_coef, th)
         y = np.zeros((6, 2))
         f = np.zeros((6, 2))
