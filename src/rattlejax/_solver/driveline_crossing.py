@@ -51,39 +51,53 @@ def _scalars(y, f, e, m):
     )
 
 
+def _piece(x, bounds):
+    """The piece of ``x`` between the ascending ``bounds``: how many of them it is above."""
+    return sum((x > b).astype(jnp.int32) for b in bounds)
+
+
+def _newton(x0, v0, x1, v1, h, b, r, lo, hi, newton):
+    """Newton's method on the cubic Hermite interpolant for the fraction where it equals ``b``, from ``r``, each
+    iterate clipped to ``[lo, hi]`` (no step where the cubic is flat)."""
+    for _ in range(newton):
+        q, dq = _hermite(x0, v0, x1, v1, h, r)
+        r = jnp.clip(jnp.where(dq != 0, r - (q - b) / jnp.where(dq != 0, dq, 1.0), r), lo, hi)
+    return r
+
+
 def _first_root(x0, v0, x1, v1, bounds, h, newton):
     """The fraction ``(cap,)`` of the step where the interpolant of one scalar reaches the first boundary between
     the pieces of its ends, ``inf`` where both ends are in one piece."""
-    pa = sum((x0 > b).astype(jnp.int32) for b in bounds)
-    pb = sum((x1 > b).astype(jnp.int32) for b in bounds)
+    pa, pb = _piece(x0, bounds), _piece(x1, bounds)
     # the boundary crossed first: the one above the start's piece when moving up, the one below when moving down
     k = jnp.where(pb > pa, pa, pa - 1)
     b = sum(jnp.where(k == i, bi, 0.0) for i, bi in enumerate(bounds))
     den = x1 - x0
     r = jnp.clip((b - x0) / jnp.where(den != 0, den, 1.0), 0.0, 1.0)
-    for _ in range(newton):
-        q, dq = _hermite(x0, v0, x1, v1, h, r)
-        r = jnp.clip(jnp.where(dq != 0, r - (q - b) / jnp.where(dq != 0, dq, 1.0), r), 0.0, 1.0)
+    r = _newton(x0, v0, x1, v1, h, b, r, 0.0, 1.0, newton)
     return jnp.where(pa != pb, r, jnp.inf)
 
 
 def _next_root(x0, v0, x1, v1, bounds, h, newton, reach):
     """The fraction in ``(1, 1 + reach]`` where the interpolant of one scalar, continued past the step's end,
     reaches the boundary next to the end's piece in the direction of its rate, ``inf`` where it does not."""
-    pb = sum((x1 > b).astype(jnp.int32) for b in bounds)
-    up = v1 > 0
-    k = jnp.where(up, pb, pb - 1)
+    k = jnp.where(v1 > 0, _piece(x1, bounds), _piece(x1, bounds) - 1)
     b = sum(jnp.where(k == i, bi, 0.0) for i, bi in enumerate(bounds))
     has = (k >= 0) & (k < len(bounds)) & (v1 != 0)
     r = 1.0 + (b - x1) / jnp.where(v1 != 0, v1 * h, 1.0)  # the end's tangent line
-    r = jnp.clip(r, 1.0, 1.0 + reach)
-    for _ in range(newton):
-        q, dq = _hermite(x0, v0, x1, v1, h, r)
-        r = jnp.clip(jnp.where(dq != 0, r - (q - b) / jnp.where(dq != 0, dq, 1.0), r), 1.0, 1.0 + reach)
+    r = _newton(x0, v0, x1, v1, h, b, jnp.clip(r, 1.0, 1.0 + reach), 1.0, 1.0 + reach, newton)
     q, _ = _hermite(x0, v0, x1, v1, h, r)
     # converged onto the boundary (to rounding of the boundary's size), not stopped at the clip
     hit = has & (r > 1.0) & (r < 1.0 + reach) & (jnp.abs(q - b) <= 1e-9 * (jnp.abs(b) + jnp.abs(x1 - x0)))
     return jnp.where(hit, r, jnp.inf)
+
+
+def _earliest(root, y0, f0, y1, f1, h, e, m):
+    """The smallest of ``root(x0, v0, x1, v1, bounds)`` over the three scalars ``(cap,)``."""
+    theta = jnp.full(h.shape, jnp.inf, h.dtype)
+    for (x0, v0, bounds), (x1, v1, _) in zip(_scalars(y0, f0, e, m), _scalars(y1, f1, e, m)):
+        theta = jnp.minimum(theta, root(x0, v0, x1, v1, bounds))
+    return theta
 
 
 def next_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON, reach: float = 0.5):
@@ -96,10 +110,8 @@ def next_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON, reach: float
     (its interpolant comes from the step that straddled the boundary); the retry's own interpolant comes from a step
     in one piece, and its continuation over the remaining gap lands much closer. The redo uses it after every
     sub-step in one piece, as a prediction of where the next one must stop."""
-    theta = jnp.full(h.shape, jnp.inf, h.dtype)
-    for (x0, v0, bounds), (x1, v1, _) in zip(_scalars(y0, f0, e, m), _scalars(y1, f1, e, m)):
-        theta = jnp.minimum(theta, _next_root(x0, v0, x1, v1, bounds, h, newton, reach))
-    return theta
+    return _earliest(lambda x0, v0, x1, v1, b: _next_root(x0, v0, x1, v1, b, h, newton, reach), y0, f0, y1, f1, h,
+                     e, m)
 
 
 def first_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON):
@@ -109,10 +121,7 @@ def first_crossing(y0, f0, y1, f1, h, e, m, *, newton: int = NEWTON):
     ``f1`` the field at the ends), ``inf`` where both ends lie in the same pieces (a boundary entered and left
     inside the step is not seen here). ``e``, ``m``: the lanes' transmission errors and coefficients
     (:class:`rattlejax._solver.driveline_members.Members`)."""
-    theta = jnp.full(h.shape, jnp.inf, h.dtype)
-    for (x0, v0, bounds), (x1, v1, _) in zip(_scalars(y0, f0, e, m), _scalars(y1, f1, e, m)):
-        theta = jnp.minimum(theta, _first_root(x0, v0, x1, v1, bounds, h, newton))
-    return theta
+    return _earliest(lambda x0, v0, x1, v1, b: _first_root(x0, v0, x1, v1, b, h, newton), y0, f0, y1, f1, h, e, m)
 
 
 __all__ = ["first_crossing", "next_crossing"]

@@ -292,8 +292,9 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
     def body(s):
         t, yy, hh, n, lim = s
         active = t < t_end
-        h_try = jnp.minimum(jnp.minimum(hh, t_end - t), lim - t)
-        limited = h_try < jnp.minimum(hh, t_end - t)
+        h_free = jnp.minimum(hh, t_end - t)
+        h_try = jnp.minimum(h_free, lim - t)
+        limited = h_try < h_free
         y_new, err, f0, f1 = _rk_rolled(yy, t, h_try, rhs, tab)
         sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
         en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
