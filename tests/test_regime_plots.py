@@ -44,3 +44,43 @@ def test_regime_map_figure_draws_the_impact_class_panel():
                                                "RMS dynamic force"]
     shown = np.asarray(axes[0].collections[0].get_array(), dtype=float).reshape(rm.impact_class.shape)
     np.testing.assert_array_equal(shown[rm.success], rm.impact_class[rm.success])
+
+
+def _panel_labels(ax):
+    return [t.get_text() for t in ax.figure.axes[-1].get_yticklabels()]
+
+
+def test_period_panel_names_each_period_that_occurs_and_blanks_failed_members():
+    from matplotlib.figure import Figure
+
+    rm = _regime_map()
+    period = np.array([[0, 1, 2, 1], [4, 4, 7, 1], [2, 0, 0, 4]])
+    rm = rj.RegimeMap(rm.x_param, rm.x_values, rm.y_param, rm.y_values, rm.impact_class, period, rm.rms_force,
+                      rm.impact_rate, rm.back_impact_rate, rm.success)
+    fig = Figure(figsize=(15, 4))
+    axes = fig.subplots(1, 3)
+    rj.plot_regime_map(rm, axes=axes)
+    # the failed member's period (7) is not offered on the colour bar
+    bar = fig.axes[4]  # colour bars follow the three panels: impact class, period, force
+    assert [t.get_text() for t in bar.get_yticklabels()] == ["aperiodic", "1", "2", "4"]
+    mesh = axes[1].collections[0]
+    shown = np.ma.masked_invalid(np.asarray(mesh.get_array(), dtype=float)).reshape(period.shape)
+    np.testing.assert_array_equal(shown.mask, ~rm.success)
+    # each member's colour is the one its tick names
+    names = np.array(["aperiodic", "1", "2", "4"])
+    label = {0: "aperiodic", 1: "1", 2: "2", 4: "4"}
+    for i, j in zip(*np.nonzero(rm.success)):
+        assert names[int(shown[i, j])] == label[int(period[i, j])]
+    rgba = mesh.cmap(mesh.norm(np.arange(4)))
+    assert len({tuple(c) for c in np.round(rgba, 6)}) == 4
+
+
+def test_period_panel_of_a_map_with_every_member_aperiodic_has_one_named_colour():
+    from matplotlib.figure import Figure
+
+    rm = _regime_map()
+    rm = rj.RegimeMap(rm.x_param, rm.x_values, rm.y_param, rm.y_values, rm.impact_class,
+                      np.zeros(rm.impact_class.shape), rm.rms_force, rm.impact_rate, rm.back_impact_rate, rm.success)
+    fig = Figure(figsize=(15, 4))
+    rj.plot_regime_map(rm, axes=fig.subplots(1, 3))
+    assert [t.get_text() for t in fig.axes[4].get_yticklabels()] == ["aperiodic"]

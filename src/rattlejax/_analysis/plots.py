@@ -155,8 +155,8 @@ def plot_impact_class(rm, ax=None, *, path=None, title: str = "impact class", xl
 
 
 def plot_regime_map(rm, path=None, axes=None):
-    """Three panels over the grid: impact class (:func:`plot_impact_class`), period (mesh periods; 0 = aperiodic), RMS dynamic force
-    (model units: ``P_N`` for Eq. 7, N for the drivelines). Log-spaced parameters get log axes. With ``path``
+    """Three panels over the grid: impact class (:func:`plot_impact_class`), period (mesh periods, one named colour
+    per period that occurs; 0 = aperiodic), RMS dynamic force (model units: ``P_N`` for Eq. 7, N for the drivelines). Log-spaced parameters get log axes. With ``path``
     the figure is drawn without pyplot (no backend is switched) and saved; ``axes``: three existing axes.
     Returns the figure."""
     if axes is not None:
@@ -172,18 +172,41 @@ def plot_regime_map(rm, path=None, axes=None):
         fig = Figure(figsize=(15, 4.2), constrained_layout=True)
         axes = fig.subplots(1, 3)
     plot_impact_class(rm, ax=axes[0])
-    for ax, data, title, cmap in (
-        (axes[1], rm.period, "period [mesh periods] (0 = aperiodic)", "tab20"),
-        (axes[2], rm.rms_force, "RMS dynamic force", "magma"),
-    ):
-        logs = _grid_logs(rm)
-        m = _cells(ax, rm.y_values, rm.x_values, np.where(rm.success, data, np.nan), **logs, cmap=cmap)
-        _grid_axes(ax, logs)
-        ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title=title)
-        fig.colorbar(m, ax=ax)
+    _period_panel(rm, axes[1])
+    logs = _grid_logs(rm)
+    m = _cells(axes[2], rm.y_values, rm.x_values, np.where(rm.success, rm.rms_force, np.nan), **logs, cmap="magma")
+    _grid_axes(axes[2], logs)
+    axes[2].set(xlabel=rm.y_param, ylabel=rm.x_param, title="RMS dynamic force")
+    fig.colorbar(m, ax=axes[2])
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig
+
+
+def _period_panel(rm, ax):
+    """The period panel of :func:`plot_regime_map`: one colour per period that occurs among the members that
+    succeeded, the colour bar naming each (0 as "aperiodic", light grey), failed members blank. A period is a whole number of
+    mesh periods, so a continuous colour scale would invent values between them, and a map on which every member
+    is aperiodic (all 0) would have a colour bar with no range."""
+    import matplotlib
+
+    period = np.asarray(rm.period)
+    ok = np.asarray(rm.success, dtype=bool)
+    values = np.unique(period[ok]).astype(int) if ok.any() else np.zeros(1, int)
+    index = np.where(ok, np.searchsorted(values, np.where(ok, period, values[0])), 0)
+    n = values.size
+    palette = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    colours = palette(np.arange(n) % palette.N)
+    colours[values == 0] = matplotlib.colors.to_rgba("lightgrey")  # no period: no hue
+    cmap = matplotlib.colors.ListedColormap(colours)
+    logs = _grid_logs(rm)
+    m = _cells(ax, rm.y_values, rm.x_values, np.where(ok, index, np.nan), **logs, cmap=cmap, vmin=-0.5,
+               vmax=n - 0.5)
+    _grid_axes(ax, logs)
+    ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title="period [mesh periods] (0 = aperiodic)")
+    bar = ax.figure.colorbar(m, ax=ax, ticks=np.arange(n))
+    bar.ax.set_yticklabels(["aperiodic" if v == 0 else str(v) for v in values])
+    return ax
 
 
 def cell_edges(values, log: bool) -> np.ndarray:
