@@ -75,9 +75,27 @@ def test_grazing_where_the_closed_form_amplitude_reaches_the_mean_load(branch):
 
 
 def test_branch_plot(branch, tmp_path):
+    import dataclasses
+
     ax = branch.plot(path=tmp_path / "branch.png")
     assert (tmp_path / "branch.png").stat().st_size > 5_000 and ax.get_xlabel() == "B1"
     assert "grazing-drive" in branch.summary()
+    # no diagram drawn, none named; the legend names what is drawn: stable points, unstable ones only if any
+    assert ax.get_title() == "Periodic branch in B1"
+    labels = ax.get_legend_handles_labels()[1]
+    assert ("branch, stable" in labels) == bool(branch.stable.any())
+    assert ("branch, unstable" in labels) == bool((~branch.stable).any())
+    assert "grazing-drive" in labels
+    # this branch ends before its stop (Newton fails past the graze, where the orbit starts to impact): its last
+    # point is marked with the reason; one that reached its stop is not marked, one that ended at a fold says so
+    assert branch.end.startswith("Newton failed") and "fold" not in branch.end
+    assert [lab for lab in labels if lab.startswith("branch ends")] == ["branch ends: Newton failed"]
+    full = dataclasses.replace(branch, end="reached stop").plot(path=tmp_path / "full.png")
+    assert not any(lab.startswith("branch ends") for lab in full.get_legend_handles_labels()[1])
+    folded = dataclasses.replace(branch, end=f"Newton failed beyond B1 = {branch.values[-1]:.6g} with step 0.001 "
+                                             "< min_step (a multiplier near +1: a fold)")
+    labels = folded.plot(path=tmp_path / "folded.png").get_legend_handles_labels()[1]
+    assert "branch ends: a fold (multiplier near +1)" in labels
 
 
 def test_multiple_shooting_jacobian_is_the_cyclic_block_system():

@@ -171,8 +171,10 @@ class Branch:
         return "\n".join(lines)
 
     def plot(self, ax=None, path=None, diagram=None, component: int = 0):
-        """The branch over a brute-force bifurcation diagram (Fig. 5 type): the orbit's Poincare samples once
-        per mesh period, solid where stable, open where unstable, with the bifurcation points marked.
+        """The branch, over a brute-force bifurcation diagram (Fig. 5 type) when one is given: the orbit's Poincare
+        samples once per mesh period, solid where stable, open where unstable, with the bifurcation points marked,
+        and, where the branch ended before ``stop`` (a fold, where the branch turns back, or a Newton failure), its
+        last point marked with the reason. The legend names only what is drawn.
 
         Args:
             diagram: a :class:`rattlejax.BifurcationDiagram` (or a tuple of them) drawn underneath, optional.
@@ -187,8 +189,10 @@ class Branch:
         x = np.repeat(self.values, n).reshape(-1, n)
         y = self.section[..., component]
         st = self.stable
-        ax.plot(x[st].ravel(), y[st].ravel(), "o", color="C2", ms=2.5, label="branch, stable")
-        ax.plot(x[~st].ravel(), y[~st].ravel(), "o", mfc="none", color="C1", ms=2.5, label="branch, unstable")
+        if st.any():
+            ax.plot(x[st].ravel(), y[st].ravel(), "o", color="C2", ms=2.5, label="branch, stable")
+        if (~st).any():
+            ax.plot(x[~st].ravel(), y[~st].ravel(), "o", mfc="none", color="C1", ms=2.5, label="branch, unstable")
         style = {"period-doubling": ("C3", "v"), "fold": ("C4", "s"), "neimark-sacker": ("C5", "D"),
                  "grazing-drive": ("k", "x"), "grazing-back": ("k", "+")}
         for kind, (c, mk) in style.items():
@@ -197,8 +201,14 @@ class Branch:
                 for b in pts:
                     ax.axvline(b.value, color=c, lw=0.8, ls=":")
                 ax.plot([b.value for b in pts], [b.y0[component] for b in pts], mk, color=c, ms=8, label=kind)
+        if self.end != "reached stop":
+            why = ("ends: a fold (multiplier near +1)" if "fold" in self.end
+                   else "ends: max_points" if self.end.startswith("max_points") else "ends: Newton failed")
+            ax.axvline(self.values[-1], color="0.3", lw=1.0, ls="--")
+            ax.plot(self.values[-1], self.y0[-1, component], ">", color="0.3", ms=8, label=f"branch {why}")
+        title = f"Periodic branch in {self.param}"
         ax.set(xlabel=self.param, ylabel=f"{self.state_names[component]} (Poincare, once per mesh period)",
-               title="Periodic branch over the bifurcation diagram")
+               title=title + (" over the bifurcation diagram" if diagram is not None else ""))
         ax.legend(fontsize=8, markerscale=1.5)
         if path is not None:
             ax.figure.savefig(path, dpi=110)
