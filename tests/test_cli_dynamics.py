@@ -30,6 +30,10 @@ def test_orbits_command_satisfies_liouville_and_closes(orbit_run):
     T = s["period"][0]
     assert np.prod(mu).real == pytest.approx(math.exp(-2 * ZETA * T), rel=1e-5)
     assert abs(s["identity_liouville_plus_2zeta"][0]) < 1e-7
+    # the summary says what liouville and the period are, and its numbers are what it says
+    assert s["units"]["period"].startswith("t*") and s["units"]["liouville"] == "1/t*"
+    assert s["liouville"][0] == pytest.approx(np.sum(np.log(np.abs(mu))) / T, rel=1e-9)
+    assert "1 + max |y0|" in s["notes"]["converged"]
     # the orbit closes under an independent, tighter integration (dopri8, 1e-12) over one period
     m = rj.GearRattle1DOF.paper_fig4(zeta=ZETA, pitch_errors=False)
     y0 = np.array(s["y0"][0])

@@ -95,11 +95,30 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
     conv = np.atleast_1d(orbit.converged)
     summary = {"command": "orbits", "mode": mode, "param": param,
                "values": None if values is None else values, "period": np.atleast_1d(orbit.period),
-               **_orbit_numbers(model, orbit, flanks), "files": files,
+               **_orbit_numbers(model, orbit, flanks), **_orbit_labels(model, kwargs["tol"]), "files": files,
                "failures": _failures(int((~conv).sum()), conv.size,
                                      ["Newton did not converge (no periodic orbit near the guess, or a solve failed)"])}
     _warn_if_no_rattle(summary, _no_rattle_count(np.atleast_1d(flanks.impact_class), conv), conv.size)
     return _finish(out, summary, data, label, started, settings, quick=quick)
+
+
+def _orbit_labels(model, tol: float) -> dict:
+    """The ``units`` and ``notes`` entries of an orbits summary: what its numbers are measured in and how the
+    less obvious ones are defined."""
+    time = model.time_unit
+    rate, length = f"1/{time}", "x_st" if model.is_dimensionless else "m"
+    units = {"period": f"{time} (model time)", "largest_floquet_exponent": rate, "liouville": rate,
+             "identity_liouville_plus_2zeta": rate, "drive_margin": length, "back_margin": length,
+             "residual": "the state's units (max over its components)", "spectral_radius": "1"}
+    notes = {"liouville": "sum of ln |mu| over the multipliers, divided by the period: the flow's mean divergence "
+                          "(Liouville's formula); -2 zeta for Eq. 7, where the damping always acts",
+             "largest_floquet_exponent": "max ln |mu| / period: > 0 unstable",
+             "converged": f"Newton's residual max |P(y0) - y0| <= tol (1 + max |y0|), tol = {tol:g}, and every "
+                          "solve succeeded",
+             "drive_margin": "max of the backlash coordinate d over the orbit: > 0, the drive flank is hit",
+             "back_margin": "max of (-eta - d) over the orbit (-backlash - d for the drivelines): > 0, the back "
+                            "flank is hit"}
+    return {"units": units, "notes": notes}
 
 
 def _orbit_numbers(model, orbit, flanks) -> dict:
@@ -251,7 +270,7 @@ def _run_branch(data, model, label, out, quick) -> dict:
                                  "multiplier": None if not np.isfinite(b.multiplier) else [b.multiplier.real,
                                                                                            b.multiplier.imag]}
                                 for b in branch.bifurcations],
-               "files": files, "failures": None}
+               **_orbit_labels(model, float(o.get("tol", 1e-8))), "files": files, "failures": None}
     ident = _liouville_identity(model, branch.liouville) if param != "zeta" else None
     if ident is not None:
         summary["identity_liouville_plus_2zeta"] = ident
