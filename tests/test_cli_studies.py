@@ -50,6 +50,22 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
                                     "sampler": "x_st (uniform: half-widths; gaussian: standard deviations)"}
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
+        import xarray as xr
+
+        # what ran, not the study as written (200 excitation periods): the dataset's running estimate ends there
+        ran = summary["ran"]
+        assert ran["duration_excitation_periods"] < summary["settings"]["lyapunov"]["duration"]
+        _, model, _ = load(None, "lyapunov_paper")  # the command's built-in study
+        with xr.open_dataset(out / "results.nc") as ds:
+            end = float(ds.time.values[-1])  # model time after the transient
+        assert end == pytest.approx(ran["duration_excitation_periods"] * float(model.excitation_period), rel=1e-9)
+        assert summary["units"]["exponents"] == "1/t*"
+    if command == "bifurcation":  # what ran: the dataset's values and samples
+        import xarray as xr
+
+        with xr.open_dataset(out / "results.nc") as ds:
+            assert summary["ran"]["n_values"] == ds.sizes[summary["param"]]
+            assert summary["ran"]["samples"] == ds.sizes["sample"]
 
 
 def test_lyapunov_map_quick_keeps_liouvilles_sum_in_every_member(tmp_path):

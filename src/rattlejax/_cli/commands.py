@@ -454,7 +454,9 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     success = np.concatenate([np.asarray(d.success) for d in diagrams])
     d0 = diagrams[0]
     summary = {"command": "bifurcation", "param": p, "mode": mode, "engine": d0.engine, "values": d0.values,
-               "period": d0.period,
+               "period": d0.period, "units": {"period": "mesh periods (0: no period found)"},
+               # what ran (settings holds the study as written; --quick keeps 4 values and cuts the counts)
+               "ran": {"n_values": int(values.size), "transient_cycles": transient_cycles, "samples": n_samples},
                "success": bool(np.all(success)), "files": files,
                "failures": _failures(int((~success).sum()), success.size, ["solver failed (step limit or non-finite)"])}
     if len(diagrams) == 2:
@@ -520,6 +522,10 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
     files = [_save_dataset(ds, out, data), "lyapunov.png"]
     ok = bool(res.success)
     summary = {"command": "lyapunov", "exponents": exps, "stderr": np.asarray(res.stderr), "sum": float(exps.sum()),
+               "units": {name: f"1/{model.time_unit}" for name in ("exponents", "stderr", "sum")},
+               # what ran (settings holds the study as written; --quick shortens the transient and the average)
+               "ran": {"transient_excitation_periods": transient, "duration_excitation_periods": duration,
+                       "interval_excitation_periods": interval},
                "success": ok, "files": files,
                "failures": _failures(0 if ok else 1, 1, ["an interval's solve failed or gave non-finite values"])}
     zeta = _liouville_zeta(model)
