@@ -157,6 +157,14 @@ def test_quick_says_which_time_span_it_replaced(capsys):
     # the study's own spans (not set on the command line) are cut without a word: --quick says it runs short
     _note_quick_spans(["parameters.zeta=0.01"], {"time": {"duration": 30.0}})
     assert capsys.readouterr().err == ""
+    # TOML's quoted key names the same span (as --set applies it): the note must not go silent
+    from rattlejax._cli.study import apply_overrides
+
+    items = ['time."duration"=30']
+    data = apply_overrides({"time": {}}, items)
+    assert data == {"time": {"duration": 30}}
+    _note_quick_spans(items, data)
+    assert "time.duration = 30 runs as 2" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("kwargs, needle", [

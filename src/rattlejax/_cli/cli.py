@@ -61,8 +61,10 @@ def _refuse_to_replace_a_full_run(out) -> None:
 def _note_quick_spans(overrides, data) -> None:
     """One stderr line when --quick cuts a time span the user set with --set (it would be silent otherwise)."""
     from .commands import QUICK_SPAN
+    from .study import _unquote
 
-    asked = {item.split("=", 1)[0].strip() for item in overrides}
+    # the key as apply_overrides reads it: time."duration" and time. duration set time.duration
+    asked = {".".join(_unquote(part.strip()) for part in item.split("=", 1)[0].split(".")) for item in overrides}
     cut = [f"{key} = {data['time'][key[5:]]:g} runs as {QUICK_SPAN:g}" for key in ("time.transient", "time.duration")
            if key in asked and float(data.get("time", {}).get(key[5:], 0.0)) > QUICK_SPAN]
     if cut:
