@@ -91,31 +91,33 @@ def clutch_design(out: Path, quick: bool) -> dict:
         t = time.perf_counter()
         sw = rj.sensitivity_sweep(m, path, values, objective=obj)
         res[path] = {"values": values.tolist(), "intensity": sw.intensity.tolist(), "gradient": sw.gradient.tolist(),
-                     "ok": sw.ok.tolist(), "wall_s": time.perf_counter() - t}
+                     "ok": sw.ok.tolist(), "slope_agrees": sw.slope_check()["point_agrees"].tolist(),
+                     "wall_s": time.perf_counter() - t}
     plot_clutch_design(res, out / "clutch_design.png")
     return res
 
 
 def plot_clutch_design(res: dict, path: Path):
-    """R against each clutch parameter, the AD gradient as a short tangent where it is plausible; where the
-    tangent would leave the plot (|dR/dp| times a tenth of the spacing > the range of R) the response is
-    aperiodic and the gradient has diverged: marked with a cross instead."""
+    """R against each clutch parameter, the AD gradient as a short tangent where the curve bears it out
+    (``SensitivitySweep.slope_check``: the trapezoid of the gradients against the differences of R, within a
+    factor of about 2); elsewhere a cross: an ill-conditioned gradient (aperiodic response, or a rough R at the
+    sweep's scale) or a curve the sweep does not resolve."""
     fig, axes = plt.subplots(1, len(res), figsize=(16, 4.5), constrained_layout=True)
     for ax, (name, r) in zip(axes, res.items()):
         v, R, g = (np.asarray(r[k], dtype=float) for k in ("values", "intensity", "gradient"))
+        agrees = rj.SensitivitySweep(name, v, R, g, np.asarray(r["ok"], bool)).slope_check()["point_agrees"]
         ax.plot(v, R, "o-", label="R (rattle intensity)")
-        spread = R.max() - R.min()
-        diverged = []
-        for x, y, d in zip(v, R, g):
+        rejected = []
+        for x, y, d, good in zip(v, R, g, agrees):
             step = 0.15 * (np.min(np.diff(v)) if name != "clutch.c1" else x)
-            if abs(d) * step < spread:
+            if good:
                 ax.plot([x - step, x + step], [y - d * step, y + d * step], "r-", lw=1.5)
             else:
                 ax.plot(x, y, "kx", ms=9)
-                diverged.append(abs(d))
-        ax.plot([], [], "r-", label="AD gradient dR/dp (tangent)")
-        if diverged:
-            ax.plot([], [], "kx", label=f"AD gradient diverged (|dR/dp| up to {max(diverged):.0e}): aperiodic")
+                rejected.append(abs(d))
+        ax.plot([], [], "r-", label="AD gradient dR/dp (tangent), borne out by the curve")
+        if rejected:
+            ax.plot([], [], "kx", label=f"AD gradient not borne out by the curve (|dR/dp| up to {max(rejected):.0e})")
         if name == "clutch.c1":
             ax.set_xscale("log")
         ax.set(xlabel=f"{name} [{UNITS[name]}]", ylabel="R = RMS alternating mesh force [N]",

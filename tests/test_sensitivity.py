@@ -90,6 +90,41 @@ def test_sweep_gradient_matches_slope_of_the_curve():
     mid = 0.5 * (sw.gradient[0] + sw.gradient[1])
     np.testing.assert_allclose(mid, slope, rtol=1e-3)
     assert list(sw.to_dataset().dims) == ["clutch.k1"]
+    assert np.all(sw.slope_check()["agree"]) and np.all(sw.to_dataset().slope_agrees)
+
+
+def test_slope_check_flags_a_gradient_the_curve_does_not_bear_out():
+    # R = v^3: the trapezoid of R' = 3 v^2 over [a, b] misses R(b) - R(a) by (b - a)^3 / 2 exactly
+    v = np.array([1.0, 0.5, 2.0, 1.5, 2.5])  # any order: checked along the sorted values
+    ok = np.ones(5, bool)
+    sw = rj.SensitivitySweep("x", v, v**3, 3 * v**2, ok)
+    c = sw.slope_check()
+    np.testing.assert_allclose(c["low"], [0.5, 1.0, 1.5, 2.0])
+    np.testing.assert_allclose(c["integral"] - c["difference"], 0.5**3 / 2)
+    # relative misses 0.0625 / 0.875 = 7 % (first interval) down to 0.0625 / 7.625 = 0.8 % (last)
+    assert np.all(c["agree"]) and not sw.slope_check(rtol=0.05)["agree"][0]
+    # a chaotic-looking gradient at v = 2 (1e20): both of its intervals disagree, its neighbours keep their other
+    bad = sw.gradient.copy()
+    bad[2] = 1e20
+    c = rj.SensitivitySweep("x", v, v**3, bad, ok).slope_check()
+    np.testing.assert_array_equal(c["agree"], [True, True, False, False])
+    np.testing.assert_array_equal(c["point_agrees"], [True, True, False, True, False])
+    # a failed member is left out: the interval bridges it, and the member itself is not said to agree
+    ok[2] = False
+    c = rj.SensitivitySweep("x", v, v**3, bad, ok).slope_check()
+    np.testing.assert_allclose(c["low"], [0.5, 1.0, 1.5])
+    assert not c["point_agrees"][2]
+    with pytest.raises(ValueError, match="rtol"):
+        sw.slope_check(rtol=0.0)
+    # the figure: the 1e20 gradient is a red cross clipped to an axis scaled by the others, not a flattened plot
+    from matplotlib.figure import Figure
+
+    ax = Figure().subplots()
+    rj.plot_sensitivity_sweep(rj.SensitivitySweep("x", v, v**3, bad, np.ones(5, bool)), ax=ax)
+    ax2 = ax.figure.axes[1]
+    assert ax2.get_ylim()[1] < 100
+    crosses = [line for line in ax2.get_lines() if line.get_label().startswith("gradient (AD) not borne out")]
+    assert len(crosses) == 1 and crosses[0].get_ydata().size == 2  # v = 2 and v = 2.5 (its one interval is bad)
 
 
 def test_the_text_flags_a_gradient_that_disagrees_with_its_differences():

@@ -264,22 +264,41 @@ def plot_exponent_map(largest, success, eta, zeta, path=None, ax=None, *, row_la
 
 
 def plot_sensitivity_curve(param: str, values, intensity, gradient, ok, ax=None, unit: str = "",
-                           force_unit: str = ""):
+                           force_unit: str = "", trusted=None):
     """Rattle intensity (left axis) and its AD gradient (right axis) against the swept parameter ``param``
     (arrays of shape ``(n,)``; members with ``ok`` False are left out), with ``np.gradient`` of the intensity
     curve as a visual cross-check; ``unit``: the parameter's, ``force_unit``: the intensity's (``N``, ``P_N``).
-    Returns the left axes (the gradient's twin axes share its figure)."""
+    ``trusted`` (bool ``(n,)``, e.g. :meth:`rattlejax.SensitivitySweep.slope_check`'s ``point_agrees``): the
+    gradients that the curve bears out; the others are drawn as red crosses, clipped to the gradient axis, whose
+    range is set by the trusted ones and the curve's slope (an ill-conditioned gradient of 1e10 would otherwise
+    flatten every other point to zero). Returns the left axes (the gradient's twin axes share its figure)."""
     ok = np.asarray(ok, dtype=bool)
-    x, y, g = np.asarray(values)[ok], np.asarray(intensity)[ok], np.asarray(gradient)[ok]
+    trust = ok if trusted is None else ok & np.asarray(trusted, dtype=bool)
+    x, y, g, t = np.asarray(values)[ok], np.asarray(intensity)[ok], np.asarray(gradient)[ok], trust[ok]
+    order = np.argsort(x, kind="stable")
+    x, y, g, t = x[order], y[order], g[order], t[order]
     ax = _axes(ax, (6.4, 3.8))
     ax.plot(x, y, "o-", color="C0", label="rattle intensity")
     ax.set_xlabel(f"{param} {unit}".strip())
     fu = f" [{force_unit}]" if force_unit else ""
     ax.set_ylabel(f"rattle intensity (RMS alternating mesh force){fu}", color="C0")
     ax2 = ax.twinx()
-    ax2.plot(x, g, "s--", color="C1", label="gradient (AD)")
+    if t.any():
+        ax2.plot(x[t], g[t], "s--", color="C1", label="gradient (AD)")
+    shown = [g[t]]
     if ok.sum() > 2:
-        ax2.plot(x, np.gradient(y, x), ":", color="C2", label="np.gradient of the curve")
+        slope = np.gradient(y, x)
+        ax2.plot(x, slope, ":", color="C2", label="np.gradient of the curve")
+        shown.append(slope)
+    if not t.all():
+        finite = np.concatenate(shown)
+        finite = finite[np.isfinite(finite)]
+        lo, hi = (finite.min(), finite.max()) if finite.size else (-1.0, 1.0)
+        pad = 0.08 * (hi - lo) if hi > lo else 0.5 * max(abs(hi), 1.0)
+        lo, hi = lo - pad, hi + pad
+        ax2.set_ylim(lo, hi)
+        ax2.plot(x[~t], np.clip(np.nan_to_num(g[~t], nan=hi), lo, hi), "x", color="C3", ms=8, mew=2,
+                 label=f"gradient (AD) not borne out by the curve ({int((~t).sum())}; clipped)")
     per = f" [{force_unit} per {unit}]" if force_unit and unit else ""
     ax2.set_ylabel(f"d intensity / d {param}{per}", color="C1")
     # one legend for both axes (the intensity's line is on the left one)

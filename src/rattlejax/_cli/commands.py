@@ -657,7 +657,16 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
         ds.attrs.update(transient_excitation_periods=tr, duration_excitation_periods=du, rtol=settings.rtol,
                         atol=settings.atol, quick=int(bool(quick)), intensity_units=force)
         files += [_save_dataset(ds, out, data, "sensitivity_sweep"), "sensitivity_sweep.png"]
-        summary["sweep"] = {"param": sw.param, "values": sw.values, "intensity": sw.intensity, "gradient": sw.gradient}
+        slope = sw.slope_check()
+        summary["sweep"] = {"param": sw.param, "values": sw.values, "intensity": sw.intensity, "gradient": sw.gradient,
+                            "ok": sw.ok, "slope_agrees": slope["point_agrees"]}
+        if np.any(sw.ok & ~slope["point_agrees"]):
+            bad = sw.values[sw.ok & ~slope["point_agrees"]]
+            summary["sweep"]["check"] = (
+                f"at {sw.param} = {', '.join(f'{b:.6g}' for b in bad)} the gradient disagrees with the intensity "
+                f"curve (trapezoid of the gradient against the intensity difference, SensitivitySweep.slope_check): "
+                f"an ill-conditioned gradient (chaos) or a curve the sweep does not resolve; refine the sweep there")
+            print(f"rattlejax: sensitivity sweep: {summary['sweep']['check']}", file=sys.stderr)
     if dparams:
         opt = minimise_rattle(model, dparams, bounds, objective=objective, mode=mode,
                               max_iterations=2 if quick else int(se.get("max_iterations", 30)))

@@ -299,10 +299,18 @@ def sensitivity(
     return Sensitivity(params, values, np.asarray(value), np.asarray(grad), fd, ok, mode, fd_step)
 
 
+#: :meth:`SensitivitySweep.slope_check`'s default tolerance, a factor of about 2: the trapezoid over a coarse sweep
+#: of a curved intensity misses by tens of percent (28 % between clutch.c1 = 0.077 and 0.114 on the built-in
+#: clutch_sensitivity study's sweep), an ill-conditioned gradient by orders of magnitude (1e6 and 1e10 on the same
+#: sweep, where central differences give 16; 2026-12-25)
+SLOPE_RTOL = 0.5
+
+
 @dataclasses.dataclass(frozen=True)
 class SensitivitySweep:
     """Rattle intensity and its gradient along one parameter: ``values`` ``(n,)``, ``intensity`` ``(n,)``,
-    ``gradient`` ``(n,)``, ``ok`` ``(n,)``."""
+    ``gradient`` ``(n,)``, ``ok`` ``(n,)`` (the solves succeeded; whether the gradients agree with the curve is
+    :meth:`slope_check`)."""
 
     param: str
     values: np.ndarray
@@ -310,13 +318,53 @@ class SensitivitySweep:
     gradient: np.ndarray
     ok: np.ndarray
 
+    def slope_check(self, rtol: float | None = None) -> dict[str, np.ndarray]:
+        """Whether the gradients agree with the intensity curve they differentiate. ``ok`` only says that the
+        solves succeeded; in a chaotic regime the AD gradient of a time average grows like ``exp(lambda T)`` and
+        means nothing, yet every solve succeeds.
+
+        Method: over each interval between neighbouring swept values (sorted; the members with ``ok``), the
+        trapezoid integral of the gradient, ``(g_k + g_k+1) (v_k+1 - v_k) / 2``, against the difference of the
+        intensities ``R_k+1 - R_k``: equal up to the trapezoid error, ``h^3 / 12`` times the third derivative of
+        ``R`` (the fundamental theorem of calculus, nothing of ours). An interval agrees when ``|integral -
+        difference| <= rtol max(|difference|, |integral|, 1e-3 max |R|)`` (the floor: changes below 0.1 % of the
+        intensity are noise); a point agrees when an interval next to it does. A disagreement means an
+        ill-conditioned gradient or a curve the sweep does not resolve (a regime change between two values):
+        refine the sweep there before trusting either.
+
+        Args:
+            rtol: the relative tolerance (default ``SLOPE_RTOL`` = 0.5: a coarse sweep's trapezoid misses by tens
+                of percent, an ill-conditioned gradient by orders of magnitude).
+
+        Returns:
+            ``low``, ``high`` (the intervals' ends), ``difference``, ``integral``, ``agree`` (each ``(m,)``, ``m``
+            the intervals between ok members), and ``point_agrees`` ``(n,)`` in the sweep's order (False where
+            ``ok`` is False or no interval touches the point).
+        """
+        if rtol is None:
+            rtol = SLOPE_RTOL
+        check_positive("rtol", rtol)
+        ok = np.asarray(self.ok, dtype=bool)
+        idx = np.flatnonzero(ok)[np.argsort(np.asarray(self.values)[ok], kind="stable")]
+        v, r, g = (np.asarray(a, dtype=float)[idx] for a in (self.values, self.intensity, self.gradient))
+        diff, integral = np.diff(r), 0.5 * (g[1:] + g[:-1]) * np.diff(v)
+        floor = 1e-3 * np.max(np.abs(r)) if r.size else 0.0
+        with np.errstate(invalid="ignore", over="ignore"):
+            agree = np.abs(integral - diff) <= rtol * np.maximum(np.maximum(np.abs(diff), np.abs(integral)), floor)
+        point = np.zeros(ok.shape, bool)
+        point[idx[:-1]] |= agree
+        point[idx[1:]] |= agree
+        return {"low": v[:-1], "high": v[1:], "difference": diff, "integral": integral, "agree": agree,
+                "point_agrees": point}
+
     def to_dataset(self):
-        """``xarray.Dataset`` with dimension ``param``."""
+        """``xarray.Dataset`` with dimension ``param``; ``slope_agrees``: :meth:`slope_check`'s ``point_agrees``."""
         import xarray as xr
 
         dim = self.param
         return xr.Dataset({"rattle_intensity": (dim, self.intensity), "gradient": (dim, self.gradient),
-                           "ok": (dim, self.ok)}, coords={dim: self.values})
+                           "ok": (dim, self.ok), "slope_agrees": (dim, self.slope_check()["point_agrees"])},
+                          coords={dim: self.values})
 
 
 def sensitivity_sweep(model, param: str, values, *, objective: RattleObjective | None = None,
@@ -339,6 +387,7 @@ def sensitivity_sweep(model, param: str, values, *, objective: RattleObjective |
 
 def plot_sensitivity_sweep(sweep: SensitivitySweep, ax=None, unit: str = "", force_unit: str = ""):
     """Rattle intensity (left axis) and its gradient (right axis) against the swept parameter: the figure is
-    drawn by :func:`rattlejax.plot_sensitivity_curve` (returns the left axes)."""
+    drawn by :func:`rattlejax.plot_sensitivity_curve`, with the gradients that :meth:`SensitivitySweep.slope_check`
+    does not bear out marked as red crosses (returns the left axes)."""
     return plot_sensitivity_curve(sweep.param, sweep.values, sweep.intensity, sweep.gradient, sweep.ok, ax=ax,
-                                  unit=unit, force_unit=force_unit)
+                                  unit=unit, force_unit=force_unit, trusted=sweep.slope_check()["point_agrees"])
