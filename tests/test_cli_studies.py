@@ -272,3 +272,18 @@ def test_sweep_figure_cells_are_centred_on_the_grid_values():
     edges = _cell_edges(np.array([0.05, 0.5, 5.0]), True)
     np.testing.assert_allclose(np.sqrt(edges[:-1] * edges[1:]), [0.05, 0.5, 5.0], rtol=1e-12)
     np.testing.assert_allclose(_cell_edges(np.array([1.0, 2.0, 4.0]), False), [0.5, 1.5, 3.0, 5.0])
+
+
+def test_simulate_on_a_driveline_shows_the_spectrum_of_the_mesh_deflection(tmp_path):
+    """A driveline's state 0 is the clutch angle (rad); the spectrum ``simulate`` shows and lists is of the mesh
+    deflection (m), so no line can be larger than the deflection's own excursion about its mean."""
+    import xarray as xr
+
+    out = tmp_path / "dl"
+    assert main(["simulate", "driveline_default", "--quick", "--no-progress", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["spectrum_of"] == "mesh deflection" and s["units"]["peak_amplitude"] == "m"
+    with xr.open_dataset(out / "results.nc") as ds:
+        d = np.asarray(ds.mesh_deflection)
+    assert s["peaks"] and max(p["amplitude"] for p in s["peaks"]) <= np.max(np.abs(d - d.mean()))
+    assert s["units"]["dynamic_load_factor"].startswith("N")

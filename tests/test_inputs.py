@@ -99,6 +99,15 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(command, override, nee
     assert not out.exists()
 
 
+def test_reproduce_help_offers_only_what_reproduce_takes(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--help"])
+    text = capsys.readouterr().out
+    assert exc.value.code == 0 and "--no-progress" in text and "--quick" in text
+    usage, options = text.split("\n\n")[0], text.split("options:")[1]
+    assert "--set" not in usage + options and "study" not in usage and "Default study" not in text
+
+
 def test_out_that_is_a_file_or_lies_under_one_is_refused(tmp_path, capsys):
     f = tmp_path / "a_file"
     f.write_text("keep me")

@@ -63,7 +63,8 @@ def solution_metrics(sol: Solution, steady_from: float | None = None, *, warn: b
     ``fraction_contact``, ``rattles`` (at least one impact), RMS of the alternating mesh force
     (``rms_dynamic_force``) and of its two parts (``rms_elastic_force``: the tooth/impact force;
     ``rms_damping_force``: the mesh damper), ``elastic_share = e^2 / (e^2 + d^2)`` of those two RMS values, and the
-    dynamic load factor (Eq. 7 units). Members or samples that failed (non-finite) give NaN metrics, never
+    dynamic load factor ``max |F|`` (a factor for Eq. 7 only, whose forces are in units of the nominal load; in N
+    for Eq. 6 and the drivelines, which have no nominal load to divide by: there it is the peak mesh force). Members or samples that failed (non-finite) give NaN metrics, never
     numbers computed over NaN samples.
 
     Warns (:class:`NoRattleWarning`) when a successful member has no impact in the window, unless ``warn=False``.

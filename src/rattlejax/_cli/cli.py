@@ -80,7 +80,7 @@ def _run_study(args) -> int:
     if args.command == "reproduce":
         if args.study is not None or args.set:
             raise StudyError("reproduce takes no study file and no --set (it runs the paper's fixed cases); "
-                             "allowed: --out, --quick")
+                             "allowed: --out, --quick, --no-progress")
         data, model, label = {}, None, "the paper's figures"
     else:
         data, model, label = load(args.study, default, args.set)
@@ -172,12 +172,18 @@ def build_parser() -> argparse.ArgumentParser:
     from .commands import COMMANDS
 
     for name, text in helps.items():
-        p = sub.add_parser(name, help=text, description=f"{text}. Default study: {COMMANDS[name][1]}.",
+        fixed = name == "reproduce"  # the paper's fixed cases: no study to name or override
+        p = sub.add_parser(name, help=text,
+                           description=f"{text}." + (" It runs fixed cases: no study file, no --set." if fixed
+                                                     else f" Default study: {COMMANDS[name][1]}."),
                            epilog=f"example:\n  {EXAMPLES[name]}", formatter_class=argparse.RawDescriptionHelpFormatter)
+        # reproduce parses them too (hidden) so that it can say in one line why it refuses them
         p.add_argument("study", nargs="?", default=None,
-                       help="a TOML study file or a built-in study name (rattlejax studies lists them)")
+                       help=argparse.SUPPRESS if fixed else
+                       "a TOML study file or a built-in study name (rattlejax studies lists them)")
         p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                       help="override a study entry (value read as TOML), repeatable: --set parameters.zeta=0.01")
+                       help=argparse.SUPPRESS if fixed else
+                       "override a study entry (value read as TOML), repeatable: --set parameters.zeta=0.01")
         p.add_argument("--out", default=None, help="output folder (default: [output] folder or rattlejax-<command>)")
         p.add_argument("--quick", action="store_true", help="a small version (short spans, few members) for a check")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -244,31 +244,48 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
                     attrs={"study": label, "solver": json.dumps(settings.asdict()), "success": int(ok)})
     files = [_save_dataset(ds, out, data)]
     peaks = []
+    eq7 = model.is_dimensionless
+    signal, signal_name = _spectrum_signal(model, ys, defl)
+    length = "x_st" if eq7 else "m"
     if ok:  # metrics and spectrum of a failed solve would be computed over NaN samples: left out (null)
         from .._analysis.impacts import IMPACT_CLASSES
 
-        f, a = amplitude_spectrum(ys[:, 0], ts[1] - ts[0], window="hann")
+        f, a = amplitude_spectrum(signal, ts[1] - ts[0], window="hann")
         peaks = find_peaks(f, a, lines=reference_lines(model), n=6)
         metrics = {k: float(v) for k, v in solution_metrics(sol, warn=False).items()}
         metrics["impact_class"] = IMPACT_CLASSES[int(metrics["impact_class"])]
-        files.append(_plot_simulate(sol, f, a, peaks, model, out))
+        files.append(_plot_simulate(sol, f, a, peaks, model, out, f"amplitude of {signal_name} [{length}]"))
     else:
         metrics = None
-    eq7 = model.is_dimensionless
     rate, force = ("1/t*", "P_N") if eq7 else ("1/s", "N")
     # impact_energy_rate: sum of v^2 / 2 over the impacts per unit time (per unit mass)
     units = {"impact_rate": rate, "back_impact_rate": rate, "impact_energy_rate": "x_st^2/t*^3" if eq7 else "m^2/s^3",
              "rms_dynamic_force": force, "rms_elastic_force": force, "rms_damping_force": force,
-             "peak_frequency": "f* (cycles per t*)" if eq7 else "Hz"}
+             "peak_frequency": "f* (cycles per t*)" if eq7 else "Hz", "peak_amplitude": length,
+             "dynamic_load_factor": "1 (max |F| / nominal load)" if eq7 else "N (max |F|: no nominal load)"}
     summary = {"command": "simulate", "success": ok, "num_steps": int(sol.num_steps), "metrics": metrics,
-               "units": units, "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label)
-                                         for p in peaks],
+               "units": units, "spectrum_of": signal_name,
+               "notes": {"impact_rate": "re-contacts on either flank (drive + back) per unit time",
+                         "back_impact_rate": "back-flank re-contacts per unit time",
+                         "fraction_contact": "fraction of the window's samples with a flank in contact"},
+               "peaks": [dict(frequency=p.frequency, amplitude=p.amplitude, label=p.label) for p in peaks],
                "files": files, "failures": _failures(0 if ok else 1, 1, [m.split(": ", 1)[-1] for m in sol.messages()])}
     _warn_if_no_rattle(summary, None if metrics is None else int(not metrics["rattles"]), 1)
     return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
-def _plot_simulate(sol, f, a, peaks, model, out) -> str:
+def _spectrum_signal(model, ys, deflection) -> tuple[np.ndarray, str]:
+    """The signal whose spectrum ``simulate`` shows, and its name: the relative coordinate of the single-DOF gear
+    (Eq. 6/7, state 0, the paper's spectra), the mesh deflection of a driveline (whose state 0 is the clutch
+    angle)."""
+    from .._models.gear_base import _AbstractGear
+
+    if isinstance(model, _AbstractGear):
+        return ys[:, 0], model.state_names[0]
+    return deflection, "mesh deflection"
+
+
+def _plot_simulate(sol, f, a, peaks, model, out, ylabel: str) -> str:
     from .._analysis.plots import _figure
 
     from .._analysis.plots import plot_spectrum, plot_time_history
@@ -276,7 +293,8 @@ def _plot_simulate(sol, f, a, peaks, model, out) -> str:
     fig, axes = _figure(3, 1, figsize=(10, 9))
     plot_time_history(sol, ax=axes[0], quantity="deflection")
     plot_time_history(sol, ax=axes[1], quantity="force")
-    plot_spectrum(f, a, peaks, ax=axes[2], model=model, fmax=3.0 / float(model.mesh_period))  # up to 3x mesh
+    plot_spectrum(f, a, peaks, ax=axes[2], model=model, fmax=3.0 / float(model.mesh_period),  # up to 3x mesh
+                  ylabel=ylabel)
     fig.savefig(out / "simulate.png", dpi=100)
     return "simulate.png"
 

@@ -149,7 +149,10 @@ class MonteCarloReport:
         """JSON-ready summary: settings, counts, :meth:`estimates` and the quantities' ``units``."""
         return {"members": self.n, "failed": self.failed, "level": self.level,
                 "sampler": dataclasses.asdict(self.sampler), **self.info, "estimates": self.estimates(),
-                "units": self.units}
+                "units": self.units,
+                "notes": {"impact_rate": "drive-flank impacts (contact re-established) per mesh cycle; not the "
+                                         "impact_rate of rattlejax simulate and solution_metrics (both flanks per "
+                                         "unit time)"}}
 
     def __str__(self) -> str:
         est = self.estimates()
