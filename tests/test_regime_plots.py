@@ -84,3 +84,17 @@ def test_period_panel_of_a_map_with_every_member_aperiodic_has_one_named_colour(
     fig = Figure(figsize=(15, 4))
     rj.plot_regime_map(rm, axes=fig.subplots(1, 3))
     assert [t.get_text() for t in fig.axes[4].get_yticklabels()] == ["aperiodic"]
+
+
+def test_grid_axes_log_for_a_grid_even_in_log_and_no_cells_at_negative_values():
+    from rattlejax._analysis.plots import _log_spaced, cell_edges
+
+    # the reproduce regime map's zeta grid: not geometric, but far more even in log (spacings 2.3, 1.1, 1.2) than
+    # in zeta (0.009, 0.02, 0.07), over a factor of 100
+    assert _log_spaced([1e-3, 1e-2, 3e-2, 1e-1]) and _log_spaced(np.geomspace(1.0, 2.0, 5))
+    # evenly spaced values stay linear, whatever their span; as do uneven ones that are more even than their logs
+    assert not _log_spaced(np.linspace(2.0, 24.0, 12)) and not _log_spaced([2.0, 14.0, 24.0])
+    assert not _log_spaced([0.0, 1.0, 10.0]) and not _log_spaced([1.0, 10.0])
+    # the first cell of a backlash grid [2, 14, 24] would reach -4 if mirrored: it starts at 0
+    np.testing.assert_allclose(cell_edges(np.array([2.0, 14.0, 24.0]), False), [0.0, 8.0, 19.0, 29.0])
+    np.testing.assert_allclose(cell_edges(np.array([-2.0, 2.0]), False), [-4.0, 0.0, 4.0])  # negatives kept

@@ -98,11 +98,15 @@ def plot_bifurcation(*diagrams, ax=None, component: int = 0, label: str = "z (Po
 
 
 def _log_spaced(values) -> bool:
+    """Whether sorted grid ``values`` read better on a log axis: positive, at least three, and more evenly spaced
+    in ``log v`` than in ``v`` (a geometric grid; or one like 1e-3, 1e-2, 3e-2, 1e-1, which a linear axis squeezes
+    into its first cells) over more than a factor of 10 unless exactly geometric."""
     v = np.asarray(values, dtype=float)
-    if v.size < 3 or np.any(v <= 0):
+    if v.size < 3 or np.any(v <= 0) or np.any(np.diff(v) <= 0):
         return False
-    r = v[1:] / v[:-1]
-    return bool(np.allclose(r, r[0], rtol=1e-6) and abs(r[0] - 1) > 1e-6 and not np.allclose(np.diff(v), v[1] - v[0]))
+    cv = lambda d: float(np.std(d) / np.mean(d))  # noqa: E731  (spread of the spacings)
+    lin, log = cv(np.diff(v)), cv(np.diff(np.log(v)))
+    return bool(log < lin and (v[-1] / v[0] > 10.0 or log < 1e-6))
 
 
 def _grid_logs(rm) -> dict:
@@ -154,11 +158,11 @@ def plot_impact_class(rm, ax=None, *, path=None, title: str = "impact class", xl
     return ax
 
 
-def plot_regime_map(rm, path=None, axes=None):
+def plot_regime_map(rm, path=None, axes=None, force_unit: str = ""):
     """Three panels over the grid: impact class (:func:`plot_impact_class`), period (mesh periods, one named colour
     per period that occurs; 0 = aperiodic), RMS dynamic force (model units: ``P_N`` for Eq. 7, N for the drivelines). Log-spaced parameters get log axes. With ``path``
-    the figure is drawn without pyplot (no backend is switched) and saved; ``axes``: three existing axes.
-    Returns the figure."""
+    the figure is drawn without pyplot (no backend is switched) and saved; ``axes``: three existing axes;
+    ``force_unit`` names the force's unit on its colour bar. Returns the figure."""
     if axes is not None:
         axes = np.asarray(axes).reshape(3)
         fig = axes[0].figure
@@ -177,7 +181,7 @@ def plot_regime_map(rm, path=None, axes=None):
     m = _cells(axes[2], rm.y_values, rm.x_values, np.where(rm.success, rm.rms_force, np.nan), **logs, cmap="magma")
     _grid_axes(axes[2], logs)
     axes[2].set(xlabel=rm.y_param, ylabel=rm.x_param, title="RMS dynamic force")
-    fig.colorbar(m, ax=axes[2])
+    fig.colorbar(m, ax=axes[2], label=f"RMS dynamic force [{force_unit}]" if force_unit else None)
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig
@@ -211,13 +215,17 @@ def _period_panel(rm, ax):
 
 def cell_edges(values, log: bool) -> np.ndarray:
     """Edges ``(n + 1,)`` of the cells centred on the sorted grid ``values`` ``(n,)``: midpoints between neighbours
-    (geometric where ``log``), the outer ones mirrored; a single value gets a cell of +-10 % (+-0.5 at zero)."""
+    (geometric where ``log``), the outer ones mirrored; a single value gets a cell of +-10 % (+-0.5 at zero). On a
+    linear axis a grid of non-negative values (backlash, damping) keeps its first cell at or above 0, so that no
+    cell is drawn at negative values the grid does not hold."""
     values = np.asarray(values, dtype=float)
     v = np.log(values) if log else values
     if v.size == 1:
         return values * np.array([0.9, 1.1]) if log or values[0] != 0 else np.array([-0.5, 0.5])
     mid = 0.5 * (v[1:] + v[:-1])
     edges = np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+    if not log and values[0] >= 0:
+        edges[0] = max(edges[0], 0.0)
     return np.exp(edges) if log else edges
 
 

@@ -171,7 +171,7 @@ def reproduce(folder, quick: bool = False) -> dict:
                        n_cycles=48)
     out["regime_map"] = {"eta": rm.x_values.tolist(), "zeta": rm.y_values.tolist(), "impact_class": rm.impact_class.tolist(),
                          "period": rm.period.tolist(), "rms_force": rm.rms_force.tolist(), "wall_s": time.perf_counter() - t}
-    plot_regime_map(rm, path=DOCS / "paper_regime_map.png")
+    plot_regime_map(rm, path=DOCS / "paper_regime_map.png", force_unit="P_N")
     (DOCS / "paper_analysis.json").write_text(json.dumps(out, indent=1))
     out["files"] = ["driveline_fig2.png", "paper_fig4_spectra.png", "paper_fig3_versions.png", "paper_fig5_bifurcation.png",
                     "paper_regime_map.png", "paper_analysis.json"]
