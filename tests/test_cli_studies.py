@@ -241,6 +241,19 @@ def test_unknown_study_file_and_studies_listing(capsys):
     assert "grade = 6" in capsys.readouterr().out
     assert main(["studies", "--paths", "driveline3dof"]) == 0
     assert "clutch.k1" in capsys.readouterr().out.split()
+    # every settable path of every model type is listed with its default and a unit (a new parameter needs one)
+    from rattlejax._paths import scalar_paths
+
+    for kind in ("gear1dof", "driveline3dof", "driveline4dof"):
+        assert main(["studies", "--paths", kind]) == 0
+        rows = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()[1:]}
+        model = load(None, {"gear1dof": "paper_fig4", "driveline3dof": "driveline_default",
+                            "driveline4dof": "driveline_default"}[kind], [f'model.type="{kind}"'])[1]
+        assert set(rows) == set(scalar_paths(model)), kind
+        for path, (default, *unit) in rows.items():
+            assert unit, f"{kind} {path} has no unit"
+        assert rows["engine.speed" if kind != "gear1dof" else "eta"][1].startswith("rad/s" if kind != "gear1dof"
+                                                                                   else "x_st")
 
 
 def test_every_builtin_study_validates():

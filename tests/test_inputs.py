@@ -99,6 +99,17 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(command, override, nee
     assert not out.exists()
 
 
+def test_an_engine_speed_that_looks_like_rpm_gets_a_note(capsys):
+    from rattlejax._cli.cli import _note_engine_speed
+
+    _note_engine_speed({"parameters": {"engine.speed": 800.0}})
+    assert capsys.readouterr().err == ("rattlejax: parameters.engine.speed = 800 rad/s = 7639 rpm (the unit is rad/s: "
+                                       "800 rpm would be 83.78 rad/s)\n")
+    _note_engine_speed({"parameters": {"engine.speed": 94.25}})  # the default's 900 rpm idle: no note
+    _note_engine_speed({"parameters": {"zeta": 0.01}})
+    assert capsys.readouterr().err == ""
+
+
 def test_reproduce_help_offers_only_what_reproduce_takes(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["reproduce", "--help"])

@@ -58,6 +58,21 @@ def _refuse_to_replace_a_full_run(out) -> None:
                          f"--quick would replace: use another --out for the --quick run")
 
 
+#: engine speeds above this [rad/s] (3000 rpm; idle is 600-1000 rpm, drive rattle up to about 3000) get a note
+#: that the unit is rad/s: 800 meant as rpm runs at 7640 rpm without complaint, since it is a valid speed
+SPEED_NOTE_ABOVE = 2 * 3.141592653589793 * 3000 / 60
+
+
+def _note_engine_speed(data) -> None:
+    """One stderr line when ``parameters.engine.speed`` is above 3000 rpm: its unit is rad/s, not rpm."""
+    import math
+
+    speed = data.get("parameters", {}).get("engine.speed")
+    if isinstance(speed, (int, float)) and speed > SPEED_NOTE_ABOVE:
+        print(f"rattlejax: parameters.engine.speed = {speed:g} rad/s = {speed * 60 / (2 * math.pi):.0f} rpm (the unit "
+              f"is rad/s: {speed:g} rpm would be {speed * 2 * math.pi / 60:.4g} rad/s)", file=sys.stderr)
+
+
 def _note_quick_spans(overrides, data) -> None:
     """One stderr line when --quick cuts a time span the user set with --set (it would be silent otherwise)."""
     from .commands import QUICK_SPAN
@@ -84,6 +99,7 @@ def _run_study(args) -> int:
         data, model, label = {}, None, "the paper's figures"
     else:
         data, model, label = load(args.study, default, args.set)
+        _note_engine_speed(data)
     out = args.out or data.get("output", {}).get("folder") or f"rattlejax-{args.command}"
     if args.quick:
         _refuse_to_replace_a_full_run(out)
@@ -124,8 +140,15 @@ def _studies(args) -> int:
 
     studies = builtin_studies()
     if args.paths:
+        from .._paths import get_path
+        from .path_units import UNITS
+
         model = build_model({"model": {"type": args.paths}})
-        print("\n".join(scalar_paths(model)))
+        paths = scalar_paths(model)
+        width = max(len(p) for p in paths)
+        print(f"{'path':{width}s}  {'default':>12s}  unit")
+        for path in paths:
+            print(f"{path:{width}s}  {float(get_path(model, path)):12.6g}  {UNITS[args.paths].get(path, '')}")
         return 0
     if args.name is None:
         for name, text in studies.items():
