@@ -83,3 +83,13 @@ def test_host_devices_splits_the_cpu_before_jax_starts_and_leaves_a_running_back
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split("\n")[-2] == expected
+
+
+def test_reproduce_summary_names_the_impact_classes_as_the_other_commands_do():
+    from rattlejax._cli.commands import _class_names
+
+    tree = {"fig4": {"metrics": {"impact_class": 2.0, "rms_dynamic_force": 0.5}},
+            "cases": [{"metrics": {"impact_class": 1.0}}], "regime_map": {"impact_class": [[0, 2]]}}
+    assert _class_names(tree) == {"fig4": {"metrics": {"impact_class": "double-sided", "rms_dynamic_force": 0.5}},
+                                  "cases": [{"metrics": {"impact_class": "single-sided"}}],
+                                  "regime_map": {"impact_class": [[0, 2]]}}  # a grid stays numeric

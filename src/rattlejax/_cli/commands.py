@@ -719,8 +719,21 @@ def run_reproduce(data, model, label, out, quick=False, progress=True) -> dict:
     started = time.perf_counter()
     out = _setup(out)
     result = reproduce(out, quick=quick)
-    summary = {"command": "reproduce", **result}
+    summary = {"command": "reproduce", **_class_names(result)}
     return _finish(out, summary, {}, label, started, quick=quick)
+
+
+def _class_names(tree):
+    """``tree`` with every metrics' ``impact_class`` (a number in the Python results) as its name, as the other
+    commands' summaries give it."""
+    from .._analysis.impacts import IMPACT_CLASSES
+
+    if isinstance(tree, dict):
+        return {k: (IMPACT_CLASSES[int(v)] if k == "impact_class" and isinstance(v, (int, float)) and v == v
+                    else _class_names(v)) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_class_names(v) for v in tree]
+    return tree
 
 
 def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:

@@ -95,16 +95,17 @@ def run_orbits(data, model, label, out, quick=False, progress=True) -> dict:
     conv = np.atleast_1d(orbit.converged)
     summary = {"command": "orbits", "mode": mode, "param": param,
                "values": None if values is None else values, "period": np.atleast_1d(orbit.period),
-               **_orbit_numbers(model, orbit, flanks), **_orbit_labels(model, kwargs["tol"]), "files": files,
+               **_orbit_numbers(model, orbit, flanks), "files": files,
                "failures": _failures(int((~conv).sum()), conv.size,
                                      ["Newton did not converge (no periodic orbit near the guess, or a solve failed)"])}
+    summary.update(_orbit_labels(model, kwargs["tol"], summary))
     _warn_if_no_rattle(summary, _no_rattle_count(np.atleast_1d(flanks.impact_class), conv), conv.size)
     return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
-def _orbit_labels(model, tol: float) -> dict:
+def _orbit_labels(model, tol: float, summary: dict) -> dict:
     """The ``units`` and ``notes`` entries of an orbits summary: what its numbers are measured in and how the
-    less obvious ones are defined."""
+    less obvious ones are defined (only for the entries ``summary`` has)."""
     time = model.time_unit
     rate, length = f"1/{time}", "x_st" if model.is_dimensionless else "m"
     units = {"period": f"{time} (model time)", "largest_floquet_exponent": rate, "liouville": rate,
@@ -118,7 +119,8 @@ def _orbit_labels(model, tol: float) -> dict:
              "drive_margin": "max of the backlash coordinate d over the orbit: > 0, the drive flank is hit",
              "back_margin": "max of (-eta - d) over the orbit (-backlash - d for the drivelines): > 0, the back "
                             "flank is hit"}
-    return {"units": units, "notes": notes}
+    return {"units": {k: v for k, v in units.items() if k in summary},
+            "notes": {k: v for k, v in notes.items() if k in summary}}
 
 
 def _orbit_numbers(model, orbit, flanks) -> dict:
@@ -187,7 +189,7 @@ def _plot_orbits(model, orbit, flanks, param, out) -> str:
     else:
         ax.bar(np.arange(1, mu.shape[1] + 1), np.abs(mu[0]), log=True)
         ax.axhline(1.0, color="k", lw=0.8)
-        ax.set(xlabel="multiplier", ylabel="|mu|", title="Multiplier moduli")
+        ax.set(xlabel="multiplier", ylabel="|mu|", title="Multiplier moduli", xticks=np.arange(1, mu.shape[1] + 1))
     ax = axes[2]
     for k in range(mu.shape[0]):
         if conv[k]:
@@ -270,12 +272,13 @@ def _run_branch(data, model, label, out, quick) -> dict:
                                  "multiplier": None if not np.isfinite(b.multiplier) else [b.multiplier.real,
                                                                                            b.multiplier.imag]}
                                 for b in branch.bifurcations],
-               **_orbit_labels(model, float(o.get("tol", 1e-8))), "files": files, "failures": None}
+               "files": files, "failures": None}
     ident = _liouville_identity(model, branch.liouville) if param != "zeta" else None
     if ident is not None:
         summary["identity_liouville_plus_2zeta"] = ident
     if param == "zeta":
         summary["identity_liouville_plus_2zeta"] = branch.liouville + 2 * branch.values
+    summary.update(_orbit_labels(model, float(o.get("tol", 1e-8)), summary))
     print(branch.summary())
     _warn_if_no_rattle(summary, _no_rattle_count(branch.impact_class, np.ones(len(branch.values), bool)),
                        len(branch.values))
