@@ -251,7 +251,8 @@ def run_simulate(data, model, label, out, quick=False, progress=True) -> dict:
         from .._analysis.impacts import IMPACT_CLASSES
 
         f, a = amplitude_spectrum(signal, ts[1] - ts[0], window="hann")
-        peaks = find_peaks(f, a, lines=reference_lines(model), n=6)
+        # engine orders to E12: with light damping E7, E9 and E11 are among the largest lines (Eq. 7, zeta = 0.01)
+        peaks = find_peaks(f, a, lines=reference_lines(model, n_orders=12), n=6)
         metrics = {k: float(v) for k, v in solution_metrics(sol, warn=False).items()}
         metrics["impact_class"] = IMPACT_CLASSES[int(metrics["impact_class"])]
         files.append(_plot_simulate(sol, f, a, peaks, model, out, f"amplitude of {signal_name} [{length}]"))
