@@ -285,15 +285,16 @@ def plot_sensitivity_curve(param: str, values, intensity, gradient, ok, ax=None,
     x, y, g, t = np.asarray(values)[ok], np.asarray(intensity)[ok], np.asarray(gradient)[ok], trust[ok]
     order = np.argsort(x, kind="stable")
     x, y, g, t = x[order], y[order], g[order], t[order]
+    unit = unit.strip().removeprefix("[").removesuffix("]")  # "N m/rad" or "[N m/rad]"
     ax = _axes(ax, (6.4, 3.8))
     ax.plot(x, y, "o-", color="C0", label="rattle intensity")
-    ax.set_xlabel(f"{param} {unit}".strip())
+    ax.set_xlabel(f"{param} [{unit}]" if unit else param)
     fu = f" [{force_unit}]" if force_unit else ""
     ax.set_ylabel(f"rattle intensity (RMS alternating mesh force){fu}", color="C0")
     ax2 = ax.twinx()
     if t.any():
         ax2.plot(x[t], g[t], "s--", color="C1", label="gradient (AD)")
-    shown = [g[t]]
+    shown = [g[t], np.diff(y) / np.diff(x) if x.size > 1 else np.zeros(0)]  # the curve's chords set the scale too
     if ok.sum() > 2:
         slope = np.gradient(y, x)
         ax2.plot(x, slope, ":", color="C2", label="np.gradient of the curve")
