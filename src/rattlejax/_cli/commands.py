@@ -525,9 +525,11 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
                             interval=float(ly["interval"]) if "interval" in ly else None)
     running, times = np.asarray(res.running), np.asarray(res.times)
     fig, ax = _figure(figsize=(7, 4))
-    for j in range(running.shape[1]):
-        ax.plot(times, running[:, j], label=f"lambda_{j + 1}")
-    ax.set(xlabel="time after transient (model units)", ylabel="running exponent", title="Lyapunov exponents")
+    final = np.asarray(res.exponents)
+    for j in range(running.shape[1]):  # numbered by the final values: early running estimates may cross
+        ax.plot(times, running[:, j], label=f"lambda_{j + 1} -> {final[j]:.4g}")
+    ax.set(xlabel=f"time after transient [{model.time_unit}]", ylabel=f"running exponent [1/{model.time_unit}]",
+           title="Lyapunov exponents (running estimates)")
     ax.legend()
     fig.savefig(out / "lyapunov.png", dpi=100)
     exps = np.asarray(res.exponents)
