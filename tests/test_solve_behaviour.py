@@ -95,6 +95,16 @@ def test_failed_member_is_reported_not_raised():
     assert "step" in sol.messages()[0]
     with pytest.raises(rj.SolverError):
         rj.solve(m, 5, unit="excitation", max_steps=50, on_failure="raise")
+    assert "max_steps" in sol.messages()[0]  # a real step limit says which setting to raise
+
+
+def test_a_nan_parameter_is_named_not_reported_as_a_step_limit():
+
+    # a parameter set behind the constructor's checks (tree_at): every error estimate is NaN, every step rejected
+    m = eqx.tree_at(lambda q: q.zeta, rj.GearRattle1DOF.paper_fig4(), jnp.asarray(np.nan))
+    sol = rj.solve(m, 1, unit="excitation", on_failure="ignore")
+    assert not bool(sol.success)
+    assert sol.messages() == ["member 0: non-finite model parameter(s) .zeta; the solver could not take a step"]
 
 
 def test_vmapped_members_equal_single_solves_and_failure_stays_local():

@@ -47,12 +47,27 @@ class Solution(eqx.Module):
         codes = np.atleast_1d(np.asarray(self.result))
         finite = np.atleast_1d(np.asarray(self.finite))
         out = []
+        bad = None
         for idx in np.ndindex(codes.shape):
             code, ok = int(codes[idx]), bool(finite[idx])
             if code != 0:
-                out.append(f"member {idx if codes.ndim > 1 else idx[0]}: {_result_message(code)}")
+                bad = self.nonfinite_parameters() if bad is None else bad
+                # a NaN parameter makes every error estimate NaN: the controller rejects every step and the solve
+                # ends at the step limit, whose advice (raise max_steps) would be wrong
+                why = (f"non-finite model parameter(s) {', '.join(bad)}; the solver could not take a step"
+                       if bad else _result_message(code))
+                out.append(f"member {idx if codes.ndim > 1 else idx[0]}: {why}")
             elif not ok:
                 out.append(f"member {idx if codes.ndim > 1 else idx[0]}: non-finite values in the solution")
+        return out
+
+    def nonfinite_parameters(self) -> list[str]:
+        """The model's parameter paths (as ``jax.tree_util.keystr`` writes them) holding a NaN or infinite value,
+        in any member."""
+        out = []
+        for path, leaf in jax.tree_util.tree_flatten_with_path(self.model)[0]:
+            if eqx.is_inexact_array(leaf) and not bool(jnp.all(jnp.isfinite(leaf))):
+                out.append(jax.tree_util.keystr(path))
         return out
 
     def mesh_force(self) -> Float[Array, "... n_save"]:
