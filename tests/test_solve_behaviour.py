@@ -99,7 +99,6 @@ def test_failed_member_is_reported_not_raised():
 
 
 def test_a_nan_parameter_is_named_not_reported_as_a_step_limit():
-
     # a parameter set behind the constructor's checks (tree_at): every error estimate is NaN, every step rejected
     m = eqx.tree_at(lambda q: q.zeta, rj.GearRattle1DOF.paper_fig4(), jnp.asarray(np.nan))
     sol = rj.solve(m, 1, unit="excitation", on_failure="ignore")
