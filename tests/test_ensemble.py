@@ -231,6 +231,14 @@ def test_bad_ensemble_arguments(kwargs, match):
         rj.run_ensemble(m, **kwargs, progress=False)
 
 
+def test_a_stack_of_models_is_refused_with_what_to_use_instead():
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    with pytest.raises(ValueError, match="run_ensemble takes one model and builds its members from grid="):
+        rj.run_ensemble(rj.stack_models([m, m]), transient=1, duration=1, progress=False)
+    with pytest.raises(ValueError, match="must be a rattlejax model"):
+        rj.run_ensemble("paper_fig4", progress=False)
+
+
 def test_pitch_deviations_larger_than_the_backlash_warn_before_compute():
     from rattlejax._ensembles.ensemble import plan_ensemble
 

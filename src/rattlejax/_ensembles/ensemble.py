@@ -406,6 +406,13 @@ def plan_ensemble(
 ) -> EnsemblePlan:
     """Validate the arguments of :func:`run_ensemble` and lay out the run; raises ``ValueError`` (naming the
     argument, its value and the allowed range) before anything is compiled or written."""
+    if not isinstance(model, AbstractRattleModel):
+        raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
+    if np.ndim(model.mesh_period) or np.ndim(model.excitation_period):
+        raise ValueError("model is a stack of models (rattlejax.stack_models); run_ensemble takes one model and "
+                         "builds its members from grid= (parameter values) and realisations= (pitch draws); a "
+                         "stack of models is for rattlejax.solve_affine, solve_affine_members, "
+                         "solve_driveline_ensemble or a vmapped rattlejax.solve_traced")
     grid = dict(grid or {})
     setters = {name: setter(name) for name in grid}
     values = tuple(np.atleast_1d(np.asarray(v, dtype=float)) for v in grid.values())
