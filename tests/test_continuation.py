@@ -55,6 +55,7 @@ def test_linear_branch_is_the_closed_form_forced_response(branch):
 
 
 def test_liouville_along_the_branch(branch):
+    assert branch.multipliers.dtype.kind == "c"  # complex as documented
     # trace of the Jacobian = -2 zeta everywhere (damping always acting), impacts or not
     np.testing.assert_allclose(branch.liouville, -2 * ZETA, rtol=1e-6)
 

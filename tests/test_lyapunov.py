@@ -31,6 +31,18 @@ def test_eq7_exponents_sum_to_minus_two_zeta(stiffness):
     assert float(jnp.sum(r.exponents)) == pytest.approx(-2 * 0.013, rel=1e-7)
 
 
+def test_a_failed_spectrum_warns_and_a_duration_in_the_wrong_unit_says_how_it_was_read():
+    a = jnp.array([[-0.1, 2.0], [-2.0, -0.1]])
+    with pytest.warns(rj.RattlejaxSolverWarning, match="not valid"):
+        r = rj.lyapunov_spectrum(lambda t, y, args: a @ y, jnp.array([1.0, 0.0]), duration=20.0, interval=0.5,
+                                 max_steps_per_interval=2)
+    assert not bool(r.success)
+    # the tutorial's call without unit=: 200 read as t*, 4 mesh periods, fewer than the 10 blocks
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    with pytest.raises(ValueError, match="duration = 200 read in unit = 'time': 200 t\\*"):
+        rj.lyapunov_spectrum(m, duration=200, transient=20)
+
+
 def test_lorenz_against_published_exponents():
     # Lorenz (sigma, rho, beta) = (10, 28, 8/3): 0.9056, 0, -14.5723 (Sprott 2003, Table A.1); sum = -41/3
     lorenz = lambda t, y, a: jnp.stack([10 * (y[1] - y[0]), y[0] * (28 - y[2]) - y[1], y[0] * y[1] - 8 / 3 * y[2]])

@@ -56,6 +56,7 @@ def test_multipliers_obey_liouville(orbit):
     # Eq. 7: trace of the Jacobian = -2 zeta, so prod(mu) = det M = exp(-2 zeta T) whatever the impacts
     T = float(orbit.period)
     assert np.prod(orbit.multipliers).real == pytest.approx(math.exp(-2 * ZETA * T), rel=1e-6)
+    assert orbit.multipliers.dtype.kind == "c"  # complex as documented, also when every multiplier is real
     assert float(orbit.liouville) == pytest.approx(-2 * ZETA, rel=1e-6)
     assert bool(orbit.stable) and 0 < float(orbit.spectral_radius) < 1
 

@@ -258,7 +258,9 @@ class RegimeMap:
         impact_class: 0 none, 1 single-sided, 2 double-sided (see :data:`rattlejax.IMPACT_CLASSES`).
         period: response period in mesh periods (0: quasi-periodic or chaotic).
         rms_force: RMS dynamic mesh force (model units).
-        impact_rate, back_impact_rate: re-contacts per unit time.
+        impact_rate: re-contacts on either flank (drive + back) per unit of model time (``1/t*`` for Eq. 7, 1/s
+            for the drivelines); back_impact_rate: those on the back flank. Not Monte Carlo's ``impact_rate``
+            (drive-flank impacts per mesh cycle).
         success: solver success.
         engine: the engine that computed it (``"affine"``, ``"driveline"`` or ``"diffrax"``; see ``SolverSettings.engine``).
     """

@@ -264,7 +264,7 @@ def _margins_batched(model, values, y0s, t0, periods, rtol, atol, *, setter, n_s
 
 
 def _multipliers(mono) -> np.ndarray:
-    mu = np.linalg.eigvals(np.asarray(mono))
+    mu = np.linalg.eigvals(np.asarray(mono)).astype(complex)  # complex as documented, also when all are real
     return mu[np.argsort(-np.abs(mu), kind="stable")]
 
 

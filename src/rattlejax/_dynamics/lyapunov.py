@@ -43,6 +43,7 @@ from .._paths import check_points, set_path
 from .._solver.affine_engine import resolve_engine
 from .._solver.batching import pad_rows, padded_size
 from .._solver.solve import (
+    RattlejaxSolverWarning,
     SolveConfig,
     SolverError,
     SolverSettings,
@@ -157,7 +158,10 @@ def _spectrum_plan(system, is_model: bool, *, duration, transient, interval, uni
     n_intervals = int(round(duration / interval))
     n_blocks = check_int("n_blocks", n_blocks, lower=2)
     if n_intervals < n_blocks:
-        raise ValueError(f"duration / interval = {n_intervals} intervals is fewer than n_blocks = {n_blocks}")
+        read = (f" (duration = {duration / scale:g} read in unit = {unit!r}: {duration:.6g} "
+                f"{system.time_unit if is_model else 'time units'}; unit=\"excitation\" counts excitation periods)"
+                if is_model else "")
+        raise ValueError(f"duration / interval = {n_intervals} intervals is fewer than n_blocks = {n_blocks}{read}")
     n_cycles = system.cycles_spanned(transient, transient + duration) if is_model else 0
     return _SpectrumPlan(transient, interval, n_intervals, n_blocks, n_cycles)
 
@@ -245,9 +249,18 @@ def lyapunov_spectrum(
         _check_smooth_clutch(system)
     y0 = _after_transient(system, is_model, y0, plan, settings, args)
     f = lambda v: jnp.asarray(v, dtype=float)
-    return _lyapunov_jit(system, y0, f(plan.transient), f(plan.interval), f(settings.rtol), f(settings.atol), args,
-                         n_intervals=plan.n_intervals, k=k, solver=settings.method, n_cycles=plan.n_cycles,
-                         max_steps=max_steps, n_blocks=plan.n_blocks)
+    res = _lyapunov_jit(system, y0, f(plan.transient), f(plan.interval), f(settings.rtol), f(settings.atol), args,
+                        n_intervals=plan.n_intervals, k=k, solver=settings.method, n_cycles=plan.n_cycles,
+                        max_steps=max_steps, n_blocks=plan.n_blocks)
+    if not bool(np.all(np.asarray(res.success))):
+        import warnings
+
+        hint = ("; in float32 (RATTLEJAX_FLOAT32) the default tolerances cannot be met: loosen rtol and atol"
+                if not jax.config.jax_enable_x64 else "")
+        warnings.warn(f"lyapunov_spectrum: a solve failed (step limit or non-finite values), so the exponents "
+                      f"{np.asarray(res.exponents)} are not valid (result.success is False){hint}",
+                      RattlejaxSolverWarning, stacklevel=2)
+    return res
 
 
 def largest_lyapunov_two_trajectory(

@@ -371,7 +371,7 @@ def periodic_orbit(
         unit=unit, max_iter=max_iter, config=config, guess_config=guess_config, batched=batched, monodromy=monodromy,
     )
     mono = np.asarray(mono)
-    mu = np.linalg.eigvals(np.where(np.isfinite(mono), mono, 0.0))
+    mu = np.linalg.eigvals(np.where(np.isfinite(mono), mono, 0.0)).astype(complex)  # complex, as documented
     order = np.argsort(-np.abs(mu), axis=-1, kind="stable")
     mu = np.take_along_axis(mu, order, axis=-1)
     mu = np.where(np.all(np.isfinite(mono), axis=(-2, -1))[..., None], mu, np.nan)
