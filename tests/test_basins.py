@@ -178,3 +178,22 @@ def test_attractor_exponent_text_says_when_a_spread_or_a_sign_cannot_be_known():
                             spread_members=np.array([1.4e-4]), spread_tolerance=np.array([1e-4]), duration=1.0)
     assert two.summary() == ("chaos: lambda_1 = 0.00395 (spread over members 0.00014, over tolerance 0.0001, block "
                              "stderr 0.0001)")
+
+
+def test_the_affine_engine_samples_what_diffrax_samples_and_falls_back_off_the_cycle_starts():
+    # the paper's case well damped (zeta = 0.05): every member on the period-12 double-sided orbit; both engines
+    # from the same starts at two phases must find it member by member, the end states to diffrax's tolerance
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    grid = (np.linspace(-18.0, 2.0, 3), np.linspace(-2.0, 2.0, 2))
+    kw = dict(phases=[0.0, 0.5], transient=30, window=6, rtol=1e-10, atol=1e-10)
+    a = basins(m, *grid, **kw)
+    d = basins(m, *grid, engine="diffrax", **kw)
+    assert (a.engine, d.engine) == ("affine", "diffrax")
+    assert [(x.period, x.impact_class) for x in a.attractors] == [(12, 2)]
+    np.testing.assert_array_equal(a.period, d.period)
+    np.testing.assert_array_equal(a.impact_class, d.impact_class)
+    np.testing.assert_allclose(a.final, d.final, atol=1e-6)
+    # a phase that does not start on a mesh cycle (0.05 T_e = 0.6 T_z): diffrax under auto, refused when insisted
+    assert basins(m, [0.0], [0.0], phases=[0.05], transient=2, window=3).engine == "diffrax"
+    with pytest.raises(ValueError, match="do not start on a mesh cycle"):
+        basins(m, [0.0], [0.0], phases=[0.05], transient=2, window=3, engine="affine")

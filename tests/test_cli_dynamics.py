@@ -56,6 +56,7 @@ def test_basins_command_fractions_and_the_orbit(orbit_run, tmp_path):
                  "--set", "basins.lyapunov_members=0",  # the exponents per attractor: tests/test_basins.py
                  "--set", "solver.rtol=1e-10", "--set", "solver.atol=1e-10"]) == 0
     s = json.loads((out / "summary.json").read_text())
+    assert s["engine"] == "affine"  # Eq. 7, phase 0: the exact engine (tests/test_basins.py compares it with diffrax)
     assert s["fractions_sum"] == pytest.approx(1.0) and sum(s["fractions"]) == pytest.approx(1.0)
     np.testing.assert_allclose(np.sum(s["phase_fractions"], axis=1), 1.0)
     ds = xr.open_dataset(out / "results.nc")

@@ -336,7 +336,8 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
     kwargs = dict(components=tuple(idx), base_state=base, phases=phases, transient=transient, window=window,
                   max_period=b.get("max_period"), rtol=settings.rtol, atol=settings.atol,
                   period_rtol=float(b.get("period_rtol", 1e-4)), chunk=int(b.get("chunk", 256)),
-                  samples_per_cycle=int(b.get("samples_per_cycle", 32)), max_steps=settings.max_steps)
+                  samples_per_cycle=int(b.get("samples_per_cycle", 32)), max_steps=settings.max_steps,
+                  engine=settings.engine)
     with _config():  # the cheap checks of basins() on the host: one member, no solve
         _precheck_basins(model, xs, ys, kwargs)
         if n_lyap:
@@ -373,7 +374,7 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
                      "final": (label_dims + ("state_name",), bm.final),
                      "phase_fraction": (("phase_index", "attractor"), bm.phase_fractions()), **att},
                     coords=coords, attrs={"solver": json.dumps(settings.asdict()), "t_end": bm.t_end,
-                                          "components": json.dumps([names[i] for i in idx])})
+                                          "components": json.dumps([names[i] for i in idx]), "engine": bm.engine})
     files = [_save_dataset(ds, out, data), "basins.png"]
     attractors = []
     for k, a in enumerate(bm.attractors):
@@ -389,7 +390,7 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
     print(bm.summary())
     if lyap is not None:
         print(lyap.summary())
-    summary = {"command": "basins", "grid": [int(xs.size), int(ys.size)],
+    summary = {"command": "basins", "engine": bm.engine, "grid": [int(xs.size), int(ys.size)],
                "phases": None if phases is None else phases, "components": [names[i] for i in idx],
                "multistable": bm.multistable, "n_attractors": n_att, "fractions": bm.fractions,
                "fractions_sum": float(bm.fractions.sum()) + failed / n_members,
@@ -420,6 +421,9 @@ def _precheck_basins(model, xs, ys, kwargs) -> None:
             raise ValueError(f"basins.transient = {kwargs['transient']!r} is out of range: allowed basins.transient "
                              ">= 1 with basins.phases")
     cycles = float(model.excitation_period) / float(model.mesh_period)
+    from .._dynamics.basins import _basins_engine
+
+    _basins_engine(model, kwargs["engine"], np.zeros(1) if kwargs["phases"] is None else kwargs["phases"], cycles)
     n_cycles = max(4, int(math.ceil(kwargs["window"] * cycles - 1e-9)))
     mp = kwargs["max_period"]
     if mp is not None and 2 * (int(mp) + 1) > n_cycles:

@@ -39,7 +39,8 @@ from .._analysis.impacts import IMPACT_CLASSES, impact_statistics
 from .._models.model_base import AbstractRattleModel
 from .._solver.batching import pad_rows, padded_size
 from .._solver.solve import DEFAULT_SOLVER, SolveConfig, check_model, solve_traced
-from .._validation import check_int, check_positive, finite_float
+from .._validation import check_choice, check_int, check_positive, finite_float
+from .basins_affine import affine_basin_members, phase_cycles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +90,7 @@ class BasinMap:
         t_end: model time of ``final`` (``transient`` plus ``window``, in whole mesh periods).
         phases: the initial phases in excitation periods (start times ``phase * T_e``), shape ``(n_phases,)``;
             ``None`` for a single phase-0 grid (arrays without the phase axis).
+        engine: the engine that sampled the members (``"affine"`` or ``"diffrax"``; :func:`basins`' ``engine``).
     """
 
     x_values: np.ndarray
@@ -103,6 +105,7 @@ class BasinMap:
     attractors: tuple[Attractor, ...]
     t_end: float
     phases: np.ndarray | None = None
+    engine: str = "diffrax"
 
     @property
     def fractions(self) -> np.ndarray:
@@ -304,6 +307,7 @@ def basins(
     chunk: int = 256,
     samples_per_cycle: int = 32,
     max_steps: int = 50_000_000,
+    engine: str = "auto",
 ) -> BasinMap:
     """Attractors and basins of ``model`` over a grid of initial states (method: module docstring).
 
@@ -328,7 +332,11 @@ def basins(
             scale (default 1e-4).
         chunk: members per vmapped solve (one compilation for all chunks; the last is padded).
         samples_per_cycle: samples per mesh period for the impact classification (default 32).
-        max_steps: step limit of each member's solve.
+        max_steps: step limit of each member's solve (diffrax).
+        engine: ``"auto"`` (default): the exact affine engine for an Eq. 7 model in its scope whose phases all
+            start on a mesh cycle (:mod:`rattlejax._dynamics.basins_affine`; ``rtol``, ``atol`` and ``max_steps``
+            then do not apply), else diffrax; ``"affine"`` insists (``ValueError`` naming why it cannot),
+            ``"diffrax"`` the vmapped diffrax solves. The map's ``engine`` names the one used.
 
     Returns:
         :class:`BasinMap`.
@@ -382,25 +390,48 @@ def basins(
     y0 = np.tile(np.asarray(base), (n_members, 1))
     y0[:, i] = gx.ravel()
     y0[:, j] = gy.ravel()
-    t0 = gp.ravel() * float(model.excitation_period)
-    size = min(chunk, n_members)
-    total = padded_size(n_members, size)  # the last chunk padded with copies of the last member
-    y0, t0 = pad_rows(y0, total), pad_rows(t0, total)
+    used, starts = _basins_engine(model, engine, phase_list, cycles_per_exc)
+    if used == "affine":
+        ts, poincare, defl, rate, res = affine_basin_members(model, y0, starts[np.repeat(np.arange(phase_list.size),
+                                                                                         xs.size * ys.size)],
+                                                             transient_cycles, n_cycles, spc, chunk)
+    else:
+        t0 = gp.ravel() * float(model.excitation_period)
+        size = min(chunk, n_members)
+        total = padded_size(n_members, size)  # the last chunk padded with copies of the last member
+        y0, t0 = pad_rows(y0, total), pad_rows(t0, total)
 
-    f = lambda v: jnp.asarray(v, dtype=float)
-    outs = []
-    for s in range(0, y0.shape[0], size):
-        out = _run_chunk(model, jnp.asarray(y0[s : s + size]), jnp.asarray(t0[s : s + size]), f(rtol), f(atol),
-                         transient_cycles, n_cycles, spc, max_steps)
-        outs.append([np.asarray(a) for a in out])
-    ts, poincare, defl, rate, res = (np.concatenate([o[k] for o in outs])[:n_members] for k in range(5))
+        f = lambda v: jnp.asarray(v, dtype=float)
+        outs = []
+        for s in range(0, y0.shape[0], size):
+            out = _run_chunk(model, jnp.asarray(y0[s : s + size]), jnp.asarray(t0[s : s + size]), f(rtol), f(atol),
+                             transient_cycles, n_cycles, spc, max_steps)
+            outs.append([np.asarray(a) for a in out])
+        ts, poincare, defl, rate, res = (np.concatenate([o[k] for o in outs])[:n_members] for k in range(5))
     labels, period, impact, ok, final, attractors = classify_members(
         ts, poincare, defl, rate, res, np.asarray(model.backlash_gap), max_period=max_period,
         period_rtol=period_rtol, shift=shift)
     shape = (xs.size, ys.size) if phases is None else (phase_list.size, xs.size, ys.size)
     return BasinMap(xs, ys, (i, j), tuple(model.state_names), labels.reshape(shape), period.reshape(shape),
                     impact.reshape(shape), final.reshape(shape + (n_state,)), ok.reshape(shape), attractors,
-                    float(ts[0, -1]), None if phases is None else phase_list)
+                    float(ts[0, -1]), None if phases is None else phase_list, used)
+
+
+def _basins_engine(model, engine: str, phases, cycles_per_exc: float) -> tuple[str, np.ndarray | None]:
+    """``(engine, start cycle per phase)`` for :func:`basins` (see its ``engine``), decided on the host."""
+    from .._solver.affine_engine import resolve_engine
+    from .._solver.solve import SolverSettings
+
+    check_choice("engine", engine, ("auto", "affine", "diffrax"))
+    used, _ = resolve_engine(SolverSettings(engine=engine), [model], engines=("affine",))
+    if used != "affine":
+        return used, None
+    starts, why = phase_cycles(phases, cycles_per_exc)
+    if starts is None:
+        if engine == "affine":
+            raise ValueError(f"engine = 'affine' does not apply: {why}; use engine = 'auto' or 'diffrax'")
+        return "diffrax", None
+    return "affine", starts
 
 
 __all__ = ["Attractor", "BasinMap", "basins", "classify_members", "group_attractors", "reduce_periods", "sample_from"]
