@@ -134,6 +134,7 @@ def test_map_members_equal_single_calls_and_keep_their_shape():
     assert r.time_unit == a.time_unit == "t*"
     ax = rj.plot_lyapunov_map(a, grid={"eta": etas, "zeta": zetas})
     assert ax.get_title() == "Largest Lyapunov exponent (per unit t*)"
+    assert (ax.get_ylabel(), ax.get_xlabel()) == ("eta [x_st]", "zeta")  # units from the path table; zeta is a ratio
     with pytest.raises(ValueError, match=r"give the map's axes, eta = \.\.\. and zeta = \.\.\..*shape \(2, 2\)"):
         rj.plot_lyapunov_map(a)  # was an IndexError deep in the plotting
     assert np.all(np.abs(a.exponents[..., 0] - r.exponents[..., 0]) <= 0.05 * r.stderr[..., 0] + 1e-8)

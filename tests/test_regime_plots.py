@@ -98,3 +98,12 @@ def test_grid_axes_log_for_a_grid_even_in_log_and_no_cells_at_negative_values():
     # the first cell of a backlash grid [2, 14, 24] would reach -4 if mirrored: it starts at 0
     np.testing.assert_allclose(cell_edges(np.array([2.0, 14.0, 24.0]), False), [0.0, 8.0, 19.0, 29.0])
     np.testing.assert_allclose(cell_edges(np.array([-2.0, 2.0]), False), [-4.0, 0.0, 4.0])  # negatives kept
+
+
+def test_axis_labels_carry_each_parameters_unit():
+    from rattlejax._models.path_units import axis_label
+
+    assert axis_label("backlash", False) == "backlash [m]" and axis_label("clutch.hysteresis", False) == \
+        "clutch.hysteresis [N m]"
+    assert axis_label("eta", True) == "eta [x_st]" and axis_label("zeta", True) == "zeta"  # a ratio: no unit
+    assert axis_label("no.such.path", False) == "no.such.path"

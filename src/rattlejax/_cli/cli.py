@@ -141,7 +141,7 @@ def _studies(args) -> int:
     studies = builtin_studies()
     if args.paths:
         from .._paths import get_path
-        from .path_units import UNITS
+        from .._models.path_units import UNITS
 
         model = build_model({"model": {"type": args.paths}})
         paths = scalar_paths(model)

@@ -671,7 +671,7 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     if vals is not None:
         sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)
         fig, ax = _figure(figsize=(7, 4.2))
-        from .path_units import UNITS
+        from .._models.path_units import UNITS
 
         unit = UNITS.get(data["model"]["type"], {}).get(sw.param, "").split(" (")[0]
         plot_sensitivity_sweep(sw, ax=ax, force_unit=force, unit="" if unit == "1" else unit)

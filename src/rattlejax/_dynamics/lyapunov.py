@@ -586,5 +586,8 @@ def plot_lyapunov_map(result: LyapunovResult, eta=None, zeta=None, path=None, ax
     if unit is None:
         unit = {"s": "1/s", "t*": "per unit t*"}.get(result.time_unit,
                                                    "1/s" if result.engine == "driveline" else "per model time unit")
-    return plot_exponent_map(largest, ok, r_values, c_values, path=path, ax=ax, row_label=rows, col_label=cols,
-                             col_log=col_log, unit=unit, marked=marked)
+    from .._models.path_units import axis_label
+
+    si = result.time_unit == "s" or result.engine == "driveline"
+    return plot_exponent_map(largest, ok, r_values, c_values, path=path, ax=ax, row_label=axis_label(rows, not si),
+                             col_label=axis_label(cols, not si), col_log=col_log, unit=unit, marked=marked)

@@ -27,3 +27,10 @@ DRIVELINE = {
 }
 
 UNITS = {"gear1dof": GEAR1DOF, "driveline3dof": DRIVELINE, "driveline4dof": DRIVELINE}
+
+
+def axis_label(path: str, dimensionless: bool) -> str:
+    """``path [unit]`` for a figure axis (the unit without its note; a pure number gets none), by the model's
+    kind: Eq. 7 (``dimensionless``) or SI."""
+    unit = (GEAR1DOF if dimensionless else DRIVELINE).get(path, "").split(" (")[0]
+    return f"{path} [{unit}]" if unit and unit != "1" else path
