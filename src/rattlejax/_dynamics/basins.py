@@ -4,7 +4,9 @@ Method (brute force, as ChaosTools.jl's ``basins_of_attraction`` with a fixed tr
 *Dynamics: Numerical Explorations*, 1998): every initial state of a grid in two state components (the other
 components from the rest state), optionally at several initial phases of the forcing (start times ``t0 = phase
 T_e``), is integrated to the common section time ``transient`` excitation periods and then sampled
-``samples_per_cycle`` times per mesh period over a window, all members in one vmapped solve per chunk. The
+``samples_per_cycle`` times per mesh period over a window, all members in one vmapped solve per chunk (for Eq. 7
+by default on the exact affine engine, :mod:`rattlejax._dynamics.basins_affine`, 51x faster than the diffrax path
+on the zeta = 1e-2 study's 256 members at phase 0: 9.5 s against 489 s). The
 system is non-autonomous: the same initial state at another phase of the excitation is another initial
 condition, so a basin in the state plane depends on the phase. Because all members are sampled at the same times
 whatever their start, their Poincare samples lie on one section and are compared directly. Each member's end
