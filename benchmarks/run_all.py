@@ -26,6 +26,7 @@ SCRIPTS = [
     ("xla_settings.py", [], None),
     ("scaling.py", [], ["--quick"]),
     ("horizon_compiles.py", [], ["--tag", "quick"]),
+    ("basins_engines.py", [], ["--nx", "4", "--ny", "4", "--y-every", "1", "--no-tight", "--tag", "quick"]),
 ]
 
 if __name__ == "__main__":
