@@ -230,8 +230,10 @@ drag); above ~0.05 R grows again, because the clutch isolates the gearbox from t
 10 Hz resonance, and damping (like stiffness and friction) transmits more of the 30 Hz torque. The stiffer the
 first stage, the closer the clutch mode moves to the firing order (they meet near k_c1 = J (2 pi 30 Hz)^2 ~
 80 N m/rad for the hub, shaft and gear inertia J ~ 2.2e-3 kg m^2), and R grows: within the paper's 5-10 N m/rad
-the softest stage rattles least. The gradients are meaningful only where the response is periodic: look at the
-curve before trusting a slope."""),
+the softest stage rattles least. The gradients are meaningful only where the response is periodic, and even
+there only where R is smooth at the scale of one trajectory's derivative: `sw.slope_check()` compares the
+trapezoid of the gradients with the change of R over each interval, and the figure marks the gradients the
+curve does not bear out as red crosses (clipped to the axis). Look at the curve before trusting a slope."""),
         ("md", """## 4. Design: minimise over c_c1 (L-BFGS-B with AD gradients) against a grid search"""),
         ("code", """opt = rj.minimise_rattle(model, "clutch.c1", (0.02, 0.1), objective=obj, max_iterations=size(30, 2))
 grid = rj.grid_search(model, "clutch.c1", [np.linspace(0.02, 0.1, size(9, 2))], objective=obj)
@@ -378,9 +380,12 @@ fig, ax = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
 for k in range(2):
     b.plot(ax=ax[k], phase=k)
 plt.show()"""),
-        ("md", """"Aperiodic" is what has not settled within the transient: at zeta = 1e-2 almost every initial
-condition is still on a long chaotic transient after 100 excitation periods, and the stable orbit's basin is a
-few isolated grid points (or none on a coarse grid). The grid counts the transient as a second attractor, so
+        ("md", """"Aperiodic" is what has not settled within the transient: at zeta = 1e-2 about four in five initial conditions
+are still on a long chaotic transient after 100 excitation periods, and about one in five has been captured by
+the stable orbit, scattered over the grid (21 % of this 10 x 10 grid at two phases, on the exact affine engine
+that `rj.basins` runs for Eq. 7). The capture is sensitive to the integration: diffrax at the basins' default
+tolerance (rtol 1e-8) saw only 4-5 %, diffrax Dopri8 at 1e-10 agrees with the exact engine
+(`benchmarks/basins_engines.py`). The grid counts the transient as a second attractor, so
 the map says "multistable" (`rj.multistability` does this per parameter value)."""),
         ("md", """## The largest exponent per attractor, with its spread
 
@@ -397,7 +402,8 @@ The orbit moves fast with zeta (steps of 1e-6 in zeta), so the branch is drawn o
 brute-force diagram over the same window (from rest) does not see the orbit at all. Measured at full size: going
 up, the branch ends at a fold at zeta = 0.0100011 (the multiplier runs from -0.47 to +0.96 within 1e-7 in zeta,
 where the contact pattern changes, then Newton fails with a multiplier near +1); going down, a multiplier passes
--1 at zeta = 0.0099996 (period doubling; the period-24 attractor the basins found is the doubled orbit). The
+-1 at zeta = 0.0099996 (period doubling; the period-24 attractor of the finer grid of `rattlejax basins zeta1e-2_basins`, one member
+in 512, is the doubled orbit). The
 stable period-1 orbit exists only in a window about 1.5e-6 wide around the paper's zeta = 1e-2."""),
         ("code", """up = rj.continue_orbit(m, "zeta", 0.01, size(0.01001, 0.0100002), o.y0, step=size(1e-6, 1e-7), rtol=1e-10, atol=1e-10)
 down = rj.continue_orbit(m, "zeta", 0.01, size(0.00999, 0.0099998), o.y0, step=size(1e-6, 1e-7), rtol=1e-10, atol=1e-10)
