@@ -437,10 +437,10 @@ ax = rj.plot_divergence(est); plt.show()"""),
 period whose largest exponent, -0.00118 per t* (multipliers -0.468 and -5.3e-6), is the paper's "negative,
 practically near zero". It lives in a narrow periodic window (a period doubling at zeta = 0.0099996 below, a fold
 at zeta = 0.0100011 above) and coexists with chaotic transients so long that they behave like an attractor for
-any run of practical length: at full size 95 % of the 10 x 10 x 2 grid is still aperiodic after 100 excitation
-periods, with finite-time exponents +0.0035 (spread 0.003 over initial conditions, 0.0035 over tolerance; one
-run's block error 0.0005 hides both), while the 4.5 % on the orbit give -0.00113 (spread 2e-6; the Floquet value
--0.00118 is its limit for long averaging). A single-trajectory exponent therefore reports which of the two the
+any run of practical length: at full size 79 % of the 10 x 10 x 2 grid is still aperiodic after 100 excitation
+periods, with finite-time exponents +0.0048 (spread 0.0004 over initial conditions, 0.005 over tolerance; one
+run's block error 0.0005 hides the latter), while the 21 % on the orbit give -0.00113 (spread 2e-9; the Floquet
+value -0.00118 is its limit for long averaging). A single-trajectory exponent therefore reports which of the two the
 run is on, not an uncertainty around one value; quote the exponent per attractor, with its spread over initial
 conditions and tolerance (`python benchmarks/lyapunov_paper.py --part attractors`). The time-series estimate of a
 run from rest (0.0051) agrees with the tangent method on the same run (0.0051 +- 0.0004): both measure the
