@@ -131,8 +131,14 @@ def bifurcation_diagram(
         model: a single-DOF or driveline model.
         param: field name (``"eta"``, ``"zeta"``, ``"mean_force"``, ...) or a callable ``(model, value) -> model``.
         values: parameter values, shape ``(n_values,)``.
+        mode: ``"independent"`` (default) or ``"continuation"`` (see Modes).
         transient_cycles: mesh cycles discarded per value (default 240 = 20 excitation periods for z1 = 24).
-        n_samples: Poincare samples kept per value.
+        n_samples: Poincare samples kept per value (default 120).
+        y0: the initial state, shape ``(n_state,)`` (default: the model's rest state); for ``"continuation"`` the
+            state the upward sweep starts from.
+        rtol, atol, max_steps: override ``solver``'s fields.
+        period_rtol: tolerance of the period detection relative to the samples' scale (default 1e-4,
+            :func:`rattlejax.detect_period`).
         solver: :class:`rattlejax.SolverSettings` (or a method name); ``rtol``, ``atol``, ``max_steps``, given,
             override its fields. Its ``engine`` (default ``"auto"``) runs the exact affine engine where every value's
             model is in its scope (Eq. 7 with exact backlash, exact pitch jumps, piecewise-linear stiffness; the
@@ -140,6 +146,10 @@ def bifurcation_diagram(
             (:func:`rattlejax.solve_driveline_ensemble`; its step-end states at the cycle starts, at ``rtol``),
             else diffrax; a named engine out of scope raises ``ValueError``. The diagram's ``engine`` field names
             the engine used.
+
+    Returns:
+        A :class:`BifurcationDiagram` (``samples`` of shape ``(n_values, n_samples, n_state)``, ``period`` in mesh
+        periods, 0 where none was found), or ``(up, down)`` for ``"continuation"``.
     """
     check_choice("mode", mode, ("independent", "continuation"))
     transient_cycles = check_int("transient_cycles", transient_cycles, lower=0)

@@ -87,11 +87,14 @@ def plot_spectrum(f, amplitude, peaks=(), ax=None, model=None, fmax=None, ylabel
 def plot_bifurcation(*diagrams, ax=None, component: int = 0, label: str = "z (Poincare, once per mesh period)"):
     """Poincare samples against the parameter; several diagrams (e.g. continuation up and down) overlay."""
     ax = _axes(ax, (8, 5))
-    markers = {"independent": ("k", "."), "continuation-up": ("C0", "."), "continuation-down": ("C3", "x")}
-    for d in diagrams:
-        color, mk = markers.get(d.mode, ("k", "."))
+    # points one size, marker shapes apart, drawn in order with falling opacity so that a later diagram (e.g. the
+    # downward sweep) does not hide an earlier one where they coincide; the legend shows the markers enlarged
+    markers = {"independent": ("k", "o"), "continuation-up": ("C0", "o"), "continuation-down": ("C3", "x")}
+    for n, d in enumerate(diagrams):
+        color, mk = markers.get(d.mode, ("k", "o"))
         x = np.repeat(d.values, d.samples.shape[1])
-        ax.plot(x, d.samples[..., component].ravel(), mk, color=color, ms=1.5, label=d.mode)
+        ax.plot(x, d.samples[..., component].ravel(), mk, color=color, ms=2.0 if mk == "x" else 1.2,
+                alpha=1.0 if n == 0 else 0.6, label=d.mode, linestyle="none")
     ax.set(xlabel=diagrams[0].param, ylabel=label, title="Bifurcation diagram")
     ax.legend(markerscale=6)
     return ax

@@ -485,7 +485,8 @@ def _save_times(model, save, t0_, t1_, start, scale, given):
     if arr.size == 0 or not np.all(np.isfinite(arr)):
         raise ValueError("save times must be a non-empty array of finite numbers")
     if np.any(np.diff(arr) <= 0) or arr[0] < t0_ or arr[-1] > t1_:
-        raise ValueError(f"save times must increase strictly inside [t0, t1] = [{t0}, {t1}] ({unit})")
+        raise ValueError(f"save times must increase strictly and lie within [t0, t1] = [{t0}, {t1}] ({unit}; the ends "
+                         f"included)")
     return False, arr
 
 
