@@ -146,16 +146,9 @@ def plot_impact_class(rm, ax=None, *, path=None, title: str = "impact class", xl
     from .impacts import IMPACT_CLASSES
 
     ax = _axes(ax, (6, 4.5), path)
-    n = len(IMPACT_CLASSES)
-    cmap = matplotlib.colormaps["viridis"].resampled(n)
-    data = np.where(rm.success, np.asarray(rm.impact_class, dtype=float), np.nan)
-    logs = _grid_logs(rm)
-    m = _cells(ax, rm.y_values, rm.x_values, data, **logs, cmap=cmap, vmin=-0.5, vmax=n - 0.5)
-    _grid_axes(ax, logs)
-    ax.set(xlabel=rm.y_param if xlabel is None else xlabel, ylabel=rm.x_param if ylabel is None else ylabel,
-           title=title)
-    bar = ax.figure.colorbar(m, ax=ax, ticks=np.arange(n))
-    bar.ax.set_yticklabels(IMPACT_CLASSES)
+    cmap = matplotlib.colormaps["viridis"].resampled(len(IMPACT_CLASSES))
+    _category_cells(ax, rm, np.asarray(rm.impact_class), cmap, IMPACT_CLASSES, title,
+                    rm.y_param if xlabel is None else xlabel, rm.x_param if ylabel is None else ylabel)
     if path is not None:
         ax.figure.savefig(path, dpi=110)
     return ax
@@ -205,15 +198,23 @@ def _period_panel(rm, ax):
     palette = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
     colours = palette(np.arange(n) % palette.N)
     colours[values == 0] = matplotlib.colors.to_rgba("lightgrey")  # no period: no hue
-    cmap = matplotlib.colors.ListedColormap(colours)
-    logs = _grid_logs(rm)
-    m = _cells(ax, rm.y_values, rm.x_values, np.where(ok, index, np.nan), **logs, cmap=cmap, vmin=-0.5,
-               vmax=n - 0.5)
-    _grid_axes(ax, logs)
-    ax.set(xlabel=rm.y_param, ylabel=rm.x_param, title="period [mesh periods] (0 = aperiodic)")
-    bar = ax.figure.colorbar(m, ax=ax, ticks=np.arange(n))
-    bar.ax.set_yticklabels(["aperiodic" if v == 0 else str(v) for v in values])
+    _category_cells(ax, rm, index, matplotlib.colors.ListedColormap(colours),
+                    ["aperiodic" if v == 0 else str(v) for v in values], "period [mesh periods] (0 = aperiodic)",
+                    rm.y_param, rm.x_param)
     return ax
+
+
+def _category_cells(ax, rm, index, cmap, names, title: str, xlabel: str, ylabel: str) -> None:
+    """Cells of the category ``index`` (ints into ``names``, the grid's shape) of a regime map, one colour of
+    ``cmap`` per category, failed members blank, and a colour bar naming the categories."""
+    n = len(names)
+    logs = _grid_logs(rm)
+    data = np.where(rm.success, np.asarray(index, dtype=float), np.nan)
+    m = _cells(ax, rm.y_values, rm.x_values, data, **logs, cmap=cmap, vmin=-0.5, vmax=n - 0.5)
+    _grid_axes(ax, logs)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    bar = ax.figure.colorbar(m, ax=ax, ticks=np.arange(n))
+    bar.ax.set_yticklabels(list(names))
 
 
 def cell_edges(values, log: bool) -> np.ndarray:

@@ -671,10 +671,9 @@ def run_sensitivity(data, model, label, out, quick=False, progress=True) -> dict
     if vals is not None:
         sw = sensitivity_sweep(model, se["sweep_param"], vals, objective=objective)
         fig, ax = _figure(figsize=(7, 4.2))
-        from .._models.path_units import UNITS
+        from .._models.path_units import unit_of
 
-        unit = UNITS.get(data["model"]["type"], {}).get(sw.param, "").split(" (")[0]
-        plot_sensitivity_sweep(sw, ax=ax, force_unit=force, unit="" if unit == "1" else unit)
+        plot_sensitivity_sweep(sw, ax=ax, force_unit=force, unit=unit_of(sw.param, model.is_dimensionless))
         fig.savefig(out / "sensitivity_sweep.png", dpi=100)
         ds = sw.to_dataset()
         # what ran (the study's settings are in summary.json): the window, the solver, the units

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -253,8 +254,6 @@ def lyapunov_spectrum(
                         n_intervals=plan.n_intervals, k=k, solver=settings.method, n_cycles=plan.n_cycles,
                         max_steps=max_steps, n_blocks=plan.n_blocks)
     if not bool(np.all(np.asarray(res.success))):
-        import warnings
-
         hint = ("; in float32 (RATTLEJAX_FLOAT32) the default tolerances cannot be met: loosen rtol and atol"
                 if not jax.config.jax_enable_x64 else "")
         warnings.warn(f"lyapunov_spectrum: a solve failed (step limit or non-finite values), so the exponents "

@@ -29,8 +29,14 @@ DRIVELINE = {
 UNITS = {"gear1dof": GEAR1DOF, "driveline3dof": DRIVELINE, "driveline4dof": DRIVELINE}
 
 
-def axis_label(path: str, dimensionless: bool) -> str:
-    """``path [unit]`` for a figure axis (the unit without its note; a pure number gets none), by the model's
-    kind: Eq. 7 (``dimensionless``) or SI."""
+def unit_of(path: str, dimensionless: bool) -> str:
+    """The unit of ``path`` without its note, ``""`` for a pure number or an unknown path, by the model's kind:
+    Eq. 7 (``dimensionless``) or SI."""
     unit = (GEAR1DOF if dimensionless else DRIVELINE).get(path, "").split(" (")[0]
-    return f"{path} [{unit}]" if unit and unit != "1" else path
+    return "" if unit == "1" else unit
+
+
+def axis_label(path: str, dimensionless: bool) -> str:
+    """``path [unit]`` for a figure axis (:func:`unit_of`; ``path`` alone when it has none)."""
+    unit = unit_of(path, dimensionless)
+    return f"{path} [{unit}]" if unit else path
