@@ -38,7 +38,7 @@ from .._solver.driveline_engine import REDO_TOLERANCE_FACTOR
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
-from .._solver.solve import SolverSettings, solver_settings
+from .._solver.solve import SolverSettings, check_model, solver_settings
 from .._validation import (check_choice, check_int, check_nonnegative, check_positive, check_writable_folder,
                            host_memory_bytes)
 
@@ -406,8 +406,7 @@ def plan_ensemble(
 ) -> EnsemblePlan:
     """Validate the arguments of :func:`run_ensemble` and lay out the run; raises ``ValueError`` (naming the
     argument, its value and the allowed range) before anything is compiled or written."""
-    if not isinstance(model, AbstractRattleModel):
-        raise ValueError(f"model = {type(model).__name__} must be a rattlejax model (e.g. GearRattle1DOF)")
+    check_model(model, "run_ensemble")
     if np.ndim(model.mesh_period) or np.ndim(model.excitation_period):
         raise ValueError("model is a stack of models (rattlejax.stack_models); run_ensemble takes one model and "
                          "builds its members from grid= (parameter values) and realisations= (pitch draws); a "
