@@ -6,8 +6,9 @@ zero" at zeta = 1e-2. Writes results/lyapunov_paper.json and results/lyapunov_ma
 
 Besides the single-trajectory estimates (whose block standard error does not see which attractor a run is on),
 the exponent per attractor: basins over a grid of initial states and two initial phases (rj.basins), each
-attractor's members continued with the tangent method at two tolerances (rj.attractor_lyapunov), reported as the
-mean with its spread over initial conditions and over tolerance; at zeta = 1e-2 also the stable period-1 orbit's
+attractor's members continued with the tangent method (rj.attractor_lyapunov) on the exact affine engine (from the
+member's state and from it shifted by 1e-9) and, as its peer on the same members, on diffrax at two tolerances,
+reported as the mean with its spread over initial conditions and over the two runs; at zeta = 1e-2 also the stable period-1 orbit's
 largest Floquet exponent (rj.periodic_orbit, the exact value on that attractor).
 The engines section times ``rj.lyapunov_map`` with the diffrax tangent flow against the exact affine tangent
 engine (``rj.lyapunov_affine``) on the map's grid in one run (two calls each: the first includes compilation),
@@ -39,24 +40,36 @@ def per_attractor(zeta: float, quick: bool) -> dict:
     b = rj.basins(m, np.linspace(-19.0, 2.0, n), np.linspace(-2.0, 2.0, n), phases=[0.0, 0.5], transient=transient,
                   window=6)
     t_basins = time.perf_counter() - t
-    t = time.perf_counter()
-    r = b.lyapunov(m, members=members, duration=duration, rtols=(1e-8, 1e-10))
-    t_lyap = time.perf_counter() - t
+    runs = {}
+    for engine in ("affine", "diffrax"):  # the default engine and its peer, on the same members
+        t = time.perf_counter()
+        runs[engine] = (b.lyapunov(m, members=members, duration=duration, rtols=(1e-8, 1e-10), engine=engine),
+                        time.perf_counter() - t)
+    r, t_lyap = runs["affine"]
     out = {"grid": [n, n], "phases": [0.0, 0.5], "transient_excitation_periods": transient,
-           "duration_excitation_periods": duration, "rtols": [1e-8, 1e-10], "members_per_attractor": members,
-           "basins_wall_s": t_basins, "lyapunov_wall_s": t_lyap, "attractors": []}
+           "duration_excitation_periods": duration, "members_per_attractor": members, "basins_engine": b.engine,
+           "basins_wall_s": t_basins, "lyapunov_engine": r.engine, "lyapunov_runs": list(r.runs),
+           "lyapunov_wall_s": t_lyap, "diffrax_lyapunov_wall_s": runs["diffrax"][1],
+           "diffrax_rtols": [1e-8, 1e-10], "attractors": []}
+
+    def entry(res, k):
+        return {"mean": float(res.mean[k]), "spread_members": float(res.spread_members[k]),
+                "spread_runs": float(res.spread_tolerance[k]), "block_stderr": float(np.nanmean(res.block_stderr[k])),
+                "exponents": np.asarray(res.exponents[k]).tolist()}
+
     for k, a in enumerate(b.attractors):
-        out["attractors"].append({
-            "name": a.name, "fraction": a.fraction, "members": a.count, "mean": float(r.mean[k]),
-            "spread_members": float(r.spread_members[k]), "spread_tolerance": float(r.spread_tolerance[k]),
-            "block_stderr": float(np.nanmean(r.block_stderr[k])), "exponents": np.asarray(r.exponents[k]).tolist()})
+        d = runs["diffrax"][0]
+        out["attractors"].append({"name": a.name, "fraction": a.fraction, "members": a.count, **entry(r, k),
+                                  "diffrax": entry(d, k),
+                                  "affine_minus_diffrax_max": float(np.nanmax(np.abs(r.exponents[k, :, 0]
+                                                                                     - d.exponents[k, :, -1])))})
     if zeta == 1e-2:
         o = rj.periodic_orbit(m, 1.0, y0=ORBIT_GUESS, rtol=1e-10, atol=1e-10)
         out["period_1_orbit"] = {"converged": bool(o.converged), "multipliers_real": o.multipliers.real.tolist(),
                                  "largest_floquet_exponent": float(o.floquet_exponents.real.max()),
                                  "liouville_plus_2zeta": float(o.liouville + 2 * zeta)}
     print(zeta, b.summary())
-    print(r.summary())
+    print("affine:", r.summary(), "\ndiffrax:", runs["diffrax"][0].summary())
     return out
 
 

@@ -389,9 +389,10 @@ tolerance (rtol 1e-8) saw only 4-5 %, diffrax Dopri8 at 1e-10 agrees with the ex
 the map says "multistable" (`rj.multistability` does this per parameter value)."""),
         ("md", """## The largest exponent per attractor, with its spread
 
-Up to four members per attractor continued with the tangent method at two tolerances (`BasinMap.lyapunov`). The
-spread over initial conditions and tolerance is the uncertainty that a single run's block standard error
-does not show."""),
+Up to four members per attractor continued with the tangent method (`BasinMap.lyapunov`), on the exact affine
+engine for Eq. 7: each member from its end state and from that state shifted by 1e-9 (the engine has no
+tolerance; on diffrax, `engine="diffrax"`, the two runs are the two tolerances). The spread over initial
+conditions and over the two runs is the uncertainty that a single run's block standard error does not show."""),
         ("code", """r = b.lyapunov(m, members=size(4, 1), duration=size(100, 2), rtols=(1e-8, 1e-10), n_blocks=size(10, 4))
 print(r.summary())
 print("the period-1 orbit by shooting: largest Floquet exponent", round(float(o.floquet_exponents.real.max()), 6))"""),
@@ -438,11 +439,14 @@ period whose largest exponent, -0.00118 per t* (multipliers -0.468 and -5.3e-6),
 practically near zero". It lives in a narrow periodic window (a period doubling at zeta = 0.0099996 below, a fold
 at zeta = 0.0100011 above) and coexists with chaotic transients so long that they behave like an attractor for
 any run of practical length: at full size 79 % of the 10 x 10 x 2 grid is still aperiodic after 100 excitation
-periods, with finite-time exponents +0.0048 (spread 0.0004 over initial conditions, 0.005 over tolerance; one
-run's block error 0.0005 hides the latter), while the 21 % on the orbit give -0.00113 (spread 2e-9; the Floquet
-value -0.00118 is its limit for long averaging). A single-trajectory exponent therefore reports which of the two the
-run is on, not an uncertainty around one value; quote the exponent per attractor, with its spread over initial
-conditions and tolerance (`python benchmarks/lyapunov_paper.py --part attractors`). The time-series estimate of a
+periods. Continued for 100 more (4 members, two runs each on the exact engine), 5 of the 8 runs stay on the
+transient, with finite-time exponents +0.0050 to +0.0059, and 3 are captured by the orbit during the averaging
+(+0.0030, -0.0006, -0.0008; each capture in one of a member's two runs only, so a 1e-9 shift of the start decides
+it): the group's mean, 0.0037, is nobody's exponent, and one run's block error (0.0005) shows none of this. The 21 %
+on the orbit give -0.00113 (spread 8e-15 over members, 8e-9 between the runs; the Floquet value -0.00118 is its
+limit for long averaging). A single-trajectory exponent therefore reports which of the two the run is on, not an
+uncertainty around one value; quote the exponent per attractor, from runs that stay on it, with its spread over
+initial conditions and runs (`python benchmarks/lyapunov_paper.py --part attractors`). The time-series estimate of a
 run from rest (0.0051) agrees with the tangent method on the same run (0.0051 +- 0.0004): both measure the
 transient, not the orbit."""),
     ],

@@ -22,6 +22,20 @@ def test_spectrum_recovers_bin_centred_lines_exactly():
     assert [(p.label, round(p.frequency / df)) for p in peaks] == [("E1", 40), ("mesh", 130)]
 
 
+def test_peak_frequency_is_refined_between_bins_and_labels_only_the_line_it_is():
+    dt, n = 0.01, 1000
+    t = np.arange(n) * dt
+    df = 1 / (n * dt)
+    for offset in (0.0, 0.25, 0.45, 0.7):
+        f, a = rj.amplitude_spectrum(np.sin(2 * np.pi * (40 + offset) * df * t), dt)
+        # the true line, not the bin centre; another line 0.95 bins off is not this one (it is within 1.5 bins of
+        # the largest bin, where the label used to be decided)
+        true, other = (40 + offset) * df, (40 + offset + 0.95) * df
+        (p,) = rj.find_peaks(f, a, lines={"true": true}, n=1)
+        assert abs(p.frequency - true) < 0.02 * df and p.label == "true"
+        assert rj.find_peaks(f, a, lines={"other": other}, n=1)[0].label == ""
+
+
 def test_flattop_reads_off_bin_amplitudes():
     dt, n = 0.01, 4000
     t = np.arange(n) * dt

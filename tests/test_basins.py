@@ -89,19 +89,25 @@ def test_bad_basin_arguments():
 def test_exponent_per_attractor_with_its_spreads(bistable, rattle_orbit):
     m, b = bistable
     n_periods = 5
-    r = b.lyapunov(m, members=2, duration=n_periods, rtols=(1e-8, 1e-10))
-    assert r.exponents.shape == (2, 2, 2) and np.all(np.isfinite(r.exponents))
-    assert r.names == tuple(a.name for a in b.attractors)
     # on a periodic orbit the k = 1 tangent run from e1 has grown to |M^N e1| after N periods (M: the shooting
-    # monodromy), so the finite-time exponent is log|M^N e1| / (N T): the two derivative paths agree
+    # monodromy), so the finite-time exponent is log|M^N e1| / (N T): the derivative paths of both engines agree
+    # with it (the shifted affine start moves the tangent's start direction by ~1e-9 only)
     mono = np.linalg.matrix_power(rattle_orbit.monodromy, n_periods)
     expected = math.log(np.linalg.norm(mono[:, 0])) / (n_periods * float(rattle_orbit.period))
-    np.testing.assert_allclose(r.exponents[0], expected, atol=2e-5)
-    # the contact-free orbit is linear: its exponents are -zeta (a complex pair), up to the finite time
-    assert r.mean[1] == pytest.approx(-ZETA, abs=2e-4)
-    assert np.all(r.spread_members < 1e-5) and np.all(r.spread_tolerance < 1e-5)
+    for engine in ("affine", "diffrax"):
+        r = b.lyapunov(m, members=2, duration=n_periods, rtols=(1e-8, 1e-10), engine=engine)
+        assert r.engine == engine and len(r.runs) == 2
+        assert r.exponents.shape == (2, 2, 2) and np.all(np.isfinite(r.exponents))
+        assert r.names == tuple(a.name for a in b.attractors)
+        np.testing.assert_allclose(r.exponents[0], expected, atol=2e-5)
+        # the contact-free orbit is linear: its exponents are -zeta (a complex pair), up to the finite time
+        assert r.mean[1] == pytest.approx(-ZETA, abs=2e-4)
+        assert np.all(r.spread_members < 1e-5) and np.all(r.spread_tolerance < 1e-5)
+    assert "over a 1e-09 start shift" in b.lyapunov(m, members=1, duration=n_periods).summary()
     with pytest.raises(ValueError, match="n_blocks"):
         attractor_lyapunov(m, b, duration=0.5)
+    with pytest.raises(ValueError, match="perturbation"):
+        attractor_lyapunov(m, b, perturbation=-1.0)
 
 
 def test_period_reduced_to_the_orbit_a_member_approaches():
@@ -158,7 +164,15 @@ def test_multistability_per_parameter_point(bistable):
     np.testing.assert_allclose([a.fraction for a in r.attractors[0]], b.fractions)
     np.testing.assert_allclose([sum(d.values()) for d in r.fractions()], 1.0)
     assert r.failed.tolist() == [0, 0] and r.n_members == 36
-    assert "multistable" in r.summary()
+    assert "multistable" in r.summary() and r.engine == "affine"
+    # the same map on diffrax: this oscillator is not chaotic, so every member lands where the exact engine's does,
+    # the states to diffrax's error (tolerance 1e-10 over 200 excitation periods)
+    d = rj.multistability(m, "nu", [12 * W, 12 * 0.3], np.linspace(-3, 4, 6), np.linspace(-3, 3, 6), transient=200,
+                          window=3, engine="diffrax", rtol=1e-10, atol=1e-10)
+    assert d.engine == "diffrax" and d.n_attractors.tolist() == r.n_attractors.tolist()
+    assert d.fractions() == r.fractions()
+    for x, y in zip(d.attractors, r.attractors):
+        np.testing.assert_allclose([a.state for a in x], [a.state for a in y], atol=1e-6)
     ax = r.plot()
     assert ax[0].get_title().startswith("Coexisting attractors")
 

@@ -72,6 +72,22 @@ def test_a_failed_member_is_reported_alone():
     np.testing.assert_allclose(np.asarray(bad.exponents[1]), np.asarray(good.exponents[1]), rtol=1e-12, atol=1e-15)
 
 
+def test_a_run_continued_from_a_later_cycle_is_the_same_run():
+    # the exponents of a run from t* = 0 with a 5-cycle transient equal those of a run started at cycle 5 from the
+    # state there (rj.solve_affine), and of one started at cycle 2 with a 3-cycle transient: first_cycle sets the
+    # forcing's phase (12 mesh cycles per excitation period); a start read as t* = 0 would put it 5 cycles off
+    m = rj.GearRattle1DOF.paper_fig4(zeta=ZETA, pitch_errors=False)  # double-sided impacts: phase-dependent
+    pair = rj.stack_models([m, m])
+    whole = rj.lyapunov_affine(pair, duration=N_MESH, transient=5, unit="mesh", k=2, y0=Y0)
+    at = lambda c: np.asarray(rj.solve_affine(pair, c, unit="mesh", y0=Y0).ys).reshape(2, 2)  # noqa: E731
+    later = rj.lyapunov_affine(pair, duration=N_MESH, unit="mesh", k=2, y0=at(5), first_cycle=5)
+    split = rj.lyapunov_affine(pair, duration=N_MESH, transient=3, unit="mesh", k=2, y0=at(2), first_cycle=2)
+    for r in (later, split):
+        np.testing.assert_allclose(np.asarray(r.exponents), np.asarray(whole.exponents), rtol=1e-9, atol=1e-12)
+    shifted = rj.lyapunov_affine(pair, duration=N_MESH, unit="mesh", k=2, y0=at(5))
+    assert np.max(np.abs(np.asarray(shifted.exponents) - np.asarray(whole.exponents))) > 1e-6
+
+
 def test_affine_out_of_scope_raises_before_compiling():
     m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
     smooth = rj.GearRattle1DOF(zeta=m.zeta, eta=m.eta, nu=m.nu, amplitudes=m.amplitudes, z1=m.z1, backlash_width=0.1)

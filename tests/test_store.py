@@ -255,6 +255,27 @@ def test_two_concurrent_runs_on_one_store_compute_each_chunk_once(tmp_path):
     assert not [p for p in store.iterdir() if p.name.endswith(".tmp")]
 
 
+def test_a_running_run_with_other_settings_keeps_its_folder(tmp_path):
+    """Two runs with other settings on one folder, the second started while the first had finished no chunk: each
+    set the other's chunks aside and both exited 0 (a user's class-6 Monte Carlo silently became class 8). A run
+    holds a lease on its store while it runs; a live lease of other settings refuses the folder, a dead one does
+    not, and a run leaves none behind."""
+    import socket
+    import threading
+
+    store = tmp_path / "s"
+    store.mkdir()
+    live = store / "run_0123456789abcdef_00000000.lease"  # another run's settings, this live process and thread
+    live.write_text(f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}")
+    with pytest.raises(ValueError, match="in use by a running run with other settings"):
+        run(store, 0)
+    assert not list(store.glob("chunk_*"))  # refused before anything was computed
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    live.write_text(f"{socket.gethostname()}:{int(dead.stdout)}:1")  # its run has died
+    same(run(store, 0), fresh(0))
+    assert [p.name for p in store.glob("*.lease")] == [live.name]  # this run's own lease is gone
+
+
 def test_a_claim_of_a_dead_process_is_taken_over(tmp_path):
     from rattlejax._ensembles.ensemble import _ChunkStore
 

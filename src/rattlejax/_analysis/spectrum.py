@@ -56,6 +56,9 @@ def amplitude_spectrum(signal, dt: float, *, window: str = "hann", detrend: bool
 
 @dataclasses.dataclass(frozen=True)
 class Peak:
+    """A spectral peak: ``frequency`` refined between bins (:func:`find_peaks`), ``amplitude`` at its largest bin,
+    ``label`` the reference line it is (``""``: none within the tolerance)."""
+
     frequency: float
     amplitude: float
     label: str
@@ -85,23 +88,47 @@ def reference_lines(model: AbstractRattleModel, n_orders: int = 6) -> dict[str, 
 def find_peaks(f, amplitude, *, lines: dict[str, float] | None = None, n: int = 10, rel_height: float = 1e-3,
                tolerance: float | None = None) -> list[Peak]:
     """The ``n`` largest local maxima of a 1-d spectrum above ``rel_height`` times the largest, labelled with the
-    nearest reference line within ``tolerance`` (default: 1.5 frequency bins), else ``""``."""
+    nearest reference line within ``tolerance``, else ``""``.
+
+    Each peak's frequency is refined between bins by the parabola through the log amplitudes of its bin and the two
+    beside it (exact for a Gaussian line; on a pure sinusoid within 0.02 bin with the Hann window, 0.17 bin with
+    ``flattop`` or ``rect``). The default ``tolerance`` is half a bin about that frequency: a line further off is
+    another line (labelling from the bin centre with 1.5 bins named a line 14 Hz away on a short record), and two
+    reference lines closer than a bin cannot be told apart by such a spectrum (the nearer one is named).
+
+    Args:
+        f: frequencies, shape ``(n_f,)``, uniformly spaced (from :func:`amplitude_spectrum`).
+        amplitude: amplitudes, shape ``(n_f,)``.
+        lines: reference lines ``{name: frequency}`` in the units of ``f`` (:func:`reference_lines`).
+        n: peaks kept, largest first.
+        rel_height: smallest peak kept, relative to the largest amplitude above the first bin.
+        tolerance: largest distance of a named line from the refined peak frequency (default half a bin).
+
+    Returns:
+        :class:`Peak` list, largest first.
+    """
     f = np.asarray(f)
     a = np.asarray(amplitude)
     if a.ndim != 1:
         raise ValueError("find_peaks takes one spectrum (1-d amplitude)")
     df = f[1] - f[0]
-    tol = 1.5 * df if tolerance is None else tolerance
+    tol = 0.5 * df if tolerance is None else tolerance
     inner = (a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:])
     idx = np.flatnonzero(inner) + 1
     idx = idx[a[idx] >= rel_height * a[1:].max()]
     idx = idx[np.argsort(a[idx])[::-1][:n]]
     peaks = []
     for i in idx:
+        fi = float(f[i])
+        if np.all(a[i - 1 : i + 2] > 0):
+            lo, mid, hi = np.log(a[i - 1 : i + 2])
+            curv = lo - 2.0 * mid + hi
+            if curv < 0:
+                fi += float(np.clip(0.5 * (lo - hi) / curv, -0.5, 0.5)) * df
         label = ""
         if lines:
-            best = min(lines.items(), key=lambda kv: abs(kv[1] - f[i]))
-            if abs(best[1] - f[i]) <= tol:
+            best = min(lines.items(), key=lambda kv: abs(kv[1] - fi))
+            if abs(best[1] - fi) <= tol:
                 label = best[0]
-        peaks.append(Peak(float(f[i]), float(a[i]), label))
+        peaks.append(Peak(fi, float(a[i]), label))
     return peaks

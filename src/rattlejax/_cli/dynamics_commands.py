@@ -287,7 +287,8 @@ def _run_branch(data, model, label, out, quick) -> dict:
 
 def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
     """Basins of attraction over a grid of initial states (and initial phases), the attractors' periods, impact
-    classes and largest Lyapunov exponents with their spread over members and tolerances."""
+    classes and largest Lyapunov exponents with their spread over members and tolerances (on the affine engine:
+    over a start shift, :func:`rattlejax.attractor_lyapunov`)."""
     from .._analysis.plots import _figure
     import xarray as xr
 
@@ -384,7 +385,10 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
             entry["lyapunov"] = {"mean": lyap.mean[k], "spread_members": lyap.spread_members[k],
                                  "spread_tolerance": lyap.spread_tolerance[k],
                                  "block_stderr": float(np.nanmean(lyap.block_stderr[k])),
-                                 "exponents": lyap.exponents[k], "rtols": lyap.rtols, "duration": lyap.duration}
+                                 "exponents": lyap.exponents[k], "runs": list(lyap.runs), "engine": lyap.engine,
+                                 "duration": lyap.duration}
+            if lyap.engine == "diffrax":
+                entry["lyapunov"]["rtols"] = lyap.rtols
         attractors.append(entry)
     failed = int((bm.label < 0).sum())
     print(bm.summary())
@@ -421,9 +425,9 @@ def _precheck_basins(model, xs, ys, kwargs) -> None:
             raise ValueError(f"basins.transient = {kwargs['transient']!r} is out of range: allowed basins.transient "
                              ">= 1 with basins.phases")
     cycles = float(model.excitation_period) / float(model.mesh_period)
-    from .._dynamics.basins import _basins_engine
+    from .._dynamics.basins import basins_engine
 
-    _basins_engine(model, kwargs["engine"], np.zeros(1) if kwargs["phases"] is None else kwargs["phases"], cycles)
+    basins_engine([model], kwargs["engine"], np.zeros(1) if kwargs["phases"] is None else kwargs["phases"], cycles)
     n_cycles = max(4, int(math.ceil(kwargs["window"] * cycles - 1e-9)))
     mp = kwargs["max_period"]
     if mp is not None and 2 * (int(mp) + 1) > n_cycles:

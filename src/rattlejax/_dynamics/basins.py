@@ -5,9 +5,9 @@ Method (brute force, as ChaosTools.jl's ``basins_of_attraction`` with a fixed tr
 components from the rest state), optionally at several initial phases of the forcing (start times ``t0 = phase
 T_e``), is integrated to the common section time ``transient`` excitation periods and then sampled
 ``samples_per_cycle`` times per mesh period over a window, all members in one vmapped solve per chunk (for Eq. 7
-by default on the exact affine engine, :mod:`rattlejax._dynamics.basins_affine`, 51x faster than the diffrax path
-on the zeta = 1e-2 study's 256 members at phase 0: 9.5 s against 489 s). The
-system is non-autonomous: the same initial state at another phase of the excitation is another initial
+by default on the exact affine engine, :mod:`rattlejax._dynamics.basins_affine`, 67x faster than the diffrax path
+on 128 members of the zeta = 1e-2 study at phase 0 with its compilation: 4.7 s against 316 s,
+``benchmarks/basins_engines.py``). The system is non-autonomous: the same initial state at another phase of the excitation is another initial
 condition, so a basin in the state plane depends on the phase. Because all members are sampled at the same times
 whatever their start, their Poincare samples lie on one section and are compared directly. Each member's end
 state is classified by
@@ -392,7 +392,7 @@ def basins(
     y0 = np.tile(np.asarray(base), (n_members, 1))
     y0[:, i] = gx.ravel()
     y0[:, j] = gy.ravel()
-    used, starts = _basins_engine(model, engine, phase_list, cycles_per_exc)
+    used, starts = basins_engine([model], engine, phase_list, cycles_per_exc)
     if used == "affine":
         ts, poincare, defl, rate, res = affine_basin_members(model, y0, starts[np.repeat(np.arange(phase_list.size),
                                                                                          xs.size * ys.size)],
@@ -419,13 +419,14 @@ def basins(
                     float(ts[0, -1]), None if phases is None else phase_list, used)
 
 
-def _basins_engine(model, engine: str, phases, cycles_per_exc: float) -> tuple[str, np.ndarray | None]:
-    """``(engine, start cycle per phase)`` for :func:`basins` (see its ``engine``), decided on the host."""
+def basins_engine(models, engine: str, phases, cycles_per_exc: float) -> tuple[str, np.ndarray | None]:
+    """``(engine, start cycle per phase)`` for :func:`basins` and :func:`rattlejax.multistability` (see
+    :func:`basins`' ``engine``), decided on the host for every model in ``models`` (one per parameter value)."""
     from .._solver.affine_engine import resolve_engine
     from .._solver.solve import SolverSettings
 
     check_choice("engine", engine, ("auto", "affine", "diffrax"))
-    used, _ = resolve_engine(SolverSettings(engine=engine), [model], engines=("affine",))
+    used, _ = resolve_engine(SolverSettings(engine=engine), list(models), engines=("affine",))
     if used != "affine":
         return used, None
     starts, why = phase_cycles(phases, cycles_per_exc)
@@ -436,4 +437,4 @@ def _basins_engine(model, engine: str, phases, cycles_per_exc: float) -> tuple[s
     return "affine", starts
 
 
-__all__ = ["Attractor", "BasinMap", "basins", "classify_members", "group_attractors", "reduce_periods", "sample_from"]
+__all__ = ["Attractor", "BasinMap", "basins", "basins_engine", "classify_members", "group_attractors", "reduce_periods", "sample_from"]

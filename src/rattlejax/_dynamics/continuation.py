@@ -321,7 +321,9 @@ def continue_orbit(
         y0: a guess of the orbit's state at ``t0`` for ``param = start``, shape ``(n_state,)`` (e.g. a
             :func:`rattlejax.periodic_orbit` result's ``y0``, or an attractor's state from
             :func:`rattlejax.basins` when ``t0`` is its ``t_end`` modulo the period).
-        step: largest parameter step (default ``|stop - start| / 40``); min_step: smallest (default ``step / 64``).
+        step: first and largest parameter step (default ``|stop - start| / 40``); min_step: smallest (default
+            ``step / 64``). A step whose Newton iteration fails is halved (the branch ends when it would fall below
+            ``min_step``); an accepted step that converged in at most two updates grows by 1.5, back up to ``step``.
         period, unit, t0: the orbit's period in ``unit`` (``"excitation"``, ``"mesh"``, ``"time"``) and the
             section time (model time), as in :func:`rattlejax.periodic_orbit`.
         max_points: most branch points.

@@ -74,12 +74,14 @@ def _row(xs, row):
     return jax.tree_util.tree_map(lambda a: jax.lax.dynamic_index_in_dim(a, row, keepdims=False), xs)
 
 
-def _state_run(z0, v0, eta, pinion, wheel, xs, max_passes, max_iterations, *, n_cycles: int, steps: int, p: int,
-               capacity: int):
-    """The transient: ``n_cycles`` mesh cycles from ``t* = 0``, state only; returns ``(z, v, code)``."""
+def _state_run(z0, v0, eta, pinion, wheel, xs, max_passes, max_iterations, first, *, n_cycles: int, steps: int,
+               p: int, capacity: int):
+    """The transient: ``n_cycles`` mesh cycles from the start of cycle ``first``, state only; returns ``(z, v,
+    code)``."""
     error = _errors_at(pinion, wheel)
 
-    def cycle(carry, n):
+    def cycle(carry, i):
+        n = first + i
         e = error(n)
 
         def step(c, s):
@@ -131,7 +133,7 @@ def _tangent_run(z0, v0, q0, eta, pinion, wheel, xs, max_passes, max_iterations,
 def _runners(n_dev: int, statics_state: tuple, statics_tangent: tuple):
     """The jitted transient and tangent runs, split across ``n_dev`` devices (one share of members each)."""
     state = sharded(functools.partial(_state_run, **dict(statics_state)), n_dev,
-                    (0, 0, 0, 0, 0, None, None, None), (0, 0, 0))
+                    (0, 0, 0, 0, 0, None, None, None, None), (0, 0, 0))
     tangent = sharded(functools.partial(_tangent_run, **dict(statics_tangent)), n_dev,
                       (0, 0, 0, 0, 0, 0, None, None, None, None), (0, 1))
     return state, tangent
@@ -201,7 +203,8 @@ def _cycles(value: float, setup, unit: str) -> float:
 
 
 def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: str = "excitation", k: int = 1,
-                    y0=None, n_blocks: int = 10, steps_per_mesh: int = STEPS_PER_MESH, capacity: int | None = None,
+                    y0=None, first_cycle: int = 0, n_blocks: int = 10, steps_per_mesh: int = STEPS_PER_MESH,
+                    capacity: int | None = None,
                     max_passes: int = 8, max_iterations: int = 32, devices: int | None = None) -> LyapunovResult:
     """The first ``k`` Lyapunov exponents of every member of an Eq. 7 ensemble by the exact affine engine.
 
@@ -219,7 +222,9 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
         transient: time integrated (state only) before averaging starts, in ``unit``, rounded to whole mesh
             periods (the averaging starts at a mesh-cycle start).
         k: number of exponents, 1 or 2.
-        y0: initial states ``(B, 2)`` at ``t* = 0`` (default rest).
+        y0: initial states ``(B, 2)`` at the start time (default rest).
+        first_cycle: the mesh cycle whose start is the start time (default 0: ``t* = 0``): a run continued from
+            states at ``t* = first_cycle T_z`` (e.g. a basin map's end states, :func:`rattlejax.attractor_lyapunov`).
         n_blocks: blocks for the standard error (default 10).
         steps_per_mesh: engine steps per mesh period (default 16; the kinks are added); exactness does not
             depend on it. ``capacity``, ``max_passes``, ``max_iterations``: the crossing buffer, as in
@@ -247,6 +252,7 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
     spc = check_int("steps_per_mesh", steps_per_mesh, lower=2)
     max_passes = check_int("max_passes", max_passes, lower=1)
     max_iterations = check_int("max_iterations", max_iterations, lower=1)
+    first_cycle = check_int("first_cycle", first_cycle, lower=0)
     if np.ndim(models.eta) == 0:
         models = eqx.filter_vmap(lambda _: models)(jnp.zeros(1))
     b = int(np.shape(models.eta)[0])
@@ -284,12 +290,13 @@ def lyapunov_affine(models, *, duration: float, transient: float = 0.0, unit: st
         passes, iters = np.int32(max_passes), np.int32(max_iterations)
         code_g = np.zeros(nb, np.int64)
         if transient_cycles:
-            z, v, c = state(*place_s((y[:, 0], y[:, 1], st.eta, pin, whe, xs, passes, iters)))
+            z, v, c = state(*place_s((y[:, 0], y[:, 1], st.eta, pin, whe, xs, passes, iters,
+                                      np.int32(first_cycle))))
             y = np.stack([np.asarray(z), np.asarray(v)], -1)
             code_g |= np.asarray(c)
-        y = _off_grazing_start(y, st, transient_cycles)
+        y = _off_grazing_start(y, st, first_cycle + transient_cycles)
         c, lg = tangent(*place_t((y[:, 0], y[:, 1], np.asarray(q0[idx]), st.eta, pin, whe, xs, passes,
-                                             iters, np.int32(transient_cycles))))
+                                             iters, np.int32(first_cycle + transient_cycles))))
         code[idx] = code_g | np.asarray(c)
         logs[idx] = np.moveaxis(np.asarray(lg), 0, 1)
     ok = (code == 0) & np.all(np.isfinite(logs), axis=(1, 2))

@@ -1,8 +1,11 @@
 """Multistability over a parameter: how many attractors each parameter point has, from a grid of initial states.
 
-Method: :func:`rattlejax.basins` at every value of one parameter, all (value, initial state, initial phase)
-members of a batch in one vmapped solve (the models are vmapped with the members), each value's members then
-classified and grouped as in :func:`rattlejax.basins`. A value is "multistable" when its grid reaches more than
+Method: :func:`rattlejax.basins` at every value of one parameter, each value's members then classified and grouped
+as in :func:`rattlejax.basins`. For an Eq. 7 model in the affine engine's scope whose phases start on mesh cycles
+(``engine = "auto"``, the default) every value's members run on the exact affine engine
+(:mod:`rattlejax._dynamics.basins_affine`, one compiled program for all values of one grid size); otherwise all
+(value, initial state, initial phase) members of a batch run in one vmapped diffrax solve (the models are vmapped
+with the members). A value is "multistable" when its grid reaches more than
 one attractor. What counts as one attractor follows :mod:`rattlejax._dynamics.basins`: distinct periodic
 orbits are told apart by their Poincare cycles, members without a period are one "aperiodic" group per impact
 class, so two coexisting chaotic attractors count once, and a long chaotic transient beside a periodic orbit
@@ -23,7 +26,8 @@ import numpy as np
 from .._models.model_base import AbstractRattleModel
 from .._paths import check_points
 from .._validation import check_int, check_positive, finite_float
-from .basins import Attractor, classify_members, sample_from
+from .basins import Attractor, basins_engine, classify_members, sample_from
+from .basins_affine import affine_basin_members
 from .continuation import parameter_setter
 
 
@@ -39,6 +43,8 @@ class MultistabilityMap:
         attractors: per value, the :class:`rattlejax.Attractor` tuple by decreasing basin fraction.
         failed: failed members per value.
         n_members: members per value (grid points times phases).
+        engine: the engine that sampled the members (``"affine"`` or ``"diffrax"``; :func:`multistability`'s
+            ``engine``).
     """
 
     param: str
@@ -48,6 +54,7 @@ class MultistabilityMap:
     attractors: tuple[tuple[Attractor, ...], ...]
     failed: np.ndarray
     n_members: int
+    engine: str = "diffrax"
 
     def fractions(self) -> list[dict[str, float]]:
         """Per value, ``{attractor name: basin fraction}``; several periodic attractors with one name are
@@ -64,7 +71,8 @@ class MultistabilityMap:
         return out
 
     def summary(self) -> str:
-        lines = [f"attractors against {self.param} ({self.n_members} initial conditions per value)"]
+        lines = [f"attractors against {self.param} ({self.n_members} initial conditions per value, {self.engine} "
+                 f"engine)"]
         for v, n, atts in zip(self.values, self.n_attractors, self.attractors):
             flag = "multistable" if n > 1 else "single"
             lines.append(f"  {self.param} = {v:.6g}: {n} ({flag}): "
@@ -111,6 +119,7 @@ def multistability(
     batch: int = 256,
     samples_per_cycle: int = 32,
     max_steps: int = 50_000_000,
+    engine: str = "auto",
 ) -> MultistabilityMap:
     """Attractors and basin fractions at every value of ``param`` (method: module docstring).
 
@@ -120,7 +129,10 @@ def multistability(
         values: the parameter values, shape ``(n_values,)``.
         x_values, y_values, components, phases, transient, window, rtol, atol, period_rtol, samples_per_cycle, max_steps: the grid of initial conditions and the classification, as in :func:`rattlejax.basins`
             (the same for every value; the rest state of each value's model supplies the other components).
-        batch: members per vmapped solve (values times grid points are batched together; one compilation).
+        batch: members per vmapped solve (diffrax: values times grid points are batched together; affine: the
+            members of one value, in chunks of ``batch``); one compilation.
+        engine: ``"auto"`` (default), ``"affine"`` or ``"diffrax"``, as in :func:`rattlejax.basins`, decided for
+            the model at every value (``"auto"`` keeps diffrax when one value is out of the affine engine's scope).
 
     Returns:
         :class:`MultistabilityMap`.
@@ -165,11 +177,18 @@ def multistability(
     max_period = n_cycles // 2 - 1
     shift = int(round(ratio)) if abs(ratio - round(ratio)) < 1e-9 else 1
 
+    used, starts = basins_engine(members, engine, phase_list, ratio)
+
     gp, gx, gy = np.meshgrid(phase_list, xs, ys, indexing="ij")
     per_value = gx.size
     y0 = np.concatenate([np.tile(np.asarray(m.rest_state()), (per_value, 1)) for m in members])
     y0[:, i] = np.tile(gx.ravel(), vals.size)
     y0[:, j] = np.tile(gy.ravel(), vals.size)
+    if used == "affine":
+        member_starts = starts[np.repeat(np.arange(phase_list.size), xs.size * ys.size)]
+        runs = [affine_basin_members(m, y0[k * per_value : (k + 1) * per_value], member_starts, transient_cycles,
+                                     n_cycles, spc, batch) for k, m in enumerate(members)]
+        return _classified(name, vals, members, runs, per_value, max_period, period_rtol, shift, used)
     v_of = np.repeat(vals, per_value)
     t0 = np.concatenate([gp.ravel() * e for e in exc])
     total = y0.shape[0]
@@ -185,18 +204,22 @@ def multistability(
         out = _run_batch(models, f(y0[s : s + size]), f(t0[s : s + size]), f(rtol), f(atol), transient_cycles,
                          n_cycles, spc, max_steps)
         outs.append([np.asarray(a) for a in out])
-    ts, poincare, defl, rate, res = (np.concatenate([o[k] for o in outs])[:total] for k in range(5))
+    sampled = [np.concatenate([o[k] for o in outs])[:total] for k in range(5)]
+    runs = [tuple(a[k * per_value : (k + 1) * per_value] for a in sampled) for k in range(vals.size)]
+    return _classified(name, vals, members, runs, per_value, max_period, period_rtol, shift, used)
+
+
+def _classified(name, vals, members, runs, per_value, max_period, period_rtol, shift, used) -> MultistabilityMap:
+    """Classify each value's sampled members ``(ts, poincare, deflection, rate, code)`` into attractors."""
     atts, n_att, failed = [], [], []
-    for k, m in enumerate(members):
-        sl = slice(k * per_value, (k + 1) * per_value)
-        labels, _, _, _, _, a = classify_members(ts[sl], poincare[sl], defl[sl], rate[sl], res[sl],
-                                                 np.asarray(m.backlash_gap), max_period=max_period,
-                                                 period_rtol=period_rtol, shift=shift)
+    for m, (ts, poincare, defl, rate, res) in zip(members, runs):
+        labels, _, _, _, _, a = classify_members(ts, poincare, defl, rate, res, np.asarray(m.backlash_gap),
+                                                 max_period=max_period, period_rtol=period_rtol, shift=shift)
         atts.append(a)
         n_att.append(len(a))
         failed.append(int((labels < 0).sum()))
     n_att = np.array(n_att)
-    return MultistabilityMap(name, vals, n_att, n_att > 1, tuple(atts), np.array(failed), per_value)
+    return MultistabilityMap(name, vals, n_att, n_att > 1, tuple(atts), np.array(failed), per_value, used)
 
 
 __all__ = ["MultistabilityMap", "multistability"]

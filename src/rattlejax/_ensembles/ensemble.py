@@ -637,6 +637,29 @@ class _ChunkStore:
         self.path, self.key, self.record, self.unnamed = Path(path), key, record, tuple(unnamed)
         self.subset = False  # this run reads fewer realisations than the store holds (open)
         self.me = f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}"
+        self.lease: Path | None = None
+
+    def _running_others(self) -> list[tuple[Path, str]]:
+        """The leases (``run_<hash>_<id>.lease``, written by :meth:`open`, removed by :meth:`close`) of live runs
+        with other settings, with their owners: such a run has not finished a chunk yet, but it will, and setting
+        this run up in its folder would make each set the other's chunks aside."""
+        out = []
+        for p in sorted(self.path.glob("run_*.lease")):
+            if p.name.startswith(f"run_{self.key[:16]}_") or self._stale(p):
+                continue
+            try:
+                out.append((p, p.read_text()))
+            except FileNotFoundError:
+                continue
+        return out
+
+    def _refuse_running(self) -> None:
+        others = self._running_others()
+        if others:
+            path, owner = others[0]
+            raise ValueError(f"store {self.path} is in use by a running run with other settings (process {owner}, "
+                             f"lease {path.name}); wait for it to finish or use another folder (delete the lease "
+                             f"only if that run is gone)")
 
     def chunk(self, c: int) -> Path:
         return self.path / f"chunk_{c:05d}.npz"
@@ -670,6 +693,7 @@ class _ChunkStore:
                 held = None
         if held == self.key:
             return
+        self._refuse_running()
         # no (or another, or an unreadable) settings file: the chunk files' own hashes decide (a deleted
         # settings.json must not let another run set this one's finished chunks aside)
         others = self._other_chunks()
@@ -680,6 +704,13 @@ class _ChunkStore:
 
     def open(self) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
+        self.lease = self.path / f"run_{self.key[:16]}_{uuid.uuid4().hex[:8]}.lease"
+        self._write_atomic(self.lease, self.me.encode())
+        try:
+            self._refuse_running()  # a run with other settings that started since this run's plan was checked
+        except ValueError:
+            self.close()
+            raise
         try:
             held = json.loads((self.path / "settings.json").read_text())
             more = held.get("hash") == self.key and int(held["settings"]["realisations"]) > int(
@@ -802,6 +833,15 @@ class _ChunkStore:
             return False
         return False
 
+    def close(self) -> None:
+        """Remove this run's lease (:meth:`open`)."""
+        if self.lease is not None:
+            try:
+                self.lease.unlink()
+            except FileNotFoundError:
+                pass
+            self.lease = None
+
     def release(self, c: int) -> None:
         path = self._claim_path(c)
         try:
@@ -876,6 +916,14 @@ def execute_ensemble(plan: EnsemblePlan):
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
     if store is not None:
         store.open()
+    try:
+        return _execute(plan, store)
+    finally:
+        if store is not None:
+            store.close()  # the lease goes whatever happened (a live process's stale lease would lock the folder)
+
+
+def _execute(plan: EnsemblePlan, store):
     if store is not None and plan.p_index == 0:  # a resumed run says so before it computes (one line)
         found = [store.usable(c, *plan.chunk_range(c)) for c in range(plan.n_chunks)]
         held, partial = found.count("whole"), found.count("partial")
