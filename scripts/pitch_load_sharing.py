@@ -10,8 +10,8 @@ Usage: ``python scripts/pitch_load_sharing.py [--n 128] [--quick] [--out DIR]`` 
 window, written to ``--out`` only when given).
 
 The Fig. 4 peak is taken from 320 samples per mesh cycle (an impact lasts about ``pi`` in ``t*``, 6 % of a mesh
-cycle); ``peak_force_32_per_mesh`` is the same run sampled as the ensembles sample (32 per mesh cycle), the
-resolution behind every Monte Carlo peak force.
+cycle); ``peak_force_32_per_mesh`` is the same run at the ensembles' 32 samples per mesh cycle alone (the ensembles
+also take the extremes between their samples: ``benchmarks/peak_sampling.py``).
 """
 
 import argparse

@@ -191,6 +191,18 @@ def test_driveline_sweep_runs_on_the_driveline_engine_and_totals_its_counters(tm
     assert summary["engine_settings"]["redo_rtol"] == pytest.approx(1e-10, rel=1e-12)
 
 
+def test_a_pitch_key_of_another_kind_is_named_not_silently_dropped(capsys):
+    from rattlejax._cli.study import build_sampler
+
+    data, model, _ = load(None, "iso_montecarlo", ["pitch.pinion=0.1"])
+    iso = build_sampler(data, model)
+    assert "pitch.pinion = 0.1 is not used with pitch.kind = 'iso'" in capsys.readouterr().err
+    data, model, _ = load(None, "iso_montecarlo", ["pitch.kind=uniform", "pitch.pinion=0.1", "pitch.wheel=0.2"])
+    uniform = build_sampler(data, model)
+    assert (uniform.kind, uniform.pinion, uniform.wheel) == ("uniform", 0.1, 0.2) and iso.kind == "gaussian"
+    assert "pitch.grade = 6 is not used with pitch.kind = 'uniform'" in capsys.readouterr().err
+
+
 def test_set_overrides_reach_the_model():
     _, model, _ = load(None, "paper_fig4", ["parameters.zeta=0.02", "parameters.eta=8"])
     assert float(model.zeta) == 0.02 and float(model.eta) == 8.0

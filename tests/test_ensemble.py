@@ -111,11 +111,12 @@ def test_two_devices_equal_one(tmp_path):
     # XLA's defaults (tests/xla_flags.py)
     two = default_flags_job(tmp_path, [2], devices=2)["2"]
     one = default_flags_job(tmp_path, [4])["4"]
-    # the same trajectory for every member, the chaotic ones included (same batch_width): extrema and counts are
-    # bit-identical; sums over a segment may differ in the last bit between device layouts (measured: 3.5e-16)
-    for k in ("deflection_min", "drive_impacts"):
-        np.testing.assert_array_equal(one[k], two[k])
-    np.testing.assert_allclose(one["force_rms"], two["force_rms"], rtol=1e-14, atol=0)
+    # the same trajectory for every member, the chaotic ones included (same batch_width): the counts are
+    # bit-identical; sums over a segment, and the extrema between samples (arithmetic on two samples), may differ in
+    # the last bits between device layouts (measured: 3.5e-16 and 5e-16 relative)
+    np.testing.assert_array_equal(one["drive_impacts"], two["drive_impacts"])
+    for k in ("deflection_min", "force_rms"):
+        np.testing.assert_allclose(one[k], two[k], rtol=1e-14, atol=0)
 
 
 def _free_port() -> int:

@@ -108,24 +108,30 @@ def test_affine_samples_match_the_event_located_reference(runs):
     p = sampler.realisation(0, 1, GEAR.z1)
     m = rj.with_pitch(rj.set_path(BASE, "eta", 1.0), p)
     period = float(m.mesh_period)
-    first, n = 3, 12 * 32  # transient 2 cycles + the discarded first sampled cycle
-    ts = (first + np.arange(n) / 32) * period
+    first, n, fine = 3, 12 * 32, 16  # transient 2 cycles + the discarded first sampled cycle
+    ts = (first + np.arange(n * fine) / (32 * fine)) * period  # 16 reference states per statistics sample
     ys, _ = reference_solution(zeta=0.05, eta=1.0, nu=float(m.nu), z1=m.z1, amplitudes=np.asarray(m.amplitudes),
                                eps=float(m.stiffness.eps_alpha), pinion=np.asarray(p.pinion),
                                wheel=np.asarray(p.wheel), t_end=ts[-1] + period / 32, t_eval=ts)
     cyc = np.floor(ts / period + 1e-9).astype(int)
     e = np.asarray(p.pinion)[cyc % GEAR.z1] - np.asarray(p.wheel)[cyc % GEAR.z2]
-    d = ys[:, 0] + e
+    d_all = ys[:, 0] + e
     k = np.array([float(m.stiffness(t, period)) for t in ts])
-    f = k * np.where(d > 0, d, np.where(d < -1.0, d + 1.0, 0.0)) + 0.1 * ys[:, 1]
-    drive, back = d > 0, d < -1.0
+    f_all = k * np.where(d_all > 0, d_all, np.where(d_all < -1.0, d_all + 1.0, 0.0)) + 0.1 * ys[:, 1]
+    d, f = d_all[::fine], f_all[::fine]  # the statistics' samples
     mine = aff.sel(eta=1.0, mean_force=0.0, realisation=1)
-    np.testing.assert_allclose([float(mine.force_rms), float(mine.deflection_mean), float(mine.force_max)],
-                               [np.sqrt(np.mean(f**2)), np.mean(d), f.max()], rtol=0, atol=1e-8)
-    assert int(mine.drive_impacts) == int(np.sum(drive[1:] & ~drive[:-1]))  # the first sample: after a virtual contact
+    # sums over the samples: the samples' values
+    np.testing.assert_allclose([float(mine.force_rms), float(mine.deflection_mean)],
+                               [np.sqrt(np.mean(f**2)), np.mean(d)], rtol=0, atol=1e-8)
+    # extremes and impacts also between the samples: the dense reference's (the first sample: after a virtual drive
+    # contact); the peak within the cubic interpolant's error, never below the samples' own largest value
+    assert float(mine.force_max) >= f.max() - 1e-8
+    assert float(mine.force_max) == pytest.approx(f_all.max(), rel=0.02)
+    drive, back = d_all > 0, d_all < -1.0
+    assert int(mine.drive_impacts) == int(np.sum(drive[1:] & ~drive[:-1]))
     assert int(mine.back_impacts) == int(np.sum(back[1:] & ~back[:-1]) + int(back[0]))
     assert int(mine.back_impacts) > 0
-    np.testing.assert_allclose(mine.poincare.values, ys[::32][:6], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mine.poincare.values, ys[:: 32 * fine][:6], rtol=0, atol=1e-8)
 
 
 def test_a_member_that_overflows_the_buffer_is_reported_for_that_member_only():

@@ -183,5 +183,20 @@ def test_monte_carlo_is_reproducible_by_seed_and_reports_intervals():
     assert "(nan bounds: a distribution-free 95% interval of the 0.95 quantile needs n >= 72" in str(a)
     conv = a.convergence()
     assert conv["n"][-1] == 6 and conv["rattle_intensity"].shape == (len(conv["n"]), 3)
+    # the probability's convergence row is the summary's Wilson interval (a t interval read [1, 1] at P = 1)
+    p = summary["estimates"]["p_double_sided"]
+    np.testing.assert_allclose(conv["double_sided"][-1], [p["estimate"], *p["ci"]])
     with pytest.raises(ValueError, match="level"):
         rj.monte_carlo(model, sampler, 6, level=1.5)
+    # a grid would pool several parameter points into one sample; a per-tooth sigma, a missing sampler, a name
+    # for a model: each refused naming what it got, before anything runs
+    with pytest.raises(ValueError, match="grid = {'eta': 2}"):
+        rj.monte_carlo(model, sampler, 6, grid={"eta": [4.0, 8.0]})
+    with pytest.raises(ValueError, match="PitchSampler pinion"):
+        rj.PitchSampler("gaussian", np.array([0.1, 0.2]), 0.1, z2=50)
+    with pytest.raises(ValueError, match="sampler = NoneType"):
+        rj.monte_carlo(model, None, 6)
+    with pytest.raises(ValueError, match="model = str"):
+        rj.monte_carlo("paper_fig4", sampler, 6)
+    with pytest.raises(ValueError, match="gear = NoneType"):
+        rj.iso_pitch_sampler(6, None, length_unit=6e-6)

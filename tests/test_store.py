@@ -141,6 +141,9 @@ def test_a_refusal_names_what_the_user_set_and_each_solver_setting_once():
                                "transient (transient_cycles, mesh cycles): 48 in the store, 60 now",
                                "solver.rtol: 1e-08 in the store, 1e-09 now",
                                "pitch deviations (pitch.pinion, which pitch.grade sets): 0.86 in the store, 0.61 now"]
+    # a store with a grid against a run without one: the grid's entries, not "grid: absent in the store, {} now"
+    assert settings_changes({"grid": {"eta": [1.0, 2.0]}, "seed": 0}, {"grid": {}, "seed": 0}) == (
+        "the grid of eta: [1.0, 2.0] in the store, absent now")
 
 
 def test_a_store_of_realisations_extends_to_more_and_serves_fewer(tmp_path, capsys):
@@ -362,6 +365,31 @@ def test_ctrl_c_keeps_finished_chunks_prints_one_line_and_exits_130(tmp_path, ca
                  "--set", "sweep.realisations=4", "--set", "sweep.chunk_size=1", "--set", "sweep.batch_width=1", "--set", "time.transient=0.5",
                  "--set", "time.duration=1"]) == 0
     assert xr.open_dataset(out / "results.nc", engine="scipy").attrs["chunks_computed"] == 10
+
+
+def test_sigterm_is_an_interrupt_that_keeps_the_chunks(tmp_path, capsys, monkeypatch):
+    """What a batch scheduler (or ``timeout``) sends: the run ended at once, with no message and a claim left."""
+    import signal
+
+    import rattlejax._ensembles.ensemble as ensemble
+    from rattlejax._cli.cli import main
+
+    real, calls = ensemble._compute_chunk, []
+
+    def terminated_during_the_third_chunk(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(*args)
+
+    monkeypatch.setattr(ensemble, "_compute_chunk", terminated_during_the_third_chunk)
+    before = signal.getsignal(signal.SIGTERM)
+    out = tmp_path / "out"
+    rc = main(["sweep", "--out", str(out)] + CLI_TINY + ["--set", "sweep.realisations=4"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 130 and len(err) == 1 and "terminated" not in err[0] and "of 4 chunks are kept" in err[0], err
+    assert not list((out / "chunks").glob("*.claim")) and not list((out / "chunks").glob("*.lease"))
+    assert signal.getsignal(signal.SIGTERM) is before  # main leaves the process's handler as it found it
 
 
 def test_an_interrupted_monte_carlo_keeps_its_chunks_and_resumes(tmp_path, capsys, monkeypatch):

@@ -264,6 +264,22 @@ def host_devices() -> None:
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
+def _terminate_as_interrupt():
+    """SIGTERM (what batch schedulers and ``timeout`` send) takes Ctrl-C's path: the run stops where it is, its
+    finished chunks stay in the store, its claims are released and it says so (exit code 130). Python's default
+    ended the process at once: no message, and a claim left for the next run to find stale."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt(f"terminated (signal {signum})")
+
+    return signal.signal(signal.SIGTERM, stop)  # the previous handler, restored when main returns
+
+
 def main(argv: list[str] | None = None) -> int:
     host_devices()
     parser = build_parser()
@@ -274,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     from .._compile_cache import enable_compilation_cache
 
     enable_compilation_cache()  # a second run of a study skips compiling (RATTLEJAX_COMPILATION_CACHE=off: not)
+    previous = _terminate_as_interrupt()
     try:
         return args.func(args)
     except StudyError as exc:  # bad configuration, found before anything is compiled or written
@@ -285,6 +302,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:  # the run itself failed (not the configuration)
         print(f"rattlejax: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import sys
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -433,6 +434,15 @@ def build_sampler(data: dict, model):
     kind = p.get("kind", "none")
     if kind == "none":
         return None
+    # a key of another kind was ignored without a word (pitch.pinion under kind = "iso" ran the ISO sigma); a
+    # warning, not a refusal: --set pitch.kind=uniform on the ISO study cannot remove its pitch.grade
+    applies = {"iso": ("grade", "length_unit", "sigmas_per_tolerance"), "uniform": ("pinion", "wheel"),
+               "gaussian": ("pinion", "wheel")}
+    for key in ("pinion", "wheel", "grade", "length_unit", "sigmas_per_tolerance"):
+        if key in p and key not in applies.get(kind, ()):
+            users = " or ".join(repr(k) for k, keys in applies.items() if key in keys)
+            print(f"rattlejax: pitch.{key} = {p[key]!r} is not used with pitch.kind = {kind!r} (a key of kind "
+                  f"{users}); ignored", file=sys.stderr)
     z1, z2 = tooth_counts(model)
     gear = default_gear_pair()
     z2 = z2 or gear.z2

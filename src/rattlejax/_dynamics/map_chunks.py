@@ -80,6 +80,8 @@ def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store:
     finally:
         if bar is not None:
             bar.close()
+        if st is not None:
+            st.close()  # the run's lease on the store (a finished run must not keep other settings out)
     return {k: np.concatenate([p[k] for p in parts]) for k in KEYS}
 
 

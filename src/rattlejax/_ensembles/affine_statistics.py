@@ -50,6 +50,8 @@ class StatisticsObserver(eqx.Module):
 
     eta: jax.Array  # (B,)
     zeta: jax.Array  # scalar
+    h: jax.Array  # the sample spacing T_z / spc: scalar, or (B,) for the per-member engine
+    stiffness: object  # the members' shared Eq. 8 (or constant) stiffness kernel
     contact_damping: bool = eqx.field(static=True)
     # the window, traced (int32 scalars): a run with another transient or duration does not recompile
     start: jax.Array
@@ -71,11 +73,20 @@ class StatisticsObserver(eqx.Module):
         d = z + e
         drive = d > 0
         back = d < -self.eta
-        elastic = k * jnp.where(drive, d, jnp.where(back, d + self.eta, 0.0))
         chi = (drive | back).astype(d.dtype) if self.contact_damping else 1.0
-        f = elastic + 2.0 * self.zeta * v * chi
+        f = self._elastic(d, k) + 2.0 * self.zeta * v * chi
+        # between samples too (sample_statistics.accumulate): z and z' are continuous, e_n constant over a cycle
         return accumulate(acc, d, f, self.eta, jnp.stack([z, v], -1), count, index, start=self.start, spc=self.spc,
-                          n_poincare=self.n_poincare)
+                          n_poincare=self.n_poincare, between=(z, v, e, self._k_at(index), self.h, self._elastic),
+                          is_sample=is_sample)
+
+    def _k_at(self, index):
+        # the statistics' runs start at t = 0 at sample 0: the previous sample is at (index - 1) h
+        period = self.h * self.spc
+        return lambda s: self.stiffness((index - 1 + s) * self.h, period)
+
+    def _elastic(self, d, k):
+        return k * jnp.where(d > 0, d, jnp.where(d < -self.eta, d + self.eta, 0.0))
 
 
 def affine_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
@@ -97,7 +108,8 @@ def _observer(st, transient_cycles: int, window_cycles: int, spc: int, n_poincar
     """The statistics observer of a run from rest (the transient, one spare cycle, then ``window_cycles`` averaged)
     for either engine's setup (``eta``, ``zeta`` per member or shared, ``gap_damping``), and the run's cycles."""
     n_cycles = transient_cycles + 1 + window_cycles
-    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), not st.gap_damping,
+    obs = StatisticsObserver(jnp.asarray(st.eta), jnp.asarray(st.zeta), jnp.asarray(st.period) / spc, st.stiffness,
+                             not st.gap_damping,
                              jnp.asarray((transient_cycles + 1) * spc, jnp.int32),
                              jnp.asarray(n_cycles * spc, jnp.int32), spc, int(n_poincare))
     return obs, n_cycles

@@ -24,7 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._solver.driveline_engine import CODE_NONFINITE, CODE_UNRESOLVED
+from .._kernels.backlash import backlash
 from .._solver.driveline_samples import deflection_and_force, observer_coefficients
+from .._solver.driveline_members import shared_terms
 from .._solver.driveline_stream import stream_driveline
 from .._solver.member_devices import leaf_member_axes
 from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
@@ -48,6 +50,8 @@ class DrivelineObserver(eqx.Module):
     width: jax.Array  # (B,) backlash smoothing width [m]
     kgl: jax.Array  # (B,) pair stiffness [N/m]
     cg: jax.Array  # (B,) mesh damping [N s/m]
+    h: jax.Array  # scalar: the sample spacing T_z / spc [s]
+    stiffness: object  # the members' shared Eq. 8 (or constant) stiffness kernel
     damping_mode: str = eqx.field(static=True)
     # the window, traced (int32 scalars): a run with another transient or duration does not recompile
     start: jax.Array
@@ -66,8 +70,19 @@ class DrivelineObserver(eqx.Module):
     def __call__(self, acc, y, e, k, index, is_sample):
         count = is_sample & (index >= self.start) & (index < self.stop)
         d, f = deflection_and_force(self, y, e, k)
+        # between samples too (sample_statistics.accumulate): r3 psi3 and its rate are continuous, e_n constant
+        # over a cycle; at an extreme of the deflection its rate is zero, so the mesh force is the elastic force
         return accumulate(acc, d, f, self.eta, jnp.stack(y, -1), count, index, start=self.start, spc=self.spc,
-                          n_poincare=self.n_poincare)
+                          n_poincare=self.n_poincare, between=(self.r3 * y[2], self.r3 * y[5], e, self._k_at(index),
+                                                               self.h, self._elastic), is_sample=is_sample)
+
+    def _k_at(self, index):
+        # the statistics' runs start at t = 0 at sample 0: the previous sample is at (index - 1) h
+        period = self.h * self.spc
+        return lambda s: self.stiffness((index - 1 + s) * self.h, period)
+
+    def _elastic(self, d, k):
+        return self.kgl * k * backlash(d, self.eta, self.width)
 
 
 def driveline_member_statistics(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,
@@ -82,7 +97,9 @@ def driveline_member_statistics(models, transient_cycles: int, n_segments: int, 
     spc = int(samples_per_cycle)
     window = n_segments * cycles_per_segment
     n_cycles = transient_cycles + 1 + window
-    obs = DrivelineObserver(*coef, jnp.asarray((transient_cycles + 1) * spc, jnp.int32),
+    stiffness, _, period = shared_terms(models)
+    obs = DrivelineObserver(*coef[:5], jnp.asarray(float(period) / spc), stiffness, coef[5],
+                            jnp.asarray((transient_cycles + 1) * spc, jnp.int32),
                             jnp.asarray(n_cycles * spc, jnp.int32), spc, int(n_poincare))
     _, code, redone, _, grazed, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
                                              samples_per_cycle=spc, rtol=rtol, devices=devices, **engine)

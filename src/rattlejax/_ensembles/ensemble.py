@@ -31,6 +31,7 @@ import numpy as np
 
 from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
 from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
+from .sample_statistics import hermite_extremes
 from .driveline_statistics import DRIVELINE_RESULT_BASE, driveline_chunk, driveline_result_message
 from .._solver.affine_engine import resolve_engine
 from .._solver.batching import stack_trees
@@ -40,7 +41,7 @@ from .._paths import check_points, setter, tooth_counts, with_pitch
 from .._kernels.pitch import PitchDeviations
 from .._solver.solve import SolverSettings, check_model, solver_settings
 from .._validation import (check_choice, check_int, check_nonnegative, check_positive, check_writable_folder,
-                           host_memory_bytes)
+                           finite_float, host_memory_bytes)
 
 STAT_NAMES = (
     "deflection_min", "deflection_max", "deflection_mean", "deflection_rms",
@@ -48,7 +49,9 @@ STAT_NAMES = (
     "drive_losses", "drive_impacts", "back_impacts", "fraction_gap", "fraction_back",
 )
 #: what each statistic is (the dataset variable's ``units`` follow from the kind and the model: x_st and P_N for
-#: Eq. 7, m and N for the SI models): over the averaging window, from 32 samples per mesh cycle
+#: Eq. 7, m and N for the SI models): over the averaging window, from 32 samples per mesh cycle; the extremes and
+#: impacts also between the samples (sample_statistics.accumulate: measured 3.6 % low on average on the paper's
+#: chaotic Fig. 4 members, 6.1 % from the samples alone; benchmarks/peak_sampling.py)
 STAT_MEANINGS = {
     "deflection_min": ("length", "smallest mesh deflection x + e"),
     "deflection_max": ("length", "largest mesh deflection x + e"),
@@ -58,9 +61,12 @@ STAT_MEANINGS = {
     "force_max": ("force", "largest dynamic mesh force (peak force)"),
     "force_mean": ("force", "mean dynamic mesh force"),
     "force_rms": ("force", "RMS dynamic mesh force"),
-    "drive_losses": ("count", "drive-flank contact losses in the window (samples leaving x + e > 0)"),
-    "drive_impacts": ("count", "drive-flank impacts in the window (samples entering x + e > 0)"),
-    "back_impacts": ("count", "back-flank impacts in the window (samples entering x + e < -backlash)"),
+    "drive_losses": ("count", "drive-flank contact losses in the window (leaving x + e > 0: between samples, or "
+                              "inside an interval by its interpolant)"),
+    "drive_impacts": ("count", "drive-flank impacts in the window (entering x + e > 0: between samples, or inside "
+                               "an interval by its interpolant)"),
+    "back_impacts": ("count", "back-flank impacts in the window (entering x + e < -backlash: between samples, or "
+                              "inside an interval by its interpolant)"),
     "fraction_gap": ("fraction", "fraction of the window's samples in the backlash gap"),
     "fraction_back": ("fraction", "fraction of the window's samples on the back flank"),
 }
@@ -120,6 +126,9 @@ class PitchSampler:
 
     def __post_init__(self):
         check_choice("pitch kind", self.kind, ("uniform", "gaussian"))
+        for name in ("pinion", "wheel"):  # one bound or sigma per gear (a per-tooth array failed later, in a solve)
+            finite_float(f"PitchSampler {name} (one {'bound' if self.kind == 'uniform' else 'sigma'} per gear)",
+                         getattr(self, name))
         check_nonnegative("pinion", self.pinion)
         check_nonnegative("wheel", self.wheel)
         check_int("z2", self.z2, lower=1)
@@ -147,7 +156,7 @@ def pitch_deviation_scale(pitch: PitchSampler) -> float:
 
 def warn_if_pitch_exceeds_backlash(pitch: PitchSampler | None, models) -> None:
     """A ``UserWarning`` when the pitch deviations exceed the smallest backlash gap of ``models``: the sampler's
-    (:func:`pitch_deviation_scale`) or a model's own (``max |x_p| + max |x_w|``). Real pitch errors are microns
+    (:func:`pitch_deviation_scale`) or, without a sampler, a model's own (``max |x_p| + max |x_w|``). Real pitch errors are microns
     against a backlash of a tenth of a millimetre, so this is most often a length in another unit (micrometres given
     as metres to an SI model, or as ``x_st`` multiples to Eq. 7; a deviation too small by a unit mistake is not
     caught). Attributed to this function's caller inside rattlejax (one location), so a run that plans twice (the
@@ -158,8 +167,9 @@ def warn_if_pitch_exceeds_backlash(pitch: PitchSampler | None, models) -> None:
     found = []
     if pitch is not None:
         found.append((pitch_deviation_scale(pitch), "pinion + wheel" if pitch.kind == "uniform" else "3 sigma"))
+    # a sampler replaces the models' own deviations in every member: only without one do they run
     own = [float(np.max(np.abs(np.asarray(m.pitch.pinion))) + np.max(np.abs(np.asarray(m.pitch.wheel))))
-           for m in models if m.pitch is not None]
+           for m in models if m.pitch is not None] if pitch is None else []
     if own:
         found.append((max(own), "the model's max |x_p| + max |x_w|"))
     scale, what = max(found, default=(0.0, ""))
@@ -171,6 +181,47 @@ def warn_if_pitch_exceeds_backlash(pitch: PitchSampler | None, models) -> None:
 
 def realisation_key(seed: int, r):
     return jax.random.fold_in(jax.random.key(seed), r)
+
+
+def _between_samples(model, ts, ys, gap, *, last):
+    """The interior extremes between consecutive samples ``ts`` ``(n + 1,)``, ``ys`` ``(n + 1, n_state)`` of one
+    segment (the last sample is the next segment's first), as the fast engines' observers take them
+    (:func:`rattlejax._ensembles.sample_statistics.accumulate`): per interval whose two ends are in one branch
+    (drive contact, gap, back contact), the smallest and largest deflection of the cubic Hermite interpolant of the
+    deflection (its rate: the jvp along the field; at the interval's end the left limit, which takes the interval's
+    own pitch error) and the elastic force there (the state by the cubic Hermite interpolant of the states and
+    fields); the window's last interval (``last``: traced bool, this is the window's last segment) is left out, as
+    the observers leave out the interval ending at the window's end. Returns ``(lo, hi, force_lo, force_hi,
+    brief, brief_back)``: the four ``(n,)`` (``+-inf`` where no interior extreme counts) and the contacts entered
+    and left (or left and re-entered) inside an interval, drive and back flank."""
+    fields = jax.vmap(model.vector_field)(ts, ys)
+    eps = 1e-9 * model.mesh_period
+
+    def defl_rate(t, y, fy):
+        return jax.jvp(model.mesh_deflection, (t, y), (jnp.ones_like(t), fy))
+
+    d_all = jax.vmap(model.mesh_deflection)(ts, ys)
+    drive, back = d_all > 0, d_all < -gap
+    d0, r0 = jax.vmap(defl_rate)(ts[:-1], ys[:-1], fields[:-1])
+    d1, r1 = jax.vmap(defl_rate)(ts[1:] - eps, ys[1:], fields[1:])
+    h = ts[1:] - ts[:-1]
+    counted = jnp.ones(h.shape, bool).at[-1].set(jnp.logical_not(last))
+    same = (drive[:-1] == drive[1:]) & (back[:-1] == back[1:]) & counted
+    lo, hi = jnp.full_like(d0, jnp.inf), jnp.full_like(d0, -jnp.inf)
+    flo, fhi = lo, hi
+    y0, y1, f0, f1 = ys[:-1], ys[1:], fields[:-1] * h[:, None], fields[1:] * h[:, None]
+    for s, dv, valid in hermite_extremes(d0, r0, d1, r1, h):
+        ok = valid & same
+        sc = s[:, None]
+        y_s = (((2 * sc - 3) * sc * sc + 1) * y0 + ((sc - 2) * sc + 1) * sc * f0 + (3 - 2 * sc) * sc * sc * y1
+               + (sc - 1) * sc * sc * f1)
+        fe = jax.vmap(model.elastic_force)(ts[:-1] + s * h, y_s)
+        lo, hi = jnp.where(ok, jnp.minimum(lo, dv), lo), jnp.where(ok, jnp.maximum(hi, dv), hi)
+        flo, fhi = jnp.where(ok, jnp.minimum(flo, fe), flo), jnp.where(ok, jnp.maximum(fhi, fe), fhi)
+    dr0, dr1, bk0, bk1 = drive[:-1], drive[1:], back[:-1], back[1:]
+    brief = jnp.sum((~dr0 & ~dr1 & (hi > 0)) | (dr0 & dr1 & (lo <= 0)))
+    brief_back = jnp.sum((~bk0 & ~bk1 & (lo < -gap)) | (bk0 & bk1 & (hi >= -gap)))
+    return lo, hi, flo, fhi, brief, brief_back
 
 
 def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_per_segment: int, rtol, atol,
@@ -196,6 +247,7 @@ def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_
         first = transient_cycles + 1.0 + k * cycles_per_segment
         ts, ys_all, res = sample_cycles(model, y, first, 0, cycles_per_segment, rtol, atol, max_steps=max_steps,
                                         solver=solver)
+        ts_all = ts
         ts, ys, y_end = ts[:-1], ys_all[:-1], ys_all[-1]  # the last sample starts the next segment
         d = jax.vmap(model.mesh_deflection)(ts, ys)
         f = jax.vmap(model.mesh_force)(ts, ys)
@@ -203,13 +255,17 @@ def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_
         back = d < -gap
         prev_d = jnp.concatenate([acc["prev_drive"][None], drive[:-1]])
         prev_b = jnp.concatenate([acc["prev_back"][None], back[:-1]])
+        lo, hi, flo, fhi, brief, brief_back = _between_samples(model, ts_all, ys_all, gap, last=k == n_segments - 1)
         new = dict(
-            dmin=jnp.minimum(acc["dmin"], d.min()), dmax=jnp.maximum(acc["dmax"], d.max()),
+            dmin=jnp.minimum(acc["dmin"], jnp.minimum(d.min(), lo.min())),
+            dmax=jnp.maximum(acc["dmax"], jnp.maximum(d.max(), hi.max())),
             dsum=acc["dsum"] + d.sum(), dsq=acc["dsq"] + (d**2).sum(),
-            fmin=jnp.minimum(acc["fmin"], f.min()), fmax=jnp.maximum(acc["fmax"], f.max()),
+            fmin=jnp.minimum(acc["fmin"], jnp.minimum(f.min(), flo.min())),
+            fmax=jnp.maximum(acc["fmax"], jnp.maximum(f.max(), fhi.max())),
             fsum=acc["fsum"] + f.sum(), fsq=acc["fsq"] + (f**2).sum(),
-            losses=acc["losses"] + jnp.sum(prev_d & ~drive), impacts=acc["impacts"] + jnp.sum(~prev_d & drive),
-            back=acc["back"] + jnp.sum(~prev_b & back), ngap=acc["ngap"] + jnp.sum(~drive & ~back),
+            losses=acc["losses"] + jnp.sum(prev_d & ~drive) + brief,
+            impacts=acc["impacts"] + jnp.sum(~prev_d & drive) + brief,
+            back=acc["back"] + jnp.sum(~prev_b & back) + brief_back, ngap=acc["ngap"] + jnp.sum(~drive & ~back),
             nback=acc["nback"] + jnp.sum(back), prev_drive=drive[-1], prev_back=back[-1],
             result=jnp.maximum(acc["result"], res), finite=acc["finite"] & jnp.all(jnp.isfinite(ys)),
         )
@@ -610,6 +666,11 @@ def settings_changes(held, record, limit: int = 4, ignore=()) -> str:
         return out
 
     a, b = flat(held), flat(now)
+    # an empty table on one side against its entries on the other ("grid: absent in the store, {} now" for a
+    # store that holds a grid): the entries say it
+    for x, y in ((a, b), (b, a)):
+        for k in [k for k, v in x.items() if v == {} and any(j.startswith(k + ".") for j in y)]:
+            del x[k]
     missing = object()
 
     def show(v):

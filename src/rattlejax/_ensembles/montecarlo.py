@@ -33,6 +33,11 @@ def iso_pitch_sampler(grade: int, gear, *, length_unit: float, sigmas_per_tolera
         remove_mean: subtract each gear's sample mean (the cumulative pitch deviation closes over a revolution).
         antithetic: draw antithetic pairs (see :class:`rattlejax.PitchSampler`).
     """
+    from .._kernels.geometry import SpurGearPair
+
+    if not isinstance(gear, SpurGearPair):
+        raise ValueError(f"gear = {type(gear).__name__}: expected a rattlejax.SpurGearPair (e.g. "
+                         "rattlejax.default_gear_pair())")
     check_positive("length_unit", length_unit, unit="m")
     m_mm = gear.module * 1e3
     project = math.cos(gear.pressure_angle) * 1e-6 / length_unit
@@ -44,7 +49,8 @@ def iso_pitch_sampler(grade: int, gear, *, length_unit: float, sigmas_per_tolera
 def member_quantities(ds) -> dict[str, np.ndarray]:
     """Per-member Monte Carlo quantities from an ensemble dataset (flattened over its members):
 
-    - ``peak_force``: ``max |F|`` over the window (model force units);
+    - ``peak_force``: ``max |F|`` over the window (model force units; the ensembles' extremes, taken at 32 samples
+      per mesh cycle and between them: a few per cent low on the paper's chaotic members, ``STAT_MEANINGS``);
     - ``rattle_intensity``: RMS of the alternating mesh force ``sqrt(F_rms^2 - F_mean^2)``;
     - ``impact_rate``: drive-side impacts (contact re-established) per mesh cycle;
     - ``double_sided``: 1 where the back flank was hit at least once, else 0.
@@ -126,14 +132,25 @@ class MonteCarloReport:
         return out
 
     def convergence(self, sizes=None) -> dict[str, np.ndarray]:
-        """Mean estimates and CI half-widths of each quantity for growing ``n`` (prefixes of the run)."""
+        """Each quantity's estimate and interval for growing ``n`` (prefixes of the run): ``{"n": (n_sizes,),
+        name: (n_sizes, 3)}``, the rows ``(estimate, low, high)`` as :meth:`estimates` gives them (the mean with
+        its t interval; ``double_sided``: the probability with its Wilson interval, over the independent draws)."""
         if sizes is None:
             sizes = np.unique(np.geomspace(min(8, self.n), self.n, 12).astype(int))
-        if self.sampler.antithetic:
+        anti = self.sampler.antithetic
+        if anti:
             sizes = np.unique(np.maximum(2, sizes // 2 * 2))
         out = {"n": np.asarray(sizes)}
         for name, x in self.quantities.items():
-            rows = [mean_ci(x[:k], self.level, antithetic=self.sampler.antithetic) for k in sizes]
+            if name == "double_sided":
+                rows = []
+                for k in sizes:
+                    ok, indep = np.isfinite(x[:k]), x[:k][0::2] if anti else x[:k]
+                    _, lo, hi = wilson_ci(int(indep[np.isfinite(indep)].sum()), int(np.isfinite(indep).sum()),
+                                          self.level)
+                    rows.append((float(x[:k][ok].mean()) if ok.any() else np.nan, lo, hi))
+            else:
+                rows = [mean_ci(x[:k], self.level, antithetic=anti) for k in sizes]
             out[name] = np.array(rows)
         return out
 
@@ -195,9 +212,24 @@ def monte_carlo(model, sampler: PitchSampler, n: int, *, seed: int = 0, level: f
         ensemble_kwargs: passed on (``transient``, ``duration``, ``unit``, ``store`` to resume, ``progress``,
             ``chunk_size``, ``devices``, ``solver`` (a :class:`rattlejax.SolverSettings`), ``rtol``, ``atol``, ...).
     """
+    from .._models.model_base import AbstractRattleModel
+
+    if not isinstance(model, AbstractRattleModel):
+        raise ValueError(f"model = {type(model).__name__}: expected a rattlejax model (e.g. "
+                         "rattlejax.GearRattle1DOF.paper_fig4(pitch_errors=False))")
+    if not isinstance(sampler, PitchSampler):
+        raise ValueError(f"sampler = {type(sampler).__name__}: expected a rattlejax.PitchSampler (e.g. "
+                         "rattlejax.iso_pitch_sampler(6, rattlejax.default_gear_pair(), length_unit=6e-6))")
     n = check_int("n", n, lower=1)
     if not (0.0 < level < 1.0):
         raise ValueError(f"level = {level!r} is out of range: allowed 0 < level < 1")
+    grid = ensemble_kwargs.get("grid") or {}
+    several = {k: len(np.atleast_1d(v)) for k, v in grid.items() if len(np.atleast_1d(v)) > 1}
+    if several:
+        raise ValueError(f"grid = {several} (values per path): monte_carlo pools its members into one sample, so "
+                         f"every grid path must have one value; run one monte_carlo per parameter point, or "
+                         f"rattlejax.run_ensemble(grid=..., realisations=...) and rattlejax.member_quantities per "
+                         f"point")
     z2 = model.tooth_counts[1]  # None for Eq. 6 / Eq. 7, which do not carry the wheel
     if z2 is not None and sampler.z2 != z2:
         raise ValueError(f"sampler.z2 = {sampler.z2} but the model's wheel has {z2} teeth")

@@ -17,37 +17,114 @@ import jax.numpy as jnp
 import numpy as np
 
 
+#: take the extremes and contacts between samples too (:func:`accumulate`); a module switch, read when a run is
+#: traced, so that ``benchmarks/peak_sampling.py`` can measure what it changes (in a process of its own)
+BETWEEN_SAMPLES = True
+
+
 def init_sums(b: int, n_poincare: int, n_state: int) -> dict:
     """Empty sums for ``b`` members; ``poincare`` ``(max(n_poincare, 1), b, n_state)`` (NaN until sampled)."""
     z = jnp.zeros(b)
     return dict(dmin=z + jnp.inf, dmax=z - jnp.inf, dsum=z, dsq=z, fmin=z + jnp.inf, fmax=z - jnp.inf, fsum=z,
                 fsq=z, losses=z, impacts=z, back=z, ngap=z, nback=z, prev_drive=jnp.ones(b, bool),
                 prev_back=jnp.zeros(b, bool), finite=jnp.ones(b, bool),
-                poincare=jnp.full((max(n_poincare, 1), b, n_state), jnp.nan))
+                poincare=jnp.full((max(n_poincare, 1), b, n_state), jnp.nan),
+                px=z, pr=z, pe=z, pcount=jnp.zeros(b, bool))
 
 
-def accumulate(acc: dict, d, f, gap, state, count, index, *, start: int, spc: int, n_poincare: int) -> dict:
+def hermite_extremes(x0, r0, x1, r1, h):
+    """The interior extremes of the cubic Hermite interpolant of ``x`` over one sample interval of length ``h``
+    (values ``x0``, ``x1`` and rates ``r0``, ``r1`` at its ends; arrays of one shape): ``[(s, x(s), valid)] * 2``
+    at the roots ``0 < s < 1`` of its derivative (``s`` in units of the interval; ``valid`` False where a root is
+    complex or outside). On a pure sinusoid the interpolant's extreme is within 0.3 % of the true one at six samples
+    per period, 1.5 % at four, 4.7 % at three (the larger end alone: 13 %, 28 %, 49 %)."""
+    v0, v1 = r0 * h, r1 * h
+    a = 6.0 * (x0 - x1) + 3.0 * (v0 + v1)  # p'(s) = a s^2 + b s + c
+    b = -6.0 * (x0 - x1) - 4.0 * v0 - 2.0 * v1
+    c = v0
+    disc = b * b - 4.0 * a * c
+    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))
+    q = -0.5 * (b + jnp.where(b >= 0, sq, -sq))  # the stable pair of roots q / a and c / q
+    roots = (jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), jnp.inf),
+             jnp.where(q != 0, c / jnp.where(q != 0, q, 1.0), jnp.inf))
+    out = []
+    for s in roots:
+        valid = (disc >= 0) & (s > 0) & (s < 1)
+        s = jnp.where(valid, s, 0.5)
+        x = ((2 * s - 3) * s * s + 1) * x0 + ((s - 2) * s + 1) * s * v0 + (3 - 2 * s) * s * s * x1 + (s - 1) * s * s * v1
+        out.append((s, x, valid))
+    return out
+
+
+def accumulate(acc: dict, d, f, gap, state, count, index, *, start: int, spc: int, n_poincare: int,
+               between=None, is_sample=None) -> dict:
     """``acc`` with the sample ``(d, f)`` of every member added where ``count`` (scalar bool: the sample is in the
     window). ``d`` deflection, ``f`` force ``(B,)``; ``gap`` the backlash ``(B,)`` (back contact is ``d < -gap``);
     ``state`` ``(B, n_state)``; ``index`` the global sample index (``start`` the window's first; a multiple of
-    ``spc`` past it is a cycle start, kept in ``poincare``)."""
+    ``spc`` past it is a cycle start, kept in ``poincare``).
+
+    ``between``: ``(x, rate, e, k_at, h, elastic)`` to look between samples as well: the continuous part ``x`` of
+    the deflection (``d = x + e``, ``e`` constant over a cycle and jumping at cycle starts: the interval from the
+    previous sample takes that sample's ``e``), its rate, ``k_at(s)`` the stiffness factor at the fraction ``s``
+    of the interval from the previous sample, the sample spacing ``h`` and ``elastic(d, k)``, the elastic mesh
+    force. Over every interval
+    of the window whose ends are in one branch (drive contact, gap, back contact), the deflection's interior
+    extremes (:func:`hermite_extremes`) enter its minima and maxima, the force there (where the deflection's rate
+    is zero, so the damping force is too: the elastic force) enters the force's, and a contact entered and left
+    between two samples in the gap (or left and re-entered between two in contact) counts as an impact and a loss.
+    Why: the samples are ``SAMPLES_PER_CYCLE`` per mesh cycle, about three per period of the contact oscillation
+    in the paper's case (mesh cycle 53.8 t*, contact period 5.3 t*), and the largest sample read a peak force 12 %
+    low on the zeta = 0.05 orbit (1.4 % with this) and 6.1 % low on average (14 % at worst) on the paper's chaotic
+    Fig. 4 members (3.6 % and 5.3 % with this; against 1024 samples per cycle, ``benchmarks/peak_sampling.py``,
+    ``tests/test_ensemble_peaks.py``). What is left is in the intervals with a branch change. Across a branch change the flow is another one on each side and the cubic
+    through the ends overshoots (a contact entered fast is left within a fraction of the interval: +59 % on one
+    peak), so those intervals keep their samples only. Sums, means and RMS stay those of the samples.
+    ``is_sample`` (scalar bool; default ``count``): this call is at a sample (an observer called at every step end
+    passes its sample flag), the next interval's start."""
     drive = d > 0
     back = d < -gap
     contact = drive | back
     w = count.astype(d.dtype)
     sel = lambda new, old: jnp.where(count, new, old)  # noqa: E731
+    dmin, dmax = jnp.minimum(acc["dmin"], d), jnp.maximum(acc["dmax"], d)
+    fmin, fmax = jnp.minimum(acc["fmin"], f), jnp.maximum(acc["fmax"], f)
+    losses = acc["prev_drive"] & ~drive
+    impacts = ~acc["prev_drive"] & drive
+    back_impacts = ~acc["prev_back"] & back
+    extra = {}
+    if between is not None and BETWEEN_SAMPLES:
+        x, rate, e, k_at, h, elastic = between
+        prev_drive, prev_back = acc["prev_drive"], acc["prev_back"]
+        both = count & acc["pcount"] & (prev_drive == drive) & (prev_back == back)
+        hi, lo = jnp.full_like(d, -jnp.inf), jnp.full_like(d, jnp.inf)
+        for s, xs, valid in hermite_extremes(acc["px"], acc["pr"], x, rate, h):
+            ok = both & valid
+            di = xs + acc["pe"]
+            fi = elastic(di, k_at(s))
+            hi, lo = jnp.where(ok, jnp.maximum(hi, di), hi), jnp.where(ok, jnp.minimum(lo, di), lo)
+            dmin, dmax = jnp.where(ok, jnp.minimum(dmin, di), dmin), jnp.where(ok, jnp.maximum(dmax, di), dmax)
+            fmin, fmax = jnp.where(ok, jnp.minimum(fmin, fi), fmin), jnp.where(ok, jnp.maximum(fmax, fi), fmax)
+        brief = (~prev_drive & ~drive & (hi > 0)) | (prev_drive & drive & (lo <= 0))
+        losses, impacts = losses | brief, impacts | brief
+        back_impacts = back_impacts | (~prev_back & ~back & (lo < -gap)) | (prev_back & back & (hi >= -gap))
+        at = count if is_sample is None else is_sample
+        keep = lambda new, old: jnp.where(at, jnp.broadcast_to(new, d.shape), old)  # noqa: E731
+        extra = dict(px=keep(x, acc["px"]), pr=keep(rate, acc["pr"]), pe=keep(e, acc["pe"]),
+                     pcount=keep(count, acc["pcount"]))
     out = dict(
-        dmin=sel(jnp.minimum(acc["dmin"], d), acc["dmin"]), dmax=sel(jnp.maximum(acc["dmax"], d), acc["dmax"]),
+        dmin=sel(dmin, acc["dmin"]), dmax=sel(dmax, acc["dmax"]),
         dsum=acc["dsum"] + w * d, dsq=acc["dsq"] + w * d * d,
-        fmin=sel(jnp.minimum(acc["fmin"], f), acc["fmin"]), fmax=sel(jnp.maximum(acc["fmax"], f), acc["fmax"]),
+        fmin=sel(fmin, acc["fmin"]), fmax=sel(fmax, acc["fmax"]),
         fsum=acc["fsum"] + w * f, fsq=acc["fsq"] + w * f * f,
-        losses=acc["losses"] + w * (acc["prev_drive"] & ~drive), impacts=acc["impacts"] + w * (~acc["prev_drive"] & drive),
-        back=acc["back"] + w * (~acc["prev_back"] & back), ngap=acc["ngap"] + w * (~contact),
+        losses=acc["losses"] + w * losses, impacts=acc["impacts"] + w * impacts,
+        back=acc["back"] + w * back_impacts, ngap=acc["ngap"] + w * (~contact),
         nback=acc["nback"] + w * back,
         prev_drive=sel(drive, acc["prev_drive"]), prev_back=sel(back, acc["prev_back"]),
         finite=acc["finite"] & (~count | jnp.all(jnp.isfinite(state), axis=-1)),
         poincare=acc["poincare"],
+        px=acc["px"], pr=acc["pr"], pe=acc["pe"], pcount=acc["pcount"],
     )
+    out.update(extra)
     if n_poincare:
         m = index - start
         slot = jnp.where(count & (m % spc == 0), m // spc, n_poincare)  # out of range: dropped
