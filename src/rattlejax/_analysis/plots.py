@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 
@@ -321,7 +323,7 @@ def plot_sensitivity_curve(param: str, values, intensity, gradient, ok, ax=None,
 
 
 def plot_distributions(samples: dict, exceedance_curves: dict, sizes, convergence: dict, labels: dict,
-                       level: float, path=None, axes=None):
+                       level: float, path=None, axes=None, title: str | None = None):
     """One row per quantity (Monte Carlo members): histogram, exceedance ``P(X > x)`` with its confidence band,
     and the mean with its interval against the number of members.
 
@@ -332,10 +334,13 @@ def plot_distributions(samples: dict, exceedance_curves: dict, sizes, convergenc
             ``(mean, lo, hi)`` (:func:`rattlejax.mean_ci` of growing prefixes).
         labels: name -> axis label with its unit; level: confidence level of the bands.
         path: save the figure there (drawn without pyplot); axes: an existing ``(len(samples), 3)`` array.
+        title: the figure's title (what was sampled, how many members).
 
     Returns:
         the figure.
     """
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
     names = list(samples)
     if axes is None:
         size = (13, 3.5 * len(names))
@@ -366,8 +371,15 @@ def plot_distributions(samples: dict, exceedance_curves: dict, sizes, convergenc
         conv.plot(sizes, c[:, 0], "o-", color="C2")
         conv.fill_between(sizes, c[:, 1], c[:, 2], color="C2", alpha=0.25, label=f"{percent} CI")
         conv.set_xscale("log")
-        conv.set(xlabel="realisations N", ylabel=f"mean {labels[name]}")
+        # plain counts (8, 10, 100) instead of 8 x 10^0, and no crowded minor labels
+        conv.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        conv.xaxis.set_minor_formatter(NullFormatter())
+        # the row's histogram names the quantity in full; the mean's axis keeps the name and unit only (the full
+        # label ran into the panel above)
+        conv.set(xlabel="realisations N", ylabel="mean " + re.sub(r" \(.*?\)", "", labels[name]))
         conv.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
     if path is not None:
         fig.savefig(path, dpi=120)
     return fig

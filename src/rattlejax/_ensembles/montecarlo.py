@@ -195,8 +195,13 @@ class MonteCarloReport:
         conv = self.convergence()
         samples = {name: self.quantities[name][np.isfinite(self.quantities[name])] for name in names}
         curves = {name: exceedance(x, self.level) for name, x in samples.items()}
+        s = self.sampler
+        what = "half-widths" if s.kind == "uniform" else "standard deviations"
+        length = "x_st" if force_unit == "[P_N]" else "m"
+        title = (f"Monte Carlo: {self.n} realisations ({self.failed} failed) of {s.kind} pitch deviations, {what} "
+                 f"pinion {s.pinion:.3g}, wheel {s.wheel:.3g} {length}; forces in {force_unit[1:-1]}")
         return plot_distributions(samples, curves, conv["n"], {name: conv[name] for name in names}, labels,
-                                  self.level, path=path, axes=axes)
+                                  self.level, path=path, axes=axes, title=title)
 
 
 def monte_carlo(model, sampler: PitchSampler, n: int, *, seed: int = 0, level: float = 0.95, **ensemble_kwargs) -> MonteCarloReport:
