@@ -60,7 +60,7 @@ BAD = [
     ("sweep", "sweep.memory_budget_mb=nan", ("sweep.memory_budget_mb = nan", "> 0")),
     # metres per model length unit (x_st ~ 6e-6 m): 6 (for 6 um) would draw pitch errors 1e6 times too small
     ("sweep", "pitch.length_unit=6", ("pitch.length_unit = 6", "<= 0.001")),
-    ("sweep", "pitch.seed=9223372036854775808", ("pitch.seed = 9223372036854775808", "<= 9.22337e+18")),
+    ("sweep", "pitch.seed=9223372036854775808", ("pitch.seed = 9223372036854775808", "<= 9223372036854775807")),
     ("sweep", "sweep.realisations=10000000", ("needs about", "GiB")),
     # the study has [pitch] (kind = uniform): zero realisations would drop it silently (run_ensemble refuses too)
     ("sweep", "sweep.realisations=0", ("sweep.realisations = 0", "[pitch] has kind = 'uniform'", "pitch.kind")),

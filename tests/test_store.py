@@ -277,6 +277,14 @@ def test_a_running_run_with_other_settings_keeps_its_folder(tmp_path):
     live.write_text(f"{socket.gethostname()}:{int(dead.stdout)}:1")  # its run has died
     same(run(store, 0), fresh(0))
     assert [p.name for p in store.glob("*.lease")] == [live.name]  # this run's own lease is gone
+    # a run that fails while it opens the folder (here: settings.json cannot be written) leaves no lease either
+    from rattlejax._ensembles.ensemble import _ChunkStore
+
+    broken = tmp_path / "broken"
+    (broken / "settings.json").mkdir(parents=True)
+    with pytest.raises(OSError):
+        _ChunkStore(broken, "k" * 16, {"realisations": 1}).open()
+    assert not list(broken.glob("*.lease"))
 
 
 def test_a_claim_of_a_dead_process_is_taken_over(tmp_path):

@@ -272,12 +272,13 @@ def _terminate_as_interrupt():
     import threading
 
     if threading.current_thread() is not threading.main_thread():
-        return None
+        return False, None
 
     def stop(signum, frame):
         raise KeyboardInterrupt(f"terminated (signal {signum})")
 
-    return signal.signal(signal.SIGTERM, stop)  # the previous handler, restored when main returns
+    previous = signal.signal(signal.SIGTERM, stop)  # restored when main returns (None: set from C, the default)
+    return True, signal.SIG_DFL if previous is None else previous
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -290,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     from .._compile_cache import enable_compilation_cache
 
     enable_compilation_cache()  # a second run of a study skips compiling (RATTLEJAX_COMPILATION_CACHE=off: not)
-    previous = _terminate_as_interrupt()
+    installed, previous = _terminate_as_interrupt()
     try:
         return args.func(args)
     except StudyError as exc:  # bad configuration, found before anything is compiled or written
@@ -303,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rattlejax: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     finally:
-        if previous is not None:
+        if installed:
             import signal
 
             signal.signal(signal.SIGTERM, previous)

@@ -265,10 +265,11 @@ def _check_range(name, value, lo, lo_incl, hi, hi_incl) -> None:
     ok = math.isfinite(v) and (v >= lo if lo_incl else v > lo) and (v <= hi if hi_incl else v < hi)
     if not ok:
         parts = []
+        show = lambda b: str(b) if isinstance(b, int) else f"{b:g}"  # noqa: E731  (the seed's 2**63 - 1 in full)
         if lo > -_INF:
-            parts.append(f"{name} {'>=' if lo_incl else '>'} {lo:g}")
+            parts.append(f"{name} {'>=' if lo_incl else '>'} {show(lo)}")
         if hi < _INF:
-            parts.append(f"{name} {'<=' if hi_incl else '<'} {hi:g}")
+            parts.append(f"{name} {'<=' if hi_incl else '<'} {show(hi)}")
         allowed = " and ".join(parts) if parts else f"{name} finite"
         raise StudyError(f"{name} = {value!r} is out of range: allowed {allowed}" + ("" if math.isfinite(v) or parts
                                                                                    else ""))

@@ -46,15 +46,15 @@ def run_chunks(points: np.ndarray, compute, *, chunk_size: int, row: int, store:
     n = points.shape[0]
     n_chunks = math.ceil(n / chunk_size)
     st = None if store is None else _ChunkStore(store, key, record)
-    if st is not None:
-        st.open()
     bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n, unit="member", desc="rattlejax lyapunov map")
     parts = []
     try:
+        if st is not None:
+            st.open()
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=n, unit="member", desc="rattlejax lyapunov map")
         for c in range(n_chunks):
             lo, hi = c * chunk_size, min(n, (c + 1) * chunk_size)
             data, reason = (None, None) if st is None else st.read(c, lo, hi, KEYS)

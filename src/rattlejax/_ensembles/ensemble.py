@@ -208,20 +208,24 @@ def _between_samples(model, ts, ys, gap, *, last):
     counted = jnp.ones(h.shape, bool).at[-1].set(jnp.logical_not(last))
     same = (drive[:-1] == drive[1:]) & (back[:-1] == back[1:]) & counted
     lo, hi = jnp.full_like(d0, jnp.inf), jnp.full_like(d0, -jnp.inf)
-    flo, fhi = lo, hi
+    flo, fhi, blo, bhi = lo, hi, lo, hi
     y0, y1, f0, f1 = ys[:-1], ys[1:], fields[:-1] * h[:, None], fields[1:] * h[:, None]
     for s, dv, valid in hermite_extremes(d0, r0, d1, r1, h):
         ok = valid & same
         sc = s[:, None]
         y_s = (((2 * sc - 3) * sc * sc + 1) * y0 + ((sc - 2) * sc + 1) * sc * f0 + (3 - 2 * sc) * sc * sc * y1
                + (sc - 1) * sc * sc * f1)
+        # the engines take k_at(s) times their backlash kernel; this is the model's own elastic force at the
+        # interpolated state (the same for the models the engines run)
         fe = jax.vmap(model.elastic_force)(ts[:-1] + s * h, y_s)
         lo, hi = jnp.where(ok, jnp.minimum(lo, dv), lo), jnp.where(ok, jnp.maximum(hi, dv), hi)
-        flo, fhi = jnp.where(ok, jnp.minimum(flo, fe), flo), jnp.where(ok, jnp.maximum(fhi, fe), fhi)
+        inside = ok & ((dv > 0) == drive[:-1]) & ((dv < -gap) == back[:-1])  # as the observers: module docstring
+        blo, bhi = jnp.where(inside, jnp.minimum(blo, dv), blo), jnp.where(inside, jnp.maximum(bhi, dv), bhi)
+        flo, fhi = jnp.where(inside, jnp.minimum(flo, fe), flo), jnp.where(inside, jnp.maximum(fhi, fe), fhi)
     dr0, dr1, bk0, bk1 = drive[:-1], drive[1:], back[:-1], back[1:]
     brief = jnp.sum((~dr0 & ~dr1 & (hi > 0)) | (dr0 & dr1 & (lo <= 0)))
     brief_back = jnp.sum((~bk0 & ~bk1 & (lo < -gap)) | (bk0 & bk1 & (hi >= -gap)))
-    return lo, hi, flo, fhi, brief, brief_back
+    return blo, bhi, flo, fhi, brief, brief_back
 
 
 def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_per_segment: int, rtol, atol,
@@ -769,9 +773,12 @@ class _ChunkStore:
         self._write_atomic(self.lease, self.me.encode())
         try:
             self._refuse_running()  # a run with other settings that started since this run's plan was checked
-        except ValueError:
+            self._open_settings()
+        except BaseException:  # a lease left by a live process would lock the folder for other settings
             self.close()
             raise
+
+    def _open_settings(self) -> None:
         try:
             held = json.loads((self.path / "settings.json").read_text())
             more = held.get("hash") == self.key and int(held["settings"]["realisations"]) > int(
@@ -975,9 +982,9 @@ def execute_ensemble(plan: EnsemblePlan):
     """Compute (or load from the store) every chunk of ``plan`` and assemble the dataset."""
 
     store = None if plan.store is None else _ChunkStore(plan.store, plan.key, plan.settings)
-    if store is not None:
-        store.open()
     try:
+        if store is not None:
+            store.open()
         return _execute(plan, store)
     finally:
         if store is not None:

@@ -102,6 +102,9 @@ def accumulate(acc: dict, d, f, gap, state, count, index, *, start: int, spc: in
             di = xs + acc["pe"]
             fi = elastic(di, k_at(s))
             hi, lo = jnp.where(ok, jnp.maximum(hi, di), hi), jnp.where(ok, jnp.minimum(lo, di), lo)
+            # an extreme in another branch than the ends (a brief contact or separation) is counted below, but
+            # its value is the cubic of the ends' flow, which the other branch's flow would have stopped
+            ok = ok & ((di > 0) == drive) & ((di < -gap) == back)
             dmin, dmax = jnp.where(ok, jnp.minimum(dmin, di), dmin), jnp.where(ok, jnp.maximum(dmax, di), dmax)
             fmin, fmax = jnp.where(ok, jnp.minimum(fmin, fi), fmin), jnp.where(ok, jnp.maximum(fmax, fi), fmax)
         brief = (~prev_drive & ~drive & (hi > 0)) | (prev_drive & drive & (lo <= 0))
