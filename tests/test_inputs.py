@@ -253,6 +253,27 @@ def test_a_failed_self_check_exits_3_with_its_reason(tmp_path, capsys, monkeypat
     assert len(err) == 1 and "the check failed: the gradient disagrees" in err[0] and "exit code 3" in err[0]
 
 
+def test_a_library_warning_reads_as_the_tool_s_not_as_a_source_line(tmp_path, monkeypatch):
+    import warnings
+
+    from rattlejax._cli import commands
+
+    seen = []
+
+    def command(data, model, label, out, quick=False, progress=True):
+        # what Python prints for a warning raised while the command runs (pytest records warnings instead)
+        seen.append(warnings.formatwarning("pitch deviations up to 9 exceed the backlash gap 2", UserWarning,
+                                           "/site-packages/rattlejax/_ensembles/ensemble.py", 447))
+        return {"command": "sensitivity", "ok": True, "files": []}
+
+    monkeypatch.setitem(commands.COMMANDS, "sensitivity", (command, "clutch_sensitivity"))
+    before = warnings.formatwarning
+    assert main(["sensitivity", "--out", str(tmp_path / "s")]) == 0
+    assert seen == ["rattlejax: warning: pitch deviations up to 9 exceed the backlash gap 2\n"]
+    assert warnings.formatwarning is before  # main leaves Python's format as it found it
+    assert rj.wilson_ci(256, 256)[2] == 1.0 and rj.wilson_ci(0, 10)[1] == 0.0  # exact at p = 1 and p = 0
+
+
 def test_failed_solve_exits_3_with_one_line_and_null_metrics(tmp_path, capsys):
     out = tmp_path / "sim"
     assert main(["simulate", "--quick", "--out", str(out), "--set", "solver.max_steps=100"]) == 3

@@ -292,6 +292,11 @@ def main(argv: list[str] | None = None) -> int:
 
     enable_compilation_cache()  # a second run of a study skips compiling (RATTLEJAX_COMPILATION_CACHE=off: not)
     installed, previous = _terminate_as_interrupt()
+    import warnings
+
+    show = warnings.formatwarning
+    # a user reads "rattlejax: warning: ...", not the library's source path and line
+    warnings.formatwarning = lambda message, category, *_, **__: f"rattlejax: warning: {message}\n"
     try:
         return args.func(args)
     except StudyError as exc:  # bad configuration, found before anything is compiled or written
@@ -304,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rattlejax: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     finally:
+        warnings.formatwarning = show
         if installed:
             import signal
 
