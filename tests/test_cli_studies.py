@@ -48,6 +48,11 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         assert summary["units"] == {"peak_force": "P_N", "rattle_intensity": "P_N", "impact_rate": "1/mesh cycle",
                                     "double_sided": "1",
                                     "sampler": "x_st (uniform: half-widths; gaussian: standard deviations)"}
+        # the class in micrometres: ISO 1328-1:2013 f_pT = (0.001 d + 0.4 m + 5) sqrt2^(A - 5), d = 48 mm, m = 2 mm
+        tol = summary["pitch_tolerance"]
+        assert tol["iso1328_class"] == 6 and tol["f_pT_um"]["pinion"] == pytest.approx((0.048 + 0.8 + 5) * 2**0.5)
+        # on the line of action, in x_st = 6 um: the sampler's sigma
+        assert tol["sigma_um"]["pinion"] == pytest.approx(summary["sampler"]["pinion"] * 6.0, rel=1e-12)
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
         import xarray as xr

@@ -555,6 +555,27 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
     return _finish(out, summary, data, label, started, settings, quick=quick)
 
 
+def _iso_tolerance(data) -> dict | None:
+    """The ISO 1328 class of an ``kind = "iso"`` study in micrometres (the sampler holds model units only): the
+    class, each gear's single pitch tolerance ``f_pT`` and the standard deviation on the line of action."""
+    import math
+
+    from .._kernels.iso1328 import DEFAULT_SIGMAS_PER_TOLERANCE, single_pitch_tolerance
+    from .._models.gear_model import default_gear_pair
+
+    p = data.get("pitch", {})
+    if p.get("kind") != "iso":
+        return None
+    gear, grade = default_gear_pair(), int(p["grade"])
+    per = float(p.get("sigmas_per_tolerance", DEFAULT_SIGMAS_PER_TOLERANCE))
+    f = {name: single_pitch_tolerance(grade, gear.module * 1e3, 2e3 * r)
+         for name, r in (("pinion", gear.reference_radius1), ("wheel", gear.reference_radius2))}
+    cos = math.cos(gear.pressure_angle)
+    return {"iso1328_class": grade, "f_pT_um": f, "sigmas_per_tolerance": per,
+            "pressure_angle_deg": math.degrees(gear.pressure_angle),
+            "sigma_um": {name: v / per * cos for name, v in f.items()}}
+
+
 def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     """Monte Carlo over pitch deviations (default: ISO class 6, Gaussian) with confidence intervals."""
     from .._ensembles.ensemble import plan_ensemble
@@ -591,9 +612,17 @@ def run_montecarlo(data, model, label, out, quick=False, progress=True) -> dict:
     files = [_save_dataset(report.dataset, out, data)]
     report.plot(out / "montecarlo.png")  # drawn on a bare Figure (no pyplot)
     files.append("montecarlo.png")
+    tolerance = _iso_tolerance(data)
     print(report)
+    if tolerance:
+        t = tolerance
+        print(f"  pitch: ISO 1328-1:2013 class {t['iso1328_class']}, f_pT pinion {t['f_pT_um']['pinion']:.3g} um, "
+              f"wheel {t['f_pT_um']['wheel']:.3g} um; sigma on the line of action {t['sigma_um']['pinion']:.3g}, "
+              f"{t['sigma_um']['wheel']:.3g} um (f_pT / {t['sigmas_per_tolerance']:g}, cos {t['pressure_angle_deg']:g} deg)")
     summary = {"command": "montecarlo", **report.summary(), **_engine(report.dataset), "files": files,
                "failures": _ensemble_failures(report.dataset)}
+    if tolerance:
+        summary["pitch_tolerance"] = tolerance
     _warn_if_no_rattle(summary, _members_without_impacts(report.dataset), int(report.dataset.success.size))
     return _finish(out, summary, data, label, started, settings, quick=quick)
 
