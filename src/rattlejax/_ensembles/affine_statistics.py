@@ -28,7 +28,8 @@ from .._solver.member_devices import leaf_member_axes
 from .._solver.member_engine import run_members
 from .._solver.member_setup import member_setup
 from .._kernels.stiffness import SatoStiffness
-from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
+from .sample_statistics import (accumulate, flag_message, init_sums, outputs, run_padded,
+                                stiffness_between)
 
 #: padding factor of the shared engine's groups above which :func:`affine_chunk` uses the per-member engine
 PER_MEMBER_PADDING = 4
@@ -76,14 +77,10 @@ class StatisticsObserver(eqx.Module):
         chi = (drive | back).astype(d.dtype) if self.contact_damping else 1.0
         f = self._elastic(d, k) + 2.0 * self.zeta * v * chi
         # between samples too (sample_statistics.accumulate): z and z' are continuous, e_n constant over a cycle
+        k_at = stiffness_between(self.stiffness, index, self.h, self.spc)
         return accumulate(acc, d, f, self.eta, jnp.stack([z, v], -1), count, index, start=self.start, spc=self.spc,
-                          n_poincare=self.n_poincare, between=(z, v, e, self._k_at(index), self.h, self._elastic),
+                          n_poincare=self.n_poincare, between=(z, v, e, k_at, self.h, self._elastic),
                           is_sample=is_sample)
-
-    def _k_at(self, index):
-        # the statistics' runs start at t = 0 at sample 0: the previous sample is at (index - 1) h
-        period = self.h * self.spc
-        return lambda s: self.stiffness((index - 1 + s) * self.h, period)
 
     def _elastic(self, d, k):
         return k * jnp.where(d > 0, d, jnp.where(d < -self.eta, d + self.eta, 0.0))

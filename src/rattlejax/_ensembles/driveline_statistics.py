@@ -29,7 +29,8 @@ from .._solver.driveline_samples import deflection_and_force, observer_coefficie
 from .._solver.driveline_members import shared_terms
 from .._solver.driveline_stream import stream_driveline
 from .._solver.member_devices import leaf_member_axes
-from .sample_statistics import accumulate, flag_message, init_sums, outputs, run_padded
+from .sample_statistics import (accumulate, flag_message, init_sums, outputs, run_padded,
+                                stiffness_between)
 
 #: offset of the driveline engine's result codes in an ensemble's ``result`` variable (above the affine engine's)
 DRIVELINE_RESULT_BASE = 128
@@ -72,14 +73,10 @@ class DrivelineObserver(eqx.Module):
         d, f = deflection_and_force(self, y, e, k)
         # between samples too (sample_statistics.accumulate): r3 psi3 and its rate are continuous, e_n constant
         # over a cycle; at an extreme of the deflection its rate is zero, so the mesh force is the elastic force
+        k_at = stiffness_between(self.stiffness, index, self.h, self.spc)
         return accumulate(acc, d, f, self.eta, jnp.stack(y, -1), count, index, start=self.start, spc=self.spc,
-                          n_poincare=self.n_poincare, between=(self.r3 * y[2], self.r3 * y[5], e, self._k_at(index),
-                                                               self.h, self._elastic), is_sample=is_sample)
-
-    def _k_at(self, index):
-        # the statistics' runs start at t = 0 at sample 0: the previous sample is at (index - 1) h
-        period = self.h * self.spc
-        return lambda s: self.stiffness((index - 1 + s) * self.h, period)
+                          n_poincare=self.n_poincare, between=(self.r3 * y[2], self.r3 * y[5], e, k_at, self.h,
+                                                               self._elastic), is_sample=is_sample)
 
     def _elastic(self, d, k):
         return self.kgl * k * backlash(d, self.eta, self.width)

@@ -31,7 +31,7 @@ import numpy as np
 
 from .._analysis.bifurcation import SAMPLES_PER_CYCLE, sample_cycles
 from .affine_statistics import AFFINE_RESULT_BASE, affine_chunk, affine_result_message
-from .sample_statistics import hermite_extremes
+from .sample_statistics import hermite, hermite_extremes
 from .driveline_statistics import DRIVELINE_RESULT_BASE, driveline_chunk, driveline_result_message
 from .._solver.affine_engine import resolve_engine
 from .._solver.batching import stack_trees
@@ -213,8 +213,7 @@ def _between_samples(model, ts, ys, gap, *, last):
     for s, dv, valid in hermite_extremes(d0, r0, d1, r1, h):
         ok = valid & same
         sc = s[:, None]
-        y_s = (((2 * sc - 3) * sc * sc + 1) * y0 + ((sc - 2) * sc + 1) * sc * f0 + (3 - 2 * sc) * sc * sc * y1
-               + (sc - 1) * sc * sc * f1)
+        y_s = hermite(sc, y0, f0, y1, f1)
         # the engines take k_at(s) times their backlash kernel; this is the model's own elastic force at the
         # interpolated state (the same for the models the engines run)
         fe = jax.vmap(model.elastic_force)(ts[:-1] + s * h, y_s)

@@ -32,6 +32,18 @@ def init_sums(b: int, n_poincare: int, n_state: int) -> dict:
                 px=z, pr=z, pe=z, pcount=jnp.zeros(b, bool))
 
 
+def hermite(s, x0, v0, x1, v1):
+    """The cubic Hermite interpolant at the fraction ``s`` of an interval: end values ``x0``, ``x1``, end rates
+    times the interval's length ``v0``, ``v1`` (broadcasting: states with a trailing axis take ``s[..., None]``)."""
+    return ((2 * s - 3) * s * s + 1) * x0 + ((s - 2) * s + 1) * s * v0 + (3 - 2 * s) * s * s * x1 + (s - 1) * s * s * v1
+
+
+def stiffness_between(stiffness, index, h, spc: int):
+    """``k_at(s)`` of :func:`accumulate` for an observer called at sample ``index`` of a run that starts at
+    ``t = 0`` at sample 0, ``h`` apart (``spc`` per mesh period): the stiffness kernel at ``(index - 1 + s) h``."""
+    return lambda s: stiffness((index - 1 + s) * h, h * spc)
+
+
 def hermite_extremes(x0, r0, x1, r1, h):
     """The interior extremes of the cubic Hermite interpolant of ``x`` over one sample interval of length ``h``
     (values ``x0``, ``x1`` and rates ``r0``, ``r1`` at its ends; arrays of one shape): ``[(s, x(s), valid)] * 2``
@@ -51,8 +63,7 @@ def hermite_extremes(x0, r0, x1, r1, h):
     for s in roots:
         valid = (disc >= 0) & (s > 0) & (s < 1)
         s = jnp.where(valid, s, 0.5)
-        x = ((2 * s - 3) * s * s + 1) * x0 + ((s - 2) * s + 1) * s * v0 + (3 - 2 * s) * s * s * x1 + (s - 1) * s * s * v1
-        out.append((s, x, valid))
+        out.append((s, hermite(s, x0, v0, x1, v1), valid))
     return out
 
 
@@ -184,4 +195,5 @@ def flag_message(code: int, engine: str, messages: dict) -> str:
     return "; ".join(parts) or f"{engine} engine code {code}"
 
 
-__all__ = ["accumulate", "flag_message", "init_sums", "outputs", "run_padded"]
+__all__ = ["accumulate", "flag_message", "hermite", "hermite_extremes", "init_sums", "outputs", "run_padded",
+           "stiffness_between"]
