@@ -187,3 +187,24 @@ def test_regime_map_on_the_driveline_engine_matches_diffrax():
     np.testing.assert_allclose(rm.impact_rate, ref.impact_rate, rtol=1e-12)
     np.testing.assert_allclose(rm.back_impact_rate, ref.back_impact_rate, rtol=1e-12)
     np.testing.assert_allclose(rm.rms_force, ref.rms_force, rtol=1e-5)
+
+
+def test_force_mean_and_rms_are_time_averages_that_resolve_the_impacts():
+    """An ensemble's ``force_mean`` and ``force_rms`` of a driveline are the time averages over its window: the
+    alternating RMS ``sqrt(force_rms^2 - force_mean^2)`` equals ``rj.RattleObjective``'s (a time integral of the
+    same trajectory, integrated by diffrax with the state, one member at a time, an independent code path) and the
+    mean force equals the wheel drag it balances. The 32 samples per mesh cycle alias the drive-flank impacts (each
+    shorter than a sample spacing): over periods 20-24 their RMS read 0.70 N for 2.01 N (0.09 N m s/rad) and 1.86 N for
+    2.51 N (0.11)."""
+    base = rj.periodic_rattle_driveline()
+    values = [0.09, 0.11]
+    ds = rj.run_ensemble(base, grid={"clutch.c1": values}, transient=6, duration=2, rtol=RTOL, progress=False)
+    assert ds.attrs["engine"] == "driveline"
+    assert np.all(ds["drive_impacts"].values >= 4) and np.all(ds["back_impacts"].values >= 2)  # it rattles
+    objective = rj.RattleObjective(transient=6, duration=2, rtol=1e-10, atol=1e-13)
+    expected = rj.sensitivity_sweep(base, "clutch.c1", values, objective=objective).intensity
+    rms, mean = ds["force_rms"].values, ds["force_mean"].values
+    # (to 1e-4: the transient's two integrations part by 2e-5 after 6 periods; after 20, within 1e-8)
+    np.testing.assert_allclose(np.sqrt(rms**2 - mean**2), expected, rtol=1e-4)
+    p = base.params
+    np.testing.assert_allclose(mean, float(p.drag_torque) / float(p.base_radius4), rtol=0.05)

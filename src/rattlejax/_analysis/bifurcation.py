@@ -18,7 +18,7 @@ from .._solver.affine_samples import affine_sample_cycles
 # (stacked, not vmapped: every array leaf gets the member axis, where a vmapped setter leaves the leaves it does not
 # touch unbatched)
 from .._solver.batching import stack_trees
-from .._solver.solve import SolverSettings, SolveConfig, solve_traced, solver_settings
+from .._solver.solve import SolverSettings, SolveConfig, sample_with_integrals, solve_traced, solver_settings
 from .._validation import check_choice, check_int
 
 SAMPLES_PER_CYCLE = 32  # a power of two, so sample j * T_z / 32 with j = 32 n is exactly the cycle start n T_z
@@ -27,7 +27,7 @@ SAMPLES_PER_CYCLE = 32  # a power of two, so sample j * T_z / 32 with j = 32 n i
 
 def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, rtol, atol, *,
                   samples_per_cycle: int = SAMPLES_PER_CYCLE, max_steps: int | None = None,
-                  solver: "str | SolverSettings | None" = None):
+                  solver: "str | SolverSettings | None" = None, integrand=None):
     """Traced: integrate from the start of ``first_cycle`` over ``transient_cycles`` unsaved mesh cycles, then save
     ``samples_per_cycle`` states per cycle over ``n_cycles`` cycles plus the final state.
 
@@ -36,6 +36,10 @@ def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, 
 
     ``solver``: a :class:`rattlejax.SolverSettings` or a method name (its method and ``max_steps`` are used here;
     the tolerances are the traced ``rtol``, ``atol``); ``max_steps``, given, overrides the settings' limit.
+
+    ``integrand`` ``(t, y) -> (n_q,)``, given: also ``Q``, its integral over the saved cycles (from the first saved
+    sample to the end; :func:`rattlejax._solver.solve.sample_with_integrals`), and ``(ts, ys, Q, result)`` is
+    returned (with ``transient_cycles = 0``).
     """
     if isinstance(solver, SolverSettings):
         method, max_steps = solver.method, solver.max_steps if max_steps is None else max_steps
@@ -47,6 +51,11 @@ def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, 
     j = jnp.arange(n_cycles * samples_per_cycle + 1, dtype=jnp.result_type(period))
     ts = (start + j / samples_per_cycle) * period
     cfg = SolveConfig(solver=method, n_cycles=transient_cycles + n_cycles + 2, save_final=False, max_steps=max_steps)
+    if integrand is not None:
+        if transient_cycles:
+            raise ValueError("sample_cycles integrates over the saved cycles only: transient_cycles must be 0")
+        ys, q, result = sample_with_integrals(model, y0, first_cycle * period, ts, rtol, atol, integrand, cfg)
+        return ts, ys, q, result
     sol = solve_traced(model, y0, first_cycle * period, ts[-1], rtol, atol, ts, None, cfg)
     return sol.ts, sol.ys, sol.result
 

@@ -61,7 +61,10 @@ class DrivelineObserver(eqx.Module):
     n_poincare: int = eqx.field(static=True)
 
     def init(self, b: int) -> dict:
-        return init_sums(b, self.n_poincare, 6)
+        acc = init_sums(b, self.n_poincare, 6)
+        z = jnp.zeros(b)
+        # the force integrals (int F dt, int F^2 dt from the run's start) at the window's start and end
+        return dict(acc, q1_start=z, q2_start=z, q1_stop=z, q2_stop=z)
 
     def member_axes(self, acc: dict):
         """The member axis of this observer's array leaves and of ``acc``'s (for splitting across devices)."""
@@ -69,14 +72,21 @@ class DrivelineObserver(eqx.Module):
         return mine, {k: (1 if k == "poincare" else 0) for k in acc}
 
     def __call__(self, acc, y, e, k, index, is_sample):
+        y, quad = y[:6], y[6:]
         count = is_sample & (index >= self.start) & (index < self.stop)
         d, f = deflection_and_force(self, y, e, k)
+        integrals = {}
+        for name, at in (("start", self.start), ("stop", self.stop)):
+            hit = is_sample & (index == at)
+            integrals[f"q1_{name}"] = jnp.where(hit, quad[0], acc[f"q1_{name}"])
+            integrals[f"q2_{name}"] = jnp.where(hit, quad[1], acc[f"q2_{name}"])
         # between samples too (sample_statistics.accumulate): r3 psi3 and its rate are continuous, e_n constant
         # over a cycle; at an extreme of the deflection its rate is zero, so the mesh force is the elastic force
         k_at = stiffness_between(self.stiffness, index, self.h, self.spc)
-        return accumulate(acc, d, f, self.eta, jnp.stack(y, -1), count, index, start=self.start, spc=self.spc,
-                          n_poincare=self.n_poincare, between=(self.r3 * y[2], self.r3 * y[5], e, k_at, self.h,
-                                                               self._elastic), is_sample=is_sample)
+        out = accumulate(acc, d, f, self.eta, jnp.stack(y, -1), count, index, start=self.start, spc=self.spc,
+                         n_poincare=self.n_poincare, between=(self.r3 * y[2], self.r3 * y[5], e, k_at, self.h,
+                                                              self._elastic), is_sample=is_sample)
+        return dict(out, **integrals)
 
     def _elastic(self, d, k):
         return self.kgl * k * backlash(d, self.eta, self.width)
@@ -99,9 +109,24 @@ def driveline_member_statistics(models, transient_cycles: int, n_segments: int, 
                             jnp.asarray((transient_cycles + 1) * spc, jnp.int32),
                             jnp.asarray(n_cycles * spc, jnp.int32), spc, int(n_poincare))
     _, code, redone, _, grazed, _, acc = stream_driveline(models, jnp.zeros((b, 6)), n_cycles, obs, obs.init(b),
-                                             samples_per_cycle=spc, rtol=rtol, devices=devices, **engine)
-    return outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE,
-                   counters={"engine_redone_steps": redone, "engine_grazed_steps": grazed})
+                                             samples_per_cycle=spc, rtol=rtol, devices=devices,
+                                             force_integrals=True, **engine)
+    out = outputs(acc, code, window * spc, n_poincare, result_base=DRIVELINE_RESULT_BASE, nonfinite=CODE_NONFINITE,
+                  counters={"engine_redone_steps": redone, "engine_grazed_steps": grazed})
+    out.update(force_time_averages(acc, window * float(period)))
+    return out
+
+
+def force_time_averages(acc: dict, span: float) -> dict:
+    """``force_mean`` and ``force_rms`` as time averages over the window (length ``span``): from the force
+    integrals the engine integrated with the state, by its own steps, at the window's ends. Why not the samples':
+    a drive-flank impact here compresses the teeth by a fraction of a micrometre for less than a sample spacing
+    (``T_z / 32``), and the samples' RMS of ``rattlejax.periodic_rattle_driveline()`` read 0.70, 1.90 and 1.86 N
+    at ``clutch.c1`` = 0.09, 0.1 and 0.11 N m s/rad where the time average is 2.01, 2.25 and 2.51 N
+    (``rattlejax.RattleObjective``, diffrax at rtol 1e-10; ``tests/test_driveline_ensemble.py``)."""
+    a = {k: np.asarray(acc[k]) for k in ("q1_start", "q2_start", "q1_stop", "q2_stop")}
+    mean_sq = (a["q2_stop"] - a["q2_start"]) / span
+    return {"force_mean": (a["q1_stop"] - a["q1_start"]) / span, "force_rms": np.sqrt(np.maximum(mean_sq, 0.0))}
 
 
 def driveline_chunk(models, transient_cycles: int, n_segments: int, cycles_per_segment: int, *,

@@ -231,7 +231,9 @@ def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_
                       *, n_poincare: int = 0, max_steps: int = 10_000_000, solver: str | None = None):
     """Traced: statistics of one member over ``n_segments * cycles_per_segment`` mesh cycles after
     ``transient_cycles``, with memory independent of the horizon. Returns a dict of scalars (``STAT_NAMES``,
-    ``result``, ``finite``) plus ``poincare`` of shape ``(n_poincare, n_state)`` when asked."""
+    ``result``, ``finite``) plus ``poincare`` of shape ``(n_poincare, n_state)`` when asked. ``force_mean`` and
+    ``force_rms`` are averages over the samples, or, for a model whose ``force_average`` is ``"time"`` (the
+    drivelines), time averages over the window, the force integrated with the state (outside its error test)."""
     spm = SAMPLES_PER_CYCLE
     gap = model.backlash_gap
     _, ys0, res0 = sample_cycles(model, y0, 0.0, transient_cycles, 1, rtol, atol, max_steps=max_steps, solver=solver)
@@ -243,13 +245,24 @@ def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_
         fmin=jnp.inf + zero, fmax=-jnp.inf + zero, fsum=zero, fsq=zero,
         losses=zero, impacts=zero, back=zero, ngap=zero, nback=zero, prev_drive=jnp.asarray(True),
         prev_back=jnp.asarray(False), result=res0, finite=jnp.all(jnp.isfinite(y_start)),
+        fint=zero, fsqint=zero,
     )
+    timed = model.force_average == "time"
+
+    def force_and_square(t, y):
+        f = model.mesh_force(t, y)
+        return jnp.stack([f, f * f])
 
     def segment(carry, k):
         acc, y = carry
         first = transient_cycles + 1.0 + k * cycles_per_segment
-        ts, ys_all, res = sample_cycles(model, y, first, 0, cycles_per_segment, rtol, atol, max_steps=max_steps,
-                                        solver=solver)
+        if timed:
+            ts, ys_all, q, res = sample_cycles(model, y, first, 0, cycles_per_segment, rtol, atol,
+                                               max_steps=max_steps, solver=solver, integrand=force_and_square)
+        else:
+            ts, ys_all, res = sample_cycles(model, y, first, 0, cycles_per_segment, rtol, atol, max_steps=max_steps,
+                                            solver=solver)
+            q = jnp.zeros(2)
         ts_all = ts
         ts, ys, y_end = ts[:-1], ys_all[:-1], ys_all[-1]  # the last sample starts the next segment
         d = jax.vmap(model.mesh_deflection)(ts, ys)
@@ -271,6 +284,7 @@ def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_
             back=acc["back"] + jnp.sum(~prev_b & back) + brief_back, ngap=acc["ngap"] + jnp.sum(~drive & ~back),
             nback=acc["nback"] + jnp.sum(back), prev_drive=drive[-1], prev_back=back[-1],
             result=jnp.maximum(acc["result"], res), finite=acc["finite"] & jnp.all(jnp.isfinite(ys)),
+            fint=acc["fint"] + q[0], fsqint=acc["fsqint"] + q[1],
         )
         return (new, y_end), ys[::spm]
 
@@ -284,6 +298,10 @@ def member_statistics(model, y0, transient_cycles: int, n_segments: int, cycles_
         "fraction_gap": acc["ngap"] / n, "fraction_back": acc["nback"] / n,
         "result": acc["result"], "finite": acc["finite"],
     }
+    if timed:  # the model's force_average: time averages over the window, from the integrals
+        span = n_segments * cycles_per_segment * model.mesh_period
+        out["force_mean"] = acc["fint"] / span
+        out["force_rms"] = jnp.sqrt(jnp.maximum(acc["fsqint"] / span, 0.0))
     if n_poincare:
         out["poincare"] = poincare.reshape(-1, poincare.shape[-1])[:n_poincare]
     return out

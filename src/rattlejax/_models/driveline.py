@@ -161,6 +161,7 @@ class _AbstractDriveline(AbstractRattleModel):
     time_unit: ClassVar[str] = "s"
     #: Eq. 1 / Eq. 3 carry the paper's lumped pitch errors (one stiffness, the incoming pair's error per cycle).
     pitch_sharing: ClassVar[str] = "lumped"
+    force_average: ClassVar[str] = "time"
 
     @property
     def tooth_counts(self):

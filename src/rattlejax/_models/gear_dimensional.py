@@ -151,6 +151,7 @@ class GearRattle1DOFDimensional(_AbstractGear):
 
     # --- the declared interface (AbstractRattleModel) ------------------------------------------------------
     time_unit: ClassVar[str] = "s"
+    force_average: ClassVar[str] = "samples"
 
     def natural_frequencies(self):
         # undamped linear frequency on the cycle-mean mesh stiffness k_gl <k>

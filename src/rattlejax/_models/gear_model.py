@@ -151,6 +151,7 @@ class GearRattle1DOF(_AbstractGear):
 
     # --- the declared interface (AbstractRattleModel) ------------------------------------------------------
     time_unit: ClassVar[str] = "t*"
+    force_average: ClassVar[str] = "samples"
 
     def natural_frequencies(self):
         # omega_n = 1 in t*: the undamped linear frequency on the cycle-mean stiffness

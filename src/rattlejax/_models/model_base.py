@@ -55,6 +55,12 @@ class AbstractRattleModel(eqx.Module):
     #: How the pitch errors load the double-contact zone (one of ``rattlejax.PITCH_SHARING``): ``"lumped"`` (the
     #: paper; the drivelines) or ``"per_pair"``; it decides :meth:`transmission_error` and :attr:`has_jumps`.
     pitch_sharing: eqx.AbstractVar[str]
+    #: How an ensemble's ``force_mean`` and ``force_rms`` average the mesh force: ``"time"`` (integrals over the
+    #: window, integrated with the state: the drivelines, whose drive-flank impacts last less than a sample spacing,
+    #: so that samples alias them) or ``"samples"`` (the statistics' samples, ``SAMPLES_PER_CYCLE`` per mesh cycle:
+    #: the single-DOF gears, three samples per contact oscillation; within 1-2.4 % of the time average on the paper's
+    #: Fig. 4 members).
+    force_average: eqx.AbstractClassVar[str]
 
     @abc.abstractmethod
     def vector_field(self, t: Float[ArrayLike, ""], y: State, args=None) -> State:

@@ -217,6 +217,21 @@ def _tableau(method: str):
     return c, a, tuple(float(v) for v in t.b_error)
 
 
+#: rows a run with force integrals adds after the state (and its tangents): ``int F dt`` and ``int F^2 dt`` of the
+#: mesh force ``F`` from the run's start, integrated by the same Runge-Kutta steps as the state and left out of the
+#: error test (so the steps, and the states, are those of a run without them)
+N_QUADRATURE = 2
+
+
+def rows(z, k, te, e, m: Members, mode, smooth, quadrature: bool):
+    """The right-hand side ``(6 [+ N_QUADRATURE], B)`` at the states ``z`` (rows 0-5 the state): the Eq. 3 field
+    (:func:`rattlejax._solver.driveline_members.field`) and, with ``quadrature``, the mesh force and its square."""
+    if not quadrature:
+        return jnp.stack(field(tuple(z[:6]), k, te, e, m, mode, smooth))
+    d, force = field(tuple(z[:6]), k, te, e, m, mode, smooth, with_force=True)
+    return jnp.stack(d + (force, force * force))
+
+
 def _norm(err, y, y_new, atol, rtol):
     s = sum((err[c] / (atol[c] + rtol * jnp.maximum(jnp.abs(y[c]), jnp.abs(y_new[c])))) ** 2 for c in range(6))
     return jnp.sqrt(s / 6.0)
@@ -249,7 +264,7 @@ def _rk_rolled(y, t, h, rhs, tab):
 
 
 def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, tab, poly, tangents: int,
-             h_grid):
+             h_grid, quadrature: bool = False):
     """One adaptive sub-step of the pair ``tab`` for a buffer of members, towards ``t_end`` (the end of a grid step
     of size ``h_grid``): a function of the buffer's state ``(t, y, h, n, lim)`` (times ``(cap,)``, states
     ``(6 + 6 k, cap)``, the controller's step sizes, sub-steps so far, and the time of a located piece boundary the
@@ -267,7 +282,9 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
     component (with ``tangents = k > 0`` the state holds ``k`` tangent columns, component ``i`` of column ``j`` at
     ``6 + i k + j``, integrated by the variational equation and error-controlled with the state). The time-only
     terms are the step's shared polynomials (``poly``, the output of
-    :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None."""
+    :func:`rattlejax._solver.driveline_time_terms.step_polynomials`), or per lane where None. ``quadrature``: the
+    state ends in the ``N_QUADRATURE`` force integrals (:func:`rows`), integrated with it and left out of the
+    error test (no tangents then)."""
     cap = e.shape[0]
     amps, phases, w = engine.amplitudes, engine.phases, engine.fundamental
     expo = 1.0 / (5.0 if len(tab[0]) == len(_C) else 8.0)  # 1 / (order of the error estimate + 1)
@@ -282,7 +299,7 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         else:
             u = (tc - tm) / half
             k, te = horner(c_k, u), horner(c_te, u)
-        f = lambda z: jnp.stack(field(tuple(z), k, te, e, m, mode, smooth))  # noqa: E731
+        f = lambda z: rows(z, k, te, e, m, mode, smooth, quadrature)  # noqa: E731
         if tangents == 0:
             return f(yy)
         q = yy[6:].reshape(6, tangents, cap)
@@ -296,8 +313,9 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         h_try = jnp.minimum(h_free, lim - t)
         limited = h_try < h_free
         y_new, err, f0, f1 = _rk_rolled(yy, t, h_try, rhs, tab)
-        sc = atol + rtol * jnp.maximum(jnp.abs(yy), jnp.abs(y_new))
-        en = jnp.sqrt(jnp.mean((err / sc) ** 2, axis=0))
+        n_err = yy.shape[0] - (N_QUADRATURE if quadrature else 0)
+        sc = atol[:n_err] + rtol * jnp.maximum(jnp.abs(yy[:n_err]), jnp.abs(y_new[:n_err]))
+        en = jnp.sqrt(jnp.mean((err[:n_err] / sc) ** 2, axis=0))
         inf = jnp.full(t.shape, jnp.inf)
         if LOCATE_CROSSINGS:
             theta = first_crossing(yy, f0, y_new, f1, h_try, e, m)
@@ -333,7 +351,7 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
 
 
 def _redo_queue(y_all, need, e, t0, h, m: Members, atol, rtol, stiffness, engine, period, mode, smooth, max_steps,
-                tab, poly, tangents, *, capacity: int, max_iterations: int):
+                tab, poly, tangents, *, capacity: int, max_iterations: int, quadrature: bool = False):
     """The redo of the members ``need`` ``(B,)`` as a queue through one buffer of ``capacity`` lanes: a lane whose
     member is done (at ``t0 + h``, or after ``max_steps`` sub-steps: unresolved) takes the next member at once, so
     the loop runs about ``sum(sub-steps) / capacity`` sub-steps instead of, per pass of ``capacity`` members, the
@@ -385,7 +403,7 @@ def _redo_queue(y_all, need, e, t0, h, m: Members, atol, rtol, stiffness, engine
         valid = slot < B
         eb, mb, ab = lanes
         t, yy, hh, n, lim = _substep(t_end, eb, mb, ab, rtol, stiffness, engine, period, mode, smooth, tab, poly,
-                                     tangents, h)(state)
+                                     tangents, h, quadrature)(state)
         t = jnp.where(valid, t, t_end)
         done = valid & ((t >= t_end) | (n >= max_steps))
         # the write-back and refill only when a lane's member is done (a member takes tens of sub-steps)
@@ -422,7 +440,7 @@ def _tangent_norm(derr, q, q_new, scale, size, rtol):
 
 
 def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mode: str, smooth, tab, capacity: int,
-            max_redo_steps: int, max_passes: int, time_poly=None, tangents: int = 0):
+            max_redo_steps: int, max_passes: int, time_poly=None, tangents: int = 0, quadrature: bool = False):
     """The engine's grid step for the members ``m`` (traced coefficients ``(B,)``): a function
     ``advance(carry, t0, h, e, ks, tes) -> carry`` with ``carry = (y, code, redone, redo_steps, grazed, passes_max)`` (``y`` a
     tuple of six ``(B,)`` arrays, the others as in :class:`DrivelineResult`), ``e`` the members' transmission error
@@ -433,7 +451,13 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
     ``tangents = k > 0``: ``y`` also holds ``k`` tangent vectors per member (``6 k`` more ``(B,)`` arrays, component
     ``i`` of column ``j`` at ``6 + i k + j``), advanced by the same Runge-Kutta steps applied to the variational
     equation (``jax.jvp`` of the step) and error-controlled with the state, so that a step accepted or redone
-    resolves the tangents too (:mod:`rattlejax._solver.driveline_tangents`)."""
+    resolves the tangents too (:mod:`rattlejax._solver.driveline_tangents`).
+
+    ``quadrature``: ``y`` also holds the ``N_QUADRATURE`` force integrals after the state (:func:`rows`; no
+    tangents then), advanced by the same steps and left out of the error test, so that the state's steps are those
+    of a run without them."""
+    if quadrature and tangents:
+        raise ValueError("the driveline engine integrates the force or the tangents, not both")
     B = m.eta.shape[0]
     n_t = 6 * tangents
     # the state scale of each component (the absolute tolerances are atol_rel rtol times it)
@@ -451,7 +475,7 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
         fusion across stages, which for the tangents copied every earlier stage's work into each later one."""
 
         def rhs(i, yi, qi):
-            f = lambda z: jnp.stack(field(tuple(z), ks[i], tes[i], e, m, mode, smooth))  # noqa: E731
+            f = lambda z: rows(z, ks[i], tes[i], e, m, mode, smooth, quadrature)  # noqa: E731
             if qi is None:
                 return f(yi), None
             return jax.vmap(lambda qc: jax.jvp(f, (yi,), (qc,)), in_axes=1, out_axes=(None, 1))(qi)
@@ -486,7 +510,8 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
         live = code == 0
         z0 = zone(y, e, m)
         q = jnp.stack(y_all[6:]).reshape(6, tangents, B) if tangents else None
-        y_new, err, dq, derr, crossed = grid_step(jnp.stack(y), q, h, e, ks, tes, z0)
+        n_y = 6 + (N_QUADRATURE if quadrature else 0)
+        y_new, err, dq, derr, crossed = grid_step(jnp.stack(y_all[:n_y]), q, h, e, ks, tes, z0)
         y_new, err = tuple(y_new), tuple(err)
         en = _norm(err, y, y_new, atol, rtol)
         q_new = ()
@@ -505,14 +530,15 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
         y_new = tuple(jnp.where(live, a, b) for a, b in zip(y_new, y_all))
         # once per grid step, for every pass and lane of the redo
         poly = None if time_poly is None else step_polynomials(t0, h, stiffness, engine, period, time_poly)
-        atol_all = tuple(atol)
+        atol_all = tuple(atol) + ((jnp.ones((B,)),) * N_QUADRATURE if quadrature else ())
         if tangents:  # a tangent column's absolute tolerance scales with the column (see _tangent_norm)
             atol_all += tuple((jnp.stack(atol)[:, None, :] * size[None]).reshape(n_t, B))
 
         factor = redo_rtol / rtol
         yb, did, unres, nb = _redo_queue(y_all, need, e, t0, h, m, tuple(a * factor for a in atol_all), redo_rtol,
                                          stiffness, engine, period, mode, smooth, max_redo_steps, tab, poly, tangents,
-                                         capacity=capacity, max_iterations=max_passes * max_redo_steps)
+                                         capacity=capacity, max_iterations=max_passes * max_redo_steps,
+                                         quadrature=quadrature)
         yn = tuple(jnp.where(did, a, b) for a, b in zip(yb, y_new))
         code = code | jnp.where(unres, CODE_UNRESOLVED, 0)
         # the buffer loads the step needed (what the passes of a buffer without a queue would have been)
@@ -522,10 +548,12 @@ def stepper(m: Members, atol, rtol, redo_rtol, *, stiffness, engine, period, mod
     return advance
 
 
-def init_carry(y0):
-    """The engine carry of states ``y0`` ``(B, 6)`` (see :func:`stepper`)."""
+def init_carry(y0, quadrature: bool = False):
+    """The engine carry of states ``y0`` ``(B, 6)`` (see :func:`stepper`; with ``quadrature``, the force integrals
+    after the state, zero)."""
     zi = jnp.zeros((y0.shape[0],), jnp.int32)
-    return tuple(y0[:, c] for c in range(6)), zi, zi, zi, zi, jnp.zeros((), jnp.int32)
+    q = (jnp.zeros((y0.shape[0],), y0.dtype),) * N_QUADRATURE if quadrature else ()
+    return tuple(y0[:, c] for c in range(6)) + q, zi, zi, zi, zi, jnp.zeros((), jnp.int32)
 
 
 def pair_error(pitch, n, b: int):

@@ -98,7 +98,7 @@ def _clutch_torque(c: DualStageClutch, psi, rate, smooth):
     return c.k1 * psi + (c.k2 - c.k1) * extra + chi * (0.5 * c.hysteresis * sign + (c.c1 - c.c2) * rate) + c.c2 * rate
 
 
-def field(y, k, te, e, m: Members, damping_mode: str, smooth=None):
+def field(y, k, te, e, m: Members, damping_mode: str, smooth=None, *, with_force: bool = False):
     """Eq. 3 right-hand side for a batch of members.
 
     Args:
@@ -109,8 +109,11 @@ def field(y, k, te, e, m: Members, damping_mode: str, smooth=None):
         smooth: static ``(backlash, clutch angle, clutch rate)`` flags, each True when every member's width is
             positive, False when every one is 0 (see :func:`smoothing_flags`); None: the library kernels (any mix).
 
+        with_force: also return the mesh force ``k_gl k(t) F(d) + c_g r3 psi3' chi`` [N] (the model's
+            :meth:`rattlejax.Driveline3DOF.mesh_force`), which the field computes anyway.
+
     Returns:
-        the six derivatives, a tuple of ``(B,)`` arrays.
+        the six derivatives, a tuple of ``(B,)`` arrays (with ``with_force``: ``(derivatives, force)``).
     """
     psi1, psi2, psi3, w1, w2, w3 = y
     s = m.cs * w2 + m.ks * psi2
@@ -124,10 +127,13 @@ def field(y, k, te, e, m: Members, damping_mode: str, smooth=None):
         sb = smooth[0]
         elastic = m.kgl * k * (_ramp(d, m.width, sb) - _ramp(-d - m.eta, m.width, sb))
         factor = 1.0 if damping_mode == "always" else _step(d, m.width, sb) + _step(-d - m.eta, m.width, sb)
-    rp = m.r3 * (elastic + m.cg * m.r3 * w3 * factor)
+    force = elastic + m.cg * m.r3 * w3 * factor
+    rp = m.r3 * force
     a1 = m.c_te1 * (te + m.te0) - m.c_cl1 * t_cl + m.c_s1 * s
     a2 = -m.c_s2 * s + m.c_cl2 * t_cl + m.c_rp2 * rp
     a3 = m.c_s3 * s - m.c_rp3 * rp + m.drag3
+    if with_force:
+        return (w1, w2, w3, a1, a2, a3), force
     return (w1, w2, w3, a1, a2, a3)
 
 

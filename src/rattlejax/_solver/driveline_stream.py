@@ -64,16 +64,18 @@ class CycleSetup(eqx.Module):
 
 
 def cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, *, capacity: int, max_redo_steps: int,
-                max_passes: int, smooth, method: str, time_poly=None, tangents: int = 0) -> CycleSetup:
-    """The :class:`CycleSetup` of the stacked ``model`` on the cycle template ``tmpl`` (traced); ``tangents``: see
-    :func:`rattlejax._solver.driveline_engine.stepper`."""
+                max_passes: int, smooth, method: str, time_poly=None, tangents: int = 0,
+                quadrature: bool = False) -> CycleSetup:
+    """The :class:`CycleSetup` of the stacked ``model`` on the cycle template ``tmpl`` (traced); ``tangents``,
+    ``quadrature``: see :func:`rattlejax._solver.driveline_engine.stepper`."""
     m = members_of(model)
     stiffness, engine, period = shared["stiffness"], shared["engine"], shared["period"]
     tab = _tableau(method)
     atol = tolerances(m, engine, atol_rel, rtol)
     advance = stepper(m, atol, rtol, redo_rtol, stiffness=stiffness, engine=engine, period=period,
                       mode=model.params.damping_mode, smooth=smooth, tab=tab, capacity=capacity,
-                      max_redo_steps=max_redo_steps, max_passes=max_passes, time_poly=time_poly, tangents=tangents)
+                      max_redo_steps=max_redo_steps, max_passes=max_passes, time_poly=time_poly, tangents=tangents,
+                      quadrature=quadrature)
     rel = tmpl["t0"][:, None] + tmpl["h"][:, None] * jnp.asarray(tab[0])[None, :]
     ends = tmpl["t0"] + tmpl["h"]
     # Eq. 8 is continuous: either side of a kink will do
@@ -81,9 +83,10 @@ def cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, *, capacity: int
 
 
 def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, first, n_cycles, *,
-            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None):
+            capacity: int, max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None,
+            quadrature: bool = False):
     s = cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, capacity=capacity, max_redo_steps=max_redo_steps,
-                    max_passes=max_passes, smooth=smooth, method=method, time_poly=time_poly)
+                    max_passes=max_passes, smooth=smooth, method=method, time_poly=time_poly, quadrature=quadrature)
     B = y0.shape[0]
     pitch = model.params.pitch
 
@@ -106,9 +109,10 @@ def _stream(model, y0, tmpl, shared, observer, obs0, atol_rel, rtol, redo_rtol, 
         return jax.lax.scan(step, (eng, obs), xs)[0], None
 
     # the horizon is traced (a loop of dynamic length): a run of another length does not recompile
-    eng, obs = jax.lax.fori_loop(0, n_cycles, lambda i, carry: cycle(carry, first + i)[0], (init_carry(y0), obs0))
+    eng, obs = jax.lax.fori_loop(0, n_cycles, lambda i, carry: cycle(carry, first + i)[0], (init_carry(y0, quadrature),
+                                                                                        obs0))
     y, code, redone, nsub, grazed, pmax = eng
-    return jnp.stack(y, axis=-1), code, redone, nsub, grazed, pmax[None], obs
+    return jnp.stack(y[:6], axis=-1), code, redone, nsub, grazed, pmax[None], obs
 
 
 _stream_jit = eqx.filter_jit(_stream)
@@ -132,7 +136,8 @@ def _stream_sharded(n_dev, observer, obs0, statics, model_static):
                           (0, 0, 0, 0, 0, "max", acc_axes))
 
 
-def stream_settings(model, n_cycles, samples_per_cycle, engine: dict, *, member_split: bool):
+def stream_settings(model, n_cycles, samples_per_cycle, engine: dict, *, member_split: bool,
+                    quadrature: bool = False):
     """Validate a streamed run's settings (host side, naming the bad one) and lay out its cycle template:
     ``(B, n_dev, statics, tmpl, shared, tolerances)``. ``engine``: ``steps_per_mesh``, ``rtol``, ``redo_rtol``,
     ``atol``, ``capacity``, ``max_redo_steps``, ``method``, ``devices`` (absent keys take
@@ -160,7 +165,7 @@ def stream_settings(model, n_cycles, samples_per_cycle, engine: dict, *, member_
     capacity = min(capacity, b_share)
     statics = (("capacity", capacity), ("max_redo_steps", int(o["max_redo_steps"])),
                ("max_passes", max(1, -(-b_share // capacity)) + 1), ("smooth", smoothing_flags(model)),
-               ("method", o["method"]), ("spc", spc),
+               ("method", o["method"]), ("spc", spc), ("quadrature", bool(quadrature)),
                ("time_poly", polynomial_degrees(stiffness, engine_torque, float(np.max(hs)))))
     tol = lambda v: jnp.asarray(float(v))  # noqa: E731
     return B, n_dev, statics, tmpl, shared, (tol(o["atol"]), tol(o["rtol"]), tol(redo_rtol))
@@ -173,7 +178,8 @@ _ENGINE_DEFAULTS = dict(steps_per_mesh=32, rtol=1e-8, redo_rtol=None, atol=1.0, 
 def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *, samples_per_cycle: int,
                      first_cycle: int = 0, steps_per_mesh: int = 32, rtol: float = 1e-8,
                      redo_rtol: float | None = None, atol: float = 1.0, capacity: int | None = None,
-                     max_redo_steps: int = 4000, method: str = "dopri8", devices: int | None = None):
+                     max_redo_steps: int = 4000, method: str = "dopri8", devices: int | None = None,
+                     force_integrals: bool = False):
     """Run the ``B`` members of a stacked :class:`rattlejax.Driveline3DOF` from the start of mesh cycle
     ``first_cycle`` (time ``first_cycle T_z``) over ``n_cycles`` mesh cycles (both traced: a continuation or a
     run of another length does not recompile) with the driveline engine, calling ``observer`` after every step.
@@ -189,6 +195,10 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
         steps_per_mesh, rtol, redo_rtol, atol, capacity, max_redo_steps, method: as
             :func:`rattlejax.solve_driveline_ensemble` (``capacity`` per device share).
         devices: local devices (default all, at least 64 members each, equal shares).
+        force_integrals: the observer's ``y`` also holds ``int F dt`` and ``int F^2 dt`` of the mesh force from the
+            run's start (two more ``(B,)`` arrays after the six states), integrated by the engine's own steps, which
+            resolve the impacts (a sampled mean or RMS aliases pulses shorter than the sample spacing); the steps
+            and states are those of a run without them.
 
     Returns:
         ``(ys, code, redone, redo_steps, grazed, passes_max, obs)``: final states ``(B, 6)`` (as the engine left them; a
@@ -199,7 +209,7 @@ def stream_driveline(model: Driveline3DOF, y0, n_cycles: int, observer, obs0, *,
         model, n_cycles, samples_per_cycle, dict(steps_per_mesh=steps_per_mesh, rtol=rtol, redo_rtol=redo_rtol,
                                                  atol=atol, capacity=capacity, max_redo_steps=max_redo_steps,
                                                  method=method, devices=devices),
-        member_split=hasattr(observer, "member_axes"))
+        member_split=hasattr(observer, "member_axes"), quadrature=force_integrals)
     y0 = jnp.broadcast_to(jnp.asarray(y0, dtype=float), (b, 6))
     args = (y0, tmpl, shared, observer, obs0) + tol + (jnp.asarray(first_cycle), jnp.asarray(n_cycles, jnp.int32))
     if n_dev == 1:

@@ -49,8 +49,9 @@ def _orthonormalise(q, k: int):
 
 
 def _tangent_stream(model, y0, q0, tmpl, shared, atol_rel, rtol, redo_rtol, first, *, n_cycles: int, capacity: int,
-                    max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None):
-    del spc  # the template's sample marks are not used here
+                    max_redo_steps: int, max_passes: int, smooth, method: str, spc: int, time_poly=None,
+                    quadrature: bool = False):
+    del spc, quadrature  # the template's sample marks are not used here, nor force integrals (stream_settings)
     k = q0.shape[-1]
     s = cycle_setup(model, tmpl, shared, atol_rel, rtol, redo_rtol, capacity=capacity, max_redo_steps=max_redo_steps,
                     max_passes=max_passes, smooth=smooth, method=method, time_poly=time_poly, tangents=k)

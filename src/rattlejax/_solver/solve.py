@@ -176,17 +176,19 @@ def end_of_span(model: AbstractRattleModel, t1):
 
 
 def step_size_controller(model: AbstractRattleModel | None, t0: ScalarLike, rtol: ScalarLike, atol: ScalarLike,
-                         n_cycles: int, grid: Float[Array, " n_grid"] | None = None):
+                         n_cycles: int, grid: Float[Array, " n_grid"] | None = None, norm=None):
     """The one step-size controller of every diffrax solve in rattlejax (traced arguments but ``n_cycles``).
 
     ``grid`` given: fixed steps on it (``diffrax.StepTo``). Otherwise a PID controller with ``rtol``/``atol``,
     clipped (``diffrax.ClipStepSizeController``) to the stiffness kinks of ``n_cycles`` mesh cycles from the cycle
     of ``t0`` (``step_ts``) and, for a model with pitch-deviation jumps, to the cycle starts (``jump_ts``);
-    ``model = None`` (a plain vector field) gets the PID controller alone.
+    ``model = None`` (a plain vector field) gets the PID controller alone. ``norm``: the PID controller's norm of
+    the scaled error (default diffrax's RMS over the whole state).
     """
     if grid is not None:
         return diffrax.StepTo(ts=grid)
-    controller = diffrax.PIDController(rtol=rtol, atol=atol)
+    controller = (diffrax.PIDController(rtol=rtol, atol=atol) if norm is None else
+                  diffrax.PIDController(rtol=rtol, atol=atol, norm=norm))
     if model is None:
         return controller
     first = jnp.floor(t0 / model.mesh_period)
@@ -248,6 +250,32 @@ def integrate_quadrature(model: AbstractRattleModel, y0: Float[Array, " n_state"
     y1 = y1 + (t1_in - t_stop) * dy
     q = q + (t1_in - t_stop) * dq - (t0_in - t0) * q0
     return y1, q, sol.result._value
+
+
+def sample_with_integrals(model: AbstractRattleModel, y0: Float[Array, " n_state"], t0: ScalarLike,
+                          save_ts: Float[Array, " n_save"], rtol: ScalarLike, atol: ScalarLike, integrand,
+                          config: SolveConfig):
+    """Traced: the states at ``save_ts`` (increasing, the last the span's end) from ``y0`` at ``t0`` and
+    ``Q = int_t0^save_ts[-1] integrand(t, y(t)) dt`` (shape ``(n_q,)``), integrated by the same steps as the state but
+    outside its error test, so that the steps and states are those of :func:`solve_traced`'s. Returns
+    ``(ys, Q, result)``. For time averages of quantities that change faster than the samples (impact pulses)."""
+    t1 = save_ts[-1]
+    t_stop = end_of_span(model, t1)
+    q0 = jnp.zeros_like(integrand(t0, y0))
+    terms = diffrax.ODETerm(lambda t, y, args: (model.vector_field(t, y[0]), integrand(t, y[0])))
+    controller = step_size_controller(model, t0, rtol, atol, config.n_cycles,
+                                      norm=lambda err: jnp.sqrt(jnp.mean(jnp.square(err[0]))))
+    sol = diffrax.diffeqsolve(
+        terms, _make_solver(config.solver, rtol, atol), t0, t_stop, None, (y0, q0),
+        saveat=diffrax.SaveAt(ts=jnp.minimum(save_ts, t_stop)), stepsize_controller=controller,
+        max_steps=config.max_steps, adjoint=_adjoint(config), throw=False,
+    )
+    ys, q = sol.ys[0], sol.ys[1][-1]
+    # > 0 only for save times beyond t_stop (end_of_span): a first-order Taylor step
+    gap = save_ts - sol.ts
+    ys = ys + gap[:, None] * jax.vmap(model.vector_field)(sol.ts, ys)
+    q = q + gap[-1] * integrand(sol.ts[-1], sol.ys[0][-1])
+    return ys, q, sol.result._value
 
 
 def solve_traced(
