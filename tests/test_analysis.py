@@ -202,3 +202,15 @@ def test_a_period_needs_more_than_twice_its_samples():
     orbit = rng.normal(size=(12, 2))
     points = np.tile(orbit, (3, 1))
     assert rj.detect_period(points[:25]) == 12 and rj.detect_period(points[:24]) == 0
+
+
+def test_a_long_period_is_checked_over_a_whole_period_of_pairs():
+    """A sequence that repeats after 24 samples only over its last 12 pairs (72 samples, the last half compared: 12
+    pairs, half a period) is not periodic: the samples 48-59 do not repeat 24-35. The same sequence with a whole
+    period repeated is."""
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(72, 2))
+    points[60:] = points[36:48]
+    assert rj.detect_period(points, max_period=35) == 0
+    points[48:] = points[24:48]
+    assert rj.detect_period(points, max_period=35) == 24

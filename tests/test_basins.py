@@ -211,3 +211,32 @@ def test_the_affine_engine_samples_what_diffrax_samples_and_falls_back_off_the_c
     assert basins(m, [0.0], [0.0], phases=[0.05], transient=2, window=3).engine == "diffrax"
     with pytest.raises(ValueError, match="do not start on a mesh cycle"):
         basins(m, [0.0], [0.0], phases=[0.05], transient=2, window=3, engine="affine")
+
+
+def test_a_periodic_group_with_a_positive_exponent_is_named_not_an_attractor():
+    """An attracting periodic orbit has lambda_1 <= 0 (its Floquet exponents): a group labelled periodic whose
+    exponent is positive beyond two block standard errors is flagged, in ``unstable_periodic`` and the summary;
+    an aperiodic group with the same exponent and a periodic group with a negative one are not."""
+    from rattlejax._dynamics.attractor_lyapunov import AttractorLyapunov
+
+    names = ("aperiodic, double-sided", "period 12, double-sided", "period 24, double-sided", "period 6, none")
+    mean = np.array([0.006, -0.001, 0.0063, 0.0004])
+    exps = np.repeat(mean[:, None, None], 2, axis=2)
+    err = np.full_like(exps, 0.001)  # the last group: within two block stderr of 0, unresolved, not flagged
+    res = AttractorLyapunov(names, np.zeros((4, 1, 2), int), np.array([np.nan, np.nan]), exps, err, mean,
+                            np.zeros(4), np.zeros(4), 100.0, "affine", ("start", "start shifted 1e-09"), 1e-9)
+    assert res.unstable_periodic() == [2]
+    lines = res.summary().splitlines()
+    assert ["not on an attractor" in line for line in lines] == [False, False, True, False]
+
+
+def test_a_window_too_short_for_the_forcing_period_is_warned():
+    """With a window of one excitation period (12 mesh periods) the longest period looked for is 5: an orbit
+    locked to the forcing (period 12) cannot be found, and every member would read aperiodic without a word."""
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.05, pitch_errors=False)
+    with pytest.warns(UserWarning, match="below the forcing period"):
+        b = rj.basins(m, np.linspace(-2.0, 2.0, 2), np.linspace(-1.0, 1.0, 2), transient=2, window=1,
+                      components=("z", "dz"))  # by name, as the study files give them
+    assert np.all(b.period[b.label >= 0] == 0) and b.components == (0, 1)
+    with pytest.raises(ValueError, match="components\\[1\\] = 'zz' is not a state"):
+        rj.basins(m, [0.0, 1.0], [0.0, 1.0], components=("z", "zz"))

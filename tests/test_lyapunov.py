@@ -146,3 +146,26 @@ def test_map_members_equal_single_calls_and_keep_their_shape():
             assert float(r.exponents[i, j, 0]) == pytest.approx(float(single.exponents[0]), abs=1e-6)
     with pytest.raises(ValueError, match="zeta"):
         rj.lyapunov_map(base, eta=[4.0], zeta=[-1.0], duration=20, unit="mesh")
+
+
+def test_a_failed_map_member_has_nan_exponents_and_is_reported():
+    """A member whose solve hits its step limit has no exponents: NaN (not the finite partial sums of the steps it
+    took) and a warning naming how many failed; the member that ran is untouched."""
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.01, pitch_errors=False)
+    kw = dict(eta=np.array([4.0]), zeta=np.array([0.01]), duration=2, transient=1)
+    good = rj.lyapunov_map(m, solver=rj.SolverSettings(engine="diffrax"), **kw)
+    with pytest.warns(UserWarning, match="1 of 1 members failed"):
+        bad = rj.lyapunov_map(m, solver=rj.SolverSettings(engine="diffrax", max_steps=50), **kw)
+    assert bool(np.all(good.success)) and np.all(np.isfinite(good.exponents))
+    assert not bool(np.any(bad.success)) and np.all(np.isnan(bad.exponents)) and np.all(np.isnan(bad.stderr))
+
+
+@pytest.mark.parametrize("kw, name", [(dict(duration=0.0), "duration"), (dict(duration=-100.0), "duration"),
+                                      (dict(duration=20.0), "duration"), (dict(duration=1000.0, interval=0.0), "interval"),
+                                      (dict(duration=1000.0, transient=-1.0), "transient")])
+def test_two_trajectory_estimate_refuses_a_span_without_an_interval(kw, name):
+    """A duration shorter than one renormalisation interval (0, negative, under a mesh period) or a zero interval
+    gave NaN, -0.0 or a ZeroDivisionError; now the parameter is named, before anything is solved."""
+    m = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+    with pytest.raises(ValueError, match=name):
+        rj.largest_lyapunov_two_trajectory(m, **kw)

@@ -62,8 +62,11 @@ def sample_cycles(model, y0, first_cycle, transient_cycles: int, n_cycles: int, 
 
 def detect_period(points, *, max_period: int = 64, rtol: float = 1e-4) -> np.ndarray:
     """Smallest ``p <= max_period`` with ``points[n + p] == points[n]`` (to ``rtol`` of the points' spread or size)
-    over the last half of the samples; 0 when none (quasi-periodic or chaotic). A period ``p`` needs ``n > 2 p``
-    samples (24 samples see periods up to 11; the forcing period of the paper's data is 12 mesh periods).
+    over the last half of the samples, and for a long period over at least one whole period of pairs (the last
+    ``2 p`` samples); 0 when none (quasi-periodic or chaotic). A period ``p`` needs ``n >= 2 p`` samples (24 samples
+    see periods up to 11; the forcing period of the paper's data is 12 mesh periods). Comparing the last half alone
+    took a period 24 from 12 pairs of a 72-sample window of a member that is not periodic (its largest Lyapunov
+    exponent +0.006).
 
     Args:
         points: Poincare samples, shape ``(..., n, d)`` (``n`` samples of a ``d``-dimensional state).
@@ -81,7 +84,8 @@ def detect_period(points, *, max_period: int = 64, rtol: float = 1e-4) -> np.nda
     out = np.zeros(x.shape[:-2], dtype=int)
     done = np.zeros(x.shape[:-2], dtype=bool)
     for p in range(1, min(max_period, tail.shape[-2] - 1) + 1):
-        err = np.abs(tail[..., p:, :] - tail[..., :-p, :]).max(axis=(-2, -1))
+        seg = x[..., n - max(tail.shape[-2], min(2 * p, n)):, :]  # at least p pairs where the window holds them
+        err = np.abs(seg[..., p:, :] - seg[..., :-p, :]).max(axis=(-2, -1))
         hit = (err <= rtol * scale) & ~done & finite
         out[hit] = p
         done |= hit

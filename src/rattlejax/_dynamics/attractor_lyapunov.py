@@ -84,9 +84,26 @@ class AttractorLyapunov:
                     f"over a {self.perturbation:.0e} start shift")
             err = float(np.nanmean(self.block_stderr[a]))
             unresolved = "; within 2 block stderr of 0: sign not resolved" if abs(self.mean[a]) <= 2 * err else ""
+            if a in self.unstable_periodic():
+                unresolved += ("; positive for a periodic group: its members shadowed an unstable orbit over the "
+                               "basin window, they are not on an attractor (a longer window finds them aperiodic)")
             lines.append(f"{name}: lambda_1 = {self.mean[a]:.5g} (spread over members {members}, {over} "
                          f"{tolerance}, block stderr {err:.2g}{unresolved})")
         return "\n".join(lines)
+
+    def unstable_periodic(self) -> list[int]:
+        """The attractors named periodic (``"period p ..."``) whose largest exponent is positive beyond two block
+        standard errors: a periodic orbit that attracts has ``lambda_1 <= 0`` (its Floquet exponents), so their
+        members only shadowed an unstable orbit over the basin map's window (e.g. a member of the zeta = 1e-2 basins
+        that repeated after 24 mesh periods to 1e-4 over the window and has the chaotic transient's +0.006)."""
+        out = []
+        for a, name in enumerate(self.names):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                err = float(np.nanmean(self.block_stderr[a]))
+            if name.startswith("period") and self.mean[a] > 2 * err:
+                out.append(a)
+        return out
 
 
 @eqx.filter_jit
@@ -178,9 +195,14 @@ def attractor_lyapunov(
         tight = exps[..., 0 if used == "affine" else np.argmin(tols)]
         spread_m = np.where(np.sum(np.isfinite(tight), axis=1) > 1, np.nanstd(tight, axis=1, ddof=1), 0.0)
         spread_t = np.nanmax(np.nanmax(exps, axis=2) - np.nanmin(exps, axis=2), axis=1)
-    return AttractorLyapunov(tuple(a.name for a in basin.attractors), picked, tols, exps, errs, mean, spread_m,
-                             spread_t, n_intervals * interval, used, runs,
-                             perturbation if used == "affine" else None)
+    out = AttractorLyapunov(tuple(a.name for a in basin.attractors), picked, tols, exps, errs, mean, spread_m,
+                            spread_t, n_intervals * interval, used, runs,
+                            perturbation if used == "affine" else None)
+    for a in out.unstable_periodic():
+        warnings.warn(f"attractor {out.names[a]!r} has lambda_1 = {out.mean[a]:.3g} > 0: a periodic orbit that "
+                      "attracts has lambda_1 <= 0, so its members shadowed an unstable orbit over the basin window "
+                      "(a longer basins window finds them aperiodic)", stacklevel=2)
+    return out
 
 
 def _engine(model, engine: str, t_end: float, interval: float) -> tuple[str, int]:

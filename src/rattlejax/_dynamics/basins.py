@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import equinox as eqx
 import jax
@@ -250,6 +251,16 @@ def _run_chunk(model, y0s, t0s, rtol, atol, transient_cycles: int, n_cycles: int
     return jax.vmap(member)(y0s, t0s)
 
 
+def _component(model, name: str, c) -> int:
+    """A state component given by index or by name (``model.state_names``, as the study files take it)."""
+    if isinstance(c, str):
+        if c not in model.state_names:
+            raise ValueError(f"{name} = {c!r} is not a state of {type(model).__name__}: allowed "
+                             f"{', '.join(model.state_names)} or an index 0-{len(model.state_names) - 1}")
+        return model.state_names.index(c)
+    return check_int(name, c, lower=0, upper=len(model.state_names) - 1)
+
+
 def classify_members(ts, poincare, defl, rate, res, gap, *, max_period: int, period_rtol: float, shift: int):
     """Classify and group sampled members into attractors (host side; the method of the module docstring).
 
@@ -316,8 +327,9 @@ def basins(
     Args:
         model: a rattlejax model at one parameter point (e.g. ``GearRattle1DOF.paper_fig4(zeta=1e-2,
             pitch_errors=False)``).
-        x_values, y_values: initial values of the state components ``components`` (default ``(0, 1)``:
-            ``z`` and ``z'`` for Eq. 7), shapes ``(nx,)`` and ``(ny,)``.
+        x_values, y_values: initial values of the state components ``components`` (indices or names of
+            ``model.state_names``; default ``(0, 1)``: ``z`` and ``z'``, ``("z", "dz")``, for Eq. 7), shapes ``(nx,)``
+            and ``(ny,)``.
         base_state: the other components (default: the rest state).
         phases: initial phases of the forcing, in excitation periods, each in ``[0, 1)``: the members start at
             ``t0 = phase * T_e`` (``None``, default: one grid at ``t0 = 0``, arrays of shape ``(nx, ny)``; a
@@ -350,8 +362,10 @@ def basins(
                                                                              and np.all(np.isfinite(ys))):
         raise ValueError("x_values and y_values must be non-empty 1-d sequences of finite numbers")
     n_state = len(model.state_names)
-    i, j = (check_int("components[0]", components[0], lower=0, upper=n_state - 1),
-            check_int("components[1]", components[1], lower=0, upper=n_state - 1))
+    if len(components) != 2:
+        raise ValueError(f"components = {components!r} must be two state components (indices or names of "
+                         f"{model.state_names})")
+    i, j = (_component(model, f"components[{n}]", c) for n, c in enumerate(components))
     if i == j:
         raise ValueError(f"components = {components} must name two different state components")
     base = model.rest_state() if base_state is None else jnp.asarray(base_state, dtype=float)
@@ -386,6 +400,12 @@ def basins(
     spc = check_int("samples_per_cycle", samples_per_cycle, lower=2)
     # the forcing period in mesh periods, when it is a whole number: the phases of one subharmonic differ by it
     shift = int(round(cycles_per_exc)) if abs(cycles_per_exc - round(cycles_per_exc)) < 1e-9 else 1
+    if max_period < cycles_per_exc:
+        warnings.warn(f"basins: max_period = {max_period} mesh periods is below the forcing period "
+                      f"({cycles_per_exc:g} mesh periods), so no orbit locked to the forcing can be found and such "
+                      f"members read aperiodic: a window of at least {2 * (math.ceil(cycles_per_exc) + 1)} mesh "
+                      f"periods ({(2 * (math.ceil(cycles_per_exc) + 1)) / cycles_per_exc:.3g} excitation periods) "
+                      f"sees them (window = {window})", stacklevel=2)
 
     gp, gx, gy = np.meshgrid(phase_list, xs, ys, indexing="ij")
     n_members = gx.size

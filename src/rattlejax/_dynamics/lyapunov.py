@@ -54,7 +54,7 @@ from .._solver.solve import (
     solver_settings,
 )
 from .._typing import Array, Float, ScalarLike
-from .._validation import check_choice, check_int, check_positive, check_writable_folder, finite_float
+from .._validation import check_choice, check_int, check_nonnegative, check_positive, check_writable_folder, finite_float
 from .lyapunov_affine import lyapunov_affine
 from .lyapunov_driveline import lyapunov_driveline
 from .lyapunov_result import LyapunovResult, estimates
@@ -278,6 +278,12 @@ def largest_lyapunov_two_trajectory(
         raise ValueError("largest_lyapunov_two_trajectory takes a rattlejax model")
     check_positive("separation", separation)
     interval = float(system.mesh_period) if interval is None else finite_float("interval", interval)
+    check_positive("interval", interval)
+    check_nonnegative("transient", transient)
+    duration = finite_float("duration", duration)
+    if not duration >= interval:
+        raise ValueError(f"duration = {duration!r} is out of range: allowed duration >= interval = {interval:g} "
+                         f"(model time, {system.time_unit}: at least one renormalisation interval)")
     y = system.rest_state() if y0 is None else jnp.asarray(y0, dtype=float)
     if transient > 0:
         y = solve(system, transient, y0=y, solver=solver, rtol=rtol, atol=atol, on_failure="raise").ys[-1]
@@ -512,6 +518,16 @@ def _run_map(model, plan: _MapPlan):
         flat = run_chunks(points, lambda pts: _run_points(model, plan, pts), chunk_size=plan.chunk_size,
                              row=int(plan.values[-1].size), store=plan.store, key=plan.key, record=plan.record,
                              progress=plan.progress)
+    # a failed member's exponents are not exponents: NaN, as an ensemble's failed member is, and said
+    ok = np.asarray(flat["success"], dtype=bool)
+    if not np.all(ok):
+        flat = dict(flat)
+        for key in ("exponents", "stderr", "running", "block_exponents"):
+            a = np.array(flat[key], dtype=float)
+            a[~ok] = np.nan
+            flat[key] = a
+        warnings.warn(f"lyapunov_map: {int(np.sum(~ok))} of {ok.size} members failed (step limit or non-finite "
+                      "values): their exponents are NaN (result.success is False there)", stacklevel=3)
     # labelled with the model's time unit, so a figure of it says what the exponents are per
     return LyapunovResult(*(np.asarray(flat[k]).reshape(shape + np.shape(flat[k])[1:]) for k in MAP_KEYS),
                           engine=plan.engine, engine_reason=plan.reason if plan.engine == "diffrax" else None,
