@@ -403,8 +403,9 @@ The orbit moves fast with zeta (steps of 1e-6 in zeta), so the branch is drawn o
 brute-force diagram over the same window (from rest) does not see the orbit at all. Measured at full size: going
 up, the branch ends at a fold at zeta = 0.0100011 (the multiplier runs from -0.47 to +0.96 within 1e-7 in zeta,
 where the contact pattern changes, then Newton fails with a multiplier near +1); going down, a multiplier passes
--1 at zeta = 0.0099996 (period doubling; the period-24 attractor of the finer grid of `rattlejax basins zeta1e-2_basins`, one member
-in 512, is the doubled orbit). The
+-1 at zeta = 0.0099996 (period doubling; the one "period 24" member of 512 on the finer grid of `rattlejax basins
+zeta1e-2_basins` has the transient's positive exponent: it shadows the doubled orbit, unstable here, and is not on an
+attractor). The
 stable period-1 orbit exists only in a window about 1.5e-6 wide around the paper's zeta = 1e-2."""),
         ("code", """up = rj.continue_orbit(m, "zeta", 0.01, size(0.01001, 0.0100002), o.y0, step=size(1e-6, 1e-7), rtol=1e-10, atol=1e-10)
 down = rj.continue_orbit(m, "zeta", 0.01, size(0.00999, 0.0099998), o.y0, step=size(1e-6, 1e-7), rtol=1e-10, atol=1e-10)
