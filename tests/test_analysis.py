@@ -214,3 +214,33 @@ def test_a_long_period_is_checked_over_a_whole_period_of_pairs():
     assert rj.detect_period(points, max_period=35) == 0
     points[48:] = points[24:48]
     assert rj.detect_period(points, max_period=35) == 24
+
+
+def test_a_failed_member_of_a_regime_map_has_no_class_and_no_period():
+    """A member whose solve hits its step limit read impact class 0 ("none") and period 0 ("aperiodic"): now -1
+    for both, as a basin map's failed member is labelled; the bifurcation diagram's period likewise."""
+    m = rj.GearRattle1DOF.paper_fig4(zeta=0.01, pitch_errors=False)
+    bad = rj.SolverSettings(engine="diffrax", max_steps=50)
+    rm = rj.regime_map(m, "eta", [4.0, 16.0], "zeta", [0.01], transient_cycles=12, n_cycles=24, solver=bad)
+    assert not np.any(rm.success)
+    assert np.all(rm.impact_class == -1) and np.all(rm.period == -1)
+    bd = rj.bifurcation_diagram(m, "eta", [4.0, 16.0], transient_cycles=12, n_samples=24, solver=bad)
+    assert not np.any(bd.success) and np.all(bd.period == -1)
+
+
+def test_a_driveline_bifurcation_figure_names_the_mesh_coordinate_and_units():
+    """With the model, a driveline's diagram shows psi3 (the loose gear's coordinate, not the clutch angle psi1 of
+    component 0) in rad, and the parameter with its unit; an Eq. 7 diagram without the model still reads z."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    m = rj.periodic_rattle_driveline()
+    samples = np.arange(2 * 3 * 6, dtype=float).reshape(2, 3, 6)
+    d = rj.BifurcationDiagram(np.array([1e-4, 1.2e-4]), samples, samples[:, -1], np.zeros(2, int),
+                              np.ones(2, bool), "independent", "backlash", "driveline")
+    ax = rj.plot_bifurcation(d, model=m)
+    assert ax.get_ylabel().startswith("psi3 [rad]") and ax.get_xlabel() == "backlash [m]"
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), samples[..., 2].ravel())
+    e = rj.BifurcationDiagram(np.array([1.0]), np.zeros((1, 3, 2)), np.zeros((1, 2)), np.zeros(1, int),
+                              np.ones(1, bool), "independent", "eta")
+    assert rj.plot_bifurcation(e).get_ylabel().startswith("z (")

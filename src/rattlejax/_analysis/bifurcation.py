@@ -100,7 +100,7 @@ class BifurcationDiagram:
         values: parameter values in sweep order, shape ``(n_values,)``.
         samples: Poincare samples of the state, shape ``(n_values, n_samples, n_state)``.
         final: state at the end of each value's run, shape ``(n_values, n_state)``.
-        period: detected period in mesh periods (0 = aperiodic), shape ``(n_values,)``.
+        period: detected period in mesh periods (0 = aperiodic, -1 = the solve failed), shape ``(n_values,)``.
         success: solver success per value.
         mode: ``"independent"`` or ``"continuation-up"`` / ``"continuation-down"``.
         param: parameter name.
@@ -115,6 +115,15 @@ class BifurcationDiagram:
     mode: str
     param: str
     engine: str = "diffrax"
+
+    def __post_init__(self):
+        # a failed value has no period: -1, not the 0 ("aperiodic") of its unfinished samples
+        object.__setattr__(self, "period", _failed_as(self.period, self.success))
+
+
+def _failed_as(values, success, sentinel: int = -1) -> np.ndarray:
+    """``values`` (integers) with ``sentinel`` where ``success`` is False."""
+    return np.where(np.asarray(success, dtype=bool), np.asarray(values), sentinel).astype(np.asarray(values).dtype)
 
 
 def bifurcation_diagram(
@@ -278,8 +287,9 @@ class RegimeMap:
     """Regimes over a two-parameter grid: arrays of shape ``(len(x_values), len(y_values))``.
 
     Attributes:
-        impact_class: 0 none, 1 single-sided, 2 double-sided (see :data:`rattlejax.IMPACT_CLASSES`).
-        period: response period in mesh periods (0: quasi-periodic or chaotic).
+        impact_class: 0 none, 1 single-sided, 2 double-sided (see :data:`rattlejax.IMPACT_CLASSES`); -1 where the
+            solve failed.
+        period: response period in mesh periods (0: quasi-periodic or chaotic; -1 where the solve failed).
         rms_force: RMS dynamic mesh force (model units).
         impact_rate: re-contacts on either flank (drive + back) per unit of model time (``1/t*`` for Eq. 7, 1/s
             for the drivelines); back_impact_rate: those on the back flank. Not Monte Carlo's ``impact_rate``
@@ -299,6 +309,11 @@ class RegimeMap:
     back_impact_rate: np.ndarray
     success: np.ndarray
     engine: str = "diffrax"
+
+    def __post_init__(self):
+        # a failed member has neither an impact class nor a period: -1, not "none" and "aperiodic"
+        object.__setattr__(self, "impact_class", _failed_as(self.impact_class, self.success))
+        object.__setattr__(self, "period", _failed_as(self.period, self.success))
 
 
 def regime_map(model, x_param, x_values, y_param, y_values, *, transient_cycles: int = 240, n_cycles: int = 120,

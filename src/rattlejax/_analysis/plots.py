@@ -86,8 +86,22 @@ def plot_spectrum(f, amplitude, peaks=(), ax=None, model=None, fmax=None, ylabel
     return ax
 
 
-def plot_bifurcation(*diagrams, ax=None, component: int = 0, label: str = "z (Poincare, once per mesh period)"):
-    """Poincare samples against the parameter; several diagrams (e.g. continuation up and down) overlay."""
+def plot_bifurcation(*diagrams, ax=None, component: int | None = None, label: str | None = None, model=None):
+    """Poincare samples against the parameter; several diagrams (e.g. continuation up and down) overlay.
+
+    ``model`` (the diagrams' model), given: the axes name the state component and the parameter with its unit, and
+    the default component is the mesh coordinate (``psi3`` of a driveline, ``z`` of Eq. 7); without it component 0,
+    named ``z``/``dz`` on a two-state (Eq. 7) diagram and by index otherwise (``label`` overrides either)."""
+    if component is None:
+        component = 2 if model is not None and "psi3" in model.state_names else 0
+    if label is None:
+        if model is not None:
+            name = model.state_names[component]
+        else:
+            name = ("z", "dz")[component] if diagrams[0].samples.shape[-1] == 2 else f"state {component}"
+        if model is not None and name.startswith(("psi", "dpsi")):
+            name += " [rad/s]" if name.startswith("d") else " [rad]"
+        label = f"{name} (Poincare, once per mesh period)"
     ax = _axes(ax, (8, 5))
     # points one size, marker shapes apart, drawn in order with falling opacity so that a later diagram (e.g. the
     # downward sweep) does not hide an earlier one where they coincide; the legend shows the markers enlarged
@@ -97,7 +111,12 @@ def plot_bifurcation(*diagrams, ax=None, component: int = 0, label: str = "z (Po
         x = np.repeat(d.values, d.samples.shape[1])
         ax.plot(x, d.samples[..., component].ravel(), mk, color=color, ms=2.0 if mk == "x" else 1.2,
                 alpha=1.0 if n == 0 else 0.6, label=d.mode, linestyle="none")
-    ax.set(xlabel=diagrams[0].param, ylabel=label, title="Bifurcation diagram")
+    xlabel = diagrams[0].param
+    if model is not None:
+        from .._models.path_units import axis_label
+
+        xlabel = axis_label(xlabel, model.is_dimensionless)
+    ax.set(xlabel=xlabel, ylabel=label, title="Bifurcation diagram")
     ax.legend(markerscale=6)
     return ax
 

@@ -451,8 +451,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
                               n_samples=n_samples, solver=settings)
     diagrams = res if isinstance(res, tuple) else (res,)
     fig, ax = _figure(figsize=(8, 5))
-    plot_bifurcation(*diagrams, ax=ax)
-    ax.set_xlabel(b["param"])
+    plot_bifurcation(*diagrams, ax=ax, model=model)
     fig.savefig(out / "bifurcation.png", dpi=100)
     p = b["param"]
     attrs = {"solver": json.dumps(settings.asdict()), "bifurcation_mode": mode, "engine": diagrams[0].engine}  # not "mode": scipy's netCDF writer keeps attributes on the file object
@@ -473,7 +472,7 @@ def run_bifurcation(data, model, label, out, quick=False, progress=True) -> dict
     success = np.concatenate([np.asarray(d.success) for d in diagrams])
     d0 = diagrams[0]
     summary = {"command": "bifurcation", "param": p, "mode": mode, "engine": d0.engine, "values": d0.values,
-               "period": d0.period, "units": {"period": "mesh periods (0: no period found)"},
+               "period": d0.period, "units": {"period": "mesh periods (0: no period found, -1: the solve failed)"},
                # what ran (settings holds the study as written; --quick keeps 4 values and cuts the counts)
                "ran": {"n_values": int(values.size), "transient_cycles": transient_cycles, "samples": n_samples},
                "success": bool(np.all(success)), "files": files,
