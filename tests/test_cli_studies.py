@@ -55,6 +55,8 @@ def test_subcommand_quick_end_to_end(command, tmp_path):
         assert tol["sigma_um"]["pinion"] == pytest.approx(summary["sampler"]["pinion"] * 6.0, rel=1e-12)
     if command == "lyapunov":  # the identity of Eq. 7: the exponents sum to -2 zeta
         assert summary["identity_sum_minus_2zeta"] == pytest.approx(0.0, abs=1e-6)
+        # the engine that ran, not the study's "auto" (a single spectrum runs the diffrax tangent flow)
+        assert summary["engine"] == "diffrax" and summary["solver"]["engine"] == "auto"
         import xarray as xr
 
         # what ran, not the study as written (200 excitation periods): the dataset's running estimate ends there

@@ -538,10 +538,11 @@ def run_lyapunov(data, model, label, out, quick=False, progress=True) -> dict:
                      "block_exponents": (("block", "exponent"), np.asarray(res.block_exponents))},
                     coords={"exponent": np.arange(1, k + 1), "time": times},
                     attrs={"solver": json.dumps(settings.asdict()), "success": int(bool(res.success)),
-                           "time_unit_of_model": model.time_unit})
+                           "time_unit_of_model": model.time_unit, "engine": res.engine})
     files = [_save_dataset(ds, out, data), "lyapunov.png"]
     ok = bool(res.success)
     summary = {"command": "lyapunov", "exponents": exps, "stderr": np.asarray(res.stderr), "sum": float(exps.sum()),
+               "engine": res.engine,  # the engine that ran (the study's solver.engine may say "auto")
                "units": {name: f"1/{model.time_unit}" for name in ("exponents", "stderr", "sum")},
                # what ran (settings holds the study as written; --quick shortens the transient and the average)
                "ran": {"transient_excitation_periods": transient, "duration_excitation_periods": duration,
