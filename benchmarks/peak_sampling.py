@@ -9,7 +9,12 @@ members whose states at the window's cycle starts agree to 1e-6 between the two 
 member's two runs, on two step grids, part after a while). Each variant runs in its own process (the switch is
 read when the run is traced). Writes ``results/peak_sampling.json``.
 
-Usage: ``python benchmarks/peak_sampling.py``.
+What it costs (``--timing``): 512 Fig. 4 members over 12 + 1 + 120 mesh cycles by the affine engine's statistics
+path, with and without the look between samples, in one process: the two variants alternate three times (the jit
+caches cleared before each, so each is traced with its switch), four timed calls after each compile; the minimum
+and median wall of each.
+
+Usage: ``python benchmarks/peak_sampling.py [--timing]``.
 """
 
 from __future__ import annotations
@@ -48,9 +53,42 @@ print(json.dumps(out))
 """
 
 
+TIMING = """
+import json, time
+import jax
+import numpy as np
+import rattlejax as rj
+import rattlejax._ensembles.sample_statistics as ss
+from rattlejax._ensembles.affine_statistics import affine_member_statistics
+ms = rj.stack_models([rj.GearRattle1DOF.paper_fig4(seed=s) for s in range(512)])
+f = lambda: affine_member_statistics(ms, 12, 1, 120, samples_per_cycle=32)
+walls = {"samples": [], "between": []}
+for _ in range(3):
+    for v in walls:
+        ss.BETWEEN_SAMPLES = v == "between"
+        jax.clear_caches()
+        f()
+        for _ in range(4):
+            t = time.perf_counter(); f(); walls[v].append(time.perf_counter() - t)
+print(json.dumps({v: {"min_s": min(w), "median_s": float(np.median(w)),
+                      "member_cycles_per_s_best": 512 * 133 / min(w)} for v, w in walls.items()}))
+"""
+
+
 def main():
     from _common import save
 
+    if "--timing" in sys.argv[1:]:
+        res = subprocess.run([sys.executable, "-c", TIMING], capture_output=True, text=True, check=True)
+        t = json.loads(res.stdout.strip().splitlines()[-1])
+        for v, e in t.items():
+            print(f"{v:8s} min {e['min_s']:.3f} s, median {e['median_s']:.3f} s "
+                  f"({e['member_cycles_per_s_best']:.0f} member-cycles/s at best)")
+        print(f"between / samples: {t['between']['min_s'] / t['samples']['min_s']:.2f}x by minima, "
+              f"{t['between']['median_s'] / t['samples']['median_s']:.2f}x by medians")
+        save("peak_sampling_timing", {"problem": "512 Eq. 7 Fig. 4 members, 12 + 1 + 120 mesh cycles, affine "
+                                                 "statistics, 32 samples per cycle", "walls": t})
+        return
     runs = {}
     for variant in ("samples", "between"):
         res = subprocess.run([sys.executable, "-c", CHILD, variant], capture_output=True, text=True, check=True)
