@@ -199,7 +199,8 @@ def test_force_mean_and_rms_are_time_averages_that_resolve_the_impacts():
     base = rj.periodic_rattle_driveline()
     values = [0.09, 0.11]
     ds = rj.run_ensemble(base, grid={"clutch.c1": values}, transient=6, duration=2, rtol=RTOL, progress=False)
-    assert ds.attrs["engine"] == "driveline"
+    assert ds.attrs["engine"] == "driveline" and ds.attrs["force_average"] == "time"
+    assert "time average" in ds.force_rms.attrs["long_name"]
     assert np.all(ds["drive_impacts"].values >= 4) and np.all(ds["back_impacts"].values >= 2)  # it rattles
     objective = rj.RattleObjective(transient=6, duration=2, rtol=1e-10, atol=1e-13)
     expected = rj.sensitivity_sweep(base, "clutch.c1", values, objective=objective).intensity

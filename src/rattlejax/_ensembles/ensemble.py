@@ -563,6 +563,10 @@ def plan_ensemble(
         solver=settings_.asdict(), engine=engine,
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
     )
+    if model.force_average == "time":
+        # the force statistics became time averages (2026-12-25): a store of the samples' averages is another run
+        record["force_average"] = "time"
+
     def key_of(rec):
         return _config_hash({k: v for k, v in rec.items() if not (extendable and k == "realisations")})
 
@@ -1158,6 +1162,9 @@ def _assemble(plan: EnsemblePlan, results: dict):
     for name in STAT_NAMES:
         arr = np.where(success, merged[name].astype(float), np.nan)
         kind, what = STAT_MEANINGS[name]
+        if name in ("force_mean", "force_rms"):  # how they average (model.force_average)
+            what += (" (time average over the window)" if model.force_average == "time" else
+                     " (average over the window's samples)")
         data[name] = (dims, arr.reshape(shape), {"units": units[kind], "long_name": what})
     data["success"] = (dims, success.reshape(shape), {"units": "1", "long_name": "the member's run succeeded "
                                                       "(its statistics are valid; failed members are NaN)"})
@@ -1180,6 +1187,7 @@ def _assemble(plan: EnsemblePlan, results: dict):
         "failed_members": int((~success).sum()),
         "versions": json.dumps({"jax": jax.__version__, "diffrax": diffrax.__version__, "equinox": eqx.__version__}),
         "time_unit_of_model": model.time_unit,
+        "force_average": model.force_average,
     })
 
 
