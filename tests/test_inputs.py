@@ -328,3 +328,45 @@ def test_continuation_dataset_keeps_both_sweeps(tmp_path):
     assert not np.array_equal(ds.poincare.sel(direction="up").values, ds.poincare.sel(direction="down").values)
     summary = _strict_json(out / "summary.json")
     assert summary["values_down"] == [16.0, 12.0, 8.0] and math.isfinite(summary["wall_s"])
+
+
+@pytest.mark.parametrize("call, needle", [
+    (lambda: rj.run_ensemble(_EQ7, duration="10", progress=False), "duration = '10' must be a real number"),
+    (lambda: rj.run_ensemble(_EQ7, duration=1e9, progress=False), "transient + duration = 10 + 1e+09"),
+    (lambda: rj.run_ensemble(_EQ7, grid={"eta": ["a", "b"]}, progress=False), "grid eta = ['a', 'b']"),
+    (lambda: rj.PitchSampler("uniform", "0.5", 0.6, z2=50), "pinion (one bound per gear) = '0.5'"),
+    (lambda: rj.SolverSettings(rtol="1e-8"), "rtol = '1e-8' must be a number"),
+    (lambda: rj.run_ensemble(rj.default_driveline(), realisations=2, progress=False,
+                             pitch=rj.PitchSampler("uniform", 1e-6, 1e-6, z2=57)), "pitch.z2 = 57 is out of range"),
+    (lambda: rj.run_ensemble(_EQ7, grid={"zeta": [1e-3, 1e12]}, progress=False),
+     "rate sqrt(k) + 2 zeta + omega = 2e+12 is out of range"),
+])
+def test_library_inputs_are_refused_by_name_before_they_run(call, needle):
+    """Strings where numbers go (numpy would read them as numbers and the value fail later, or never), a span past
+    the engines' int32 sample count, a sampler for another wheel (57 deviations on a 50-tooth wheel changed the
+    hunting period silently) and a zeta the affine engine's series cannot take (1e12 hung its table build): each
+    a ValueError naming the parameter and the allowed range, before any member runs."""
+    with pytest.raises(ValueError) as err:
+        call()
+    assert needle in str(err.value), str(err.value)
+
+
+_EQ7 = rj.GearRattle1DOF.paper_fig4(pitch_errors=False)
+
+
+def test_demo_periods_have_an_upper_bound(capsys):
+    """``demo --periods 100000000`` asked numpy for 238 GiB and ended in a traceback; now an exit-2 range error."""
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--periods", "100000000", "--out", "unused"])
+    assert exc.value.code == 2 and "allowed 2 <= --periods <= 100000" in capsys.readouterr().err
+
+
+def test_a_member_whose_statistics_overflow_fails_alone():
+    """``mean_force = 1e200`` overflows the force statistics (inf) though the engine reported success: that member
+    is failed (NaN statistics, counted, its reason named), the other is untouched."""
+    ds = rj.run_ensemble(_EQ7, grid={"mean_force": [0.1, 1e200]}, transient=1, duration=1, progress=False)
+    assert ds.success.values.tolist() == [True, False] and ds.attrs["failed_members"] == 1
+    assert np.isfinite(ds.force_rms.values[0]) and np.isnan(ds.force_rms.values[1])
+    from rattlejax._ensembles.ensemble import failure_reasons
+
+    assert failure_reasons(ds) == ["non-finite values in the solution or its statistics (1)"]

@@ -127,6 +127,13 @@ def test_store_with_results_of_other_settings_is_refused_before_compute(tmp_path
     with pytest.raises(ValueError, match="other settings") as err:
         rj.run_ensemble(MODEL, seed=0, store=store, **{**KW, "chunk_size": 2})
     assert "(chunk_size: 1 in the store, 2 now)" in str(err.value), str(err.value)
+    # a static field (the model's structure, not an array leaf) is a setting too: another damping_mode read the
+    # store's chunks as its own
+    contact = rj.GearRattle1DOF(zeta=MODEL.zeta, eta=MODEL.eta, nu=MODEL.nu, amplitudes=MODEL.amplitudes, z1=MODEL.z1,
+                                damping_mode="contact")
+    with pytest.raises(ValueError, match="other settings") as err:
+        rj.run_ensemble(contact, seed=0, store=store, **KW)
+    assert "model_static.damping_mode: 'always' in the store, 'contact' now" in str(err.value), str(err.value)
 
 
 def test_a_refusal_names_what_the_user_set_and_each_solver_setting_once():

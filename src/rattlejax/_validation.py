@@ -44,6 +44,8 @@ def check_range(
     """
     if not is_concrete(value):
         return
+    if isinstance(value, (str, bytes)):  # numpy would read "1e-8" as a number, and the value fail later
+        raise ValueError(f"{name} = {value!r} must be a number, not a string")
     arr = np.asarray(value, dtype=float)
     bad = ~np.isfinite(arr)
     if lower is not None:
@@ -155,7 +157,9 @@ def check_choice(name: str, value, choices) -> None:
 
 
 def finite_float(name: str, value) -> float:
-    """Convert a host scalar to float, naming the parameter on failure."""
+    """Convert a host scalar to float, naming the parameter on failure (a string is refused, not parsed)."""
+    if isinstance(value, (str, bytes)):
+        raise ValueError(f"{name} = {value!r} must be a real number, not a string")
     try:
         out = float(value)
     except (TypeError, ValueError):

@@ -285,8 +285,9 @@ def main(argv: list[str] | None = None) -> int:
     host_devices()
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "periods", None) is not None and args.periods < 2:
-        parser.error(f"--periods = {args.periods} is out of range: allowed --periods >= 2")
+    if getattr(args, "periods", None) is not None and not 2 <= args.periods <= 100_000:
+        # (the upper bound as the study files' spans: a longer demo asked for hundreds of GiB before it said so)
+        parser.error(f"--periods = {args.periods} is out of range: allowed 2 <= --periods <= 100000")
     from .study import StudyError
     from .._compile_cache import enable_compilation_cache
 
@@ -307,6 +308,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except (ValueError, OSError) as exc:  # the run itself failed (not the configuration)
         print(f"rattlejax: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    except MemoryError as exc:  # numpy's allocation errors: a run larger than this host, said in a line
+        print(f"rattlejax: run failed: out of memory ({exc}); ask for fewer members, samples or periods",
+              file=sys.stderr)
         return 1
     finally:
         warnings.formatwarning = show

@@ -350,6 +350,24 @@ def stack_models(models):
 _stack = stack_models
 
 
+def static_fields(tree, prefix: str = "") -> list:
+    """``[path, value]`` of every static field (``eqx.field(static=True)``) of the equinox modules in ``tree``, in
+    field order: what ``jax.tree_util.tree_leaves`` leaves out."""
+    out = []
+    if isinstance(tree, eqx.Module):
+        for f in dataclasses.fields(tree):
+            value = getattr(tree, f.name, None)
+            path = f"{prefix}{f.name}"
+            if f.metadata.get("static", False):
+                out.append([path, value if isinstance(value, (int, float, str, bool, type(None))) else repr(value)])
+            else:
+                out += static_fields(value, path + ".")
+    elif isinstance(tree, (list, tuple)):
+        for i, v in enumerate(tree):
+            out += static_fields(v, f"{prefix}{i}.")
+    return out
+
+
 def _config_hash(cfg: dict) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -491,7 +509,16 @@ def plan_ensemble(
                          "solve_driveline_ensemble or a vmapped rattlejax.solve_traced")
     grid = dict(grid or {})
     setters = {name: setter(name) for name in grid}
-    values = tuple(np.atleast_1d(np.asarray(v, dtype=float)) for v in grid.values())
+    values = []
+    for name, v in grid.items():
+        try:
+            if any(isinstance(x, (str, bytes)) for x in np.atleast_1d(np.asarray(v, dtype=object)).ravel()):
+                raise ValueError
+            values.append(np.atleast_1d(np.asarray(v, dtype=float)))
+        except (TypeError, ValueError):
+            raise ValueError(f"grid {name} = {v!r} is out of range: allowed a non-empty 1-d list of finite "
+                             "numbers") from None
+    values = tuple(values)
     for name, vals in zip(grid, values):
         if vals.ndim != 1 or vals.size == 0 or not np.all(np.isfinite(vals)):
             raise ValueError(f"grid {name} = {vals.tolist()!r} is out of range: allowed a non-empty 1-d list of "
@@ -506,15 +533,32 @@ def plan_ensemble(
     if pitch is not None and not realisations:
         raise ValueError("pitch given but realisations = 0: ask for at least one realisation")
     check_choice("unit", unit, ("excitation", "mesh"))
+    duration, transient = finite_float("duration", duration), finite_float("transient", transient)
     check_positive("duration", duration)
     check_nonnegative("transient", transient)
+    if pitch is not None:
+        z2 = tooth_counts(model)[1]
+        if z2 is not None and int(pitch.z2) != int(z2):
+            raise ValueError(f"pitch.z2 = {pitch.z2} is out of range: allowed the model's wheel tooth count, "
+                             f"z2 = {z2} (each realisation draws one deviation per tooth)")
     check_positive("memory_budget_mb", memory_budget_mb)
     check_positive("wait_timeout", wait_timeout)
     settings_ = solver_settings(solver, rtol=rtol, atol=atol, max_steps=max_steps)
     cycles_per_segment = check_int("cycles_per_segment", cycles_per_segment, lower=1)
     n_poincare = check_int("n_poincare", n_poincare, lower=0)
     layout = _Layout(tuple(grid), values, realisations)
-    # validate every grid value on the host before compiling
+    per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
+    transient_cycles = int(round(transient * per_exc))
+    n_segments = max(1, int(round(duration * per_exc / cycles_per_segment)))
+    if n_poincare > n_segments * cycles_per_segment:
+        raise ValueError(f"n_poincare = {n_poincare} is out of range: allowed 0 <= n_poincare <= "
+                         f"{n_segments * cycles_per_segment} (mesh cycles in the duration)")
+    # the engines count samples in int32
+    limit = (2**31 - 1) // SAMPLES_PER_CYCLE - 2 * cycles_per_segment
+    if transient_cycles + 1 + n_segments * cycles_per_segment > limit:
+        raise ValueError(f"transient + duration = {transient:g} + {duration:g} {unit} periods is out of range: allowed "
+                         f"at most {limit / per_exc:.4g} {unit} periods in all ({limit} mesh cycles)")
+    # validate every grid value on the host before compiling (the pitch draw below compiles: after the cheap checks)
     candidates = [model]
     for name, vals in zip(layout.names, values):
         check_points(model, [name], vals[:, None])
@@ -523,13 +567,7 @@ def plan_ensemble(
         candidates.append(_build_member(model, setters, *layout.member(0), pitch=pitch, seed=seed))
     warn_if_pitch_exceeds_backlash(pitch, candidates)
     engine, engine_reason = resolve_engine(settings_, candidates, engines=("affine", "driveline"))
-    per_exc = float(model.excitation_period) / float(model.mesh_period) if unit == "excitation" else 1.0
-    transient_cycles = int(round(transient * per_exc))
-    n_segments = max(1, int(round(duration * per_exc / cycles_per_segment)))
     n_state = len(model.state_names)
-    if n_poincare > n_segments * cycles_per_segment:
-        raise ValueError(f"n_poincare = {n_poincare} is out of range: allowed 0 <= n_poincare <= "
-                         f"{n_segments * cycles_per_segment} (mesh cycles in the duration)")
     bytes_per_member = 8 * (SAMPLES_PER_CYCLE * cycles_per_segment + 1) * (n_state + 4) * 4 + 8 * n_poincare * n_state
     n_dev = len(jax.local_devices()) if devices is None else check_int("devices", devices, lower=1)
     given = chunk_size is not None
@@ -562,6 +600,9 @@ def plan_ensemble(
         max_steps=settings_.max_steps,
         solver=settings_.asdict(), engine=engine,
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
+        # the structure too (tooth counts, damping_mode, cylinders, pitch_sharing): a store of another structure is
+        # another run, though every array leaf is the same
+        model_static=dict(static_fields(model)),
     )
     if model.force_average == "time":
         # the force statistics became time averages (2026-12-25): a store of the samples' averages is another run
@@ -1136,7 +1177,7 @@ def failure_reasons(ds, n: int = 3) -> list[str]:
             return driveline_result_message(code)
         if code >= AFFINE_RESULT_BASE:
             return affine_result_message(code)
-        return _result_message(code) if code != 0 else "non-finite values in the solution"
+        return _result_message(code) if code != 0 else "non-finite values in the solution or its statistics"
 
     reasons = [reason(int(code)) for code in codes[~ok]]
     uniq, counts = np.unique(np.asarray(reasons, dtype=str), return_counts=True) if reasons else ([], [])
@@ -1150,7 +1191,9 @@ def _assemble(plan: EnsemblePlan, results: dict):
 
     layout, model = plan.layout, plan.model
     merged = {k: np.concatenate([results[c][k] for c in range(plan.n_chunks)]) for k in plan.data_keys}
-    success = (merged["result"] == 0) & merged["finite"].astype(bool)
+    # a member whose statistics are not finite (an overflow: mean_force 1e200) failed, whatever its engine said
+    stats_finite = np.all([np.isfinite(merged[k].astype(float)) for k in STAT_NAMES], axis=0)
+    success = (merged["result"] == 0) & merged["finite"].astype(bool) & stats_finite
     dims = list(layout.names) + (["realisation"] if layout.n_real else [])
     coords = {n: v for n, v in zip(layout.names, layout.values)}
     if layout.n_real:

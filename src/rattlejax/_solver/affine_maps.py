@@ -152,13 +152,31 @@ def stiffness_values(stiffness, t, period: float) -> np.ndarray:
     return 1.0 + (20.0 / 3.0) / d * (r(phase) - r(phase - 0.1 * d) - r(phase - 0.9 * d) + r(phase - d))
 
 
+#: the highest series degree the affine engines build tables for (the paper's case needs about 20): a larger
+#: degree means a rate (``sqrt(k) + 2 zeta + omega``) far beyond the mesh dynamics, where the tables' size grows
+#: with the degree and the series' terms overflow; zeta = 1e12 hung the table build
+MAX_TAYLOR_DEGREE = 60
+
+
 def taylor_degree(rate: float, h_local: float, tol: float = 1e-18) -> int:
-    """Smallest ``D >= 6`` with ``(rate h)^(D+1) / (D+1)! < tol``: the series degree for a node interval."""
+    """Smallest ``D >= 6`` with ``(rate h)^(D+1) / (D+1)! < tol``: the series degree for a node interval. Raises
+    ``ValueError`` (host side, before anything is built) when it exceeds ``MAX_TAYLOR_DEGREE``."""
     x = max(rate * h_local, 1e-300)
     d = 6
     while (d + 1) * math.log(x) - math.lgamma(d + 2) > math.log(tol):
         d += 1
+        if d > MAX_TAYLOR_DEGREE:
+            raise ValueError(f"the affine engine's rate sqrt(k) + 2 zeta + omega = {rate:.4g} is out of range: its "
+                             f"series over a node interval ({h_local:.3g}) would need a degree above "
+                             f"{MAX_TAYLOR_DEGREE}; allowed rates up to about {_max_rate(h_local, tol):.3g} (zeta up "
+                             "to about half that); for a larger zeta run SolverSettings(engine=\"diffrax\")")
     return d
+
+
+def _max_rate(h_local: float, tol: float) -> float:
+    """The largest rate whose series over ``h_local`` needs at most ``MAX_TAYLOR_DEGREE`` (for the message)."""
+    d = MAX_TAYLOR_DEGREE
+    return math.exp((math.log(tol) + math.lgamma(d + 2)) / (d + 1)) / h_local
 
 
 def _forcing_coefficients(t, h, mean, amps, omegas, phases, degree):
