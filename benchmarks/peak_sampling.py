@@ -42,7 +42,7 @@ for name, models in (("fig4_seeds_0_15", [rj.GearRattle1DOF.paper_fig4(seed=s) f
     new = affine_member_statistics(ms, 4, 1, 12, samples_per_cycle=32, n_poincare=12)
     same = np.max(np.abs(new["poincare"] - ref["poincare"]), axis=(1, 2)) < 1e-6
     entry = {"members_compared": int(same.sum()), "members": int(same.size)}
-    for k in ("force_max", "force_min", "deflection_max", "deflection_min"):
+    for k in ("force_max", "force_min", "deflection_max", "deflection_min", "force_rms"):
         r = np.abs(new[k][same]) / np.abs(ref[k][same]) - 1  # the magnitude's relative error (negative: low)
         entry[k] = {"mean": float(r.mean()), "worst": float(r.min())}
     for k in ("drive_impacts", "back_impacts"):
@@ -96,6 +96,7 @@ def main():
         for case, e in runs[variant].items():
             print(f"{variant:8s} {case}: force_max {100 * e['force_max']['mean']:+.1f} % mean, "
                   f"{100 * e['force_max']['worst']:+.1f} % worst; |force_min| {100 * e['force_min']['mean']:+.1f} %; "
+                  f"force_rms {100 * e['force_rms']['mean']:+.1f} % mean, {100 * e['force_rms']['worst']:+.1f} % worst; "
                   f"impacts missed {e['drive_impacts_missed']} + {e['back_impacts_missed']} of "
                   f"{e['drive_impacts_reference']} + {e['back_impacts_reference']} "
                   f"({e['members_compared']} of {e['members']} members compared)")

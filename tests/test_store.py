@@ -439,3 +439,19 @@ def test_an_interrupted_monte_carlo_keeps_its_chunks_and_resumes(tmp_path, capsy
                                                                                      engine="scipy") as b:
         assert a.attrs["chunks_computed"] == 2 and b.attrs["chunks_computed"] == 4
         same(a, b)
+
+
+def test_a_store_resumes_on_another_device_count_in_its_own_chunks(tmp_path):
+    """The default chunk size follows the device count (whole groups per device), so a store made on one device
+    was refused on two ("chunk_size: 8 in the store, 16 now"), though the docs say a store moves between machines.
+    A run that does not set chunk_size takes the store's, where its chunks split on the devices it has."""
+    from rattlejax._ensembles.ensemble import plan_ensemble
+
+    kw = dict(grid={"eta": [4.0, 8.0, 16.0]}, realisations=8, pitch=KW["pitch"], transient=0.5, duration=1,
+              progress=False)
+    store = tmp_path / "s"
+    first = plan_ensemble(MODEL, devices=1, store=store, **kw)
+    assert plan_ensemble(MODEL, devices=2, **kw).chunk_size != first.chunk_size  # the defaults differ
+    rj.run_ensemble(MODEL, devices=1, store=store, **kw)
+    again = plan_ensemble(MODEL, devices=2, store=store, **kw)
+    assert again.chunk_size == first.chunk_size and again.key == first.key

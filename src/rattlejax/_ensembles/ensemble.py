@@ -611,10 +611,12 @@ def plan_ensemble(
     def key_of(rec):
         return _config_hash({k: v for k, v in rec.items() if not (extendable and k == "realisations")})
 
-    if extendable and not given and store is not None:
+    if not given and store is not None:
+        # a default chunk size follows the device count (and, for a run of realisations, the count): a store made
+        # with another one is still this run's, in its own chunks, when they split on these devices as a chunk must
         held = _held_chunk_size(Path(store), record, key_of)
-        if held is not None:  # (the memory check below still holds it to the host's limit)
-            chunk_size = record["chunk_size"] = held
+        if held is not None and (extendable or held % (n_dev if fast else batch_width * n_dev) == 0):
+            chunk_size = record["chunk_size"] = held  # (the memory check below still holds it to the host's limit)
     n_chunks = int(math.ceil(layout.size / chunk_size))
     need = chunk_size * bytes_per_member + layout.size * (8 * (len(STAT_NAMES) + 3) + 8 * n_poincare * n_state) * 3
     limit = 0.5 * host_memory_bytes()  # a run may use half the host
