@@ -197,3 +197,26 @@ def test_a_member_that_changes_clutch_stage_matches_diffrax():
     assert out.code.tolist() == [0, 0]
     err = np.abs(np.asarray(out.ys[0]) - ref[-1]) / np.abs(ref).max(axis=0)
     assert err.max() <= 1e-6, err  # measured 1.3e-9
+
+
+def test_a_retry_at_a_jump_late_in_a_run_advances_t():
+    """Regression: after 37 excitation periods (t = 1.24 s, an ulp of t 2.2e-16 s) a member of
+    ``periodic_rattle_driveline(backlash=8.6349e-5)`` met the exact clutch-stage kernel's jump with a located retry
+    4.2e-14 s long whose boundary lay 1e-16 s short of its end: each retry to the boundary rounded back to the same
+    sub-step, and the member hit ``max_redo_steps`` (2 of 64 members of ``benchmarks/driveline_ensemble.py``). The
+    grid step that stalled, from the state the run had there, now finishes in a dozen sub-steps."""
+    from rattlejax._solver.driveline_engine import init_carry, pair_error
+    from rattlejax._solver.driveline_stream import cycle_setup, stream_settings
+
+    model = rj.stack_models([rj.periodic_rattle_driveline(backlash=8.634920634920635e-05)])
+    _, _, statics, tmpl, shared, tol = stream_settings(model, 446, 32, dict(rtol=1e-8), member_split=False)
+    st = dict(statics)
+    s = cycle_setup(model, tmpl, shared, *tol, capacity=st["capacity"], max_redo_steps=60,
+                    max_passes=st["max_passes"], smooth=st["smooth"], method=st["method"], time_poly=st["time_poly"])
+    n, j = 445, 21  # mesh cycle 445, its grid step 21 (ending on sample 20)
+    y = jnp.asarray([[-0.018958464991588528, -4.5279701513662615e-05, -0.0038118910332460834, -1.265529594423124,
+                      0.006211444588709039, -0.5347466806440248]])
+    start = n * s.period
+    out = s.advance(init_carry(y), start + tmpl["t0"][j], tmpl["h"][j], pair_error(model.params.pitch, n, 1),
+                    s.k_tab[j], s.torque_at(start)[j])
+    assert int(out[1][0]) == 0 and 0 < int(out[3][0]) < 60, (out[1], out[3])

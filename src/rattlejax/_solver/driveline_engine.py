@@ -87,6 +87,10 @@ CROSSING_END = 1e-3
 #: a boundary within this fraction of the grid step from a sub-step's start is not located (the start is on it):
 #: without this floor a retry could shrink below the resolution of ``t`` and never advance
 CROSSING_START = 1e-9
+#: a located time must lie this many ulps of ``t`` from a sub-step's start and end (besides ``CROSSING_START`` and
+#: ``CROSSING_END``), or the retry rounds back to the same sub-step: ``t`` grows with the run, and at 1.2 s an ulp
+#: is 2.7e-16 s, ``CROSSING_START`` of a grid step 4e-14 s
+TIME_RESOLUTION = 64.0
 #: how far past a sub-step's end (in sub-steps) its interpolant is continued to find the next boundary: after a
 #: located retry that ended short, the boundary it was aimed at; after any other sub-step in one piece, a prediction
 #: at which the next sub-step stops (a sub-step that then ends short goes on as after a retry). On
@@ -317,18 +321,25 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         sc = atol[:n_err] + rtol * jnp.maximum(jnp.abs(yy[:n_err]), jnp.abs(y_new[:n_err]))
         en = jnp.sqrt(jnp.mean((err[:n_err] / sc) ** 2, axis=0))
         inf = jnp.full(t.shape, jnp.inf)
+        # what a located time must clear to move t at all: TIME_RESOLUTION ulps of t (a retry shortened by less
+        # rounds back to the same end: after 37 excitation periods, t = 1.24 s, a member of
+        # periodic_rattle_driveline retried one 4.2e-14 s sub-step to a boundary 1e-16 s short of its end until
+        # max_redo_steps)
+        res = TIME_RESOLUTION * jnp.finfo(t.dtype).eps * jnp.abs(t_end)
+        floor = jnp.maximum(CROSSING_START * h_grid, res)
         if LOCATE_CROSSINGS:
             theta = first_crossing(yy, f0, y_new, f1, h_try, e, m)
-            far = theta * h_try > CROSSING_START * h_grid
+            far = theta * h_try > floor
+            near_end = (1.0 - theta) * h_try <= jnp.maximum(CROSSING_END * h_try, res)
             # a piece boundary inside the step (not within its last CROSSING_END): step to it instead; and a
             # located retry that failed the error test with its boundary at its end (the field jumps there: an
             # exact kernel): retry up to the boundary from this side
-            inside = far & ((theta < 1.0 - CROSSING_END) | (limited & (en > 1.0) & jnp.isfinite(theta)))
+            inside = far & (~near_end | (limited & (en > 1.0) & jnp.isfinite(theta)))
             # a sub-step in one piece: where its own interpolant, continued, meets the next boundary (after a located
             # retry that ended short of its boundary, that boundary; else a prediction the next sub-step stops at)
             ahead = jnp.where(jnp.isfinite(theta), inf, next_crossing(yy, f0, y_new, f1, h_try, e, m, reach=AHEAD))
         else:
-            theta, inside, ahead = inf, jnp.zeros(t.shape, bool), inf
+            theta, inside, ahead, near_end = inf, jnp.zeros(t.shape, bool), inf, jnp.ones(t.shape, bool)
         ok = (en <= 1.0) & active & ~inside
         last = h_try >= t_end - t
         t_new = jnp.where(ok, jnp.where(last, t_end, t + h_try), t)
@@ -339,10 +350,12 @@ def _substep(t_end, e, m: Members, atol, rtol, stiffness, engine, period, mode, 
         grown = jnp.where(limited & ok, jnp.maximum(hh, h_try * fac), h_try * fac)
         hh = jnp.where(active & ~inside, grown, hh)
         # (not a boundary closer than CROSSING_START: the next sub-step could not advance past it)
-        to_ahead = ok & jnp.isfinite(ahead) & ((ahead - 1.0) * h_try > CROSSING_START * h_grid)
+        to_ahead = ok & jnp.isfinite(ahead) & ((ahead - 1.0) * h_try > floor)
         # (a retry after a jump aims CROSSING_END short of the boundary: it must shorten the sub-step, and end on
         # this side; the next sub-step then goes to the boundary by the retry's own interpolant)
-        aim = jnp.where(theta < 1.0 - CROSSING_END, theta, theta * (1.0 - CROSSING_END))
+        # (shorter by at least the time resolution; theta past the end, min(theta, 1): never a longer retry)
+        aim = jnp.where(~near_end, theta, jnp.minimum(jnp.minimum(theta, 1.0) * (1.0 - CROSSING_END),
+                                                      1.0 - res / h_try))
         lim = jnp.where(inside & active, t + aim * h_try,
                         jnp.where(ok, jnp.where(to_ahead, jnp.minimum(t + ahead * h_try, t_end), t_end), lim))
         return t_new, yy, hh, n + active.astype(n.dtype), lim

@@ -108,7 +108,6 @@ def field(y, k, te, e, m: Members, damping_mode: str, smooth=None, *, with_force
         m: the members' coefficients; damping_mode: ``"always"`` or ``"contact"`` (static).
         smooth: static ``(backlash, clutch angle, clutch rate)`` flags, each True when every member's width is
             positive, False when every one is 0 (see :func:`smoothing_flags`); None: the library kernels (any mix).
-
         with_force: also return the mesh force ``k_gl k(t) F(d) + c_g r3 psi3' chi`` [N] (the model's
             :meth:`rattlejax.Driveline3DOF.mesh_force`), which the field computes anyway.
 
