@@ -217,15 +217,16 @@ def test_a_long_period_is_checked_over_a_whole_period_of_pairs():
 
 
 def test_a_failed_member_of_a_regime_map_has_no_class_and_no_period():
-    """A member whose solve hits its step limit read impact class 0 ("none") and period 0 ("aperiodic"): now -1
-    for both, as a basin map's failed member is labelled; the bifurcation diagram's period likewise."""
-    m = rj.GearRattle1DOF.paper_fig4(zeta=0.01, pitch_errors=False)
-    bad = rj.SolverSettings(engine="diffrax", max_steps=50)
-    rm = rj.regime_map(m, "eta", [4.0, 16.0], "zeta", [0.01], transient_cycles=12, n_cycles=24, solver=bad)
-    assert not np.any(rm.success)
-    assert np.all(rm.impact_class == -1) and np.all(rm.period == -1)
-    bd = rj.bifurcation_diagram(m, "eta", [4.0, 16.0], transient_cycles=12, n_samples=24, solver=bad)
-    assert not np.any(bd.success) and np.all(bd.period == -1)
+    """A member whose solve failed read impact class 0 ("none") and period 0 ("aperiodic") from its unfinished
+    samples: now -1 for both, as a basin map's failed member is labelled, whichever engine built the result (the
+    rule is the result's own: every path constructs it); the bifurcation diagram's period likewise."""
+    ok = np.array([[True, False]])
+    rm = rj.RegimeMap("eta", np.array([4.0]), "zeta", np.array([0.01, 0.02]), np.array([[2, 0]]),
+                      np.array([[12, 0]]), np.ones((1, 2)), np.ones((1, 2)), np.ones((1, 2)), ok)
+    assert rm.impact_class.tolist() == [[2, -1]] and rm.period.tolist() == [[12, -1]]
+    bd = rj.BifurcationDiagram(np.array([4.0, 16.0]), np.zeros((2, 3, 2)), np.zeros((2, 2)), np.array([12, 0]),
+                               ok[0], "independent", "eta")
+    assert bd.period.tolist() == [12, -1]
 
 
 def test_a_driveline_bifurcation_figure_names_the_mesh_coordinate_and_units():

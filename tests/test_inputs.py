@@ -338,7 +338,7 @@ def test_continuation_dataset_keeps_both_sweeps(tmp_path):
     (lambda: rj.SolverSettings(rtol="1e-8"), "rtol = '1e-8' must be a number"),
     (lambda: rj.run_ensemble(rj.default_driveline(), realisations=2, progress=False,
                              pitch=rj.PitchSampler("uniform", 1e-6, 1e-6, z2=57)), "pitch.z2 = 57 is out of range"),
-    (lambda: rj.run_ensemble(_EQ7, grid={"zeta": [1e-3, 1e12]}, progress=False),
+    (lambda: rj.run_ensemble(_EQ7, grid={"zeta": [1e12]}, progress=False),
      "rate sqrt(k) + 2 zeta + omega = 2e+12 is out of range"),
 ])
 def test_library_inputs_are_refused_by_name_before_they_run(call, needle):

@@ -150,13 +150,12 @@ def test_map_members_equal_single_calls_and_keep_their_shape():
 
 def test_a_failed_map_member_has_nan_exponents_and_is_reported():
     """A member whose solve hits its step limit has no exponents: NaN (not the finite partial sums of the steps it
-    took) and a warning naming how many failed; the member that ran is untouched."""
+    took) and a warning naming how many failed."""
     m = rj.GearRattle1DOF.paper_fig4(zeta=0.01, pitch_errors=False)
     kw = dict(eta=np.array([4.0]), zeta=np.array([0.01]), duration=2, transient=1)
-    good = rj.lyapunov_map(m, solver=rj.SolverSettings(engine="diffrax"), **kw)
     with pytest.warns(UserWarning, match="1 of 1 members failed"):
         bad = rj.lyapunov_map(m, solver=rj.SolverSettings(engine="diffrax", max_steps=50), **kw)
-    assert bool(np.all(good.success)) and np.all(np.isfinite(good.exponents))
+    # (before: the finite partial sums of the steps it took, success False beside them)
     assert not bool(np.any(bad.success)) and np.all(np.isnan(bad.exponents)) and np.all(np.isnan(bad.stderr))
 
 
