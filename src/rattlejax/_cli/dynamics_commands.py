@@ -294,7 +294,7 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
 
     from .._analysis.impacts import IMPACT_CLASSES
     from .._dynamics.attractor_lyapunov import attractor_lyapunov
-    from .._dynamics.basins import basins
+    from .._dynamics.basins import basins, state_index
 
     started = time.perf_counter()
     check_command_keys(data, "basins")
@@ -308,16 +308,10 @@ def run_basins(data, model, label, out, quick=False, progress=True) -> dict:
     comps = b.get("components", list(names[:2]))
     if len(comps) != 2 or not all(isinstance(c, (str, int)) and not isinstance(c, bool) for c in comps):
         raise StudyError(f"basins.components = {comps!r}: allowed two state names or indices ({', '.join(names)})")
-    idx = []
-    for c in comps:
-        if isinstance(c, str):
-            if c not in names:
-                raise StudyError(f"basins.components: {c!r} is not a state of this model; allowed: {', '.join(names)}")
-            idx.append(names.index(c))
-        elif not 0 <= c < len(names):
-            raise StudyError(f"basins.components: {c} is out of range: allowed 0 <= index < {len(names)}")
-        else:
-            idx.append(int(c))
+    try:  # by name or index, as rattlejax.basins takes them
+        idx = [state_index(model, f"basins.components[{n}]", c) for n, c in enumerate(comps)]
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
     base = _state_guess(b["base_state"], model, "basins.base_state") if "base_state" in b else None
     transient, window = float(b.get("transient", 100)), float(b.get("window", 6))
     n_lyap = int(b.get("lyapunov_members", 4))

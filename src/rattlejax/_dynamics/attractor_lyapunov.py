@@ -76,6 +76,7 @@ class AttractorLyapunov:
         ``n/a``, not 0; an exponent within two block standard errors of zero is marked as not resolved."""
         lines = []
         n_tol = len(self.rtols)
+        unstable = self.unstable_periodic()
         for a, name in enumerate(self.names):
             n_mem = int(np.sum(np.isfinite(self.exponents[a, :, -1])))
             members = f"{self.spread_members[a]:.2g}" if n_mem > 1 else f"n/a ({n_mem} member)"
@@ -84,7 +85,7 @@ class AttractorLyapunov:
                     f"over a {self.perturbation:.0e} start shift")
             err = float(np.nanmean(self.block_stderr[a]))
             unresolved = "; within 2 block stderr of 0: sign not resolved" if abs(self.mean[a]) <= 2 * err else ""
-            if a in self.unstable_periodic():
+            if a in unstable:
                 unresolved += ("; positive for a periodic group: its members shadowed an unstable orbit over the "
                                "basin window, they are not on an attractor (a longer window finds them aperiodic)")
             lines.append(f"{name}: lambda_1 = {self.mean[a]:.5g} (spread over members {members}, {over} "

@@ -251,11 +251,11 @@ def _run_chunk(model, y0s, t0s, rtol, atol, transient_cycles: int, n_cycles: int
     return jax.vmap(member)(y0s, t0s)
 
 
-def _component(model, name: str, c) -> int:
+def state_index(model, name: str, c) -> int:
     """A state component given by index or by name (``model.state_names``, as the study files take it)."""
     if isinstance(c, str):
         if c not in model.state_names:
-            raise ValueError(f"{name} = {c!r} is not a state of {type(model).__name__}: allowed "
+            raise ValueError(f"{name} = {c!r} is not a state of this model ({type(model).__name__}): allowed "
                              f"{', '.join(model.state_names)} or an index 0-{len(model.state_names) - 1}")
         return model.state_names.index(c)
     return check_int(name, c, lower=0, upper=len(model.state_names) - 1)
@@ -365,7 +365,7 @@ def basins(
     if len(components) != 2:
         raise ValueError(f"components = {components!r} must be two state components (indices or names of "
                          f"{model.state_names})")
-    i, j = (_component(model, f"components[{n}]", c) for n, c in enumerate(components))
+    i, j = (state_index(model, f"components[{n}]", c) for n, c in enumerate(components))
     if i == j:
         raise ValueError(f"components = {components} must name two different state components")
     base = model.rest_state() if base_state is None else jnp.asarray(base_state, dtype=float)

@@ -350,21 +350,21 @@ def stack_models(models):
 _stack = stack_models
 
 
-def static_fields(tree, prefix: str = "") -> list:
-    """``[path, value]`` of every static field (``eqx.field(static=True)``) of the equinox modules in ``tree``, in
+def static_fields(tree, prefix: str = "") -> dict:
+    """``{path: value}`` of every static field (``eqx.field(static=True)``) of the equinox modules in ``tree``, in
     field order: what ``jax.tree_util.tree_leaves`` leaves out."""
-    out = []
+    out = {}
     if isinstance(tree, eqx.Module):
         for f in dataclasses.fields(tree):
             value = getattr(tree, f.name, None)
             path = f"{prefix}{f.name}"
             if f.metadata.get("static", False):
-                out.append([path, value if isinstance(value, (int, float, str, bool, type(None))) else repr(value)])
+                out[path] = value if isinstance(value, (int, float, str, bool, type(None))) else repr(value)
             else:
-                out += static_fields(value, path + ".")
+                out.update(static_fields(value, path + "."))
     elif isinstance(tree, (list, tuple)):
         for i, v in enumerate(tree):
-            out += static_fields(v, f"{prefix}{i}.")
+            out.update(static_fields(v, f"{prefix}{i}."))
     return out
 
 
@@ -602,12 +602,9 @@ def plan_ensemble(
         model_leaves=[np.asarray(l).tolist() for l in jax.tree_util.tree_leaves(model)],
         # the structure too (tooth counts, damping_mode, cylinders, pitch_sharing): a store of another structure is
         # another run, though every array leaf is the same
-        model_static=dict(static_fields(model)),
+        # (a key the stores before the drivelines' time averages did not hold: every such store is another run)
+        model_static=static_fields(model),
     )
-    if model.force_average == "time":
-        # the force statistics became time averages (2026-12-25): a store of the samples' averages is another run
-        record["force_average"] = "time"
-
     def key_of(rec):
         return _config_hash({k: v for k, v in rec.items() if not (extendable and k == "realisations")})
 

@@ -228,6 +228,17 @@ def _adjoint(config: SolveConfig):
     return diffrax.ForwardMode() if config.adjoint == "forward" else diffrax.RecursiveCheckpointAdjoint()
 
 
+def _solve_with_quadrature(model, y0, q0, t0, t_stop, rtol, atol, integrand, config: SolveConfig, saveat, norm=None):
+    """The diffrax solve of the state ``y0`` with the quadrature ``q' = integrand(t, y)`` from ``q0`` (a tuple state)
+    over ``[t0, t_stop]``; ``norm``: the controller's norm of the scaled error (default over both, so the step
+    control covers the quadrature; ``err[0]`` alone leaves it out)."""
+    terms = diffrax.ODETerm(lambda t, y, args: (model.vector_field(t, y[0]), integrand(t, y[0])))
+    controller = step_size_controller(model, t0, rtol, atol, config.n_cycles, norm=norm)
+    return diffrax.diffeqsolve(terms, _make_solver(config.solver, rtol, atol), t0, t_stop, None, (y0, q0),
+                               saveat=saveat, stepsize_controller=controller, max_steps=config.max_steps,
+                               adjoint=_adjoint(config), throw=False)
+
+
 def integrate_quadrature(model: AbstractRattleModel, y0: Float[Array, " n_state"], t0: ScalarLike, t1: ScalarLike,
                          rtol: ScalarLike, atol: ScalarLike, integrand, config: SolveConfig):
     """Traced: ``(y(t1), Q)`` with ``Q = int_t0^t1 integrand(t, y(t)) dt`` integrated with the state (so the
@@ -239,12 +250,8 @@ def integrate_quadrature(model: AbstractRattleModel, y0: Float[Array, " n_state"
     q0 = integrand(t0, y0)
     # starting later at the same state is starting at the same time from the state moved back along the flow
     y0 = y0 - (t0_in - t0) * model.vector_field(t0, y0)
-    terms = diffrax.ODETerm(lambda t, y, args: (model.vector_field(t, y[0]), integrand(t, y[0])))
-    sol = diffrax.diffeqsolve(
-        terms, _make_solver(config.solver, rtol, atol), t0, t_stop, None, (y0, jnp.zeros_like(q0)),
-        saveat=diffrax.SaveAt(t1=True), stepsize_controller=_controller(model, t0, rtol, atol, None, config),
-        max_steps=config.max_steps, adjoint=_adjoint(config), throw=False,
-    )
+    sol = _solve_with_quadrature(model, y0, jnp.zeros_like(q0), t0, t_stop, rtol, atol, integrand, config,
+                                 diffrax.SaveAt(t1=True))
     y1, q = sol.ys[0][-1], sol.ys[1][-1]
     dy, dq = model.vector_field(t_stop, y1), integrand(t_stop, y1)
     y1 = y1 + (t1_in - t_stop) * dy
@@ -259,17 +266,10 @@ def sample_with_integrals(model: AbstractRattleModel, y0: Float[Array, " n_state
     ``Q = int_t0^save_ts[-1] integrand(t, y(t)) dt`` (shape ``(n_q,)``), integrated by the same steps as the state but
     outside its error test, so that the steps and states are those of :func:`solve_traced`'s. Returns
     ``(ys, Q, result)``. For time averages of quantities that change faster than the samples (impact pulses)."""
-    t1 = save_ts[-1]
-    t_stop = end_of_span(model, t1)
-    q0 = jnp.zeros_like(integrand(t0, y0))
-    terms = diffrax.ODETerm(lambda t, y, args: (model.vector_field(t, y[0]), integrand(t, y[0])))
-    controller = step_size_controller(model, t0, rtol, atol, config.n_cycles,
-                                      norm=lambda err: jnp.sqrt(jnp.mean(jnp.square(err[0]))))
-    sol = diffrax.diffeqsolve(
-        terms, _make_solver(config.solver, rtol, atol), t0, t_stop, None, (y0, q0),
-        saveat=diffrax.SaveAt(ts=jnp.minimum(save_ts, t_stop)), stepsize_controller=controller,
-        max_steps=config.max_steps, adjoint=_adjoint(config), throw=False,
-    )
+    t_stop = end_of_span(model, save_ts[-1])
+    sol = _solve_with_quadrature(model, y0, jnp.zeros_like(integrand(t0, y0)), t0, t_stop, rtol, atol, integrand,
+                                 config, diffrax.SaveAt(ts=jnp.minimum(save_ts, t_stop)),
+                                 norm=lambda err: jnp.sqrt(jnp.mean(jnp.square(err[0]))))
     ys, q = sol.ys[0], sol.ys[1][-1]
     # > 0 only for save times beyond t_stop (end_of_span): a first-order Taylor step
     gap = save_ts - sol.ts
